@@ -1,0 +1,3 @@
+from fdi_audit.cli import main
+
+main()

@@ -1,0 +1,58 @@
+"""Analyse logs end to end: read, stage 1 per log, stage 2 over all logs in order.
+
+This is the application layer the CLI calls; the numeric work is in ``pipeline``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+from fdi_audit.clustering import ClusterState, DecisionDirectedClusterer
+from fdi_audit.config import Config
+from fdi_audit.logs import LogData, read_log
+from fdi_audit.pipeline import Segment, Stretch, classify, run_stage1
+
+
+@dataclass(frozen=True)
+class Selectors:
+    """Which columns/fields hold time, input and output, and how to read the time."""
+
+    time: str | None = "t"
+    input: str = "u"
+    output: str = "y"
+    time_unit: str = "s"
+    sample_time: float | None = None
+
+
+@dataclass
+class LogResult:
+    log: LogData
+    stretches: list[Stretch]
+    segments: list[Segment] = field(default_factory=list)
+
+
+@dataclass
+class AnalysisResult:
+    logs: list[LogResult]
+    clusters: list[ClusterState]
+    new_clusters: set[int]
+    config: Config
+
+
+def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors(),
+            clusters: list[ClusterState] | None = None,
+            progress: Callable[[str], None] | None = None) -> AnalysisResult:
+    """Read every log first (so bad input fails before anything is learned), run stage 1 on
+    each, then cluster all patterns in the order the logs were given."""
+    logs = [read_log(p, time_col=selectors.time, input_col=selectors.input,
+                     output_col=selectors.output, time_unit=selectors.time_unit,
+                     sample_time=selectors.sample_time) for p in paths]
+    results = []
+    for log in logs:
+        if progress:
+            progress(log.path)
+        results.append(LogResult(log, run_stage1(log.u, log.y, config)))
+    clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim, clusters)
+    for result, segments in zip(results, classify([r.stretches for r in results], clusterer)):
+        result.segments = segments
+    return AnalysisResult(results, clusterer.clusters, clusterer.founded, config)

@@ -1,0 +1,165 @@
+"""Decision-directed clustering (Young & Calvert 1974; paper eq. 8-13)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Hashable
+
+import numpy as np
+from scipy.stats import chi2
+
+from fdi_audit.clustering.state import ClusterState
+from fdi_audit.config import ClusteringConfig
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What happened to one pattern: "join" cluster, "new" (founded cluster) or "guard"
+    (kept aside, cluster = the nearest). ``distance``: Q of eq. 8 to the nearest cluster."""
+
+    action: str
+    cluster: int | None
+    distance: float
+
+
+@dataclass
+class PendingPattern:
+    """A guard-zone pattern waiting for a decision. x: (d,), cov: (d, d)."""
+
+    key: Hashable
+    x: np.ndarray
+    cov: np.ndarray
+    group: Hashable
+
+
+class DecisionDirectedClusterer:
+    """Unsupervised classifier of converged parameter estimates.
+
+    ``clusters`` may start from a registry; ids of new clusters continue after ``next_id``.
+    ``add(x, cov, key, group)`` decides one pattern (x: (d,) estimate, cov: (d, d) its own
+    covariance). ``close_group(group)`` decides that group's guard-zone patterns. Decisions
+    of earlier patterns that later get decided are collected in ``resolved``."""
+
+    def __init__(self, config: ClusteringConfig, dim: int,
+                 clusters: list[ClusterState] | None = None, next_id: int | None = None):
+        self.config = config
+        self.dim = dim
+        self.clusters = [c.copy() for c in clusters or []]
+        self.next_id = next_id or max((c.id for c in self.clusters), default=0) + 1
+        self.accept = config.accept if config.accept is not None else float(chi2.isf(config.accept_alpha, dim))
+        self.new = config.new if config.new is not None else float(chi2.isf(config.new_alpha, dim))
+        self.new = max(self.new, self.accept)
+        self.pending: list[PendingPattern] = []
+        self.resolved: dict[Hashable, Decision] = {}
+        self.founded: set[int] = set()
+
+    def distance(self, cluster: ClusterState, x: np.ndarray) -> float:
+        """Eq. 8: Q = (x - m)' R^-1 (x - m)."""
+        diff = x - cluster.mean
+        return float(diff @ np.linalg.solve(cluster.covariance, diff))
+
+    def nearest(self, x: np.ndarray) -> tuple[ClusterState | None, float]:
+        """Eq. 9: the cluster with the smallest Q, and that Q (inf with no clusters)."""
+        best, best_q = None, np.inf
+        for cluster in self.clusters:
+            q = self.distance(cluster, x)
+            if q < best_q:
+                best, best_q = cluster, q
+        return best, best_q
+
+    def decide(self, x: np.ndarray) -> Decision:
+        """Eq. 10, 12, 13 without changing any cluster."""
+        cluster, q = self.nearest(x)
+        if cluster is None or q >= self.new:
+            return Decision("new", None, q)
+        if q < self.accept:
+            return Decision("join", cluster.id, q)
+        return Decision("guard", cluster.id, q)
+
+    def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
+            group: Hashable = None) -> Decision:
+        decision = self.decide(x)
+        if decision.action == "guard":
+            self.pending.append(PendingPattern(key, x, cov, group))
+            return decision
+        decision = self.apply(decision, x, cov)
+        self.resolve_pending()
+        return decision
+
+    def apply(self, decision: Decision, x: np.ndarray, cov: np.ndarray) -> Decision:
+        if decision.action == "join":
+            self.join(self.by_id(decision.cluster), x, cov)
+            return decision
+        cluster = self.found(x, cov)
+        return Decision("new", cluster.id, decision.distance)
+
+    def by_id(self, cluster_id: int) -> ClusterState:
+        return next(c for c in self.clusters if c.id == cluster_id)
+
+    def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
+        """Eq. 11 with the old n and m, then the covariance floor."""
+        n = cluster.count
+        diff = x - cluster.mean
+        cluster.covariance = cluster.covariance + (n / (n + 1) * np.outer(diff, diff) - cluster.covariance) / (n + 1)
+        cluster.mean = cluster.mean + diff / (n + 1)
+        cluster.count = n + 1
+        if self.config.r0 is None:  # the floor follows the members' own mean covariance
+            cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
+        cluster.covariance = apply_floor(cluster.covariance, cluster.r0, self.config.floor)
+
+    def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
+        """Eq. 12: a new cluster {m = x, R = R0, n = 1}."""
+        r0 = self.config.r0 * np.eye(self.dim) if self.config.r0 is not None else cov.copy()
+        cluster = ClusterState(self.next_id, x.copy(), r0.copy(), r0, 1)
+        self.next_id += 1
+        self.clusters.append(cluster)
+        self.founded.add(cluster.id)
+        return cluster
+
+    def resolve_pending(self) -> None:
+        """Re-decide guard-zone patterns after the clusters changed; keep the undecided."""
+        changed = True
+        while changed and self.pending:
+            changed = False
+            for p in list(self.pending):
+                decision = self.decide(p.x)
+                if decision.action != "guard":
+                    self.pending.remove(p)
+                    self.resolved[p.key] = self.apply(decision, p.x, p.cov)
+                    changed = True
+
+    def close_group(self, group: Hashable, segment_clusters: set[int] = frozenset()) -> None:
+        """Decide the guard-zone patterns of a finished segment together: their pooled mean
+        joins the nearest cluster if it falls inside A or is a cluster other patterns of the
+        same segment joined (``segment_clusters``); otherwise they found one new cluster."""
+        members = [p for p in self.pending if p.group == group]
+        if not members:
+            return
+        self.pending = [p for p in self.pending if p.group != group]
+        pooled = np.mean([p.x for p in members], axis=0)
+        cluster, q = self.nearest(pooled)
+        if cluster is not None and (q < self.accept or cluster.id in segment_clusters):
+            for p in members:
+                self.join(cluster, p.x, p.cov)
+                self.resolved[p.key] = Decision("join", cluster.id, self.distance(cluster, p.x))
+        else:
+            first = self.found(members[0].x, members[0].cov)
+            self.resolved[members[0].key] = Decision("new", first.id, q)
+            for p in members[1:]:
+                self.join(first, p.x, p.cov)
+                self.resolved[p.key] = Decision("join", first.id, self.distance(first, p.x))
+        self.resolve_pending()
+
+
+def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
+    """Raise the eigenvalues of R, measured in the metric of r0, to at least ``floor``.
+
+    R, r0: (d, d) symmetric positive definite. Returns a symmetric (d, d) matrix."""
+    L = np.linalg.cholesky(r0)
+    Linv = np.linalg.inv(L)
+    W = Linv @ R @ Linv.T
+    w, V = np.linalg.eigh((W + W.T) / 2)
+    if w.min() >= floor:
+        return (R + R.T) / 2
+    W = (V * np.maximum(w, floor)) @ V.T
+    return L @ W @ L.T

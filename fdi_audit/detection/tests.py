@@ -1,0 +1,47 @@
+"""The residual tests of the paper (eq. 4-7) and the parameter test, as pure functions.
+
+Each returns True when the test passes, i.e. the estimate still models the system."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def whiteness(eps: np.ndarray, lags: int, z: float = 1.96) -> bool:
+    """Eq. 4: |r(tau)| / r(0) * sqrt(N) <= z for tau = 1..lags; eps shape (N,)."""
+    n = len(eps)
+    r0 = eps @ eps
+    if r0 <= 0:
+        return True
+    r = np.array([eps[tau:] @ eps[:n - tau] for tau in range(1, lags + 1)])
+    return bool(np.all(np.abs(r) / r0 * np.sqrt(n) <= z))
+
+
+def zero_mean(eps: np.ndarray, z: float = 1.96) -> bool:
+    """Eq. 5: sqrt(N) |mean| / s <= z; eps shape (N,)."""
+    s = eps.std(ddof=1)
+    if s <= 0:
+        return bool(np.all(eps == 0))
+    return bool(np.sqrt(len(eps)) * abs(eps.mean()) / s <= z)
+
+
+def energy(eps: np.ndarray, threshold: float) -> bool:
+    """Eq. 6: the window's sum of squares is below aT."""
+    return bool(eps @ eps < threshold)
+
+
+def trace(P: np.ndarray, threshold: float) -> bool:
+    """Eq. 7: trace(P) below aP."""
+    return bool(np.trace(P) < threshold)
+
+
+def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, R: np.ndarray,
+                        noise_var: float) -> float:
+    """F statistic of the window estimate theta_w against theta (eq. 14's ellipsoid):
+
+    (theta - theta_w)' R (theta - theta_w) / (d * noise_var), R = Phi'Phi of the window.
+    It equals the drop in the window's residual sum of squares when theta_w replaces theta."""
+    diff = theta - theta_w
+    if noise_var <= 0:
+        return 0.0 if not diff.any() else np.inf
+    return float(diff @ R @ diff / (len(theta) * noise_var))

@@ -1,0 +1,91 @@
+"""Transition-zone state machine over the enabled window tests."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import chi2, f as f_dist
+
+from fdi_audit.config import DetectionConfig
+from fdi_audit.detection import tests
+from fdi_audit.detection.window import MovingWindow
+
+
+class ZoneDetector:
+    """Tracks whether the estimate is in a transition zone or converged.
+
+    ``update(window, theta, P, longer)`` evaluates the enabled tests on a full window;
+    ``longer`` are the windows of the other parameter-test scales. After it:
+    ``state`` is "transition" or "converged"; ``entered`` is True on the sample that starts a
+    transition (the caller resets the covariance); ``converged`` is True on the sample the
+    estimate converges; ``failed`` names the test that opened the zone; ``fit`` is the
+    window's least-squares fit (theta_w, noise variance, (Phi'Phi)^-1) or None."""
+
+    def __init__(self, config: DetectionConfig, dim: int):
+        self.config = config
+        self.dim = dim
+        n = config.window
+        alpha = config.parameter_alpha / len(config.parameter_scales)
+        self.f_thresholds = [float(f_dist.isf(alpha, dim, s * n - dim)) for s in config.parameter_scales]
+        self.energy_factor = float(chi2.isf(config.energy_alpha, n))
+        self.state = "transition"
+        self.entered = self.converged = False
+        self.failed: str | None = None
+        self.fit = None
+
+    def parameter_ok(self, windows: list[MovingWindow], theta: np.ndarray) -> bool:
+        """The F test at every scale whose window is full (the shortest always is). Leaving
+        a transition needs only the shortest: the longer ones still hold the old regime."""
+        if self.state == "transition":
+            windows = windows[:1]
+        for window, threshold in zip(windows, self.f_thresholds):
+            fit = self.fit if window is windows[0] else window.fit()
+            if window.full and (fit is None or tests.parameter_statistic(
+                    theta, fit[0], window.R, fit[1]) > threshold):
+                return False
+        return True
+
+    def first_failure(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray) -> str | None:
+        """Name of the first enabled test that fails, or None if all pass."""
+        c = self.config
+        fit = self.fit
+        window = windows[0]
+        eps = None
+        for name in c.tests:
+            if name in ("whiteness", "mean", "energy") and eps is None:
+                eps = window.residuals()
+            if name == "whiteness":
+                ok = tests.whiteness(eps, c.lags, c.whiteness_z)
+            elif name == "mean":
+                ok = tests.zero_mean(eps, c.mean_z)
+            elif name == "energy":
+                if c.energy_threshold is not None:
+                    ok = tests.energy(eps, c.energy_threshold)
+                else:
+                    ok = fit is not None and tests.energy(eps, fit[1] * self.energy_factor)
+            elif name == "trace":
+                threshold = c.trace_threshold
+                if threshold is None:
+                    threshold = float(np.trace(fit[2])) if fit is not None else -np.inf
+                ok = tests.trace(P, threshold)
+            else:
+                ok = self.parameter_ok(windows, theta)
+            if not ok:
+                return name
+        return None
+
+    def update(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray) -> "ZoneDetector":
+        """windows: one per parameter scale, the first of N samples (the residual window)."""
+        self.entered = self.converged = False
+        if not windows[0].full:
+            self.fit = None
+            return self
+        self.fit = windows[0].fit()
+        failed = self.first_failure(windows, theta, P)
+        if self.state == "transition" and failed is None:
+            self.state = "converged"
+            self.converged = True
+        elif self.state == "converged" and failed is not None:
+            self.state = "transition"
+            self.entered = True
+            self.failed = failed
+        return self

@@ -1,0 +1,33 @@
+"""Recursive least squares with covariance resetting and optional forgetting."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fdi_audit.estimation.kernels import rls_step
+
+
+class RLS:
+    """RLS estimator (paper eq. 18-19).
+
+    dim: number of parameters d. p0: P := p0 I at start and at every reset.
+    forgetting: lambda in (0, 1]; 1 = no forgetting (the paper's choice)."""
+
+    def __init__(self, dim: int, p0: float = 1000.0, forgetting: float = 1.0,
+                 theta0: np.ndarray | None = None):
+        self.dim = dim
+        self.p0 = p0
+        self.forgetting = forgetting
+        self.theta = np.zeros(dim) if theta0 is None else np.array(theta0, dtype=float)
+        self.P = p0 * np.eye(dim)
+        self.eps = 0.0
+
+    def update(self, phi: np.ndarray, y: float) -> "RLS":
+        self.theta, self.P, self.eps = rls_step(self.theta, self.P, np.asarray(phi, float),
+                                                float(y), self.forgetting)
+        return self
+
+    def reset_covariance(self) -> "RLS":
+        """Covariance resetting: P := p0 I, theta kept, so the estimator 'wakes up'."""
+        self.P = self.p0 * np.eye(self.dim)
+        return self

@@ -1,0 +1,7 @@
+"""Log readers yielding uniform (t, u, y) arrays, and writers for CSV, MCAP and ground truth."""
+
+from fdi_audit.logs.data import TIME_UNITS, LogData
+from fdi_audit.logs.reader import read_log
+from fdi_audit.logs.writers import write_csv, write_log, write_mcap, write_truth
+
+__all__ = ["LogData", "TIME_UNITS", "read_log", "write_csv", "write_log", "write_mcap", "write_truth"]

@@ -1,0 +1,75 @@
+"""The uniform log record every reader returns, and helpers shared by the readers."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fdi_audit.errors import LogReadError
+
+#: divisor that turns a time value in this unit into seconds
+TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}
+
+
+@dataclass
+class LogData:
+    """One log as uniform arrays. ``t``, ``u``, ``y``: shape (n,), float64; ``t`` in seconds
+    since the first sample (``t[0] == 0.0``). ``sample_time`` [s]; ``t0`` absolute time of the
+    first sample [s] (0.0 if unknown); ``sha256`` hex digest of the file's bytes."""
+
+    path: str
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    sample_time: float
+    t0: float
+    sha256: str
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def time_divisor(time_unit: str) -> float:
+    """Divisor from ``time_unit`` (s, ms, us, ns) to seconds."""
+    try:
+        return TIME_UNITS[time_unit]
+    except (KeyError, TypeError):
+        raise LogReadError(f"unknown time unit {time_unit!r}; pass --time-unit as one of "
+                           f"{', '.join(TIME_UNITS)}") from None
+
+
+def check_sample_time(sample_time: float | None) -> float | None:
+    """``sample_time`` as float seconds, or None; rejects non-positive / non-finite values."""
+    if sample_time is None:
+        return None
+    try:
+        ts = float(sample_time)
+    except (TypeError, ValueError):
+        ts = float("nan")
+    if not (np.isfinite(ts) and ts > 0):
+        raise LogReadError(f"sample time {sample_time!r} is not a positive number of seconds; "
+                           f"pass --sample-time SECONDS, e.g. --sample-time 0.02")
+    return ts
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of the file's bytes, read in blocks."""
+    with open(path, "rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def one_line(text: object, limit: int = 200) -> str:
+    """``text`` collapsed to one line of at most ``limit`` characters (for error messages)."""
+    s = " ".join(str(text).split())
+    return s if len(s) <= limit else s[: limit - 3] + "..."
+
+
+def listing(names, limit: int = 30) -> str:
+    """Comma-separated ``names`` for a message: odd ones quoted, at most ``limit`` shown."""
+    shown = [n if n and n.isprintable() and n == n.strip() and "," not in n else repr(n)
+             for n in list(names)[:limit]]
+    more = f" ... ({len(names) - limit} more)" if len(names) > limit else ""
+    return (", ".join(shown) or "none") + more

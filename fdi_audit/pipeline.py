@@ -1,0 +1,191 @@
+"""The three stages wired together: samples in, segments and clusters out. No I/O.
+
+Stage 1 (``ZoneTracker``) is per log and streaming: estimator -> window tests -> zones, and
+it cuts each converged stretch into disjoint tiles of N samples whose window estimates are
+the patterns (decorrelated, so cluster statistics learn the real spread). Stage 2
+(``classify``) runs the decision-directed clusterer over the patterns of one or more logs in
+order and turns stretches into segments."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fdi_audit.clustering import Decision, DecisionDirectedClusterer
+from fdi_audit.config import Config
+from fdi_audit.detection import MovingWindow, ZoneDetector
+from fdi_audit.estimation import make_estimator
+from fdi_audit.errors import LogDataError
+
+
+@dataclass
+class Pattern:
+    """Window estimate of tile [start, end) (sample indices): theta (d,), cov (d, d)."""
+
+    start: int
+    end: int
+    theta: np.ndarray
+    cov: np.ndarray
+
+
+@dataclass
+class Stretch:
+    """A run of samples [start, end) in one zone state. A transition carries the sample
+    its test fired at (``detected_at``, None for start-up) and the test's name; a converged
+    stretch carries its committed patterns."""
+
+    kind: str
+    start: int
+    end: int
+    detected_at: int | None = None
+    test: str | None = None
+    patterns: list[Pattern] = field(default_factory=list)
+
+
+class ZoneTracker:
+    """Stage 1, streaming. ``feed(u, y)`` takes blocks (shape (m,) each); ``finish()``
+    returns the stretches, contiguous over [0, samples)."""
+
+    def __init__(self, config: Config):
+        self.config = config
+        m = config.model
+        self.first = max(m.na, m.nk + m.nb - 1)
+        self.estimator = make_estimator(config.estimator.name, m.dim, config.estimator.p0,
+                                        config.estimator.forgetting)
+        d = config.detection
+        self.windows = [MovingWindow(s * d.window, m.dim) for s in d.parameter_scales]
+        self.detector = ZoneDetector(config.detection, m.dim)
+        self.u_hist = np.zeros(m.nk + m.nb)
+        self.y_hist = np.zeros(max(m.na, 1))
+        self.k = 0
+        self.stretches: list[Stretch] = [Stretch("transition", 0, 0)]
+        self.uncommitted: list[tuple[int, Pattern]] = []  # (commit sample, pattern)
+
+    def regressor(self) -> np.ndarray:
+        m = self.config.model
+        return np.concatenate([self.y_hist[:m.na], self.u_hist[m.nk:m.nk + m.nb]])
+
+    def feed(self, u: np.ndarray, y: np.ndarray) -> "ZoneTracker":
+        for uk, yk in zip(np.asarray(u, float), np.asarray(y, float)):
+            self.update(uk, yk)
+        return self
+
+    def update(self, u: float, y: float) -> "ZoneTracker":
+        """Process sample k = self.k with input u(k) and output y(k)."""
+        self.u_hist = np.roll(self.u_hist, 1)
+        self.u_hist[0] = u
+        if self.k >= self.first:
+            phi = self.regressor()
+            est = self.estimator.update(phi, y)
+            for window in self.windows:
+                window.update(phi, y, est.eps)
+            self.detector.update(self.windows, est.theta, est.P)
+            self.step_zones()
+        self.y_hist = np.roll(self.y_hist, 1)
+        self.y_hist[0] = y
+        self.k += 1
+        return self
+
+    def step_zones(self) -> None:
+        det, k, n = self.detector, self.k, self.config.detection.window
+        current = self.stretches[-1]
+        if det.entered:
+            self.estimator.reset_covariance()
+            self.uncommitted.clear()
+            end = current.patterns[-1].end if current.patterns else current.start
+            if current.patterns:
+                current.end = end
+                self.stretches.append(Stretch("transition", end, end, k, det.failed))
+            else:  # nothing committed: the stretch was a continuation of the transition
+                self.stretches.pop()
+        elif det.converged:
+            current.end = k + 1
+            self.stretches.append(Stretch("converged", k + 1, k + 1))
+        elif det.state == "converged" and (k + 1 - current.start) % n == 0 and det.fit is not None:
+            theta_w, noise_var, R_inv = det.fit
+            pattern = Pattern(k + 1 - n, k + 1, theta_w.copy(), noise_var * R_inv)
+            self.uncommitted.append((k + 1 + self.config.detection.lag, pattern))
+        self.commit(k + 1)
+
+    def commit(self, now: int) -> None:
+        while self.uncommitted and self.uncommitted[0][0] <= now:
+            self.stretches[-1].patterns.append(self.uncommitted.pop(0)[1])
+
+    def finish(self) -> list[Stretch]:
+        """Commit what is left and close the last stretch at the last sample."""
+        self.commit(np.iinfo(np.int64).max)
+        last = self.stretches[-1]
+        if last.kind == "converged" and not last.patterns:
+            self.stretches.pop()
+        self.stretches[-1].end = self.k
+        return self.stretches
+
+
+@dataclass
+class Segment:
+    """One row of the analysis: kind "transition" | "converged" | "guard", [start, end)."""
+
+    kind: str
+    start: int
+    end: int
+    cluster: int | None = None
+    new_cluster: bool = False
+    distance: float | None = None
+    detected_at: int | None = None
+    test: str | None = None
+    patterns: int = 0
+
+
+def run_stage1(u: np.ndarray, y: np.ndarray, config: Config) -> list[Stretch]:
+    """Stage 1 over whole arrays u, y (shape (n,)). Refuses logs shorter than two windows."""
+    need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
+    if len(y) < need:
+        raise LogDataError(
+            f"the log has {len(y)} samples but the detector needs at least {need} "
+            f"(two windows of N = {config.detection.window}); record longer or pass a smaller --window")
+    return ZoneTracker(config).feed(u, y).finish()
+
+
+def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
+    """Stage 2: cluster the patterns of each log's stretches, in order; return segments."""
+    decided: dict[tuple[int, int, int], Decision] = {}
+    for li, stretches in enumerate(logs):
+        for si, stretch in enumerate(stretches):
+            for pi, p in enumerate(stretch.patterns):
+                key = (li, si, pi)
+                decided[key] = clusterer.add(p.theta, p.cov, key=key, group=(li, si))
+            if stretch.kind == "converged" and si < len(stretches) - 1:
+                joined = {decided[(li, si, pi)].cluster for pi in range(len(stretch.patterns))
+                          if decided[(li, si, pi)].action != "guard"}
+                clusterer.close_group((li, si), joined)
+    decided.update(clusterer.resolved)
+    founded_at: dict[int, tuple[int, int, int]] = {}
+    for key in sorted(decided):
+        d = decided[key]
+        if d.action == "new":
+            founded_at.setdefault(d.cluster, key)
+    return [segments_of(li, stretches, decided, founded_at) for li, stretches in enumerate(logs)]
+
+
+def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[Segment]:
+    segments: list[Segment] = []
+    for si, s in enumerate(stretches):
+        if s.kind == "transition":
+            segments.append(Segment("transition", s.start, s.end, detected_at=s.detected_at, test=s.test))
+            continue
+        for pi, p in enumerate(s.patterns):
+            d = decided[(li, si, pi)]
+            kind = "guard" if d.action == "guard" else "converged"
+            cluster = None if kind == "guard" else d.cluster
+            new = cluster is not None and founded_at.get(cluster, (None,))[:2] == (li, si)
+            start = s.start if pi == 0 else p.start
+            prev = segments[-1] if segments else None
+            if prev and prev.kind == kind and prev.cluster == cluster and prev.start >= s.start:
+                prev.end = p.end
+                prev.patterns += 1
+                prev.distance = max(prev.distance, d.distance)
+            else:
+                segments.append(Segment(kind, start, p.end, cluster, new, d.distance, patterns=1))
+        segments[-1].end = s.end
+    return segments

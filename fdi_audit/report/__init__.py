@@ -1,0 +1,1 @@
+"""Output formats: JSON contract and the human summary."""

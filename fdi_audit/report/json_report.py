@@ -1,0 +1,38 @@
+"""The ``fdi-audit/analysis-1`` JSON contract."""
+
+from __future__ import annotations
+
+import math
+
+from fdi_audit.analysis import AnalysisResult
+
+SCHEMA = "fdi-audit/analysis-1"
+
+
+def finite(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def analysis_to_json(result: AnalysisResult) -> dict:
+    """Segments are contiguous over each log, start/end sample indices (end exclusive),
+    t_start/t_end seconds since the log's first sample."""
+    labels = {c.id: c.label for c in result.clusters}
+    logs = []
+    for r in result.logs:
+        ts = r.log.sample_time
+        segments = [{
+            "kind": s.kind, "start": s.start, "end": s.end,
+            "t_start": s.start * ts, "t_end": s.end * ts,
+            "cluster": s.cluster, "label": labels.get(s.cluster),
+            "new_cluster": s.new_cluster,
+            "distance": finite(s.distance),
+            "detected_at": s.detected_at,
+            "t_detected": None if s.detected_at is None else s.detected_at * ts,
+            "test": s.test, "patterns": s.patterns,
+        } for s in r.segments]
+        logs.append({"path": r.log.path, "sha256": r.log.sha256, "samples": len(r.log.y),
+                     "sample_time": ts, "segments": segments})
+    clusters = [{"id": c.id, "label": c.label, "count": c.count,
+                 "mean": c.mean.tolist(), "covariance": c.covariance.tolist(),
+                 "new": c.id in result.new_clusters} for c in result.clusters]
+    return {"schema": SCHEMA, "config": result.config.as_dict(), "logs": logs, "clusters": clusters}

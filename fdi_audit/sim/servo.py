@@ -1,0 +1,92 @@
+"""Physics of the armature-controlled DC-motor position servo.
+
+Loop (paper Fig. 2): V = K3 (psi_i - psi_o) - K2 * omega; the motor turns V into shaft
+position psi_o. States (SI units): psi [rad], omega [rad/s] and, when La > 0, the armature
+current i [A]. Discretised exactly under a zero-order hold on psi_i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.signal import ss2tf
+
+
+@dataclass(frozen=True)
+class ServoParams:
+    """Physical parameters. Defaults: the paper's nominal servo (Ra, F from the paper;
+    Kt, Kb, J, K2, K3 chosen for no overshoot, closed-loop poles ~ -3.2 and -9.7 1/s)."""
+
+    Ra: float = 3.2  # armature resistance [ohm]
+    La: float = 0.0  # armature inductance [H]; 0 = ignored, as in the paper
+    Kt: float = 0.05  # torque constant [N m / A]
+    Kb: float = 0.05  # back-EMF constant [V s / rad]
+    J: float = 5e-4  # inertia [kg m^2]
+    F: float = 0.001  # viscous friction [N m s / rad]
+    K2: float = 0.3  # speed (tacho) feedback gain [V s / rad]
+    K3: float = 1.0  # position loop gain [V / rad]
+
+    def with_overrides(self, overrides: dict[str, float]) -> "ServoParams":
+        return replace(self, **overrides)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @property
+    def order(self) -> int:
+        return 3 if self.La > 0 else 2
+
+
+def state_space(p: ServoParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous closed loop dx/dt = A x + B psi_i, psi_o = C x.
+
+    Returns A (n, n), B (n, 1), C (1, n); n = 2 (La = 0) or 3 (state [psi, omega, i])."""
+    if p.La > 0:
+        A = np.array([
+            [0.0, 1.0, 0.0],
+            [0.0, -p.F / p.J, p.Kt / p.J],
+            [-p.K3 / p.La, -(p.K2 + p.Kb) / p.La, -p.Ra / p.La],
+        ])
+        B = np.array([[0.0], [0.0], [p.K3 / p.La]])
+    else:
+        # i = (V - Kb omega) / Ra substituted into J domega/dt = Kt i - F omega
+        g = p.Kt / (p.Ra * p.J)
+        A = np.array([
+            [0.0, 1.0],
+            [-g * p.K3, -p.F / p.J - g * (p.K2 + p.Kb)],
+        ])
+        B = np.array([[0.0], [g * p.K3]])
+    C = np.zeros((1, A.shape[0]))
+    C[0, 0] = 1.0
+    return A, B, C
+
+
+def discretise(p: ServoParams, sample_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation: x[k+1] = Ad x[k] + Bd u[k], y[k] = C x[k]."""
+    A, B, C = state_space(p)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * sample_time)
+    return E[:n, :n], E[:n, n:], C
+
+
+def true_arx(p: ServoParams, sample_time: float) -> dict:
+    """True discrete ARX parameters (paper sign convention, nk = 1).
+
+    y(t) = a1 y(t-1) + ... + a_n y(t-n) + b1 u(t-1) + ... + b_n u(t-n); n = plant order.
+    Returns {"na", "nb", "nk", "theta": [a1..a_n, b1..b_n]}."""
+    Ad, Bd, C = discretise(p, sample_time)
+    num, den = ss2tf(Ad, Bd, C, np.zeros((1, 1)))
+    num = np.atleast_2d(num)[0]
+    n = Ad.shape[0]
+    a = -den[1:] / den[0]
+    b = num[1:] / den[0]
+    return {"na": n, "nb": n, "nk": 1, "theta": [float(v) for v in np.concatenate([a, b])]}

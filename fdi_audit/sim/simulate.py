@@ -1,0 +1,101 @@
+"""Run a fault schedule through the servo and return data plus ground truth."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import lfilter, lfiltic
+
+from fdi_audit.errors import ScheduleError
+from fdi_audit.sim.faults import Condition
+from fdi_audit.sim.prbs import prbs
+from fdi_audit.sim.servo import ServoParams, discretise, true_arx
+
+
+@dataclass
+class SimResult:
+    """Simulated log. ``t``, ``u``, ``y``: shape (n,), seconds / rad. ``condition``: shape (n,)
+    int index into ``names``. ``truth`` is the JSON-ready ground truth."""
+
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    condition: np.ndarray
+    names: list[str]
+    truth: dict = field(default_factory=dict)
+
+
+def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0.02,
+             snr_db: float | None = None, noise_std: float | None = None,
+             equation_noise_std: float = 0.0, operating_point: float = 0.0,
+             prbs_variance: float = 0.2, prbs_clock: int = 5,
+             base: ServoParams = ServoParams()) -> SimResult:
+    """Simulate ``schedule`` with exact ZOH steps; the state carries across condition switches.
+
+    Measurement noise on y is white Gaussian, given as ``snr_db`` (std of the clean output
+    about its mean over std of noise) or as ``noise_std`` [rad]. ``equation_noise_std`` adds a
+    white equation error e(t) to the ARX equation of each condition (1/A(z) filtered)."""
+    if snr_db is not None and noise_std is not None:
+        raise ScheduleError("give the measurement noise as --snr or as --noise-std, not both")
+    if not schedule:
+        raise ScheduleError("the schedule is empty; give e.g. nominal:30")
+    rng = np.random.default_rng(seed)
+    counts = [max(1, int(round(c.duration / sample_time))) for c in schedule]
+    n = sum(counts)
+    u = operating_point + prbs(n, rng, prbs_variance, prbs_clock)
+    psi = np.empty(n)
+    cond = np.empty(n, dtype=np.int64)
+    names: list[str] = []
+    conditions: dict[str, dict] = {}
+    x = None
+    k = 0
+    w_state = None
+    eq_noise = np.zeros(n)
+    for c, count in zip(schedule, counts):
+        params = base.with_overrides(dict(c.overrides))
+        Ad, Bd, C = discretise(params, sample_time)
+        if x is None:
+            x = np.zeros(Ad.shape[0])
+            x[0] = operating_point  # at rest at the operating point
+        if x.shape[0] != Ad.shape[0]:
+            raise ScheduleError("La must be zero in every condition or in none")
+        if c.name not in conditions:
+            names.append(c.name)
+            conditions[c.name] = {"params": params.as_dict(),
+                                  "arx": true_arx(params, sample_time)}
+        idx = names.index(c.name)
+        for j in range(count):
+            psi[k + j] = C[0] @ x
+            x = Ad @ x + Bd[:, 0] * u[k + j]
+        if equation_noise_std > 0:
+            a = np.array(conditions[c.name]["arx"]["theta"][: Ad.shape[0]])
+            den = np.concatenate([[1.0], -a])
+            e = rng.normal(0.0, equation_noise_std, count)
+            zi = np.zeros(len(den) - 1) if w_state is None else lfiltic([1.0], den, w_state[::-1])
+            eq_noise[k:k + count], _ = lfilter([1.0], den, e, zi=zi)
+            w_state = eq_noise[max(0, k + count - (len(den) - 1)):k + count]
+        cond[k:k + count] = idx
+        k += count
+    clean = psi + eq_noise
+    if snr_db is not None:
+        noise_std = float(np.std(clean)) / 10 ** (snr_db / 20)
+    noise_std = float(noise_std or 0.0)
+    y = clean + rng.normal(0.0, noise_std, n) if noise_std > 0 else clean
+    t = np.arange(n) * sample_time
+    segments = []
+    start = 0
+    for c, count in zip(schedule, counts):
+        segments.append({"condition": c.name, "start": start, "end": start + count,
+                         "t_start": start * sample_time, "t_end": (start + count) * sample_time})
+        start += count
+    truth = {
+        "schema": "fdi-audit/truth-1",
+        "seed": seed, "sample_time": sample_time, "samples": n,
+        "snr_db": snr_db, "noise_std": noise_std, "equation_noise_std": equation_noise_std,
+        "operating_point": operating_point, "prbs_variance": prbs_variance,
+        "prbs_clock": prbs_clock,
+        "segments": segments,
+        "conditions": conditions,
+    }
+    return SimResult(t, u, y, cond, names, truth)
