@@ -92,7 +92,7 @@ class ZoneTracker:
         current = self.stretches[-1]
         if det.entered:
             self.estimator.reset_covariance()
-            self.uncommitted.clear()
+            self.commit_consistent(current)
             end = current.patterns[-1].end if current.patterns else current.start
             if current.patterns:
                 current.end = end
@@ -107,6 +107,23 @@ class ZoneTracker:
             pattern = Pattern(k + 1 - n, k + 1, theta_w.copy(), noise_var * R_inv)
             self.uncommitted.append((k + 1 + self.config.detection.lag, pattern))
         self.commit(k + 1)
+
+    def commit_consistent(self, stretch: Stretch) -> None:
+        """On a detection at sample k: commit the waiting tiles that end a window or more
+        before k and still agree with the stretch's committed patterns (F test at the
+        parameter test's level), up to the first that does not; drop the rest, they may
+        straddle the change."""
+        threshold = self.detector.f_thresholds[0] * self.config.model.dim
+        if stretch.patterns:
+            reference = np.mean([p.theta for p in stretch.patterns], axis=0)
+            for _, p in self.uncommitted:
+                diff = p.theta - reference
+                if p.end > self.k - self.config.detection.window:
+                    break
+                if diff @ np.linalg.solve(p.cov, diff) > threshold:
+                    break
+                stretch.patterns.append(p)
+        self.uncommitted.clear()
 
     def commit(self, now: int) -> None:
         while self.uncommitted and self.uncommitted[0][0] <= now:

@@ -11,8 +11,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.writer import Writer
 
-from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError, SelectorError
-from fdi_audit.logs import LogData, read_log, write_csv, write_mcap, write_truth
+from fdi_audit.errors import (FdiAuditError, LogDataError, LogReadError, LogWriteError,
+                              SelectorError)
+from fdi_audit.logs import LogData, read_log, write_csv, write_log, write_mcap, write_truth
 
 
 def signals(n=500, ts=0.02, seed=0):
@@ -111,6 +112,17 @@ def test_sha256_matches_file_bytes(tmp_path):
         p = tmp_path / name
         write(p, t, u, y)
         assert read_log(p).sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def test_write_log_by_suffix(tmp_path):
+    t, u, y = signals(20)
+    for name in ("a.csv", "a.mcap"):
+        write_log(tmp_path / name, t, u, y)
+        assert np.array_equal(read_log(tmp_path / name).u, u)
+    with pytest.raises(LogWriteError, match="csv or .mcap"):
+        write_log(tmp_path / "a.parquet", t, u, y)
+    with pytest.raises(LogWriteError, match="cannot write"):
+        write_csv(tmp_path / "missing" / "a.csv", t, u, y)
 
 
 def test_write_truth(tmp_path):
@@ -252,8 +264,8 @@ def test_mcap_selectors(tmp_path):
     log = read_log(p, input_col="cmd", output_col="/servo:pos")
     assert np.array_equal(log.u, np.arange(5))
     raises(SelectorError, p, "same message", input_col="/a:cmd", output_col="/b:pos")
-    raises(SelectorError, p, "/servo:stamp", "not found", "--time", input_col="cmd", output_col="pos",
-           time_col="/servo:stamp")
+    raises(SelectorError, p, "/servo:stamp", "not found", "--time", input_col="cmd",
+           output_col="pos", time_col="/servo:stamp")
 
 
 def test_mcap_ambiguous_topics(tmp_path):

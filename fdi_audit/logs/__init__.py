@@ -4,4 +4,5 @@ from fdi_audit.logs.data import TIME_UNITS, LogData
 from fdi_audit.logs.reader import read_log
 from fdi_audit.logs.writers import write_csv, write_log, write_mcap, write_truth
 
-__all__ = ["LogData", "TIME_UNITS", "read_log", "write_csv", "write_log", "write_mcap", "write_truth"]
+__all__ = ["LogData", "TIME_UNITS", "read_log", "write_csv", "write_log", "write_mcap",
+           "write_truth"]

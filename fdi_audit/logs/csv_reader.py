@@ -32,11 +32,11 @@ def _is_number(s: str) -> bool:
         return False
 
 
-def _column(header: list[str], name: str, flag: str, source: str) -> int:
+def _column(header: list[str], name: str, flag: str, source: str, fix: str = "") -> int:
     k = header.count(name)
     if k == 0:
         raise SelectorError(f"column {name!r} not found in {source}; available columns: "
-                            f"{listing(header)}; pass {flag} COL")
+                            f"{listing(header)}; pass {flag} COL{fix}")
     if k > 1:
         raise SelectorError(f"column {name!r} appears {k} times in the header of {source}; "
                             f"rename the duplicates or pass {flag} with another column")
@@ -51,7 +51,8 @@ def _floats(cells: list[str], column: str, lines: np.ndarray, source: str) -> np
         pass
     for i, c in enumerate(cells):
         if not _is_number(c):
-            what = "is empty" if not c.strip() else f"has a non-numeric value {one_line(repr(c), 40)}"
+            what = (f"has a non-numeric value {one_line(repr(c), 40)}" if c.strip()
+                    else "is empty")
             raise LogDataError(f"column {column!r} {what} at data row {i + 1} (line {lines[i]}) "
                                f"of {source}; fix the cell or delete the row")
     raise AssertionError("unreachable")  # pragma: no cover
@@ -118,14 +119,10 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
                            f"e.g. 't,u,y'")
     ui = _column(header, input_col, "--input", source)
     yi = _column(header, output_col, "--output", source)
-    ti = None
-    if time_col is not None:
-        if time_col in header or sample_time is None:
-            if time_col not in header:
-                raise SelectorError(f"time column {time_col!r} not found in {source}; available "
-                                    f"columns: {listing(header)}; pass --time COL, or "
-                                    f"--sample-time SECONDS if the log has no time column")
-            ti = _column(header, time_col, "--time", source)
+    ti = None  # a missing time column is fine when sample_time is given
+    if time_col is not None and (time_col in header or sample_time is None):
+        ti = _column(header, time_col, "--time", source,
+                     ", or --sample-time SECONDS if the log has no time column")
     if ti is None and sample_time is None:
         raise LogDataError(f"{source} has no time column, so its sample time is unknown; "
                            f"pass --sample-time SECONDS or --time COL")
@@ -135,7 +132,7 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
     ycells: list[str] = []
     nums: list[int] = []
     for row in reader:
-        if not any(c.strip() for c in row):
+        if not "".join(row).strip():
             continue  # a row of empty cells, e.g. ',,'
         if len(row) <= need:
             raise LogDataError(f"data row {len(ucells) + 1} (line {line_no[0]}) of {source} has "

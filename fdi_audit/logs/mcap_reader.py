@@ -164,7 +164,7 @@ def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = 
             names = [_split(input_col)[1], _split(output_col)[1]] + ([tfield] if tfield else [])
             cols: list[list] = [[] for _ in names]
             log_times: list[int] = []
-            for k, (_, _, msg) in enumerate(src.messages([topic], log_time_order=True)):
+            for k, (_, _, msg) in enumerate(src.messages([topic], log_time_order=False)):
                 try:
                     d = json.loads(msg.data)
                     for c, name in zip(cols, names):
@@ -181,6 +181,9 @@ def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = 
         raise LogReadError(f"{source} is corrupt or truncated ({detail}); re-export or "
                            f"re-record it (salvaging damaged MCAP files is not supported yet)"
                            ) from None
+    order = np.argsort(np.asarray(log_times, dtype=np.int64), kind="stable")  # file order on ties
+    if np.any(order[1:] < order[:-1]):
+        cols, log_times = [[c[i] for i in order] for c in cols], [log_times[i] for i in order]
     u, y = (_numbers(c, n, topic, source) for c, n in zip(cols[:2], names[:2]))
     locate = lambda i: f"message {i + 1} on {topic}"  # noqa: E731
     check_finite(u, f"field {names[0]!r}", source=source, locate=locate)

@@ -27,8 +27,10 @@ def check_finite(a: np.ndarray, name: str, *, source: str,
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
         i = int(bad[0])
-        raise LogDataError(f"{name} is {a[i]} at {locate(i)} of {source} ({bad.size} bad values); "
-                           f"remove or fill in those rows, NaN and inf cannot be analysed")
+        what = "NaN" if np.isnan(a[i]) else ("inf" if a[i] > 0 else "-inf")
+        raise LogDataError(f"{name} is {what} at {locate(i)} of {source} ({bad.size} such "
+                           f"value(s)); remove or fill in those rows, NaN and inf cannot be "
+                           f"analysed")
 
 
 def check_increasing(t: np.ndarray, raw: np.ndarray, name: str, *, source: str,
@@ -52,8 +54,9 @@ def infer_sample_time(t: np.ndarray, *, source: str, locate: Locate = default_lo
     bad = np.flatnonzero(np.abs(d - ts) > 0.5 * ts)
     if bad.size:
         i = int(bad[0])
-        raise LogDataError(f"{source} is irregularly sampled at {locate(i + 1)} (step {d[i]:.6g} s, "
-                           f"typical {ts:.6g} s); resampling is not supported yet, {_FIX_TIME}")
+        raise LogDataError(f"{source} is irregularly sampled at {locate(i + 1)} (step "
+                           f"{d[i]:.6g} s, typical {ts:.6g} s); resampling is not supported yet: "
+                           f"pass --sample-time SECONDS to treat rows as uniformly spaced")
     return ts
 
 
@@ -78,9 +81,9 @@ def timebase(raw: np.ndarray | None, divisor: float, n: int, sample_time: float 
     with np.errstate(over="ignore", invalid="ignore"):
         t = (raw - raw[0]) / divisor
     t = np.asarray(t, dtype=np.float64)
-    check_increasing(t, raw, name, source=source, locate=locate)
-    if not np.isfinite(t[-1]):
+    if not np.isfinite(t).all():
         raise LogDataError(f"the time span of {source} overflows float64 ({name} runs from "
-                           f"{raw[0]:.6g} to {raw[-1]:.6g}); check --time-unit and the time "
-                           f"column, {_FIX_TIME}")
+                           f"{raw.min():.6g} to {raw.max():.6g}); check --time-unit and the "
+                           f"time column, {_FIX_TIME}")
+    check_increasing(t, raw, name, source=source, locate=locate)
     return t, infer_sample_time(t, source=source, locate=locate), float(raw[0]) / divisor

@@ -1,0 +1,76 @@
+"""Decision-directed clustering, eq. 8-13."""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from fdi_audit.clustering import DecisionDirectedClusterer, apply_floor
+from fdi_audit.config import ClusteringConfig
+
+
+def clusterer(**kw):
+    return DecisionDirectedClusterer(ClusteringConfig(**kw), 2)
+
+
+def test_first_pattern_founds_cluster_one_and_far_patterns_found_new_ones():
+    c = clusterer()
+    cov = 0.01 * np.eye(2)
+    assert c.add(np.zeros(2), cov).cluster == 1
+    assert c.add(np.array([0.01, 0.0]), cov).action == "join"
+    d = c.add(np.array([5.0, 5.0]), cov)
+    assert (d.action, d.cluster) == ("new", 2)
+    assert c.founded == {1, 2}
+
+
+def test_join_update_is_eq_11_running_mean_and_covariance():
+    c = clusterer(floor=1e-9, accept=1e9, new=2e9)
+    rng = np.random.default_rng(0)
+    xs = rng.normal(size=(50, 2))
+    r0 = np.eye(2)
+    c.add(xs[0], r0)
+    for x in xs[1:]:
+        c.add(x, r0)
+    k = c.clusters[0]
+    n = len(xs)
+    assert k.count == n
+    np.testing.assert_allclose(k.mean, xs.mean(0), rtol=1e-10)
+    # eq. 11 is a running biased covariance in which R0 counts as the first pattern
+    expected = (r0 + sum(np.outer(x - xs[:i].mean(0), x - xs[:i].mean(0)) * i / (i + 1)
+                         for i, x in enumerate(xs[1:], 1))) / n
+    np.testing.assert_allclose(k.covariance, expected, rtol=1e-8)
+
+
+def test_default_thresholds_come_from_chi_square():
+    c = clusterer()
+    assert c.accept == pytest.approx(chi2.isf(1e-3, 2))
+    assert c.new == pytest.approx(chi2.isf(1e-8, 2))
+
+
+def test_guard_zone_pattern_is_kept_and_decided_when_its_segment_ends():
+    c = clusterer(accept=4.0, new=100.0, floor=1.0)
+    cov = np.eye(2)
+    c.add(np.zeros(2), cov, key="a", group=1)
+    d = c.add(np.array([3.0, 0.0]), cov, key="b", group=2)  # Q = 9: guard zone
+    assert d.action == "guard" and c.pending
+    c.close_group(2)
+    assert not c.pending
+    assert c.resolved["b"].action == "new"  # pooled mean still outside A: a new cluster
+
+
+def test_guard_pattern_joins_the_cluster_its_segment_joined():
+    c = clusterer(accept=4.0, new=100.0, floor=1.0)
+    cov = np.eye(2)
+    c.add(np.zeros(2), cov, key="a", group=1)
+    c.add(np.array([0.5, 0.0]), cov, key="b", group=2)
+    assert c.add(np.array([2.5, 0.0]), cov, key="c", group=2).action == "guard"
+    c.close_group(2, {1})
+    assert c.resolved["c"] .cluster == 1 and c.clusters[0].count == 3
+
+
+def test_floor_bounds_the_covariance_from_below():
+    r0 = np.diag([4.0, 1.0])
+    tiny = 1e-6 * np.eye(2)
+    floored = apply_floor(tiny, r0, 0.5)
+    assert np.all(np.linalg.eigvalsh(floored - 0.5 * r0) > -1e-12)
+    big = 10 * np.eye(2)
+    np.testing.assert_allclose(apply_floor(big, r0, 0.5), big)

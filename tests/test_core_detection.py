@@ -1,0 +1,56 @@
+"""Window statistics and the residual tests (paper eq. 4-7) plus the parameter test."""
+
+import numpy as np
+
+from fdi_audit.detection import MovingWindow
+from fdi_audit.detection import tests as t
+
+
+def test_moving_window_sums_equal_batch_over_a_long_stream():
+    rng = np.random.default_rng(0)
+    w = MovingWindow(50, 3)
+    phis, ys = rng.normal(size=(1234, 3)), rng.normal(size=1234)
+    for phi, y in zip(phis, ys):
+        w.update(phi, y, y)
+    np.testing.assert_allclose(w.R, phis[-50:].T @ phis[-50:], rtol=1e-10)
+    np.testing.assert_allclose(w.r, phis[-50:].T @ ys[-50:], rtol=1e-10)
+    np.testing.assert_array_equal(w.residuals(), ys[-50:])
+    theta, var, R_inv = w.fit()
+    np.testing.assert_allclose(theta, np.linalg.lstsq(phis[-50:], ys[-50:], rcond=None)[0], rtol=1e-8)
+    rss = np.sum((ys[-50:] - phis[-50:] @ theta) ** 2)
+    np.testing.assert_allclose(var, rss / 47, rtol=1e-8)
+
+
+def test_whiteness_rejects_white_noise_at_its_nominal_rate_and_correlated_noise_always():
+    """Each lag is tested at 95 %: one lag rejects ~5 % of white windows, ten lags
+    (independent-ish) ~1 - 0.95^10 = 40 %; AR(1) with pole 0.8 is always rejected."""
+    rng = np.random.default_rng(1)
+    white = rng.normal(size=(1000, 100))
+    one_lag = np.mean([not t.whiteness(w, 1) for w in white])
+    ten_lags = np.mean([not t.whiteness(w, 10) for w in white])
+    assert 0.03 < one_lag < 0.08
+    assert 0.3 < ten_lags < 0.5
+    ar = np.zeros(100)
+    for k in range(1, 100):
+        ar[k] = 0.8 * ar[k - 1] + rng.normal()
+    assert not t.whiteness(ar, 10)
+
+
+def test_zero_mean_energy_and_trace():
+    rng = np.random.default_rng(2)
+    e = rng.normal(size=100)
+    assert t.zero_mean(e)
+    assert not t.zero_mean(e + 1.0)
+    assert t.energy(0.01 * e, 0.02) and not t.energy(e, 0.02)
+    assert t.trace(np.eye(4), 4.1) and not t.trace(np.eye(4), 3.9)
+
+
+def test_parameter_statistic_is_the_drop_in_residual_sum_of_squares():
+    rng = np.random.default_rng(3)
+    Phi = rng.normal(size=(100, 4))
+    y = Phi @ [1.0, -0.5, 0.2, 0.1] + 0.1 * rng.normal(size=100)
+    theta_w = np.linalg.lstsq(Phi, y, rcond=None)[0]
+    theta = theta_w + [0.05, 0.0, -0.02, 0.01]
+    drop = np.sum((y - Phi @ theta) ** 2) - np.sum((y - Phi @ theta_w) ** 2)
+    F = t.parameter_statistic(theta, theta_w, Phi.T @ Phi, 0.5)
+    np.testing.assert_allclose(F, drop / (4 * 0.5), rtol=1e-9)
