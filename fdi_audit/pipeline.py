@@ -15,6 +15,7 @@ import numpy as np
 from fdi_audit.clustering import Decision, DecisionDirectedClusterer
 from fdi_audit.config import Config
 from fdi_audit.detection import MovingWindow, ZoneDetector
+from fdi_audit.detection.tests import parameter_statistic
 from fdi_audit.estimation import make_estimator
 from fdi_audit.errors import LogDataError
 
@@ -43,12 +44,43 @@ class Stretch:
     patterns: list[Pattern] = field(default_factory=list)
 
 
+@dataclass
+class Trace:
+    """Per-sample history for plots, kept every ``every`` samples: ``k`` sample index,
+    ``theta`` (m, d) running estimate, ``energy`` window sum of squared a-priori residuals,
+    ``statistic`` F of the parameter test on the N window (nan when not full), ``converged``
+    (bool). Lists while recording; ``arrays()`` gives numpy arrays."""
+
+    every: int
+    k: list = field(default_factory=list)
+    theta: list = field(default_factory=list)
+    energy: list = field(default_factory=list)
+    statistic: list = field(default_factory=list)
+    converged: list = field(default_factory=list)
+
+    def record(self, k: int, theta, window: MovingWindow, detector: ZoneDetector) -> None:
+        eps = window.residuals()
+        fit = detector.fit
+        self.k.append(k)
+        self.theta.append(theta.copy())
+        self.energy.append(float(eps @ eps))
+        self.statistic.append(np.nan if fit is None else
+                              parameter_statistic(theta, fit[0], window.R, fit[1]))
+        self.converged.append(detector.state == "converged")
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: np.asarray(getattr(self, name))
+                for name in ("k", "theta", "energy", "statistic", "converged")}
+
+
 class ZoneTracker:
     """Stage 1, streaming. ``feed(u, y)`` takes blocks (shape (m,) each); ``finish()``
-    returns the stretches, contiguous over [0, samples)."""
+    returns the stretches, contiguous over [0, samples). With ``trace_every`` > 0 the
+    per-sample history is kept in ``trace`` (memory grows with log length / trace_every)."""
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, trace_every: int = 0):
         self.config = config
+        self.trace = Trace(trace_every) if trace_every > 0 else None
         m = config.model
         self.first = max(m.na, m.nk + m.nb - 1)
         self.estimator = make_estimator(config.estimator.name, m.dim, config.estimator.p0,
@@ -82,6 +114,8 @@ class ZoneTracker:
                 window.update(phi, y, est.eps)
             self.detector.update(self.windows, est.theta, est.P)
             self.step_zones()
+            if self.trace is not None and self.k % self.trace.every == 0:
+                self.trace.record(self.k, est.theta, self.windows[0], self.detector)
         self.y_hist = np.roll(self.y_hist, 1)
         self.y_hist[0] = y
         self.k += 1
@@ -156,12 +190,20 @@ class Segment:
 
 def run_stage1(u: np.ndarray, y: np.ndarray, config: Config) -> list[Stretch]:
     """Stage 1 over whole arrays u, y (shape (n,)). Refuses logs shorter than two windows."""
+    return traced_stage1(u, y, config, 0)[0]
+
+
+def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
+                  trace_every: int) -> tuple[list[Stretch], Trace | None]:
+    """Stage 1 that also keeps the per-sample ``Trace`` every ``trace_every`` samples
+    (0 = none): (stretches, trace or None)."""
     need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
     if len(y) < need:
         raise LogDataError(
             f"the log has {len(y)} samples but the detector needs at least {need} "
             f"(two windows of N = {config.detection.window}); record longer or pass a smaller --window")
-    return ZoneTracker(config).feed(u, y).finish()
+    tracker = ZoneTracker(config, trace_every).feed(u, y)
+    return tracker.finish(), tracker.trace
 
 
 def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
