@@ -65,7 +65,7 @@ class Trace:
         self.theta.append(theta.copy())
         self.energy.append(float(eps @ eps))
         self.statistic.append(np.nan if fit is None else
-                              parameter_statistic(theta, fit[0], window.R, fit[1]))
+                              parameter_statistic(theta, fit.theta, fit.cov))
         self.converged.append(detector.state == "converged")
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -84,7 +84,7 @@ class ZoneTracker:
         m = config.model
         self.first = max(m.na, m.nk + m.nb - 1)
         self.estimator = make_estimator(config.estimator.name, m.dim, config.estimator.p0,
-                                        config.estimator.forgetting)
+                                        config.estimator.forgetting, m.na)
         d = config.detection
         self.windows = [MovingWindow(s * d.window, m.dim) for s in d.parameter_scales]
         self.detector = ZoneDetector(config.detection, m.dim)
@@ -111,7 +111,7 @@ class ZoneTracker:
             phi = self.regressor()
             est = self.estimator.update(phi, y)
             for window in self.windows:
-                window.update(phi, y, est.eps)
+                window.update(phi, y, est.eps, est.z)
             self.detector.update(self.windows, est.theta, est.P)
             self.step_zones()
             if self.trace is not None and self.k % self.trace.every == 0:
@@ -134,30 +134,40 @@ class ZoneTracker:
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
         elif det.converged:
+            self.estimator.refresh()
             current.end = k + 1
             self.stretches.append(Stretch("converged", k + 1, k + 1))
         elif det.state == "converged" and (k + 1 - current.start) % n == 0 and det.fit is not None:
-            theta_w, noise_var, R_inv = det.fit
-            pattern = Pattern(k + 1 - n, k + 1, theta_w.copy(), noise_var * R_inv)
+            pattern = Pattern(k + 1 - n, k + 1, det.fit.theta.copy(), det.fit.cov)
+            self.estimator.refresh()
             self.uncommitted.append((k + 1 + self.config.detection.lag, pattern))
         self.commit(k + 1)
 
     def commit_consistent(self, stretch: Stretch) -> None:
-        """On a detection at sample k: commit the waiting tiles that end a window or more
-        before k and still agree with the stretch's committed patterns (F test at the
-        parameter test's level), up to the first that does not; drop the rest, they may
-        straddle the change."""
+        """On a detection: commit the waiting tiles that end before the estimated change
+        point (and a window before the detection) and still agree with the stretch's committed patterns (F test at the
+        parameter test's level); drop the rest, they may straddle the change."""
         threshold = self.detector.f_thresholds[0] * self.config.model.dim
-        if stretch.patterns:
+        if stretch.patterns and self.detector.fit is not None:
             reference = np.mean([p.theta for p in stretch.patterns], axis=0)
+            # the window that fired may straddle the change, which biases the estimate late
+            change = min(self.change_point(reference, self.detector.fit.theta),
+                         self.k + 1 - self.config.detection.window)
             for _, p in self.uncommitted:
                 diff = p.theta - reference
-                if p.end > self.k - self.config.detection.window:
-                    break
-                if diff @ np.linalg.solve(p.cov, diff) > threshold:
+                if p.end > change or diff @ np.linalg.solve(p.cov, diff) > threshold:
                     break
                 stretch.patterns.append(p)
         self.uncommitted.clear()
+
+    def change_point(self, before: np.ndarray, after: np.ndarray) -> int:
+        """Most likely sample at which the model ``before`` (d,) gave way to ``after`` (d,),
+        within the longest window: argmax over tau of sum_{t >= tau} (e_before^2 - e_after^2)."""
+        window = self.windows[-1]
+        phi, y = window.ordered(window.phi), window.ordered(window.y)
+        gain = (y - phi @ before) ** 2 - (y - phi @ after) ** 2
+        tail = np.cumsum(gain[::-1])[::-1]
+        return self.k + 1 - len(y) + int(np.argmax(tail))
 
     def commit(self, now: int) -> None:
         while self.uncommitted and self.uncommitted[0][0] <= now:

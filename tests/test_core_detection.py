@@ -15,10 +15,26 @@ def test_moving_window_sums_equal_batch_over_a_long_stream():
     np.testing.assert_allclose(w.R, phis[-50:].T @ phis[-50:], rtol=1e-10)
     np.testing.assert_allclose(w.r, phis[-50:].T @ ys[-50:], rtol=1e-10)
     np.testing.assert_array_equal(w.residuals(), ys[-50:])
-    theta, var, R_inv = w.fit()
-    np.testing.assert_allclose(theta, np.linalg.lstsq(phis[-50:], ys[-50:], rcond=None)[0], rtol=1e-8)
-    rss = np.sum((ys[-50:] - phis[-50:] @ theta) ** 2)
-    np.testing.assert_allclose(var, rss / 47, rtol=1e-8)
+    fit = w.fit()
+    np.testing.assert_allclose(fit.theta, np.linalg.lstsq(phis[-50:], ys[-50:], rcond=None)[0], rtol=1e-8)
+    rss = np.sum((ys[-50:] - phis[-50:] @ fit.theta) ** 2)
+    np.testing.assert_allclose(fit.noise_var, rss / 47, rtol=1e-8)
+    np.testing.assert_allclose(fit.cov, fit.noise_var * np.linalg.inv(phis[-50:].T @ phis[-50:]), rtol=1e-8)
+
+
+def test_window_iv_fit_equals_batch_instrumental_variables():
+    rng = np.random.default_rng(4)
+    w = MovingWindow(80, 2)
+    phis, zs, ys = rng.normal(size=(300, 2)), rng.normal(size=(300, 2)), rng.normal(size=300)
+    for phi, z, y in zip(phis, zs, ys):
+        w.update(phi, y, 0.0, z)
+    P, Z, Y = phis[-80:], zs[-80:], ys[-80:]
+    fit = w.fit()
+    theta = np.linalg.solve(Z.T @ P, Z.T @ Y)
+    np.testing.assert_allclose(fit.theta, theta, rtol=1e-8)
+    lam = np.sum((Y - P @ theta) ** 2) / 78
+    A = np.linalg.inv(Z.T @ P)
+    np.testing.assert_allclose(fit.cov, lam * A @ Z.T @ Z @ A.T, rtol=1e-7)
 
 
 def test_whiteness_rejects_white_noise_at_its_nominal_rate_and_correlated_noise_always():
@@ -52,5 +68,5 @@ def test_parameter_statistic_is_the_drop_in_residual_sum_of_squares():
     theta_w = np.linalg.lstsq(Phi, y, rcond=None)[0]
     theta = theta_w + [0.05, 0.0, -0.02, 0.01]
     drop = np.sum((y - Phi @ theta) ** 2) - np.sum((y - Phi @ theta_w) ** 2)
-    F = t.parameter_statistic(theta, theta_w, Phi.T @ Phi, 0.5)
+    F = t.parameter_statistic(theta, theta_w, 0.5 * np.linalg.inv(Phi.T @ Phi))
     np.testing.assert_allclose(F, drop / (4 * 0.5), rtol=1e-9)

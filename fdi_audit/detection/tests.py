@@ -35,13 +35,14 @@ def trace(P: np.ndarray, threshold: float) -> bool:
     return bool(np.trace(P) < threshold)
 
 
-def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, R: np.ndarray,
-                        noise_var: float) -> float:
+def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, cov_w: np.ndarray) -> float:
     """F statistic of the window estimate theta_w against theta (eq. 14's ellipsoid):
 
-    (theta - theta_w)' R (theta - theta_w) / (d * noise_var), R = Phi'Phi of the window.
-    It equals the drop in the window's residual sum of squares when theta_w replaces theta."""
+    (theta - theta_w)' cov_w^-1 (theta - theta_w) / d, cov_w (d, d) the window estimate's
+    covariance. For least squares, cov_w = lambda (Phi'Phi)^-1 and the statistic is the drop
+    in the window's residual sum of squares when theta_w replaces theta, over d lambda."""
     diff = theta - theta_w
-    if noise_var <= 0:
-        return 0.0 if not diff.any() else np.inf
-    return float(diff @ R @ diff / (len(theta) * noise_var))
+    try:
+        return float(diff @ np.linalg.solve(cov_w, diff) / len(theta))
+    except np.linalg.LinAlgError:
+        return np.inf

@@ -2,13 +2,29 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 
-class MovingWindow:
-    """Ring buffer of the last ``size`` (phi, y, eps) triples with running regression sums.
+@dataclass(frozen=True)
+class WindowFit:
+    """Instrumental-variable fit of one window (least squares when z = phi).
 
-    After ``update``: ``R`` = sum phi phi' (d, d), ``r`` = sum phi y (d,), ``yy`` = sum y^2,
+    theta: (d,) estimate (Z'Phi)^-1 Z'Y. noise_var: residual variance of that fit.
+    cov: (d, d) its covariance noise_var (Z'Phi)^-1 Z'Z (Phi'Z)^-1 (= noise_var (Phi'Phi)^-1
+    for least squares). inv_info: (d, d) (Z'Phi)^-1, the scale of P after N samples."""
+
+    theta: np.ndarray
+    noise_var: float
+    cov: np.ndarray
+    inv_info: np.ndarray
+
+
+class MovingWindow:
+    """Ring buffer of the last ``size`` samples (regressor phi, instrument z, y, a-priori
+    residual eps) with running sums. After ``update``: ``R`` = sum phi phi', ``r`` = sum
+    phi y, ``yy`` = sum y^2, ``Rzp`` = sum z phi', ``rz`` = sum z y, ``Rzz`` = sum z z';
     ``full`` once ``size`` samples are in. The sums are recomputed exactly every ``size``
     samples so rounding does not accumulate over long logs."""
 
@@ -16,53 +32,75 @@ class MovingWindow:
         self.size = size
         self.dim = dim
         self.phi = np.zeros((size, dim))
+        self.z = np.zeros((size, dim))
         self.y = np.zeros(size)
         self.eps = np.zeros(size)
         self.count = 0
         self.R = np.zeros((dim, dim))
         self.r = np.zeros(dim)
+        self.Rzp = np.zeros((dim, dim))
+        self.rz = np.zeros(dim)
+        self.Rzz = np.zeros((dim, dim))
         self.yy = 0.0
 
     @property
     def full(self) -> bool:
         return self.count >= self.size
 
-    def update(self, phi: np.ndarray, y: float, eps: float) -> "MovingWindow":
+    def add(self, phi: np.ndarray, z: np.ndarray, y: float, sign: float) -> None:
+        self.R += sign * np.outer(phi, phi)
+        self.r += sign * phi * y
+        self.yy += sign * y * y
+        self.Rzp += sign * np.outer(z, phi)
+        self.rz += sign * z * y
+        self.Rzz += sign * np.outer(z, z)
+
+    def update(self, phi: np.ndarray, y: float, eps: float, z: np.ndarray | None = None) -> "MovingWindow":
+        """Add one sample; z defaults to phi (least squares)."""
+        z = phi if z is None else z
         i = self.count % self.size
         if self.full:
-            old_phi, old_y = self.phi[i], self.y[i]
-            self.R -= np.outer(old_phi, old_phi)
-            self.r -= old_phi * old_y
-            self.yy -= old_y * old_y
+            self.add(self.phi[i], self.z[i], self.y[i], -1.0)
         self.phi[i] = phi
+        self.z[i] = z
         self.y[i] = y
         self.eps[i] = eps
-        self.R += np.outer(phi, phi)
-        self.r += phi * y
-        self.yy += y * y
+        self.add(phi, z, y, 1.0)
         self.count += 1
         if i == self.size - 1:
-            self.R = self.phi.T @ self.phi
-            self.r = self.phi.T @ self.y
-            self.yy = float(self.y @ self.y)
+            self.recompute()
         return self
+
+    def recompute(self) -> None:
+        self.R = self.phi.T @ self.phi
+        self.r = self.phi.T @ self.y
+        self.yy = float(self.y @ self.y)
+        self.Rzp = self.z.T @ self.phi
+        self.rz = self.z.T @ self.y
+        self.Rzz = self.z.T @ self.z
+
+    def ordered(self, buffer: np.ndarray) -> np.ndarray:
+        """A buffer's rows in time order, oldest first (fewer than ``size`` until full)."""
+        i = self.count % self.size
+        return np.concatenate([buffer[i:], buffer[:i]]) if self.full else buffer[:self.count]
 
     def residuals(self) -> np.ndarray:
         """A-priori residuals in time order, shape (size,)."""
-        i = self.count % self.size
-        return np.concatenate([self.eps[i:], self.eps[:i]]) if self.full else self.eps[:self.count]
+        return self.ordered(self.eps)
 
-    def fit(self) -> tuple[np.ndarray, float, np.ndarray] | None:
-        """Least squares on the window: (theta_w (d,), residual variance, (Phi'Phi)^-1 (d, d)),
-        or None if the window is not full or its regressors are not persistently exciting."""
+    def fit(self) -> WindowFit | None:
+        """The window's IV (or LS) fit, or None if the window is not full or its
+        regressors are not persistently exciting (singular Z'Phi)."""
         if not self.full:
             return None
         try:
-            R_inv = np.linalg.inv(self.R)
+            A = np.linalg.inv(self.Rzp)
         except np.linalg.LinAlgError:
             return None
-        theta = R_inv @ self.r
-        rss = max(self.yy - self.r @ theta, 0.0)
-        if not np.all(np.isfinite(theta)) or np.linalg.cond(self.R) > 1e12:
+        theta = A @ self.rz
+        if not np.all(np.isfinite(theta)):
             return None
-        return theta, rss / (self.size - self.dim), R_inv
+        rss = max(self.yy - 2 * theta @ self.r + theta @ self.R @ theta, 0.0)
+        noise_var = rss / (self.size - self.dim)
+        cov = noise_var * (A @ self.Rzz @ A.T)
+        return WindowFit(theta, noise_var, (cov + cov.T) / 2, A)

@@ -18,7 +18,7 @@ class ZoneDetector:
     ``state`` is "transition" or "converged"; ``entered`` is True on the sample that starts a
     transition (the caller resets the covariance); ``converged`` is True on the sample the
     estimate converges; ``failed`` names the test that opened the zone; ``fit`` is the
-    window's least-squares fit (theta_w, noise variance, (Phi'Phi)^-1) or None."""
+    shortest window's ``WindowFit`` or None."""
 
     def __init__(self, config: DetectionConfig, dim: int):
         self.config = config
@@ -40,7 +40,7 @@ class ZoneDetector:
         for window, threshold in zip(windows, self.f_thresholds):
             fit = self.fit if window is windows[0] else window.fit()
             if window.full and (fit is None or tests.parameter_statistic(
-                    theta, fit[0], window.R, fit[1]) > threshold):
+                    theta, fit.theta, fit.cov) > threshold):
                 return False
         return True
 
@@ -61,11 +61,11 @@ class ZoneDetector:
                 if c.energy_threshold is not None:
                     ok = tests.energy(eps, c.energy_threshold)
                 else:
-                    ok = fit is not None and tests.energy(eps, fit[1] * self.energy_factor)
+                    ok = fit is not None and tests.energy(eps, fit.noise_var * self.energy_factor)
             elif name == "trace":
                 threshold = c.trace_threshold
                 if threshold is None:
-                    threshold = float(np.trace(fit[2])) if fit is not None else -np.inf
+                    threshold = float(np.trace(fit.inv_info)) if fit is not None else -np.inf
                 ok = tests.trace(P, threshold)
             else:
                 ok = self.parameter_ok(windows, theta)

@@ -1,18 +1,19 @@
 """Recursive parameter estimators, chosen by name."""
 
 from fdi_audit.errors import ConfigError
+from fdi_audit.estimation.iv import RecursiveIV
 from fdi_audit.estimation.rls import RLS
 
-ESTIMATORS = {"rls": RLS}
+ESTIMATORS = {"rls": RLS, "iv": RecursiveIV}
 
 
-def make_estimator(name: str, dim: int, p0: float, forgetting: float):
-    """Build the estimator registered under ``name``."""
+def make_estimator(name: str, dim: int, p0: float, forgetting: float, na: int = 0):
+    """Build the estimator registered under ``name``; ``na`` output lags lead phi."""
     try:
         cls = ESTIMATORS[name]
     except KeyError:
         raise ConfigError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}") from None
-    return cls(dim, p0=p0, forgetting=forgetting)
+    return cls(dim, p0=p0, forgetting=forgetting, na=na)
 
 
-__all__ = ["ESTIMATORS", "RLS", "make_estimator"]
+__all__ = ["ESTIMATORS", "RLS", "RecursiveIV", "make_estimator"]

@@ -18,3 +18,25 @@ def rls_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, y: float,
     theta = theta + g * (eps / den)
     P = (P - np.outer(g, g) / den) / forgetting
     return theta, P, float(eps)
+
+
+def iv_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, z: np.ndarray, y: float,
+            forgetting: float = 1.0) -> tuple[np.ndarray, np.ndarray, float]:
+    """One recursive instrumental-variable step (Soderstrom & Stoica 1989, eq. 8.40).
+
+    theta: (d,), P: (d, d) (not symmetric in general), phi: (d,) regressor, z: (d,)
+    instrument. Returns (theta, P, eps), eps = y - phi' theta_old. With z = phi it is RLS."""
+    g = P @ z
+    den = forgetting + phi @ g
+    eps = y - phi @ theta
+    theta = theta + g * (eps / den)
+    P = (P - np.outer(g, phi @ P) / den) / forgetting
+    return theta, P, float(eps)
+
+
+def is_stable(a: np.ndarray, margin: float = 1e-6) -> bool:
+    """True if 1 - a1 z^-1 - ... - a_n z^-n has all roots inside the unit circle; a: (n,)."""
+    if len(a) == 0:
+        return True
+    roots = np.roots(np.concatenate([[1.0], -np.asarray(a, float)]))
+    return bool(np.all(np.abs(roots) < 1.0 - margin))

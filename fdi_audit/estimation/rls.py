@@ -11,20 +11,27 @@ class RLS:
     """RLS estimator (paper eq. 18-19).
 
     dim: number of parameters d. p0: P := p0 I at start and at every reset.
-    forgetting: lambda in (0, 1]; 1 = no forgetting (the paper's choice)."""
+    forgetting: lambda in (0, 1]; 1 = no forgetting (the paper's choice). ``z`` is the
+    instrument of the last update, which for least squares is phi itself."""
 
     def __init__(self, dim: int, p0: float = 1000.0, forgetting: float = 1.0,
-                 theta0: np.ndarray | None = None):
+                 theta0: np.ndarray | None = None, na: int = 0):
         self.dim = dim
         self.p0 = p0
         self.forgetting = forgetting
         self.theta = np.zeros(dim) if theta0 is None else np.array(theta0, dtype=float)
         self.P = p0 * np.eye(dim)
         self.eps = 0.0
+        self.z = np.zeros(dim)
 
     def update(self, phi: np.ndarray, y: float) -> "RLS":
-        self.theta, self.P, self.eps = rls_step(self.theta, self.P, np.asarray(phi, float),
-                                                float(y), self.forgetting)
+        self.z = np.asarray(phi, float)
+        self.theta, self.P, self.eps = rls_step(self.theta, self.P, self.z, float(y),
+                                                self.forgetting)
+        return self
+
+    def refresh(self) -> "RLS":
+        """Called when the estimate has converged; nothing to do for least squares."""
         return self
 
     def reset_covariance(self) -> "RLS":
