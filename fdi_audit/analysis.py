@@ -26,9 +26,14 @@ class Selectors:
 
 @dataclass
 class LogResult:
+    """``run_id``: the registry run (None without a registry); ``stored``: True when the
+    log had been analysed before and its stored run is reported instead."""
+
     log: LogData
     stretches: list[Stretch]
     segments: list[Segment] = field(default_factory=list)
+    run_id: int | None = None
+    stored: bool = False
 
 
 @dataclass
@@ -37,6 +42,14 @@ class AnalysisResult:
     clusters: list[ClusterState]
     new_clusters: set[int]
     config: Config
+    registry: str | None = None
+    system: str | None = None
+
+    def has_new_or_unlabelled(self) -> bool:
+        """True if any converged segment is in a cluster new in this run or without a label."""
+        labels = {c.id: c.label for c in self.clusters}
+        return any(s.kind == "converged" and (s.cluster in self.new_clusters or not labels.get(s.cluster))
+                   for r in self.logs for s in r.segments)
 
 
 def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors(),
@@ -44,9 +57,7 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
             progress: Callable[[str], None] | None = None) -> AnalysisResult:
     """Read every log first (so bad input fails before anything is learned), run stage 1 on
     each, then cluster all patterns in the order the logs were given."""
-    logs = [read_log(p, time_col=selectors.time, input_col=selectors.input,
-                     output_col=selectors.output, time_unit=selectors.time_unit,
-                     sample_time=selectors.sample_time) for p in paths]
+    logs = read_logs(paths, selectors)
     results = []
     for log in logs:
         if progress:
@@ -56,3 +67,9 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
     for result, segments in zip(results, classify([r.stretches for r in results], clusterer)):
         result.segments = segments
     return AnalysisResult(results, clusterer.clusters, clusterer.founded, config)
+
+
+def read_logs(paths: list[str], selectors: Selectors) -> list[LogData]:
+    return [read_log(p, time_col=selectors.time, input_col=selectors.input,
+                     output_col=selectors.output, time_unit=selectors.time_unit,
+                     sample_time=selectors.sample_time) for p in paths]

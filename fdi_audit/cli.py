@@ -18,6 +18,11 @@ app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_
                   help="Find and recognise faults in input/output logs of dynamic systems.")
 state = {"debug": False}
 
+RegistryOption = Annotated[Optional[str], typer.Option(
+    "--registry", envvar="FDI_AUDIT_REGISTRY",
+    help="Registry file or SQLAlchemy URL (sqlite:// = throwaway, in memory). "
+         "Default: ./fdi-registry.sqlite.")]
+
 
 def guarded(fn):
     """Turn errors into one line on stderr and an exit code (a traceback only with --debug)."""
@@ -115,16 +120,23 @@ def analyze(
     forgetting: Annotated[Optional[float], typer.Option(help="Forgetting factor in (0, 1].")] = None,
     accept: Annotated[Optional[float], typer.Option(help="Clustering threshold A on Q.")] = None,
     new: Annotated[Optional[float], typer.Option(help="Clustering threshold B on Q (> A).")] = None,
-    registry: Annotated[Optional[str], typer.Option(help="Cluster registry (the persistent registry is not built yet: clusters live for this call).")] = None,
+    registry: RegistryOption = None,
+    system: Annotated[str, typer.Option(help="System the logs belong to; clusters of different systems are never compared.")] = "default",
+    force: Annotated[bool, typer.Option("--force", help="Re-analyse logs already in the registry: their old patterns are taken out of their clusters and the run is replaced.")] = False,
+    fail_on_new: Annotated[bool, typer.Option("--fail-on-new", help="Exit 3 if a converged segment is in a new or unlabelled cluster.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the fdi-audit/analysis-1 JSON.")] = False,
 ):
     """Identify, find transition zones and classify every converged stretch of each log.
 
-    Several logs share their clusters, in the order given.
+    Several logs share their clusters, in the order given; the clusters persist in the
+    registry, so a condition learned (and labelled) once is recognised in later logs.
+    A log analysed before (same sha256) reports its stored run unless --force.
 
-    Example: fdi-audit analyze sample_logs/paper.csv --json
+    Example: fdi-audit analyze sample_logs/paper.csv --system bench-servo --json
     """
-    from fdi_audit.analysis import Selectors, analyze as run
+    from fdi_audit.analysis import Selectors
+    from fdi_audit.registry.persist import analyze_with_registry as run
+    from fdi_audit.registry import Registry
     from fdi_audit.config import load_config
     from fdi_audit.report.json_report import analysis_to_json
     from fdi_audit.report.text import analysis_to_text
@@ -137,11 +149,181 @@ def analyze(
                              tests=None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip()))
     cfg = cfg.with_overrides("clustering", accept=accept, new=new)
     selectors = Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
-    result = run([str(p) for p in logs], cfg, selectors)
+    with Registry(registry) as reg:
+        result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force)
     if as_json:
         typer.echo(json.dumps(analysis_to_json(result), indent=2))
     else:
         typer.echo(analysis_to_text(result))
+    if fail_on_new and result.has_new_or_unlabelled():
+        typer.echo("fdi-audit: a converged segment is in a new or unlabelled cluster (--fail-on-new)", err=True)
+        raise typer.Exit(3)
+
+
+@app.command()
+@guarded
+def clusters(
+    registry: RegistryOption = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+):
+    """List the clusters the registry has learned.
+
+    Example: fdi-audit clusters --registry bench.sqlite --json
+    """
+    from fdi_audit.registry.service import list_clusters
+    from fdi_audit.registry.text import clusters_table
+
+    display, rows = list_clusters(registry)
+    typer.echo(json.dumps({"registry": display, "clusters": rows}, indent=2) if as_json
+               else clusters_table(display, rows))
+
+
+@app.command()
+@guarded
+def show(
+    cluster_id: Annotated[int, typer.Argument(metavar="ID", help="Cluster id (see `fdi-audit clusters`).")],
+    registry: RegistryOption = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+):
+    """Show one cluster: parameters, covariance, and the runs and segments where it was seen.
+
+    Example: fdi-audit show 2 --json
+    """
+    from fdi_audit.registry.service import show_cluster
+    from fdi_audit.registry.text import cluster_text
+
+    detail = show_cluster(registry, cluster_id)
+    typer.echo(json.dumps(detail, indent=2) if as_json else cluster_text(detail))
+
+
+@app.command()
+@guarded
+def label(
+    cluster_id: Annotated[int, typer.Argument(metavar="ID", help="Cluster id.")],
+    text: Annotated[Optional[str], typer.Argument(help="The physical meaning, e.g. \"increased friction\".")] = None,
+    clear: Annotated[bool, typer.Option("--clear", help="Remove the label.")] = False,
+    registry: RegistryOption = None,
+):
+    """Attach the physical meaning to a cluster (or remove it with --clear).
+
+    Example: fdi-audit label 2 "increased bearing friction"
+    """
+    from fdi_audit.errors import RegistryError
+    from fdi_audit.registry.service import label_cluster
+
+    if clear == (text is not None):
+        raise RegistryError("pass either a label TEXT or --clear, e.g. fdi-audit label 2 \"high friction\"")
+    row = label_cluster(registry, cluster_id, None if clear else text)
+    typer.echo(f"cluster {row['id']}: " + (f"label {row['label']!r}" if row["label"] else "label cleared"))
+
+
+@app.command()
+@guarded
+def forget(
+    cluster_id: Annotated[int, typer.Argument(metavar="ID", help="Cluster id.")],
+    registry: RegistryOption = None,
+):
+    """Delete a cluster; segments that were in it keep their place with no cluster.
+
+    Example: fdi-audit forget 3
+    """
+    from fdi_audit.registry.service import forget_cluster
+
+    row = forget_cluster(registry, cluster_id)
+    typer.echo(f"forgot cluster {row['id']} ({row['label'] or 'no label'}, {row['count']} patterns)")
+
+
+@app.command()
+@guarded
+def merge(
+    keep: Annotated[int, typer.Argument(metavar="ID", help="Cluster that stays.")],
+    other: Annotated[int, typer.Argument(metavar="ID2", help="Cluster merged into it and removed.")],
+    registry: RegistryOption = None,
+):
+    """Merge cluster ID2 into ID: counts add, mean and covariance are pooled (within + between).
+
+    Example: fdi-audit merge 2 5
+    """
+    from fdi_audit.registry.service import merge_clusters
+
+    row = merge_clusters(registry, keep, other)
+    typer.echo(f"merged cluster {other} into {row['id']} ({row['label'] or 'no label'}, {row['count']} patterns)")
+
+
+@app.command()
+@guarded
+def runs(registry: RegistryOption = None,
+         as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False):
+    """List the analysed logs (runs) in the registry.
+
+    Example: fdi-audit runs --registry bench.sqlite
+    """
+    from fdi_audit.registry.service import list_runs
+    from fdi_audit.registry.text import runs_table
+
+    display, rows = list_runs(registry)
+    typer.echo(json.dumps({"registry": display, "runs": rows}, indent=2) if as_json else runs_table(display, rows))
+
+
+@app.command("export")
+@guarded
+def export_(file: Annotated[Path, typer.Argument(metavar="FILE.json", help="File to write.")],
+            registry: RegistryOption = None):
+    """Write the whole registry (systems, clusters, runs, segments) to a JSON file.
+
+    Example: fdi-audit export bench-registry.json
+    """
+    from fdi_audit.registry.service import export_registry
+
+    data = export_registry(registry, file)
+    n = sum(len(s["clusters"]) for s in data["systems"])
+    typer.echo(f"wrote {file} ({len(data['systems'])} systems, {n} clusters)")
+
+
+@app.command("import")
+@guarded
+def import_(file: Annotated[Path, typer.Argument(metavar="FILE.json", help="File made by `fdi-audit export`.")],
+            registry: RegistryOption = None):
+    """Add an exported registry to this one (clusters get new ids; known runs are skipped).
+
+    Example: fdi-audit import bench-registry.json --registry laptop.sqlite
+    """
+    from fdi_audit.registry.service import import_registry
+
+    mapping = import_registry(registry, file)
+    moved = ", ".join(f"{a}->{b}" for a, b in mapping.items()) or "none"
+    typer.echo(f"imported {len(mapping)} clusters from {file} (ids {moved})")
+
+
+db_app = typer.Typer(no_args_is_help=True, help="Registry schema: upgrade, current revision.")
+app.add_typer(db_app, name="db")
+
+
+@db_app.command("upgrade")
+@guarded
+def db_upgrade(registry: RegistryOption = None):
+    """Create the registry or migrate it to the newest schema.
+
+    Example: fdi-audit db upgrade --registry bench.sqlite
+    """
+    from fdi_audit.registry.service import db_upgrade as run
+
+    display, before, after = run(registry)
+    typer.echo(f"registry {display}: {before or 'empty'} -> {after}")
+
+
+@db_app.command("current")
+@guarded
+def db_current(registry: RegistryOption = None):
+    """Print the registry's schema revision and the newest one this fdi-audit knows.
+
+    Example: fdi-audit db current --registry bench.sqlite
+    """
+    from fdi_audit.registry.service import db_current as run
+
+    display, current, head = run(registry)
+    state_ = "up to date" if current == head else "needs `fdi-audit db upgrade`"
+    typer.echo(f"registry {display}: revision {current or 'none (empty)'}, newest {head} ({state_})")
 
 
 def main() -> None:

@@ -87,6 +87,7 @@ class ZoneTracker:
                                         config.estimator.forgetting, m.na)
         d = config.detection
         self.windows = [MovingWindow(s * d.window, m.dim) for s in d.parameter_scales]
+        self.raw = MovingWindow(d.window, 2)  # raw (y(k), u(k)) of the last N samples
         self.detector = ZoneDetector(config.detection, m.dim)
         self.u_hist = np.zeros(m.nk + m.nb)
         self.y_hist = np.zeros(max(m.na, 1))
@@ -107,11 +108,12 @@ class ZoneTracker:
         """Process sample k = self.k with input u(k) and output y(k)."""
         self.u_hist = np.roll(self.u_hist, 1)
         self.u_hist[0] = u
+        self.raw.update(np.array([y, u]), 0.0, 0.0)
         if self.k >= self.first:
             phi = self.regressor()
             est = self.estimator.update(phi, y)
             for window in self.windows:
-                window.update(phi, y, est.eps, est.z)
+                window.update(est.phi_w, est.y_w, est.eps, est.z)
             self.detector.update(self.windows, est.theta, est.P)
             self.step_zones()
             if self.trace is not None and self.k % self.trace.every == 0:
@@ -134,12 +136,23 @@ class ZoneTracker:
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
         elif det.converged:
-            self.estimator.refresh()
-            current.end = k + 1
-            self.stretches.append(Stretch("converged", k + 1, k + 1))
+            threshold = det.f_thresholds[0] * self.config.model.dim
+            change = self.estimator.refresh(det.fit.cov, threshold)
+            if change != "same":
+                # the working regression changes: the zone goes on until the windows hold
+                # a full N samples of it
+                for window in self.windows:
+                    window.clear()
+                det.restart()
+                if change == "bootstrap":
+                    raw = self.raw.ordered(self.raw.phi)
+                    self.estimator.bootstrap(raw[:, 1], raw[:, 0], self.config.model.nk)
+                self.estimator.reset_covariance()
+            else:
+                current.end = k + 1
+                self.stretches.append(Stretch("converged", k + 1, k + 1))
         elif det.state == "converged" and (k + 1 - current.start) % n == 0 and det.fit is not None:
             pattern = Pattern(k + 1 - n, k + 1, det.fit.theta.copy(), det.fit.cov)
-            self.estimator.refresh()
             self.uncommitted.append((k + 1 + self.config.detection.lag, pattern))
         self.commit(k + 1)
 

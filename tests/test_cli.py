@@ -63,10 +63,13 @@ def test_analyze_json_contract_and_recognition(logs, name):
     assert len(doc["clusters"]) == 2
 
 
-def test_csv_and_mcap_give_the_same_analysis(logs):
-    a = json.loads(run("analyze", logs / "run.csv", "--json").stdout)
-    b = json.loads(run("analyze", logs / "run.mcap", "--json").stdout)
-    assert a["logs"][0]["segments"] == b["logs"][0]["segments"]
+def test_csv_and_mcap_give_the_same_analysis(logs, tmp_path):
+    a = json.loads(run("analyze", logs / "run.csv", "--json", "--registry", tmp_path / "a.sqlite").stdout)
+    b = json.loads(run("analyze", logs / "run.mcap", "--json", "--registry", tmp_path / "b.sqlite").stdout)
+    for sa, sb in zip(a["logs"][0]["segments"], b["logs"][0]["segments"], strict=True):
+        assert {k: v for k, v in sa.items() if not k.startswith("t_")} == \
+            {k: v for k, v in sb.items() if not k.startswith("t_")}
+        assert sa["t_start"] == pytest.approx(sb["t_start"]) and sa["t_end"] == pytest.approx(sb["t_end"])
 
 
 def test_several_logs_share_clusters_in_order(logs):

@@ -71,7 +71,15 @@ class MovingWindow:
             self.recompute()
         return self
 
+    def clear(self) -> "MovingWindow":
+        """Forget every sample (the working regression changed)."""
+        self.count = 0
+        self.recompute()
+        return self
+
     def recompute(self) -> None:
+        if not self.full:
+            self.phi[:] = self.z[:] = self.y[:] = self.eps[:] = 0.0
         self.R = self.phi.T @ self.phi
         self.r = self.phi.T @ self.y
         self.yy = float(self.y @ self.y)

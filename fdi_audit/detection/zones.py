@@ -73,6 +73,12 @@ class ZoneDetector:
                 return name
         return None
 
+    def restart(self) -> "ZoneDetector":
+        """Back to a transition zone without a detection (the estimator re-identifies)."""
+        self.state = "transition"
+        self.converged = False
+        return self
+
     def update(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray) -> "ZoneDetector":
         """windows: one per parameter scale, the first of N samples (the residual window)."""
         self.entered = self.converged = False

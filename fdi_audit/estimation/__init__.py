@@ -1,10 +1,10 @@
 """Recursive parameter estimators, chosen by name."""
 
 from fdi_audit.errors import ConfigError
-from fdi_audit.estimation.iv import RecursiveIV
+from fdi_audit.estimation.iv import SRIV, RecursiveIV
 from fdi_audit.estimation.rls import RLS
 
-ESTIMATORS = {"rls": RLS, "iv": RecursiveIV}
+ESTIMATORS = {"rls": RLS, "iv": RecursiveIV, "sriv": SRIV}
 
 
 def make_estimator(name: str, dim: int, p0: float, forgetting: float, na: int = 0):
@@ -16,4 +16,4 @@ def make_estimator(name: str, dim: int, p0: float, forgetting: float, na: int = 
     return cls(dim, p0=p0, forgetting=forgetting, na=na)
 
 
-__all__ = ["ESTIMATORS", "RLS", "RecursiveIV", "make_estimator"]
+__all__ = ["ESTIMATORS", "RLS", "RecursiveIV", "SRIV", "make_estimator"]

@@ -11,17 +11,26 @@ class RecursiveEstimator(Protocol):
     """Streaming parameter estimator.
 
     Attributes after each ``update``: ``theta`` (d,), ``P`` (d, d) (the scaled parameter
-    covariance, eq. 19), ``eps`` (a-priori residual of the last sample), ``z`` (d,) the
-    instrument the update used (phi for least squares). ``refresh()`` is called whenever
-    the estimate is converged; ``reset_covariance()`` on entering a transition zone."""
+    covariance, eq. 19), ``eps`` (a-priori residual of the last sample), and the regression
+    the update solved: ``phi_w`` (d,), ``y_w`` and instrument ``z`` (d,) (phi, y and phi
+    for least squares; prefiltered for some estimators). ``refresh(cov, threshold)`` is
+    called whenever the estimate converges (cov: the converged window estimate's (d, d)
+    covariance) and says whether the working regression changes: "bootstrap" (the caller
+    passes recent raw u, y to ``bootstrap(u, y, nk)``, restarts the windows and
+    re-identifies), "restart" (restart the windows) or "same";
+    ``reset_covariance()`` is called on entering a transition zone."""
 
     theta: np.ndarray
     P: np.ndarray
     eps: float
+    phi_w: np.ndarray
+    y_w: float
     z: np.ndarray
 
     def update(self, phi: np.ndarray, y: float) -> "RecursiveEstimator": ...
 
-    def refresh(self) -> "RecursiveEstimator": ...
+    def refresh(self, cov: np.ndarray, threshold: float) -> str: ...
+
+    def bootstrap(self, u: np.ndarray, y: np.ndarray, nk: int) -> "RecursiveEstimator": ...
 
     def reset_covariance(self) -> "RecursiveEstimator": ...

@@ -22,16 +22,21 @@ class RLS:
         self.theta = np.zeros(dim) if theta0 is None else np.array(theta0, dtype=float)
         self.P = p0 * np.eye(dim)
         self.eps = 0.0
-        self.z = np.zeros(dim)
+        self.z = self.phi_w = np.zeros(dim)
+        self.y_w = 0.0
 
     def update(self, phi: np.ndarray, y: float) -> "RLS":
-        self.z = np.asarray(phi, float)
-        self.theta, self.P, self.eps = rls_step(self.theta, self.P, self.z, float(y),
+        self.z = self.phi_w = np.asarray(phi, float)
+        self.y_w = float(y)
+        self.theta, self.P, self.eps = rls_step(self.theta, self.P, self.z, self.y_w,
                                                 self.forgetting)
         return self
 
-    def refresh(self) -> "RLS":
-        """Called when the estimate has converged; nothing to do for least squares."""
+    def refresh(self, cov: np.ndarray, threshold: float) -> str:
+        """Called when the estimate has converged; least squares changes nothing."""
+        return "same"
+
+    def bootstrap(self, u: np.ndarray, y: np.ndarray, nk: int) -> "RLS":
         return self
 
     def reset_covariance(self) -> "RLS":

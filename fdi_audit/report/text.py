@@ -18,6 +18,9 @@ def analysis_to_text(result: AnalysisResult) -> str:
     for r in result.logs:
         ts = r.log.sample_time
         lines.append(f"{r.log.path}: {len(r.log.y)} samples, sample time {ts:g} s")
+        if r.stored:
+            lines.append(f"  already analysed (same sha256): stored run {r.run_id}, not counted again "
+                         f"(--force re-analyses it)")
         lines.append(f"  {'from [s]':>9} {'to [s]':>9}  {'kind':<10} {'cluster':<24} note")
         for s in r.segments:
             note = []
@@ -35,4 +38,6 @@ def analysis_to_text(result: AnalysisResult) -> str:
         mean = " ".join(f"{v:+.4f}" for v in c.mean)
         flag = "  NEW" if c.id in result.new_clusters else ""
         lines.append(f"  {describe_cluster(c.id, labels):<24} n={c.count:<5} theta=[{mean}]{flag}")
+    if result.registry is not None:
+        lines.append(f"registry: {result.registry} (system {result.system!r})")
     return "\n".join(lines)

@@ -1,0 +1,155 @@
+"""Analyse logs into a persistent registry: stage 1 outside, stage 2 in one write transaction."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from sqlalchemy import select
+
+from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, read_logs
+from fdi_audit.clustering import DecisionDirectedClusterer
+from fdi_audit.clustering.ddc import PendingPattern
+from fdi_audit.config import Config
+from fdi_audit.errors import RegistryError
+from fdi_audit.pipeline import classify, run_stage1
+from fdi_audit.registry import repository as repo
+from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, utcnow
+from fdi_audit.registry.stats import batch
+from fdi_audit.report.json_report import finite
+
+
+def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
+                          selectors: Selectors = Selectors(), force: bool = False,
+                          progress: Callable[[str], None] | None = None) -> AnalysisResult:
+    """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
+
+    All logs are read and stage 1 runs on each before the registry is written; stage 2
+    (clustering) then runs inside ONE short write transaction that loads the system's clusters
+    and pending guard-zone patterns, classifies, and writes clusters, runs, segments and
+    pending patterns. Any failure before the commit leaves the registry as it was.
+
+    A log whose sha256 the system already has is not counted again: its stored run is
+    reported. With ``force`` the stored run is replaced: its patterns are first taken out of
+    their clusters (``repository.remove_run``: exact counts and means, covariance by the
+    pooled-statistics inverse, re-floored), then the log is clustered afresh."""
+    logs = read_logs(paths, selectors)
+    with registry.session() as session:
+        stored_system = repo.get_system(session, system)
+        ref_ts = stored_system.sample_time if stored_system else (logs[0].sample_time if logs else None)
+        for log in logs:
+            if stored_system is None and abs(log.sample_time - ref_ts) > repo.SAMPLE_TIME_RTOL * ref_ts:
+                raise RegistryError(f"{log.path}: sample time {log.sample_time:g} s differs from "
+                                    f"{logs[0].path} ({ref_ts:g} s); analyse logs of different rates "
+                                    f"under different --system NAMEs")
+            repo.check_system(stored_system, config.model, log.sample_time, log.path)
+        known = set(repo.runs_by_sha(session, stored_system.id, [g.sha256 for g in logs])) if stored_system else set()
+    results: list[LogResult] = []
+    fresh: dict[str, LogResult] = {}  # sha256 -> the result that analyses it
+    for log in logs:
+        if log.sha256 in fresh:
+            results.append(fresh[log.sha256])
+            continue
+        if log.sha256 in known and not force:
+            results.append(LogResult(log, [], stored=True))
+            continue
+        if progress:
+            progress(log.path)
+        result = LogResult(log, run_stage1(log.u, log.y, config))
+        fresh[log.sha256] = result
+        results.append(result)
+
+    with registry.write() as session:
+        sysrow = repo.get_system(session, system)
+        for log in logs:
+            repo.check_system(sysrow, config.model, log.sample_time, log.path)
+        if sysrow is None:
+            sysrow = repo.create_system(session, system, config.model, ref_ts, config.as_dict())
+        stored = repo.runs_by_sha(session, sysrow.id, [g.sha256 for g in logs])
+        for sha, result in list(fresh.items()):
+            if sha in stored and not force:  # analysed by another process meanwhile
+                result.stored, result.stretches = True, []
+                del fresh[sha]
+            elif sha in stored:
+                repo.remove_run(session, stored.pop(sha), config.clustering.floor)
+        rows = repo.clusters_of(session, sysrow.id)
+        pending_rows = list(session.scalars(select(PendingPatternRow)
+                                            .where(PendingPatternRow.system_id == sysrow.id)))
+        clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim,
+                                              [repo.to_state(r) for r in rows], repo.next_cluster_id(session))
+        for p in pending_rows:
+            clusterer.pending.append(PendingPattern((-1, p.id, 0), np.array(p.x, float),
+                                                    np.array(p.cov, float), (-1, p.id)))
+        order = list(fresh.values())
+        for result, segments in zip(order, classify([r.stretches for r in order], clusterer)):
+            result.segments = segments
+        runs = []
+        for result in order:
+            run = Run(system_id=sysrow.id, path=result.log.path, sha256=result.log.sha256,
+                      samples=len(result.log.y), analysed_at=utcnow(), config=config.as_dict(),
+                      contribution=contribution(result))
+            session.add(run)
+            runs.append(run)
+        session.flush()
+        for result, run in zip(order, runs):
+            result.run_id = run.id
+        by_id = {r.id: r for r in rows}
+        now = utcnow()
+        for c in clusterer.clusters:
+            seen = [run.id for result, run in zip(order, runs)
+                    if any(s.cluster == c.id and s.kind == "converged" for s in result.segments)]
+            row = by_id.get(c.id)
+            if row is None:
+                row = Cluster(id=c.id, system_id=sysrow.id, label=c.label, created_at=now,
+                              first_run_id=seen[0] if seen else None)
+                session.add(row)
+            elif row.count == c.count and np.array_equal(row.mean, c.mean):
+                continue
+            row.mean, row.covariance, row.r0 = c.mean.tolist(), c.covariance.tolist(), c.r0.tolist()
+            row.count, row.updated_at = c.count, now
+            if seen:
+                row.last_run_id = seen[-1]
+        session.flush()
+        for result, run in zip(order, runs):  # after the clusters: segments reference them
+            for i, s in enumerate(result.segments):
+                session.add(SegmentRow(run_id=run.id, position=i, kind=s.kind, start=s.start, end=s.end,
+                                       cluster_id=s.cluster, new_cluster=s.new_cluster,
+                                       distance=finite(s.distance), detected_at=s.detected_at,
+                                       test=s.test, patterns=s.patterns))
+        session.flush()
+        run_of = {i: run.id for i, run in enumerate(runs)}
+        keep = {p.key[1] for p in clusterer.pending if p.key[0] == -1}
+        for p in pending_rows:
+            if p.id not in keep:
+                session.delete(p)
+        for p in clusterer.pending:
+            if p.key[0] != -1:
+                session.add(PendingPatternRow(system_id=sysrow.id, run_id=run_of[p.key[0]], x=p.x.tolist(),
+                                              cov=p.cov.tolist(), created_at=now))
+        session.flush()
+        final = [repo.to_state(r) for r in repo.clusters_of(session, sysrow.id)]
+        stored = repo.runs_by_sha(session, sysrow.id, [r.log.sha256 for r in results if r.stored])
+        for result in results:
+            if result.stored:
+                run = stored[result.log.sha256]
+                result.run_id, result.segments = run.id, repo.segments_of_run(run)
+    return AnalysisResult(results, final, set(clusterer.founded) & {c.id for c in final}, config,
+                          registry=registry.display, system=system)
+
+
+def contribution(result: LogResult) -> dict:
+    """{cluster id: {count, mean, covariance}} of the patterns this log's converged segments
+    added to each cluster (a pattern belongs to the segment that spans it)."""
+    members: dict[int, list] = {}
+    patterns = [p for s in result.stretches for p in s.patterns]
+    for seg in result.segments:
+        if seg.kind != "converged" or seg.cluster is None:
+            continue
+        members.setdefault(seg.cluster, []).extend(
+            p.theta for p in patterns if seg.start <= p.start and p.end <= seg.end)
+    out = {}
+    for cluster, xs in members.items():
+        if xs:
+            k, m, R = batch(xs)
+            out[str(cluster)] = {"count": k, "mean": m.tolist(), "covariance": R.tolist()}
+    return out

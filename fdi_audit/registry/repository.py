@@ -1,0 +1,276 @@
+"""Reading and writing the registry's rows. Portable SQLAlchemy only (no dialect SQL).
+
+Cluster ids are global over the registry (``show 3`` needs no system name); a new cluster
+takes max(id) + 1 inside the write transaction, which holds the write lock on SQLite."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import numpy as np
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.orm import Session
+
+from fdi_audit.clustering import ClusterState, apply_floor
+from fdi_audit.config import ModelConfig
+from fdi_audit.errors import RegistryError
+from fdi_audit.pipeline import Segment
+from fdi_audit.registry import stats
+from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, System, utcnow
+
+SAMPLE_TIME_RTOL = 1e-6
+
+
+def get_system(session: Session, name: str) -> System | None:
+    return session.scalars(select(System).where(System.name == name)).one_or_none()
+
+
+def check_system(system: System | None, model: ModelConfig, sample_time: float, path: str) -> None:
+    """Refuse a log whose sample time or model structure differs from its system's."""
+    if system is None:
+        return
+    if (system.na, system.nb, system.nk) != (model.na, model.nb, model.nk):
+        raise RegistryError(
+            f"{path}: system {system.name!r} in the registry uses na={system.na} nb={system.nb} "
+            f"nk={system.nk}, this analysis na={model.na} nb={model.nb} nk={model.nk}; pass another "
+            f"--system NAME for a different model structure (or the system's --na/--nb/--nk)")
+    if abs(sample_time - system.sample_time) > SAMPLE_TIME_RTOL * system.sample_time:
+        raise RegistryError(
+            f"{path}: sample time {sample_time:g} s differs from system {system.name!r} "
+            f"({system.sample_time:g} s); pass another --system NAME for logs of another rate")
+
+
+def create_system(session: Session, name: str, model: ModelConfig, sample_time: float, config: dict) -> System:
+    system = System(name=name, na=model.na, nb=model.nb, nk=model.nk, sample_time=sample_time,
+                    config=config, created_at=utcnow())
+    session.add(system)
+    session.flush()
+    return system
+
+
+def to_state(row: Cluster) -> ClusterState:
+    return ClusterState(row.id, np.array(row.mean, float), np.array(row.covariance, float),
+                        np.array(row.r0, float), row.count, row.label)
+
+
+def clusters_of(session: Session, system_id: int) -> list[Cluster]:
+    return list(session.scalars(select(Cluster).where(Cluster.system_id == system_id).order_by(Cluster.id)))
+
+
+def next_cluster_id(session: Session) -> int:
+    return (session.scalar(select(func.max(Cluster.id))) or 0) + 1
+
+
+def runs_by_sha(session: Session, system_id: int, shas) -> dict[str, Run]:
+    rows = session.scalars(select(Run).where(Run.system_id == system_id, Run.sha256.in_(list(shas))))
+    return {r.sha256: r for r in rows}
+
+
+def segments_of_run(run: Run) -> list[Segment]:
+    return [Segment(s.kind, s.start, s.end, s.cluster_id, False, s.distance, s.detected_at, s.test,
+                    s.patterns) for s in run.segments]
+
+
+def get_cluster(session: Session, cluster_id: int) -> Cluster:
+    row = session.get(Cluster, cluster_id)
+    if row is None:
+        raise RegistryError(f"no cluster {cluster_id} in the registry; list them with `fdi-audit clusters`")
+    return row
+
+
+def detach_cluster(session: Session, cluster_id: int, replacement: int | None = None) -> None:
+    """Point segments of ``cluster_id`` at ``replacement`` (None: no cluster)."""
+    session.execute(update(SegmentRow).where(SegmentRow.cluster_id == cluster_id)
+                    .values(cluster_id=replacement))
+
+
+def remove_run(session: Session, run: Run, floor: float) -> None:
+    """Take ``run``'s patterns out of its clusters (stats.remove) and delete the run.
+    A cluster left with no patterns is deleted. Exact for count and mean; the covariance is
+    the pooled-statistics inverse, floored again at floor * r0."""
+    for key, c in (run.contribution or {}).items():
+        row = session.get(Cluster, int(key))
+        if row is None:
+            continue
+        rest = stats.remove(row.count, np.array(row.mean), np.array(row.covariance),
+                            int(c["count"]), np.array(c["mean"]), np.array(c["covariance"]))
+        if rest is None:
+            detach_cluster(session, row.id)
+            session.delete(row)
+            continue
+        n, m, R = rest
+        R = apply_floor(R, np.array(row.r0), floor)
+        row.count, row.mean, row.covariance, row.updated_at = n, m.tolist(), R.tolist(), utcnow()
+    session.flush()
+    for column in (Cluster.first_run_id, Cluster.last_run_id):
+        session.execute(update(Cluster).where(column == run.id).values({column.key: None}))
+    session.execute(update(PendingPatternRow).where(PendingPatternRow.run_id == run.id).values(run_id=None))
+    session.delete(run)
+    session.flush()
+
+
+def merge_clusters(session: Session, keep_id: int, other_id: int) -> Cluster:
+    """Pool ``other`` into ``keep`` (both of one system), move its segments, delete it."""
+    if keep_id == other_id:
+        raise RegistryError(f"cannot merge cluster {keep_id} with itself; pass two different ids")
+    keep, other = get_cluster(session, keep_id), get_cluster(session, other_id)
+    if keep.system_id != other.system_id:
+        raise RegistryError(f"clusters {keep_id} and {other_id} belong to different systems "
+                            f"({keep.system.name!r}, {other.system.name!r}) and cannot be merged")
+    n, m, R = stats.pool(keep.count, np.array(keep.mean), np.array(keep.covariance),
+                         other.count, np.array(other.mean), np.array(other.covariance))
+    r0 = (keep.count * np.array(keep.r0) + other.count * np.array(other.r0)) / n
+    keep.mean, keep.covariance, keep.r0, keep.count = m.tolist(), R.tolist(), r0.tolist(), n
+    keep.label = keep.label or other.label
+    runs = {r.id: r for r in (keep.first_run, other.first_run, keep.last_run, other.last_run) if r}
+    if runs:
+        keep.first_run_id = min(runs.values(), key=lambda r: (r.analysed_at, r.id)).id
+        keep.last_run_id = max(runs.values(), key=lambda r: (r.analysed_at, r.id)).id
+    keep.created_at = min(as_aware(keep.created_at), as_aware(other.created_at))
+    keep.updated_at = utcnow()
+    for run in session.scalars(select(Run).where(Run.system_id == keep.system_id)):
+        contribution = dict(run.contribution or {})
+        b = contribution.pop(str(other_id), None)
+        if b is None:
+            continue
+        a = contribution.get(str(keep_id))
+        if a is not None:
+            k, mb, Rb = stats.pool(a["count"], np.array(a["mean"]), np.array(a["covariance"]),
+                                   b["count"], np.array(b["mean"]), np.array(b["covariance"]))
+            b = {"count": k, "mean": mb.tolist(), "covariance": Rb.tolist()}
+        contribution[str(keep_id)] = b
+        run.contribution = contribution
+    session.flush()
+    detach_cluster(session, other_id, keep_id)
+    session.delete(other)
+    session.flush()
+    return keep
+
+
+def as_aware(dt: datetime) -> datetime:
+    from datetime import timezone
+
+    return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
+
+
+def iso(dt: datetime | None) -> str | None:
+    return None if dt is None else as_aware(dt).isoformat()
+
+
+def cluster_summary(row: Cluster) -> dict:
+    return {"id": row.id, "system": row.system.name, "label": row.label, "count": row.count,
+            "mean": row.mean, "created_at": iso(row.created_at), "updated_at": iso(row.updated_at),
+            "first_seen": row.first_run.path if row.first_run else None,
+            "last_seen": row.last_run.path if row.last_run else None}
+
+
+def cluster_detail(session: Session, row: Cluster) -> dict:
+    out = cluster_summary(row) | {"covariance": row.covariance, "r0": row.r0}
+    seen = session.execute(select(SegmentRow, Run).join(Run, SegmentRow.run_id == Run.id)
+                           .where(SegmentRow.cluster_id == row.id).order_by(Run.id, SegmentRow.position))
+    ts = row.system.sample_time
+    out["segments"] = [{"run": run.id, "path": run.path, "sha256": run.sha256, "start": s.start,
+                        "end": s.end, "t_start": s.start * ts, "t_end": s.end * ts,
+                        "patterns": s.patterns} for s, run in seen]
+    return out
+
+
+def run_summaries(session: Session) -> list[dict]:
+    rows = session.execute(select(Run, System.name).join(System, Run.system_id == System.id).order_by(Run.id))
+    out = []
+    for run, system in rows:
+        clusters = sorted({s.cluster_id for s in run.segments if s.cluster_id is not None})
+        out.append({"id": run.id, "system": system, "path": run.path, "sha256": run.sha256,
+                    "samples": run.samples, "analysed_at": iso(run.analysed_at),
+                    "segments": len(run.segments), "clusters": clusters})
+    return out
+
+
+# --- export / import ------------------------------------------------------------------
+EXPORT_SCHEMA = "fdi-audit/registry-1"
+
+
+def export_data(session: Session) -> dict:
+    systems = []
+    for system in session.scalars(select(System).order_by(System.id)):
+        runs = list(session.scalars(select(Run).where(Run.system_id == system.id).order_by(Run.id)))
+        systems.append({
+            "name": system.name, "na": system.na, "nb": system.nb, "nk": system.nk,
+            "sample_time": system.sample_time, "config": system.config, "created_at": iso(system.created_at),
+            "clusters": [{"id": c.id, "label": c.label, "count": c.count, "mean": c.mean,
+                          "covariance": c.covariance, "r0": c.r0, "created_at": iso(c.created_at),
+                          "updated_at": iso(c.updated_at), "first_run": c.first_run_id,
+                          "last_run": c.last_run_id} for c in clusters_of(session, system.id)],
+            "runs": [{"id": r.id, "path": r.path, "sha256": r.sha256, "samples": r.samples,
+                      "analysed_at": iso(r.analysed_at), "config": r.config,
+                      "contribution": r.contribution,
+                      "segments": [{"kind": s.kind, "start": s.start, "end": s.end, "cluster": s.cluster_id,
+                                    "new_cluster": s.new_cluster, "distance": s.distance,
+                                    "detected_at": s.detected_at, "test": s.test, "patterns": s.patterns}
+                                   for s in r.segments]} for r in runs],
+            "pending": [{"x": p.x, "cov": p.cov, "run": p.run_id, "created_at": iso(p.created_at)}
+                        for p in session.scalars(select(PendingPatternRow)
+                                                 .where(PendingPatternRow.system_id == system.id)
+                                                 .order_by(PendingPatternRow.id))],
+        })
+    return {"schema": EXPORT_SCHEMA, "systems": systems}
+
+
+def parse_time(value: str | None) -> datetime:
+    return utcnow() if value is None else datetime.fromisoformat(value)
+
+
+def import_data(session: Session, data: dict) -> dict:
+    """Add an export to this registry. A system of the same name must have the same model
+    structure and sample time; its clusters are added beside the existing ones under new ids,
+    runs whose sha256 it already has are skipped. Returns {old cluster id: new id}."""
+    if not isinstance(data, dict) or data.get("schema") != EXPORT_SCHEMA:
+        raise RegistryError(f"not an fdi-audit registry export (schema {EXPORT_SCHEMA!r} expected); "
+                            f"create one with `fdi-audit export FILE.json`")
+    mapping: dict[int, int] = {}
+    try:
+        for s in data["systems"]:
+            model = ModelConfig(na=int(s["na"]), nb=int(s["nb"]), nk=int(s["nk"]))
+            system = get_system(session, s["name"])
+            check_system(system, model, float(s["sample_time"]), f"import of system {s['name']!r}")
+            if system is None:
+                system = create_system(session, s["name"], model, float(s["sample_time"]), s["config"])
+            known = runs_by_sha(session, system.id, [r["sha256"] for r in s["runs"]])
+            run_ids: dict[int, int] = {}
+            new_runs = []
+            for r in s["runs"]:
+                if r["sha256"] in known:
+                    run_ids[r["id"]] = known[r["sha256"]].id
+                    continue
+                run = Run(system_id=system.id, path=r["path"], sha256=r["sha256"], samples=r["samples"],
+                          analysed_at=parse_time(r["analysed_at"]), config=r["config"], contribution={})
+                session.add(run)
+                new_runs.append((r, run))
+            session.flush()
+            run_ids.update({r["id"]: run.id for r, run in new_runs})
+            next_id = next_cluster_id(session)
+            for c in s["clusters"]:
+                mapping[c["id"]] = next_id
+                session.add(Cluster(id=next_id, system_id=system.id, mean=c["mean"], covariance=c["covariance"],
+                                    r0=c["r0"], count=int(c["count"]), label=c["label"],
+                                    created_at=parse_time(c["created_at"]), updated_at=parse_time(c["updated_at"]),
+                                    first_run_id=run_ids.get(c["first_run"]), last_run_id=run_ids.get(c["last_run"])))
+                next_id += 1
+            session.flush()
+            for r, run in new_runs:
+                run.contribution = {str(mapping[int(k)]): v for k, v in (r["contribution"] or {}).items()
+                                    if int(k) in mapping}
+                for i, g in enumerate(r["segments"]):
+                    run.segments.append(SegmentRow(
+                        position=i, kind=g["kind"], start=g["start"], end=g["end"],
+                        cluster_id=mapping.get(g["cluster"]), new_cluster=bool(g["new_cluster"]),
+                        distance=g["distance"], detected_at=g["detected_at"], test=g["test"],
+                        patterns=g["patterns"]))
+            for p in s["pending"]:
+                session.add(PendingPatternRow(system_id=system.id, run_id=run_ids.get(p["run"]), x=p["x"],
+                                              cov=p["cov"], created_at=parse_time(p["created_at"])))
+            session.flush()
+    except (KeyError, TypeError, ValueError) as err:
+        raise RegistryError(f"the registry export is malformed ({type(err).__name__}: {err}); "
+                            f"export it again with `fdi-audit export FILE.json`") from None
+    return mapping
