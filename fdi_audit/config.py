@@ -40,10 +40,12 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Recursive estimator. ``p0``: P := p0 I at start and at every reset. ``forgetting``:
-    exponential forgetting factor lambda in (0, 1]; 1 = none (the paper's choice)."""
+    """Recursive estimator: "auto" (default: SRIV under sensor noise, RLS under equation
+    error, decided from the data), "rls" (the paper), "iv" or "sriv". ``p0``: P := p0 I at
+    start and at every reset. ``forgetting``: exponential forgetting factor lambda in
+    (0, 1]; 1 = none (the paper's choice)."""
 
-    name: str = "rls"
+    name: str = "auto"
     p0: float = 1000.0
     forgetting: float = 1.0
 
@@ -113,14 +115,17 @@ class ClusteringConfig:
     chi-square quantiles at ``accept_alpha`` / ``new_alpha`` with dim(theta) degrees of
     freedom (eq. 14). ``r0``: covariance of a new cluster, a scalar times I, or None = the
     founding pattern's own covariance lambda (Phi' Phi)^-1. ``floor``: a cluster's
-    covariance never shrinks below floor * its R0 (keeps recurring faults recognisable)."""
+    covariance never shrinks below floor * its R0 (keeps recurring faults recognisable).
+    ``max_condition``: a pattern covariance's largest over smallest eigenvalue is capped at
+    this (its best-known directions are not trusted beyond 1 / sqrt of it of the worst)."""
 
     accept: float | None = None
     new: float | None = None
     accept_alpha: float = 1e-3
-    new_alpha: float = 1e-8
+    new_alpha: float = 1e-15
     r0: float | None = None
     floor: float = 1.0
+    max_condition: float = 1e4
 
     def __post_init__(self):
         if self.accept is not None and self.new is not None:
@@ -129,6 +134,7 @@ class ClusteringConfig:
                  "clustering needs 0 < new_alpha < accept_alpha < 0.5")
         _require(self.r0 is None or self.r0 > 0, "r0 must be positive, or omitted to derive it from the data")
         _require(0 < self.floor <= 1, "floor must be in (0, 1]")
+        _require(self.max_condition >= 1, "max_condition must be at least 1 (e.g. 1e4)")
 
 
 @dataclass(frozen=True)
@@ -157,7 +163,8 @@ class Config:
 
 PRESETS = {
     "default": Config(),
-    "paper": Config(detection=DetectionConfig(window=100, tests=("energy", "trace"),
+    "paper": Config(estimator=EstimatorConfig(name="rls"),
+                    detection=DetectionConfig(window=100, tests=("energy", "trace"),
                                               energy_threshold=0.01, parameter_scales=(1,))),
 }
 

@@ -84,10 +84,12 @@ class ZoneTracker:
         m = config.model
         self.first = max(m.na, m.nk + m.nb - 1)
         self.estimator = make_estimator(config.estimator.name, m.dim, config.estimator.p0,
-                                        config.estimator.forgetting, m.na)
+                                        config.estimator.forgetting, m.na, m.nk,
+                                        config.detection.window)
         d = config.detection
         self.windows = [MovingWindow(s * d.window, m.dim) for s in d.parameter_scales]
-        self.raw = MovingWindow(d.window, 2)  # raw (y(k), u(k)) of the last N samples
+        self.raw = MovingWindow(4 * d.window, 2)  # raw (y(k), u(k)) of the last 4 N samples
+        self.reset_at = 0  # sample of the last covariance reset
         self.detector = ZoneDetector(config.detection, m.dim)
         self.u_hist = np.zeros(m.nk + m.nb)
         self.y_hist = np.zeros(max(m.na, 1))
@@ -128,6 +130,7 @@ class ZoneTracker:
         current = self.stretches[-1]
         if det.entered:
             self.estimator.reset_covariance()
+            self.reset_at = k
             self.commit_consistent(current)
             end = current.patterns[-1].end if current.patterns else current.start
             if current.patterns:
@@ -137,17 +140,14 @@ class ZoneTracker:
                 self.stretches.pop()
         elif det.converged:
             threshold = det.f_thresholds[0] * self.config.model.dim
-            change = self.estimator.refresh(det.fit.cov, threshold)
-            if change != "same":
-                # the working regression changes: the zone goes on until the windows hold
+            raw = self.raw.ordered(self.raw.phi)[-(k + 1 - self.reset_at):]
+            if self.estimator.refresh(det.fit.cov, threshold, raw[:, 1], raw[:, 0]) == "changed":
+                # the working regression changed: the zone goes on until the windows hold
                 # a full N samples of it
+                self.estimator.reset_covariance()
                 for window in self.windows:
                     window.clear()
                 det.restart()
-                if change == "bootstrap":
-                    raw = self.raw.ordered(self.raw.phi)
-                    self.estimator.bootstrap(raw[:, 1], raw[:, 0], self.config.model.nk)
-                self.estimator.reset_covariance()
             else:
                 current.end = k + 1
                 self.stretches.append(Stretch("converged", k + 1, k + 1))

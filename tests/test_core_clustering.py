@@ -43,7 +43,7 @@ def test_join_update_is_eq_11_running_mean_and_covariance():
 def test_default_thresholds_come_from_chi_square():
     c = clusterer()
     assert c.accept == pytest.approx(chi2.isf(1e-3, 2))
-    assert c.new == pytest.approx(chi2.isf(1e-8, 2))
+    assert c.new == pytest.approx(chi2.isf(1e-15, 2))
 
 
 def test_guard_zone_pattern_is_kept_and_decided_when_its_segment_ends():

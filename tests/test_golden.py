@@ -53,14 +53,15 @@ def test_paper_preset_energy_threshold_is_too_high_for_this_plant_and_says_so():
     assert [s.kind for s in segments if s.kind == "transition"] == ["transition"]  # start-up only
 
 
+@pytest.mark.parametrize("snr", [40, 30])
 @pytest.mark.parametrize("seed", range(10))
-def test_realistic_40db_shuffled_faults(seed):
-    """At 40 dB SNR with the fault order shuffled: one cluster per condition, distinct
-    clusters, no false transition, every change detected within 5 s."""
+def test_realistic_sensor_noise_shuffled_faults(seed, snr):
+    """At 40 and 30 dB SNR with the fault order shuffled: one cluster per condition,
+    distinct clusters, no false transition, every change detected within 5 s."""
     rng = np.random.default_rng(1000 + seed)
     f = list(rng.permutation(FAULTS))
     order = ["nominal", f[0], f[1], "nominal", f[2], f[0]]
-    r = simulate(parse_schedule(",".join(f"{c}:30" for c in order)), seed=seed, snr_db=40)
+    r = simulate(parse_schedule(",".join(f"{c}:30" for c in order)), seed=seed, snr_db=snr)
     segments, _ = analyse(r)
     s = score(segments, r.condition, r.names, 0.02)
     assert s.one_cluster_per_condition, s.mapping

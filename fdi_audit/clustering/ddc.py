@@ -78,6 +78,7 @@ class DecisionDirectedClusterer:
 
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
+        cov = cap_condition(cov, self.config.max_condition)
         decision = self.decide(x)
         if decision.action == "guard":
             self.pending.append(PendingPattern(key, x, cov, group))
@@ -163,3 +164,14 @@ def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
         return (R + R.T) / 2
     W = (V * np.maximum(w, floor)) @ V.T
     return L @ W @ L.T
+
+
+def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
+    """Raise the eigenvalues of the symmetric (d, d) ``cov`` to at least its largest over
+    ``max_condition``: a direction claimed to be known far better than the others (such as
+    the static gain under prefiltered IV) is not trusted beyond that ratio."""
+    w, V = np.linalg.eigh((cov + cov.T) / 2)
+    low = w.max() / max_condition
+    if w.min() >= low:
+        return cov
+    return (V * np.maximum(w, low)) @ V.T

@@ -8,16 +8,17 @@ estimate is consistent (``iv``). ``sriv`` (Young's simplified refined IV) also f
 and x through 1/A(q) of the auxiliary model: for sensor noise the equation error
 A(q) v(t) then becomes the white v(t), so the window tests and covariances are calibrated.
 
-The auxiliary model is the converged estimate, renewed at every convergence (``refresh``)
-and iterated until it no longer moves significantly; until there is one, the estimator is
-plain RLS (z = phi)."""
+The auxiliary model comes from batch refined-IV iterations on the raw data since the last
+reset (``refresh``), repeated at each convergence until the recursive estimate no longer
+moves significantly from it (``refresh``); until there is one, the estimator is plain RLS
+(z = phi)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from fdi_audit.estimation.kernels import is_stable, iv_step
-from fdi_audit.estimation.refine import refine_iv
+from fdi_audit.estimation.refine import noise_structure, refine_iv
 
 
 def push(history: np.ndarray, value: float) -> np.ndarray:
@@ -33,9 +34,12 @@ class RecursiveIV:
 
     prefilter = False
 
-    def __init__(self, dim: int, p0: float = 1000.0, forgetting: float = 1.0, na: int = 2):
+    def __init__(self, dim: int, p0: float = 1000.0, forgetting: float = 1.0, na: int = 2,
+                 nk: int = 1, record: int = 150):
         self.dim = dim
         self.na = na
+        self.nk = nk
+        self.record = record  # fewest raw samples a batch refinement runs on
         self.nb = dim - na
         self.p0 = p0
         self.forgetting = forgetting
@@ -73,33 +77,28 @@ class RecursiveIV:
                                                self.y_w, self.forgetting)
         return self
 
-    def refresh(self, cov: np.ndarray, threshold: float) -> str:
-        """Called at convergence with the converged window estimate's covariance cov (d, d).
+    def refresh(self, cov: np.ndarray, threshold: float, u: np.ndarray, y: np.ndarray) -> str:
+        """Called at convergence. cov: (d, d) covariance of the converged window estimate;
+        u, y: raw samples since the last reset (at most 4 records), shape (n,).
 
-        Returns "bootstrap" when there is no auxiliary model yet (the caller passes recent
-        raw data to ``bootstrap``). Otherwise adopts the estimate as the auxiliary model (if
-        stable) and returns "restart" when it moved by more than ``threshold`` (squared
-        Mahalanobis distance), so the prefilter changed and the caller restarts the
-        windows, else "same"."""
-        if self.auxiliary is None:
-            return "bootstrap"
-        if not is_stable(self.theta[:self.na]):
-            return "same"
-        diff = self.theta - self.auxiliary
-        moved = diff @ np.linalg.solve(cov, diff) > threshold
-        self.auxiliary = self.theta.copy()
-        return "restart" if moved and self.prefilter else "same"
-
-    def bootstrap(self, u: np.ndarray, y: np.ndarray, nk: int) -> "RecursiveIV":
-        """Refine the auxiliary model by batch IV iterations on the last raw samples
-        u, y (shape (n,), ending at the current sample) and continue from it."""
-        theta, hist = refine_iv(u, y, self.theta, self.na, self.nb, nk, self.prefilter)
-        if not hist:  # nothing better than the current estimate
-            return self
-        self.theta, self.auxiliary = theta.copy(), theta.copy()
-        self.x_hist, self.xf_hist, self.yf_hist = hist["x"], hist["xf"], hist["yf"]
-        self.uf_hist = hist["uf"]
-        return self
+        While the estimate stays within ``threshold`` (squared Mahalanobis distance) of the
+        auxiliary model, adopts it (if stable) and returns "same". Otherwise (or with no
+        auxiliary model yet) refines the auxiliary model by batch IV iterations on u, y and
+        returns "changed": the working regression changed, the caller restarts the windows
+        and the zone (Young's SRIV iterations, one per convergence)."""
+        if self.auxiliary is not None:
+            diff = self.theta - self.auxiliary
+            if diff @ np.linalg.solve(cov, diff) <= threshold:
+                if is_stable(self.theta[:self.na]):
+                    self.auxiliary = self.theta.copy()
+                return "same"
+        if len(u) >= self.record:
+            theta, hist = refine_iv(u, y, self.theta, self.na, self.nb, self.nk, self.prefilter)
+            if hist:
+                self.theta, self.auxiliary = theta.copy(), theta.copy()
+                self.x_hist, self.xf_hist, self.yf_hist = hist["x"], hist["xf"], hist["yf"]
+                self.uf_hist = hist["uf"]
+        return "changed"
 
     def reset_covariance(self) -> "RecursiveIV":
         self.P = self.p0 * np.eye(self.dim)
@@ -110,3 +109,20 @@ class SRIV(RecursiveIV):
     """Recursive IV on data prefiltered by the auxiliary model's 1/A(q)."""
 
     prefilter = True
+
+
+class AutoIV(SRIV):
+    """SRIV when the data show output-error (sensor) noise, RLS when they show equation
+    error. ``noise_structure`` decides once, on the first 4 records of the log: until then
+    the start-up zone goes on, so that no pattern comes from a different estimator."""
+
+    noise: str | None = None
+
+    def refresh(self, cov: np.ndarray, threshold: float, u: np.ndarray, y: np.ndarray) -> str:
+        if self.noise is None:
+            if len(u) < 4 * self.record:
+                return "changed"
+            self.noise = noise_structure(u, y, self.na, self.nb, self.nk)
+        if self.noise == "equation-error":  # least squares is consistent and efficient
+            return "same"
+        return super().refresh(cov, threshold, u, y)

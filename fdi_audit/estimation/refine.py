@@ -15,10 +15,10 @@ def refine_iv(u: np.ndarray, y: np.ndarray, theta: np.ndarray, na: int, nb: int,
 
     Each iteration simulates the auxiliary model x = B/A u, filters by 1/A when
     ``prefilter``, and solves (Z'Phi) theta = Z'Y with z = [x(t-1).., u(t-nk)..]. An
-    unstable or singular iterate ends the loop. The first fifth of the record is skipped
+    unstable or singular iterate ends the loop. The first half of the record is skipped
     (filter start-up). Returns (theta, histories) where histories hold the newest-first
     last values of x, xf, yf and uf needed to continue recursively."""
-    skip = len(y) // 5
+    skip = len(y) // 2
     histories: dict[str, np.ndarray] = {}
     for _ in range(iterations):
         a, b = theta[:na], theta[na:]
@@ -39,3 +39,34 @@ def refine_iv(u: np.ndarray, y: np.ndarray, theta: np.ndarray, na: int, nb: int,
         histories = {"x": x[::-1][:na], "xf": xf[::-1][:na], "yf": yf[::-1][:na],
                      "uf": uf[::-1][nk:nk + max(na, nb)]}
     return theta, histories
+
+
+def whiteness_score(e: np.ndarray, lags: int = 10) -> float:
+    """Ljung-Box-like N sum_{tau=1..lags} rho(tau)^2 of e (shape (n,)); small = white."""
+    e = e - e.mean()
+    r0 = e @ e
+    n = len(e)
+    return 0.0 if r0 <= 0 else float(n * sum((e[t:] @ e[:n - t] / r0) ** 2 for t in range(1, lags + 1)))
+
+
+def noise_structure(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int,
+                    z: float = 3.0) -> str:
+    """Which noise model the record u, y (shape (n,)) shows.
+
+    "output-error" (sensor noise) when the least-squares equation error has the negative
+    lag-1 autocorrelation that A(q) v(t) gives white sensor noise v (below -z / sqrt(n)),
+    or when the output error y - B/A u of the refined-IV model is whiter than that equation
+    error; otherwise "equation-error" (the ARX assumption, C = 1). Both tests use the second
+    half of the record (the first holds the filters' start-up)."""
+    Phi, Y, first = regressor_matrix(u, y, na, nb, nk)
+    theta_ls = np.linalg.lstsq(Phi, Y, rcond=None)[0]
+    half = len(Y) // 2
+    e = (Y - Phi @ theta_ls)[half:]
+    e = e - e.mean()
+    rho = e[1:] @ e[:-1] / (e @ e) if e @ e > 0 else 0.0
+    if rho < -z / np.sqrt(len(e)):
+        return "output-error"
+    theta, _ = refine_iv(u, y, theta_ls, na, nb, nk, prefilter=True)
+    x = lfilter(np.concatenate([np.zeros(nk), theta[na:]]), np.concatenate([[1.0], -theta[:na]]), u)
+    output_error = (y - x)[first:][half:]
+    return "output-error" if whiteness_score(output_error) < whiteness_score(e) else "equation-error"

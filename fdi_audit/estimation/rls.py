@@ -15,7 +15,7 @@ class RLS:
     instrument of the last update, which for least squares is phi itself."""
 
     def __init__(self, dim: int, p0: float = 1000.0, forgetting: float = 1.0,
-                 theta0: np.ndarray | None = None, na: int = 0):
+                 theta0: np.ndarray | None = None, na: int = 0, nk: int = 0, record: int = 0):
         self.dim = dim
         self.p0 = p0
         self.forgetting = forgetting
@@ -32,12 +32,9 @@ class RLS:
                                                 self.forgetting)
         return self
 
-    def refresh(self, cov: np.ndarray, threshold: float) -> str:
+    def refresh(self, cov, threshold, u, y) -> str:
         """Called when the estimate has converged; least squares changes nothing."""
         return "same"
-
-    def bootstrap(self, u: np.ndarray, y: np.ndarray, nk: int) -> "RLS":
-        return self
 
     def reset_covariance(self) -> "RLS":
         """Covariance resetting: P := p0 I, theta kept, so the estimator 'wakes up'."""

@@ -1,0 +1,74 @@
+"""Instrumental-variable estimators: consistency under sensor noise, noise-model choice."""
+
+import numpy as np
+import pytest
+
+from fdi_audit.config import Config, EstimatorConfig
+from fdi_audit.estimation.kernels import iv_step, rls_step
+from fdi_audit.estimation.refine import noise_structure, refine_iv
+from fdi_audit.estimation.regressor import regressor_matrix
+from fdi_audit.pipeline import run_stage1
+from fdi_audit.sim import parse_schedule, simulate
+
+NOMINAL = np.array(simulate(parse_schedule("nominal:1")).truth["conditions"]["nominal"]["arx"]["theta"])
+
+
+def test_iv_step_with_the_regressor_as_instrument_is_rls():
+    rng = np.random.default_rng(0)
+    theta, P = np.zeros(3), 100.0 * np.eye(3)
+    t2, P2 = theta.copy(), P.copy()
+    for _ in range(50):
+        phi, y = rng.normal(size=3), rng.normal()
+        theta, P, e1 = rls_step(theta, P, phi, y, 0.99)
+        t2, P2, e2 = iv_step(t2, P2, phi, phi, y, 0.99)
+        assert e1 == pytest.approx(e2)
+    np.testing.assert_allclose(theta, t2, rtol=1e-9)
+    np.testing.assert_allclose(P, P2, rtol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_batch_refined_iv_is_consistent_where_least_squares_is_biased(seed):
+    r = simulate(parse_schedule("nominal:20"), seed=seed, snr_db=30)
+    u, y = r.u[100:700], r.y[100:700]
+    Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
+    ls = np.linalg.lstsq(Phi, Y, rcond=None)[0]
+    sriv, _ = refine_iv(u, y, ls, 2, 2, 1, prefilter=True)
+    assert abs(ls[0] - NOMINAL[0]) > 0.1  # sensor noise biases least squares
+    np.testing.assert_allclose(sriv, NOMINAL, atol=0.02)
+    np.testing.assert_allclose(sriv[2:], NOMINAL[2:], atol=0.002)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_noise_structure_tells_sensor_noise_from_equation_error(seed):
+    def record(**noise):
+        r = simulate(parse_schedule("nominal:20"), seed=seed, **noise)
+        return r.u[100:700], r.y[100:700]
+
+    for snr in (50, 30):
+        assert noise_structure(*record(snr_db=snr), 2, 2, 1) == "output-error"
+    for std in (0.002, 0.01):
+        assert noise_structure(*record(equation_noise_std=std), 2, 2, 1) == "equation-error"
+
+
+@pytest.mark.parametrize("name", ["sriv", "auto"])
+def test_pipeline_patterns_are_unbiased_and_their_covariance_is_honest(name):
+    """At 30 dB the window estimates centre on the true parameters, and their spread
+    matches their own covariance (mean squared Mahalanobis distance ~ dim)."""
+    cfg = Config(estimator=EstimatorConfig(name=name))
+    patterns = []
+    for seed in range(3):
+        r = simulate(parse_schedule("nominal:90"), seed=seed, snr_db=30)
+        patterns += [p for s in run_stage1(r.u, r.y, cfg) for p in s.patterns]
+    X = np.array([p.theta for p in patterns])
+    assert len(X) > 20
+    np.testing.assert_allclose(X.mean(0)[:2], NOMINAL[:2], atol=0.005)
+    np.testing.assert_allclose(X.mean(0)[2:], NOMINAL[2:], atol=0.0005)
+    q = [(p.theta - NOMINAL) @ np.linalg.solve(p.cov, p.theta - NOMINAL) for p in patterns]
+    assert 2.0 < np.mean(q) < 8.0
+
+
+def test_rls_patterns_are_biased_under_the_same_noise():
+    cfg = Config(estimator=EstimatorConfig(name="rls"))
+    r = simulate(parse_schedule("nominal:90"), seed=0, snr_db=30)
+    X = np.array([p.theta for s in run_stage1(r.u, r.y, cfg) for p in s.patterns])
+    assert abs(X.mean(0)[0] - NOMINAL[0]) > 0.1
