@@ -1,6 +1,6 @@
 """Monte-Carlo accuracy of the default pipeline on the paper's servo (run by hand).
 
-    python bench/accuracy.py --snr 40 --seeds 60 --first-seed 200
+    python bench/accuracy.py --snr 50 40 30 20 --seeds 60 --first-seed 200 [--estimator rls]
 
 Each run: nominal, two shuffled faults, nominal, the third fault, the first fault again
 (30 s each). A run passes when every condition maps to exactly one cluster, distinct
@@ -22,12 +22,12 @@ from fdi_audit.sim import parse_schedule, simulate
 FAULTS = ["no-speed-feedback", "low-armature-resistance", "high-friction"]
 
 
-def one_run(seed: int, snr: float, preset: str):
+def one_run(seed: int, snr: float, preset: str, estimator: str | None):
     rng = np.random.default_rng(1000 + seed)
     f = list(rng.permutation(FAULTS))
     order = ["nominal", f[0], f[1], "nominal", f[2], f[0]]
     r = simulate(parse_schedule(",".join(f"{c}:30" for c in order)), seed=seed, snr_db=snr)
-    cfg = load_config(preset=preset)
+    cfg = load_config(preset=preset).with_overrides("estimator", name=estimator)
     segments = classify([run_stage1(r.u, r.y, cfg)],
                         DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[0]
     steady_hours = len(r.y) * 0.02 / 3600
@@ -40,6 +40,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=200)
     ap.add_argument("--preset", default="default")
+    ap.add_argument("--estimator", default=None, help="override the preset's estimator")
     args = ap.parse_args()
     print(f"| SNR [dB] | runs | runs passing | missed changes | false transitions / h "
           f"| isolation errors | delay mean [s] | delay p95 [s] |")
@@ -48,7 +49,7 @@ def main() -> None:
         passed = missed = false = isolation = 0
         delays, hours = [], 0.0
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            s, h = one_run(seed, snr, args.preset)
+            s, h = one_run(seed, snr, args.preset, args.estimator)
             hours += h
             finite = [d for d in s.delays if np.isfinite(d)]
             delays += finite

@@ -83,9 +83,10 @@ class ZoneTracker:
         self.trace = Trace(trace_every) if trace_every > 0 else None
         m = config.model
         self.first = max(m.na, m.nk + m.nb - 1)
-        self.estimator = make_estimator(config.estimator.name, m.dim, config.estimator.p0,
-                                        config.estimator.forgetting, m.na, m.nk,
-                                        config.detection.window)
+        e = config.estimator
+        self.estimator = make_estimator(e.name, m.dim, p0=e.p0, forgetting=e.forgetting,
+                                        process_noise=e.process_noise, na=m.na, nk=m.nk,
+                                        record=config.detection.window)
         d = config.detection
         self.windows = [MovingWindow(s * d.window, m.dim) for s in d.parameter_scales]
         self.raw = MovingWindow(4 * d.window, 2)  # raw (y(k), u(k)) of the last 4 N samples

@@ -21,7 +21,7 @@ def arx_data(n=400, seed=0, noise=0.01):
 
 @pytest.mark.parametrize("name", sorted(ESTIMATORS))
 def test_update_returns_self_and_does_not_mutate_input(name):
-    est = make_estimator(name, 4, p0=1000.0, forgetting=1.0)
+    est = make_estimator(name, 4, p0=1000.0, forgetting=1.0, na=2)
     phi = np.array([0.1, -0.2, 1.0, -1.0])
     before = phi.copy()
     assert est.update(phi, 0.3) is est
@@ -35,7 +35,7 @@ def test_estimators_are_deterministic(name):
     Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
     runs = []
     for _ in range(2):
-        est = make_estimator(name, 4, p0=1000.0, forgetting=1.0)
+        est = make_estimator(name, 4, p0=1000.0, forgetting=1.0, na=2)
         for phi, yk in zip(Phi, Y):
             est.update(phi, yk)
         runs.append(est.theta.copy())
@@ -44,7 +44,7 @@ def test_estimators_are_deterministic(name):
 
 def test_unknown_estimator_is_a_config_error():
     with pytest.raises(ConfigError, match="choose from"):
-        make_estimator("magic", 4, 1.0, 1.0)
+        make_estimator("magic", 4)
 
 
 @settings(max_examples=40, deadline=None)
@@ -107,3 +107,36 @@ def test_regressor_matrix_layout_and_dead_time():
     assert first == 4
     assert list(Phi[0]) == [y[3], y[2], u[1], u[0]]
     assert Y[0] == y[4]
+
+
+def test_kalman_tracker_with_zero_process_noise_equals_rls():
+    """The filterpy tracker is the oracle: with q = 0 it is RLS (Joseph form vs ours)."""
+    from fdi_audit.estimation import KalmanTracker
+
+    u, y = arx_data(500, 7)
+    Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
+    rls, kf = RLS(4, p0=100.0), KalmanTracker(4, p0=100.0)
+    for phi, yk in zip(Phi, Y):
+        rls.update(phi, yk)
+        kf.update(phi, yk)
+        assert kf.eps == pytest.approx(rls.eps, rel=1e-6, abs=1e-9)
+    np.testing.assert_allclose(kf.theta, rls.theta, rtol=1e-7)
+    np.testing.assert_allclose(kf.P, rls.P, rtol=1e-5, atol=1e-12)
+
+
+def test_kalman_tracker_follows_a_drifting_parameter_that_rls_averages():
+    from fdi_audit.estimation import KalmanTracker
+
+    rng = np.random.default_rng(3)
+    n = 4000
+    gain = np.linspace(0.5, 1.5, n)  # b1 drifts
+    u = rng.choice([-1.0, 1.0], n)
+    y = np.zeros(n)
+    for t in range(1, n):
+        y[t] = 0.5 * y[t - 1] + gain[t] * u[t - 1] + 0.01 * rng.normal()
+    rls, kf = RLS(2), KalmanTracker(2, process_noise=1e-3)  # q in units of the noise variance
+    for t in range(1, n):
+        phi = np.array([y[t - 1], u[t - 1]])
+        rls.update(phi, y[t])
+        kf.update(phi, y[t])
+    assert abs(kf.theta[1] - 1.5) < 0.05 < abs(rls.theta[1] - 1.5)

@@ -1,21 +1,24 @@
 """Recursive parameter estimators, chosen by name."""
 
+import inspect
+
 from fdi_audit.errors import ConfigError
 from fdi_audit.estimation.iv import SRIV, AutoIV, RecursiveIV
+from fdi_audit.estimation.kalman import KalmanTracker
 from fdi_audit.estimation.rls import RLS
 
-ESTIMATORS = {"rls": RLS, "iv": RecursiveIV, "sriv": SRIV, "auto": AutoIV}
+ESTIMATORS = {"rls": RLS, "iv": RecursiveIV, "sriv": SRIV, "auto": AutoIV, "kalman": KalmanTracker}
 
 
-def make_estimator(name: str, dim: int, p0: float, forgetting: float, na: int = 0, nk: int = 1,
-                   record: int = 150):
-    """Build the estimator registered under ``name``; phi holds ``na`` output lags, then
-    inputs from dead time ``nk`` on; ``record``: the detector's window N [samples]."""
+def make_estimator(name: str, dim: int, **settings):
+    """Build the estimator registered under ``name`` for ``dim`` parameters, passing it the
+    ``settings`` its constructor takes (p0, forgetting, na, nk, record, process_noise)."""
     try:
         cls = ESTIMATORS[name]
     except KeyError:
         raise ConfigError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}") from None
-    return cls(dim, p0=p0, forgetting=forgetting, na=na, nk=nk, record=record)
+    accepted = inspect.signature(cls).parameters
+    return cls(dim, **{k: v for k, v in settings.items() if k in accepted})
 
 
-__all__ = ["ESTIMATORS", "RLS", "AutoIV", "RecursiveIV", "SRIV", "make_estimator"]
+__all__ = ["ESTIMATORS", "RLS", "AutoIV", "KalmanTracker", "RecursiveIV", "SRIV", "make_estimator"]
