@@ -133,7 +133,7 @@ def test_usage_errors_exit_2():
 
 def test_bad_schedule_is_a_clean_error(tmp_path):
     res = run("simulate", "-o", tmp_path / "x.csv", "--schedule", "warp:10")
-    assert res.exit_code == 1 and "unknown condition" in res.stderr
+    assert res.exit_code == 1 and "unknown servo condition" in res.stderr
 
 
 def test_python_dash_m_and_help_have_examples():

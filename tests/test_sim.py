@@ -7,6 +7,7 @@ from fdi_audit.errors import ScheduleError
 from fdi_audit.estimation.regressor import regressor_matrix
 from fdi_audit.sim import ServoParams, parse_schedule, simulate, true_arx
 from fdi_audit.sim.servo import state_space
+from fdi_audit.sim import PLANTS, MassSpringDamperParams
 
 
 def test_nominal_servo_has_the_designed_closed_loop_poles():
@@ -69,7 +70,24 @@ def test_schedule_syntax_aliases_and_overrides():
     s = parse_schedule("nominal:30,c:10,F=0.003+J=6e-4:5")
     assert [c.name for c in s] == ["nominal", "high-friction", "F=0.003+J=0.0006"]
     assert dict(s[2].overrides) == {"F": 0.003, "J": 6e-4}
-    for bad, word in [("nominal", "CONDITION:SECONDS"), ("bogus:3", "unknown condition"),
+    for bad, word in [("nominal", "CONDITION:SECONDS"), ("bogus:3", "unknown servo condition"),
                       ("Q=1:3", "unknown servo parameter"), ("c:-1", "positive"), ("c:x", "not a number")]:
         with pytest.raises(ScheduleError, match=word):
             parse_schedule(bad)
+
+
+def test_the_second_plant_is_a_lightly_damped_mass_spring_damper_with_its_own_faults():
+    msd = PLANTS["msd"]
+    A, _, _ = MassSpringDamperParams().state_space()
+    poles = np.linalg.eigvals(A)
+    assert np.all(poles.real < 0) and np.all(np.abs(poles.imag) > 5)  # oscillatory, ~1 Hz
+    r = simulate(parse_schedule("nominal:10,spring-loss:10,payload:10", msd), seed=0,
+                 sample_time=0.05, base=msd.params)
+    Phi, Y, first = regressor_matrix(r.u, r.y, 2, 2, 1)
+    for name in r.names:
+        theta = np.array(r.truth["conditions"][name]["arx"]["theta"])
+        idx = np.flatnonzero(r.condition == r.names.index(name))
+        idx = idx[(idx >= first + 2) & np.isin(idx - 2, idx)] - first
+        np.testing.assert_allclose(Phi[idx] @ theta, Y[idx], atol=1e-12)
+    with pytest.raises(ScheduleError, match="unknown msd condition"):
+        parse_schedule("high-friction:3", msd)

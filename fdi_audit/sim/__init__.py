@@ -1,10 +1,12 @@
-"""DC-motor position servo simulator (the paper's demonstration plant)."""
+"""Plant simulators: the paper's DC-motor position servo and a mass-spring-damper."""
 
-from fdi_audit.sim.faults import FAULTS, parse_schedule, Condition
-from fdi_audit.sim.servo import ServoParams, discretise, true_arx
+from fdi_audit.sim.discrete import discretise, true_arx
+from fdi_audit.sim.faults import FAULTS, PLANTS, Condition, Plant, get_plant, parse_schedule
+from fdi_audit.sim.msd import MassSpringDamperParams
+from fdi_audit.sim.servo import ServoParams
 from fdi_audit.sim.simulate import SimResult, simulate
 
 __all__ = [
-    "FAULTS", "Condition", "ServoParams", "SimResult", "discretise", "parse_schedule",
-    "simulate", "true_arx",
+    "FAULTS", "PLANTS", "Condition", "MassSpringDamperParams", "Plant", "ServoParams",
+    "SimResult", "discretise", "get_plant", "parse_schedule", "simulate", "true_arx",
 ]

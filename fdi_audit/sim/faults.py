@@ -1,20 +1,37 @@
-"""The paper's faults by name, and the schedule syntax ``nominal:30,high-friction:30``."""
+"""Plants and their faults by name, and the schedule syntax ``nominal:30,high-friction:30``."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from fdi_audit.errors import ScheduleError
-from fdi_audit.sim.servo import ServoParams
+from fdi_audit.sim.msd import MSD_FAULTS, MassSpringDamperParams
+from fdi_audit.sim.servo import SERVO_ALIASES, SERVO_FAULTS, ServoParams
 
-#: Paper section 4: (a) no speed feedback, (b) Ra 3.2 -> 1.6 ohm, (c) F 0.001 -> 0.005.
-FAULTS: dict[str, dict[str, float]] = {
-    "nominal": {},
-    "no-speed-feedback": {"K2": 0.0},
-    "low-armature-resistance": {"Ra": 1.6},
-    "high-friction": {"F": 0.005},
+
+@dataclass(frozen=True)
+class Plant:
+    """A simulated plant: default parameters, named faults (parameter overrides), aliases."""
+
+    name: str
+    params: object
+    faults: dict[str, dict[str, float]]
+    aliases: dict[str, str]
+    sample_time: float
+
+
+PLANTS = {
+    "servo": Plant("servo", ServoParams(), SERVO_FAULTS, SERVO_ALIASES, 0.02),
+    "msd": Plant("msd", MassSpringDamperParams(), MSD_FAULTS, {}, 0.05),
 }
-ALIASES = {"a": "no-speed-feedback", "b": "low-armature-resistance", "c": "high-friction"}
+FAULTS = SERVO_FAULTS
+
+
+def get_plant(name: str) -> Plant:
+    try:
+        return PLANTS[name]
+    except KeyError:
+        raise ScheduleError(f"unknown plant {name!r}; choose from {', '.join(PLANTS)}") from None
 
 
 @dataclass(frozen=True)
@@ -26,8 +43,9 @@ class Condition:
     duration: float
 
 
-def resolve_condition(token: str) -> tuple[str, dict[str, float]]:
+def resolve_condition(token: str, plant: Plant = PLANTS["servo"]) -> tuple[str, dict[str, float]]:
     """``high-friction``, ``c``, ``F=0.003`` or ``c+J=6e-4`` -> (canonical name, overrides)."""
+    names_of = plant.params.names()
     overrides: dict[str, float] = {}
     names = []
     for part in token.split("+"):
@@ -35,37 +53,39 @@ def resolve_condition(token: str) -> tuple[str, dict[str, float]]:
         if "=" in part:
             key, _, value = part.partition("=")
             key = key.strip()
-            if key not in ServoParams.names():
+            if key not in names_of:
                 raise ScheduleError(
-                    f"unknown servo parameter {key!r} in {token!r}; use one of "
-                    f"{', '.join(ServoParams.names())}")
+                    f"unknown {plant.name} parameter {key!r} in {token!r}; use one of "
+                    f"{', '.join(names_of)}")
             try:
                 overrides[key] = float(value)
             except ValueError:
                 raise ScheduleError(f"parameter {key} in {token!r} needs a number, got {value!r}") from None
             names.append(f"{key}={overrides[key]:g}")
         else:
-            name = ALIASES.get(part, part)
-            if name not in FAULTS:
+            name = plant.aliases.get(part, part)
+            if name not in plant.faults:
+                aliases = f" (aliases {', '.join(plant.aliases)})" if plant.aliases else ""
                 raise ScheduleError(
-                    f"unknown condition {part!r}; use one of {', '.join(FAULTS)} "
-                    f"(aliases a, b, c) or a parameter override such as F=0.003")
-            overrides.update(FAULTS[name])
+                    f"unknown {plant.name} condition {part!r}; use one of "
+                    f"{', '.join(plant.faults)}{aliases} or a parameter override such as "
+                    f"{names_of[0]}=2.0")
+            overrides.update(plant.faults[name])
             names.append(name)
     return "+".join(names), overrides
 
 
-def parse_overrides(items: list[str]) -> dict[str, float]:
+def parse_overrides(items: list[str], plant: Plant = PLANTS["servo"]) -> dict[str, float]:
     """``["La=0.01", "J=6e-4"]`` -> {"La": 0.01, "J": 0.0006}; only parameter overrides."""
     overrides: dict[str, float] = {}
     for item in items:
         if "=" not in item:
             raise ScheduleError(f"--set needs KEY=VALUE, e.g. --set La=0.01; got {item!r}")
-        overrides.update(resolve_condition(item)[1])
+        overrides.update(resolve_condition(item, plant)[1])
     return overrides
 
 
-def parse_schedule(text: str) -> list[Condition]:
+def parse_schedule(text: str, plant: Plant = PLANTS["servo"]) -> list[Condition]:
     """Parse ``COND:SECONDS[,COND:SECONDS...]`` into conditions, in order."""
     conditions = []
     for item in text.split(","):
@@ -80,6 +100,6 @@ def parse_schedule(text: str) -> list[Condition]:
             raise ScheduleError(f"duration {seconds!r} in {item.strip()!r} is not a number of seconds") from None
         if not duration > 0:
             raise ScheduleError(f"duration in {item.strip()!r} must be positive")
-        name, overrides = resolve_condition(token)
+        name, overrides = resolve_condition(token, plant)
         conditions.append(Condition(name, tuple(sorted(overrides.items())), duration))
     return conditions

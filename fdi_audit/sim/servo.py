@@ -2,7 +2,7 @@
 
 Loop (paper Fig. 2): V = K3 (psi_i - psi_o) - K2 * omega; the motor turns V into shaft
 position psi_o. States (SI units): psi [rad], omega [rad/s] and, when La > 0, the armature
-current i [A]. Discretised exactly under a zero-order hold on psi_i.
+current i [A].
 """
 
 from __future__ import annotations
@@ -10,8 +10,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.signal import ss2tf
 
 
 @dataclass(frozen=True)
@@ -42,6 +40,19 @@ class ServoParams:
     def order(self) -> int:
         return 3 if self.La > 0 else 2
 
+    def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return state_space(self)
+
+
+#: Paper section 4: (a) no speed feedback, (b) Ra 3.2 -> 1.6 ohm, (c) F 0.001 -> 0.005.
+SERVO_FAULTS: dict[str, dict[str, float]] = {
+    "nominal": {},
+    "no-speed-feedback": {"K2": 0.0},
+    "low-armature-resistance": {"Ra": 1.6},
+    "high-friction": {"F": 0.005},
+}
+SERVO_ALIASES = {"a": "no-speed-feedback", "b": "low-armature-resistance", "c": "high-friction"}
+
 
 def state_space(p: ServoParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous closed loop dx/dt = A x + B psi_i, psi_o = C x.
@@ -67,26 +78,3 @@ def state_space(p: ServoParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, C
 
 
-def discretise(p: ServoParams, sample_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation: x[k+1] = Ad x[k] + Bd u[k], y[k] = C x[k]."""
-    A, B, C = state_space(p)
-    n = A.shape[0]
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = A
-    M[:n, n:] = B
-    E = expm(M * sample_time)
-    return E[:n, :n], E[:n, n:], C
-
-
-def true_arx(p: ServoParams, sample_time: float) -> dict:
-    """True discrete ARX parameters (paper sign convention, nk = 1).
-
-    y(t) = a1 y(t-1) + ... + a_n y(t-n) + b1 u(t-1) + ... + b_n u(t-n); n = plant order.
-    Returns {"na", "nb", "nk", "theta": [a1..a_n, b1..b_n]}."""
-    Ad, Bd, C = discretise(p, sample_time)
-    num, den = ss2tf(Ad, Bd, C, np.zeros((1, 1)))
-    num = np.atleast_2d(num)[0]
-    n = Ad.shape[0]
-    a = -den[1:] / den[0]
-    b = num[1:] / den[0]
-    return {"na": n, "nb": n, "nk": 1, "theta": [float(v) for v in np.concatenate([a, b])]}

@@ -10,7 +10,8 @@ from scipy.signal import lfilter, lfiltic
 from fdi_audit.errors import ScheduleError
 from fdi_audit.sim.faults import Condition
 from fdi_audit.sim.prbs import prbs
-from fdi_audit.sim.servo import ServoParams, discretise, true_arx
+from fdi_audit.sim.discrete import discretise, true_arx
+from fdi_audit.sim.servo import ServoParams
 
 
 @dataclass
@@ -30,8 +31,10 @@ def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0
              snr_db: float | None = None, noise_std: float | None = None,
              equation_noise_std: float = 0.0, operating_point: float = 0.0,
              prbs_variance: float = 0.2, prbs_clock: int = 5,
-             base: ServoParams = ServoParams()) -> SimResult:
+             base=ServoParams()) -> SimResult:
     """Simulate ``schedule`` with exact ZOH steps; the state carries across condition switches.
+
+    ``base``: the plant's nominal parameters (ServoParams, MassSpringDamperParams, ...).
 
     Measurement noise on y is white Gaussian, given as ``snr_db`` (std of the clean output
     about its mean over std of noise) or as ``noise_std`` [rad]. ``equation_noise_std`` adds a

@@ -1,0 +1,34 @@
+"""Exact zero-order-hold discretisation and the true ARX parameters of any linear plant.
+
+A plant's parameters object has ``state_space() -> (A (n, n), B (n, 1), C (1, n))``."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.signal import ss2tf
+
+
+def discretise(p, sample_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """x[k+1] = Ad x[k] + Bd u[k], y[k] = C x[k], with u held over each sample [s]."""
+    A, B, C = p.state_space()
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * sample_time)
+    return E[:n, :n], E[:n, n:], C
+
+
+def true_arx(p, sample_time: float) -> dict:
+    """True discrete ARX parameters (paper sign convention, nk = 1).
+
+    y(t) = a1 y(t-1) + ... + a_n y(t-n) + b1 u(t-1) + ... + b_n u(t-n); n = plant order.
+    Returns {"na", "nb", "nk", "theta": [a1..a_n, b1..b_n]}."""
+    Ad, Bd, C = discretise(p, sample_time)
+    num, den = ss2tf(Ad, Bd, C, np.zeros((1, 1)))
+    num = np.atleast_2d(num)[0]
+    n = Ad.shape[0]
+    a = -den[1:] / den[0]
+    b = num[1:] / den[0]
+    return {"na": n, "nb": n, "nk": 1, "theta": [float(v) for v in np.concatenate([a, b])]}
