@@ -1,0 +1,90 @@
+"""Derive a configuration from a log: noise structure, thresholds in the log's units,
+excitation and a window length. Pure computation on arrays (no I/O)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+from scipy.stats import chi2, f as f_dist
+
+from fdi_audit.config import Config
+from fdi_audit.estimation.refine import noise_structure, refine_iv
+from fdi_audit.estimation.regressor import regressor_matrix
+
+
+def slowest_time_constant(theta: np.ndarray, na: int, sample_time: float) -> float:
+    """Time constant [s] of the slowest pole of 1 - a1 z^-1 - ... (inf if not stable)."""
+    poles = np.roots(np.concatenate([[1.0], -theta[:na]])) if na else np.array([0.0])
+    radius = float(np.max(np.abs(poles)))
+    if radius >= 1.0:
+        return np.inf
+    return -sample_time / np.log(radius) if radius > 0 else sample_time
+
+
+def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) -> dict:
+    """What the default pipeline derives from u, y (shape (n,)) at ``sample_time`` [s].
+
+    Returns a JSON-ready dict: the noise structure and estimator, the model estimate, the
+    noise variance, the thresholds as numbers in the log's units (A, B, the parameter
+    test's F bounds, an equivalent absolute aT and aP), an excitation measure (the
+    condition number of the normalised window information, worst over windows) and a
+    window length of about six slowest time constants (the paper's rule)."""
+    m, d = config.model, config.detection
+    n = min(len(y), 4 * d.window)
+    u0, y0 = u[:n], y[:n]
+    noise = noise_structure(u0, y0, m.na, m.nb, m.nk)
+    Phi, Y, _ = regressor_matrix(u0, y0, m.na, m.nb, m.nk)
+    theta = np.linalg.lstsq(Phi, Y, rcond=None)[0]
+    if noise == "output-error":
+        theta, _ = refine_iv(u0, y0, theta, m.na, m.nb, m.nk, prefilter=True)
+    residual = Y - Phi @ theta
+    noise_var = float(residual @ residual / max(len(Y) - m.dim, 1))
+    tau = slowest_time_constant(theta, m.na, sample_time)
+    window = int(np.clip(np.ceil(6 * tau / sample_time), 50, 2000)) if np.isfinite(tau) else d.window
+    Phi_all, _, _ = regressor_matrix(u, y, m.na, m.nb, m.nk)
+    conditions, traces = [], []
+    for start in range(0, len(Phi_all) - d.window + 1, d.window):
+        R = Phi_all[start:start + d.window].T @ Phi_all[start:start + d.window]
+        scale = np.sqrt(np.diag(R))
+        if np.all(scale > 0):
+            conditions.append(float(np.linalg.cond(R / np.outer(scale, scale))))
+            traces.append(float(np.trace(np.linalg.inv(R))))
+    alpha = d.parameter_alpha / len(d.parameter_scales)
+    c = config.clustering
+    return {
+        "noise": noise,
+        "estimator": "sriv" if noise == "output-error" else "rls",
+        "theta": theta.tolist(),
+        "noise_variance": noise_var,
+        "slowest_time_constant_s": tau,
+        "suggested_window": window,
+        "excitation_condition_worst": max(conditions) if conditions else None,
+        "thresholds": {
+            "accept_A": c.accept if c.accept is not None else float(chi2.isf(c.accept_alpha, m.dim)),
+            "new_B": c.new if c.new is not None else float(chi2.isf(c.new_alpha, m.dim)),
+            "parameter_F": [float(f_dist.isf(alpha, m.dim, s * d.window - m.dim)) for s in d.parameter_scales],
+            "energy_aT": d.energy_threshold if d.energy_threshold is not None
+            else noise_var * float(chi2.isf(d.energy_alpha, d.window)),
+            "trace_aP": d.trace_threshold if d.trace_threshold is not None
+            else (float(np.median(traces)) if traces else None),
+        },
+    }
+
+
+def calibrated_config_toml(report: dict, config: Config) -> str:
+    """A TOML config that pins what calibration found: the estimator and the clustering
+    thresholds as numbers. The window stays as configured (the suggestion is a comment);
+    aT and aP stay derived per window, since their scale depends on the estimator."""
+    t = report["thresholds"]
+    lines = ["# written by fdi-audit calibrate",
+             f"# noise: {report['noise']}; noise variance {report['noise_variance']:.6g}; "
+             f"slowest time constant {report['slowest_time_constant_s']:.4g} s",
+             f"# the paper's rule (window = 6 time constants) suggests window = {report['suggested_window']}",
+             f"# energy test at this noise level: energy_threshold = {t['energy_aT']:.6g}",
+             "[model]"]
+    lines += [f"{k} = {v}" for k, v in asdict(config.model).items()]
+    lines += ["[estimator]", f'name = "{report["estimator"]}"',
+              "[detection]", f"window = {config.detection.window}",
+              "[clustering]", f"accept = {t['accept_A']!r}", f"new = {t['new_B']!r}"]
+    return "\n".join(lines) + "\n"

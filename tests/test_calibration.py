@@ -1,0 +1,25 @@
+"""`calibrate`: what the default pipeline derives from a log, and a config that loads."""
+
+import numpy as np
+import pytest
+
+from fdi_audit.calibration import calibrate, calibrated_config_toml
+from fdi_audit.config import Config, load_config
+from fdi_audit.sim import parse_schedule, simulate
+
+
+@pytest.mark.parametrize("noise,expected", [({"snr_db": 40}, "sriv"), ({"equation_noise_std": 0.002}, "rls")])
+def test_calibrate_finds_the_noise_structure_and_the_papers_window(tmp_path, noise, expected):
+    r = simulate(parse_schedule("nominal:60"), seed=2, **noise)
+    report = calibrate(r.u, r.y, 0.02, Config())
+    assert report["estimator"] == expected
+    truth = r.truth["conditions"]["nominal"]["arx"]["theta"]
+    np.testing.assert_allclose(report["theta"][:2], truth[:2], atol=0.02)
+    # slowest closed-loop pole -3.2 1/s: tau = 0.31 s; six of them is about 94 samples
+    assert report["slowest_time_constant_s"] == pytest.approx(1 / 3.2, rel=0.1)
+    assert 85 <= report["suggested_window"] <= 105
+    path = tmp_path / "fdi.toml"
+    path.write_text(calibrated_config_toml(report, Config()))
+    cfg = load_config(path)
+    assert cfg.estimator.name == expected
+    assert cfg.clustering.accept == pytest.approx(report["thresholds"]["accept_A"])
