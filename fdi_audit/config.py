@@ -173,32 +173,21 @@ PRESETS = {
 
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:
-    """Start from ``preset`` and apply the sections of a TOML file, if given."""
+    """Start from ``preset`` (or the file's top-level ``preset = "..."``) and apply the
+    file's [model], [estimator], [detection] and [clustering] sections, if a file is given."""
+    data: dict = {}
+    if path is not None:
+        try:
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} not found; check the --config path") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+        preset = data.pop("preset", preset)
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     config = PRESETS[preset]
-    if path is None:
-        return config
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} not found; check the --config path") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
     sections = {f.name for f in fields(Config)}
-    if "preset" in data:
-        return load_config_data(data, sections, path)
-    return _apply(config, data, sections, path)
-
-
-def load_config_data(data: dict, sections: set[str], path) -> Config:
-    preset = data.pop("preset")
-    if preset not in PRESETS:
-        raise ConfigError(f"{path}: unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    return _apply(PRESETS[preset], data, sections, path)
-
-
-def _apply(config: Config, data: dict, sections: set[str], path) -> Config:
     for section, values in data.items():
         if section not in sections or not isinstance(values, dict):
             raise ConfigError(f"{path}: unknown section [{section}]; use {', '.join(sorted(sections))}")
