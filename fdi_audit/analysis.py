@@ -9,6 +9,7 @@ from typing import Callable
 
 from fdi_audit.clustering import ClusterState, DecisionDirectedClusterer
 from fdi_audit.config import Config
+from fdi_audit.errors import LogDataError
 from fdi_audit.logs import LogData, read_log
 from fdi_audit.pipeline import Segment, Stretch, classify, run_stage1
 
@@ -62,11 +63,41 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
     for log in logs:
         if progress:
             progress(log.path)
-        results.append(LogResult(log, run_stage1(log.u, log.y, config)))
+        results.append(LogResult(log, stage1(log, config)))
     clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim, clusters)
     for result, segments in zip(results, classify([r.stretches for r in results], clusterer)):
         result.segments = segments
     return AnalysisResult(results, clusterer.clusters, clusterer.founded, config)
+
+
+def stage1(log: LogData, config: Config) -> list[Stretch]:
+    """Stage 1 on each gap-free piece of ``log`` (``LogData.pieces``): the estimator and the
+    detector start afresh in every piece, so nothing is estimated across a gap and no
+    stretch spans one. Stretch and pattern indices are shifted to log indices. A piece too
+    short for the detector is one transition stretch (test "gap"); a log with no piece long
+    enough fails like a short log."""
+    if len(log.pieces) <= 1:
+        return run_stage1(log.u, log.y, config)
+    out: list[Stretch] = []
+    short: LogDataError | None = None
+    analysed = 0
+    for a, b in log.pieces:
+        try:
+            stretches = run_stage1(log.u[a:b], log.y[a:b], config)
+        except LogDataError as e:  # too short for two windows
+            short = e
+            out.append(Stretch("transition", a, b, None, "gap"))
+            continue
+        for s in stretches:
+            s.start, s.end = s.start + a, s.end + a
+            s.detected_at = None if s.detected_at is None else s.detected_at + a
+            for p in s.patterns:
+                p.start, p.end = p.start + a, p.end + a
+        out.extend(stretches)
+        analysed += 1
+    if not analysed:
+        raise LogDataError(f"{log.path}: every piece between its gaps is too short: {short}")
+    return out
 
 
 def read_logs(paths: list[str], selectors: Selectors) -> list[LogData]:

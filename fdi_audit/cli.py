@@ -65,29 +65,34 @@ def main_options(debug: Annotated[bool, typer.Option("--debug", help="Show trace
 @guarded
 def simulate(
     output: Annotated[Path, typer.Option("-o", "--output", help="Log to write: .csv or .mcap.")],
-    schedule: Annotated[str, typer.Option(help="CONDITION:SECONDS,... ; conditions: nominal, "
+    schedule: Annotated[str, typer.Option(help="CONDITION:SECONDS,... ; servo conditions: nominal, "
                                           "no-speed-feedback (a), low-armature-resistance (b), "
-                                          "high-friction (c), or overrides like F=0.003 or c+J=6e-4.")]
+                                          "high-friction (c); msd: nominal, spring-loss, added-damping, "
+                                          "payload; or overrides like F=0.003 or c+J=6e-4.")]
     = "nominal:30,a:30,b:30,c:30,nominal:30",
+    plant: Annotated[str, typer.Option(help="servo (the paper's) or msd (mass-spring-damper).")] = "servo",
     seed: Annotated[int, typer.Option(help="Random seed (PRBS and noise).")] = 0,
     snr: Annotated[Optional[float], typer.Option(help="Measurement noise on y as SNR [dB].")] = None,
-    noise_std: Annotated[Optional[float], typer.Option(help="Measurement noise std on y [rad].")] = None,
-    equation_noise: Annotated[float, typer.Option(help="White equation-error std [rad].")] = 0.0,
-    sample_time: Annotated[float, typer.Option(help="Sampling interval [s].")] = 0.02,
-    operating_point: Annotated[float, typer.Option(help="Mean of the PRBS input [rad].")] = 0.0,
-    set_: Annotated[Optional[list[str]], typer.Option("--set", help="Override a base servo "
+    noise_std: Annotated[Optional[float], typer.Option(help="Measurement noise std on y.")] = None,
+    equation_noise: Annotated[float, typer.Option(help="White equation-error std.")] = 0.0,
+    sample_time: Annotated[Optional[float], typer.Option(help="Sampling interval [s] (servo 0.02, msd 0.05).")] = None,
+    operating_point: Annotated[float, typer.Option(help="Mean of the PRBS input.")] = 0.0,
+    set_: Annotated[Optional[list[str]], typer.Option("--set", help="Override a base plant "
                                                       "parameter, e.g. --set La=0.01 (repeatable).")] = None,
 ):
-    """Simulate the paper's DC-motor position servo with faults; write a log plus ground truth.
+    """Simulate a plant with faults (default: the paper's DC-motor position servo); write a
+    log plus ground truth.
 
     Example: fdi-audit simulate --schedule nominal:30,high-friction:30 --snr 40 -o run.csv
     """
     from fdi_audit.logs import write_log, write_truth
-    from fdi_audit.sim import ServoParams, parse_schedule, simulate as run
+    from fdi_audit.sim import get_plant, parse_schedule, simulate as run
     from fdi_audit.sim.faults import parse_overrides
 
-    base = ServoParams().with_overrides(parse_overrides(set_ or []))
-    result = run(parse_schedule(schedule), seed=seed, sample_time=sample_time, snr_db=snr,
+    chosen = get_plant(plant)
+    base = chosen.params.with_overrides(parse_overrides(set_ or [], chosen))
+    result = run(parse_schedule(schedule, chosen), seed=seed,
+                 sample_time=sample_time or chosen.sample_time, snr_db=snr,
                  noise_std=noise_std, equation_noise_std=equation_noise,
                  operating_point=operating_point, base=base)
     write_log(output, result.t, result.u, result.y)
@@ -100,10 +105,10 @@ def simulate(
 @guarded
 def analyze(
     logs: Annotated[list[Path], typer.Argument(help="CSV or MCAP logs, analysed in this order.")],
-    time: Annotated[str, typer.Option("--time", help="Time column/field; 'none' for no time column.")] = "t",
+    time: Annotated[str, typer.Option("--time", help="Time column/field (MCAP: log_time, header = header.stamp, publish_time or TOPIC:FIELD); 'none' for no time column.")] = "t",
     time_unit: Annotated[str, typer.Option(help="Unit of the time column: s, ms, us or ns.")] = "s",
-    input_: Annotated[str, typer.Option("--input", help="Input column/field u.")] = "u",
-    output_: Annotated[str, typer.Option("--output", help="Output column/field y.")] = "y",
+    input_: Annotated[str, typer.Option("--input", help="Input column/field u; MCAP: TOPIC:FIELD, e.g. /cmd:data (see `fdi-audit inspect`).")] = "u",
+    output_: Annotated[str, typer.Option("--output", help="Output column/field y, e.g. /joint_states:position[name=servo].")] = "y",
     sample_time: Annotated[Optional[float], typer.Option(help="Sample time [s]; rows are taken as uniformly spaced.")] = None,
     config: Annotated[Optional[Path], typer.Option(help="TOML file with [model], [estimator], [detection], [clustering].")] = None,
     preset: Annotated[str, typer.Option(help="Starting configuration: default or paper.")] = "default",
@@ -115,7 +120,7 @@ def analyze(
     na: Annotated[Optional[int], typer.Option(help="ARX output order.")] = None,
     nb: Annotated[Optional[int], typer.Option(help="ARX input order.")] = None,
     nk: Annotated[Optional[int], typer.Option(help="Dead time [samples].")] = None,
-    estimator: Annotated[Optional[str], typer.Option(help="Estimator: rls.")] = None,
+    estimator: Annotated[Optional[str], typer.Option(help="Estimator: auto (default), rls (the paper), iv, sriv, kalman.")] = None,
     p0: Annotated[Optional[float], typer.Option(help="Initial/reset covariance P = p0 I.")] = None,
     forgetting: Annotated[Optional[float], typer.Option(help="Forgetting factor in (0, 1].")] = None,
     accept: Annotated[Optional[float], typer.Option(help="Clustering threshold A on Q.")] = None,
@@ -125,6 +130,10 @@ def analyze(
     force: Annotated[bool, typer.Option("--force", help="Re-analyse logs already in the registry: their old patterns are taken out of their clusters and the run is replaced.")] = False,
     fail_on_new: Annotated[bool, typer.Option("--fail-on-new", help="Exit 3 if a converged segment is in a new or unlabelled cluster.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the fdi-audit/analysis-1 JSON.")] = False,
+    plot: Annotated[Optional[Path], typer.Option("--plot", help="Write a PNG: residual energy, parameter test, decisions, parameters, cluster ellipses (needs the plot extra).")] = None,
+    annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write an MCAP: the input log plus channels for parameters, residuals, zones, decisions and foxglove.Log events.")] = None,
+    pair: Annotated[Optional[str], typer.Option(help="Two parameters for the cluster ellipses in --plot, e.g. a1,a2.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors (and --json).")] = False,
 ):
     """Identify, find transition zones and classify every converged stretch of each log.
 
@@ -133,13 +142,16 @@ def analyze(
     A log analysed before (same sha256) reports its stored run unless --force.
 
     Example: fdi-audit analyze sample_logs/paper.csv --system bench-servo --json
+
+    Example: fdi-audit analyze run.mcap --plot run.png --annotate run-annotated.mcap
     """
     from fdi_audit.analysis import Selectors
     from fdi_audit.registry.persist import analyze_with_registry as run
     from fdi_audit.registry import Registry
     from fdi_audit.config import load_config
     from fdi_audit.report.json_report import analysis_to_json
-    from fdi_audit.report.text import analysis_to_text
+    from fdi_audit.report.outputs import preflight, write_with_progress
+    from fdi_audit.report.tables import cluster_seen, console, log_callback, print_summary, progress_bar
 
     cfg = load_config(config, preset)
     cfg = cfg.with_overrides("model", na=na, nb=nb, nk=nk)
@@ -149,15 +161,41 @@ def analyze(
                              tests=None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip()))
     cfg = cfg.with_overrides("clustering", accept=accept, new=new)
     selectors = Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
-    with Registry(registry) as reg:
-        result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force)
+    preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
+    with progress_bar(quiet) as bar, Registry(registry) as reg:
+        result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
+                     progress=log_callback(bar, len(logs)))
+    for r in result.logs if not quiet else []:
+        for w in r.log.warnings:
+            typer.echo(f"fdi-audit: warning: {w}", err=True)
+    write_with_progress(result, quiet, plot=plot, annotate=annotate, pair=pair)
     if as_json:
         typer.echo(json.dumps(analysis_to_json(result), indent=2))
-    else:
-        typer.echo(analysis_to_text(result))
+    elif not quiet:
+        print_summary(result, console(), cluster_seen(registry))
     if fail_on_new and result.has_new_or_unlabelled():
         typer.echo("fdi-audit: a converged segment is in a new or unlabelled cluster (--fail-on-new)", err=True)
         raise typer.Exit(3)
+
+
+@app.command("inspect")
+@guarded
+def inspect_(
+    log: Annotated[Path, typer.Argument(help="CSV or MCAP log.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+):
+    """List a log's channels or columns, message counts and rates, its numeric fields with
+    the selector that picks each, and its time span.
+
+    Example: fdi-audit inspect bag.mcap, then fdi-audit analyze bag.mcap
+    --input /cmd:data --output /joint_states:position[name=servo]
+    """
+    from fdi_audit.logs import format_inspect, inspect_log
+
+    doc = inspect_log(log)
+    typer.echo(json.dumps(doc, indent=2) if as_json else format_inspect(doc))
+    for w in doc["warnings"]:
+        typer.echo(f"fdi-audit: warning: {w}", err=True)
 
 
 @app.command()
@@ -263,6 +301,55 @@ def runs(registry: RegistryOption = None,
 
     display, rows = list_runs(registry)
     typer.echo(json.dumps({"registry": display, "runs": rows}, indent=2) if as_json else runs_table(display, rows))
+
+
+RunArgument = Annotated[str, typer.Argument(metavar="RUN", help="Registry run id (see `fdi-audit runs`), or a log file to analyse afresh without the registry.")]
+PresetOption = Annotated[str, typer.Option(help="Configuration when RUN is a log file: default or paper.")]
+
+
+@app.command()
+@guarded
+def plot(
+    run_or_log: RunArgument,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Image to write (.png; .svg, .pdf work too).")],
+    figure: Annotated[str, typer.Option(help="overview, residuals (paper Figs 3-5), parameters, or ellipses (Fig 1).")] = "overview",
+    pair: Annotated[Optional[str], typer.Option(help="Two parameters for the ellipses, e.g. a1,b1.")] = None,
+    preset: PresetOption = "default",
+    registry: RegistryOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
+):
+    """Plot a run: residual energy and decisions (paper Figs 3-5), parameter trajectories with
+    cluster means, clusters as confidence ellipses (Fig 1).
+
+    Example: fdi-audit plot 3 --figure residuals -o run3.png
+    """
+    from fdi_audit.report.outputs import write_with_progress
+    from fdi_audit.report.runs import load
+
+    result, views = load(run_or_log, registry, preset)
+    write_with_progress(result, quiet, views=views, plot=output, pair=pair, kind=figure)
+
+
+@app.command()
+@guarded
+def report(
+    run_or_log: RunArgument,
+    html: Annotated[Path, typer.Option("--html", help="Self-contained HTML page to write.")],
+    pair: Annotated[Optional[str], typer.Option(help="Two parameters for the ellipses, e.g. a1,a2.")] = None,
+    preset: PresetOption = "default",
+    registry: RegistryOption = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors.")] = False,
+):
+    """Write one self-contained HTML page for a run (plots embedded, segment and cluster
+    tables, configuration) to attach to a ticket.
+
+    Example: fdi-audit report 3 --html run3.html
+    """
+    from fdi_audit.report.outputs import write_with_progress
+    from fdi_audit.report.runs import load
+
+    result, views = load(run_or_log, registry, preset)
+    write_with_progress(result, quiet, views=views, html=html, pair=pair)
 
 
 @app.command("export")

@@ -213,7 +213,12 @@ def test_truncated_mcap(tmp_path):
     data = p.read_bytes()
     for cut in (9, 100, len(data) // 2, len(data) - 10):
         p.write_bytes(data[:cut])
-        raises(LogReadError, p, "corrupt or truncated", "re-export")
+        try:  # one chunk: a cut inside it loses every message; a cut in the summary none
+            log = read_log(p)
+        except (LogReadError, LogDataError) as e:
+            assert "\n" not in str(e)
+            continue
+        assert len(log) == 3000 and any("truncated" in w or "footer" in w for w in log.warnings)
 
 
 def test_bad_time_unit_and_sample_time(tmp_path):
@@ -246,8 +251,6 @@ def test_missing_column(tmp_path):
     ("t,u,y\n0,1,2\nnan,1,2\n0.2,1,2\n", ["time column 't'", "nan", "data row 2"]),
     ("t,u,y\n0,1,2\n0.1,1,2\n0.1,1,2\n", ["data row 3", "repeats the previous", "strictly"]),
     ("t,u,y\n0,1,2\n0.1,1,2\n0.05,1,2\n", ["data row 3", "goes back in time", "--sample-time"]),
-    ("t,u,y\n" + "".join(f"{k * 0.1!r},1,2\n" for k in range(10)) + "5,1,2\n",
-     ["irregularly sampled", "data row 11", "resampling is not supported", "--sample-time"]),
     ("t,u,y\n0,1,2\n", ["only 1 sample", "--sample-time"]),
 ])
 def test_bad_csv_data(tmp_path, text, words):
@@ -260,10 +263,12 @@ def test_csv_without_header(tmp_path):
 
 def test_mcap_selectors(tmp_path):
     p = json_mcap(tmp_path / "run.mcap", [{"cmd": k, "pos": k} for k in range(5)])
-    raises(SelectorError, p, "'u'", "'y'", "/servo:cmd", "/servo:pos", "--input TOPIC:FIELD")
+    raises(SelectorError, p, "'u'", "/servo:cmd", "/servo:pos", "--input TOPIC:FIELD")
+    raises(SelectorError, p, "'y'", "/servo:cmd", "--output TOPIC:FIELD", input_col="cmd")
     log = read_log(p, input_col="cmd", output_col="/servo:pos")
     assert np.array_equal(log.u, np.arange(5))
-    raises(SelectorError, p, "same message", input_col="/a:cmd", output_col="/b:pos")
+    raises(SelectorError, p, "topic /a", "not in", "/servo:cmd", input_col="/a:cmd",
+           output_col="/servo:pos")
     raises(SelectorError, p, "/servo:stamp", "not found", "--time", input_col="cmd",
            output_col="pos", time_col="/servo:stamp")
 
@@ -289,15 +294,15 @@ def test_mcap_bad_messages(tmp_path):
     p = json_mcap(tmp_path / "a.mcap", [{"u": 1, "y": 2}, {"u": "x", "y": 2}])
     raises(LogDataError, p, "field 'u'", "message 2 on /servo", "not a float64 number")
     p = json_mcap(tmp_path / "b.mcap", [{"u": 1, "y": 2}, {"u": 1}])
-    raises(LogDataError, p, "message 2", "'y'")
+    raises(LogDataError, p, "message 2", "'y'", "missing")
     p = json_mcap(tmp_path / "c.mcap", [{"u": 1, "y": 2}, b"{not json"])
-    raises(LogDataError, p, "message 2", "json")
+    raises(LogReadError, p, "not valid json")
     p = json_mcap(tmp_path / "d.mcap", [{"u": 1, "y": 2}, {"u": 1e999, "y": 2}])
     raises(LogDataError, p, "field 'u'", "inf", "message 2")
     p = json_mcap(tmp_path / "e.mcap", [{"u": 1, "y": 2}] * 3, log_times=[0, 5, 5])
     raises(LogDataError, p, "log_time", "message 3", "repeats")
     p = json_mcap(tmp_path / "f.mcap", [{"u": 1, "y": 2}] * 3, encoding="cdr")
-    raises(LogReadError, p, "no json-encoded channel", "/servo [cdr]")
+    raises(LogReadError, p, "/servo", "can be decoded", "cdr")
     p = json_mcap(tmp_path / "g.mcap", [])
     raises(LogDataError, p, "no messages")
 

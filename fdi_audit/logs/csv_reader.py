@@ -1,23 +1,36 @@
-"""CSV / TSV logs: a header row naming the columns, one row per sample, '#' comment lines."""
+"""CSV / TSV logs: one row per sample, columns picked by header name.
+
+Handles a UTF-8 BOM, CRLF, quoted fields, '#' comment lines and blank lines; the delimiter
+is the most frequent of , tab ; | in the first row. A file without a header row can be read
+with column numbers as selectors (``--time 1 --input 2 --output 3``). Time values are in
+``time_unit`` (s, ms, us, ns) or ISO-8601 datetimes (naive ones are UTC). Rows are parsed in
+blocks of ``BLOCK`` into float64 arrays, so only the numeric columns are held in memory.
+Irregular or gappy time stamps are aligned onto a uniform grid (``align``).
+"""
 
 from __future__ import annotations
 
 import csv
 import itertools
+from array import array
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 from fdi_audit.errors import LogDataError, LogReadError, SelectorError
+from fdi_audit.logs.align import align
 from fdi_audit.logs.data import (LogData, check_sample_time, listing, one_line, sha256_file,
                                  time_divisor)
-from fdi_audit.logs.validate import check_finite, timebase
+from fdi_audit.logs.validate import check_finite, check_increasing
 
-_DELIMITERS = (",", "\t", ";")
+_DELIMITERS = (",", "\t", ";", "|")
+BLOCK = 65536
+csv.field_size_limit(1 << 20)
 
 
 def _delimiter(header_line: str, suffix: str) -> str:
-    """The most frequent of , tab ; in the header line (tab first for .tsv); ',' if none."""
+    """The most frequent of , tab ; | in the header line (tab first for .tsv); ',' if none."""
     if suffix == ".tsv" and "\t" in header_line:
         return "\t"
     counts = [header_line.count(d) for d in _DELIMITERS]
@@ -32,6 +45,14 @@ def _is_number(s: str) -> bool:
         return False
 
 
+def _iso_seconds(s: str) -> float:
+    """ISO-8601 datetime text -> seconds since the Unix epoch (naive = UTC)."""
+    d = datetime.fromisoformat(s.strip())
+    if d.tzinfo is None:
+        d = d.replace(tzinfo=timezone.utc)
+    return d.timestamp()
+
+
 def _column(header: list[str], name: str, flag: str, source: str, fix: str = "") -> int:
     k = header.count(name)
     if k == 0:
@@ -43,25 +64,34 @@ def _column(header: list[str], name: str, flag: str, source: str, fix: str = "")
     return header.index(name)
 
 
-def _floats(cells: list[str], column: str, lines: np.ndarray, source: str) -> np.ndarray:
-    """``cells`` as float64, shape (n,); raises naming the first non-numeric cell."""
+def _floats(cells: list[str], column: str, lines: list[int], first: int, source: str,
+            iso: bool = False) -> np.ndarray:
+    """``cells`` as float64, shape (n,); raises naming the first bad cell. ``first``: the
+    0-based data row of ``cells[0]``; ``iso``: cells are datetimes."""
+    conv = _iso_seconds if iso else float
     try:
-        return np.fromiter(map(float, cells), dtype=np.float64, count=len(cells))
-    except ValueError:
+        return np.fromiter(map(conv, cells), dtype=np.float64, count=len(cells))
+    except (ValueError, OverflowError):
         pass
     for i, c in enumerate(cells):
-        if not _is_number(c):
-            what = (f"has a non-numeric value {one_line(repr(c), 40)}" if c.strip()
+        try:
+            conv(c)
+        except (ValueError, OverflowError):
+            kind = "an ISO-8601 datetime" if iso else "numeric"
+            what = (f"has a non-{kind} value {one_line(repr(c), 40)}" if c.strip()
                     else "is empty")
-            raise LogDataError(f"column {column!r} {what} at data row {i + 1} (line {lines[i]}) "
-                               f"of {source}; fix the cell or delete the row")
+            if iso:
+                what = f"is not an ISO-8601 datetime ({one_line(repr(c), 40)})"
+            raise LogDataError(f"column {column!r} {what} at data row {first + i + 1} (line "
+                               f"{lines[i]}) of {source}; fix the cell or delete the row"
+                               ) from None
     raise AssertionError("unreachable")  # pragma: no cover
 
 
 def read_csv(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
              output_col: str = "y", time_unit: str = "s",
              sample_time: float | None = None) -> LogData:
-    """Read a delimited text log; columns picked by header name. See ``read_log``."""
+    """Read a delimited text log; see the module docstring and ``read_log``."""
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     path = Path(path)
@@ -78,25 +108,38 @@ def read_csv(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     except OSError as e:
         raise LogReadError(f"cannot read {source}: {e.strerror or e}; check that the file "
                            f"exists and is readable") from None
-    tcells, ucells, ycells, lines, tname = parsed
+    raw, u, y, lines, tname, iso = parsed
     locate = lambda i: f"data row {i + 1} (line {lines[i]})"  # noqa: E731
-    u = _floats(ucells, input_col, lines, source)
-    y = _floats(ycells, output_col, lines, source)
-    raw = None
-    if tcells is not None:
-        if sample_time is None:
-            raw = _floats(tcells, tname, lines, source)
-        else:  # the time column only gives t0
-            raw = np.array([float(tcells[0]) if _is_number(tcells[0]) else 0.0])
     check_finite(u, f"column {input_col!r}", source=source, locate=locate)
     check_finite(y, f"column {output_col!r}", source=source, locate=locate)
-    t, ts, t0 = timebase(raw, divisor, len(u), sample_time, source=source,
-                         name=f"time column {tname!r}", locate=locate)
-    return LogData(str(path), t, u, y, ts, t0, sha256_file(path))
+    sha = sha256_file(path)
+    div = 1.0 if iso else divisor
+    if sample_time is not None:  # rows uniformly spaced; the time column only gives t0
+        t0 = float(raw[0]) / div if raw is not None and np.isfinite(raw[0]) else 0.0
+        return LogData(str(path), np.arange(len(u), dtype=np.float64) * sample_time, u, y,
+                       sample_time, t0, sha)
+    if raw is None:
+        raise LogDataError(f"{source} has no time column, so its sample time is unknown; "
+                           f"pass --sample-time SECONDS or --time COL")
+    if len(u) < 2:
+        raise LogDataError(f"{source} has only {len(u)} sample(s), too few to infer the sample "
+                           f"time; record a longer log or pass --sample-time SECONDS")
+    name = f"time column {tname!r}"
+    check_finite(raw, name, source=source, locate=locate)
+    with np.errstate(over="ignore", invalid="ignore"):
+        t = (raw - raw[0]) / div
+    if not np.isfinite(t).all():
+        raise LogDataError(f"the time span of {source} overflows float64 ({name}); check "
+                           f"--time-unit and the time column")
+    check_increasing(t, raw, name, source=source, locate=locate)
+    a = align(t, u, t, y, None, source=source)
+    return LogData(str(path), a.t - a.t[0], a.u, a.y, a.sample_time,
+                   float(raw[0]) / div + float(a.t[0]), sha, pieces=a.pieces, jitter=a.jitter,
+                   warnings=a.warnings)
 
 
 def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
-    """(time cells or None, input cells, output cells, line numbers (n,), time column name)."""
+    """(time (n,) or None, u (n,), y (n,), line numbers, time column name, iso flag)."""
     line_no = [0]
 
     def lines():
@@ -113,10 +156,17 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
                            f"and one row per sample")
     reader = csv.reader(itertools.chain([first], gen), delimiter=_delimiter(first, suffix))
     header = [h.strip() for h in next(reader)]
+    header_line = line_no[0]
+    rows = reader
     if all(_is_number(h) for h in header):
-        raise LogReadError(f"{source} has no header row (its first row is numbers: "
-                           f"{one_line(first, 60)}); add a header line naming the columns, "
-                           f"e.g. 't,u,y'")
+        if not all(str(c).isdigit() for c in (input_col, output_col, time_col or "1")):
+            raise LogReadError(f"{source} has no header row (its first row is numbers: "
+                               f"{one_line(first, 60)}); add a header line naming the columns, "
+                               f"e.g. 't,u,y', or select columns by number: --time 1 "
+                               f"--input 2 --output 3")
+        rows = itertools.chain([header], reader)
+        header = [str(i + 1) for i in range(len(header))]
+        header_line -= 1
     ui = _column(header, input_col, "--input", source)
     yi = _column(header, output_col, "--output", source)
     ti = None  # a missing time column is fine when sample_time is given
@@ -127,23 +177,55 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
         raise LogDataError(f"{source} has no time column, so its sample time is unknown; "
                            f"pass --sample-time SECONDS or --time COL")
     need = max(i for i in (ti, ui, yi) if i is not None)
-    tcells: list[str] | None = None if ti is None else []
-    ucells: list[str] = []
-    ycells: list[str] = []
-    nums: list[int] = []
-    for row in reader:
+    cols = {"t": [], "u": [], "y": []}
+    nums = array("q")  # line number of each data row, for messages
+    blocks = {"t": [], "u": [], "y": []}
+    done = [0]
+    iso = [None]
+
+    def flush():
+        if not nums[done[0]:] and done[0]:
+            return
+        ln = nums[done[0]:]
+        for key, name in (("u", input_col), ("y", output_col)):
+            blocks[key].append(_floats(cols[key], name, ln, done[0], source))
+        if cols["t"]:
+            if iso[0] is None:
+                iso[0] = not _is_number(cols["t"][0]) and _looks_iso(cols["t"][0])
+            blocks["t"].append(_floats(cols["t"], time_col, ln, done[0], source, iso[0]))
+        for c in cols.values():
+            c.clear()
+        done[0] = len(nums)
+
+    for row in rows:
         if not "".join(row).strip():
             continue  # a row of empty cells, e.g. ',,'
         if len(row) <= need:
-            raise LogDataError(f"data row {len(ucells) + 1} (line {line_no[0]}) of {source} has "
+            raise LogDataError(f"data row {len(nums) + 1} (line {line_no[0]}) of {source} has "
                                f"{len(row)} fields but the header has {len(header)}; fix or "
                                f"delete that row")
-        ucells.append(row[ui])
-        ycells.append(row[yi])
-        if tcells is not None and (sample_time is None or not tcells):
-            tcells.append(row[ti])
+        cols["u"].append(row[ui])
+        cols["y"].append(row[yi])
+        if ti is not None and (sample_time is None or not nums):
+            cols["t"].append(row[ti])
         nums.append(line_no[0])
-    if not ucells:
+        if len(cols["u"]) >= BLOCK:
+            flush()
+    if not nums:
         raise LogDataError(f"{source} has a header ({listing(header)}) but no data rows; "
                            f"export a log with one row per sample")
-    return tcells, ucells, ycells, np.array(nums), time_col
+    if sample_time is not None and cols["t"] and not _is_number(cols["t"][0]) \
+            and not _looks_iso(cols["t"][0]):
+        cols["t"].clear()  # with --sample-time an unusable time cell only loses t0
+    flush()
+    raw = np.concatenate(blocks["t"]) if blocks["t"] else None
+    return (raw, np.concatenate(blocks["u"]), np.concatenate(blocks["y"]), nums, time_col,
+            bool(iso[0]))
+
+
+def _looks_iso(s: str) -> bool:
+    try:
+        _iso_seconds(s)
+        return True
+    except (ValueError, OverflowError):
+        return False

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,11 @@ TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}
 class LogData:
     """One log as uniform arrays. ``t``, ``u``, ``y``: shape (n,), float64; ``t`` in seconds
     since the first sample (``t[0] == 0.0``). ``sample_time`` [s]; ``t0`` absolute time of the
-    first sample [s] (0.0 if unknown); ``sha256`` hex digest of the file's bytes."""
+    first sample [s] (0.0 if unknown); ``sha256`` hex digest of the file's bytes.
+    ``pieces``: contiguous [start, end) index ranges separated by gaps in the recording
+    (stage 1 must run on each piece separately; default: one piece, the whole log).
+    ``jitter``: {"input"|"output": {"median_step", "std", "max_dev"} [s]}, empty if unknown.
+    ``warnings``: lines for the user (salvaged damage, gaps, jitter)."""
 
     path: str
     t: np.ndarray
@@ -27,6 +31,13 @@ class LogData:
     sample_time: float
     t0: float
     sha256: str
+    pieces: list[tuple[int, int]] = field(default_factory=list)
+    jitter: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        if not self.pieces:
+            self.pieces = [(0, len(self.t))]
 
     def __len__(self) -> int:
         return len(self.t)

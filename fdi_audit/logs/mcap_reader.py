@@ -1,138 +1,72 @@
-"""MCAP logs with JSON-encoded channels: u and y are fields of the same message.
+"""MCAP logs (JSON, ROS 2 CDR, protobuf channels) -> LogData.
 
-Selectors are a field name (``u``) or ``TOPIC:FIELD`` (``/servo:u``) to pick one topic.
-Time base: the message ``log_time`` [ns], unless ``time_col`` names a field of the messages,
-which is then read in ``time_unit``; a ``time_col`` that is not a field falls back to log_time.
+Selectors: ``FIELD`` (any topic whose messages carry it) or ``TOPIC:PATH`` (see
+``fields``); input and output may be on different topics, then they are aligned onto one
+grid (``align``). Time base (``time_col``): ``"header"`` = the message's header.stamp
+(or protobuf ``timestamp``); ``"log_time"`` / ``"publish_time"``; a numeric field name /
+``TOPIC:PATH`` read in ``time_unit``; the default ``"t"`` falls back to log_time when no
+such field exists. Damaged files are salvaged as far as they can be read (``mcap_scan``).
 """
 
 from __future__ import annotations
 
-import json
-import struct
+import os
+from array import array
 from pathlib import Path
 
 import numpy as np
-import zstandard
-from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, make_reader
 
 from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError, SelectorError
-from fdi_audit.logs.data import (LogData, check_sample_time, listing, one_line, sha256_file,
-                                 time_divisor)
-from fdi_audit.logs.validate import check_finite, timebase
+from fdi_audit.logs.align import align
+from fdi_audit.logs.data import LogData, check_sample_time, listing, sha256_file, time_divisor
+from fdi_audit.logs.fields import is_number, numeric_paths, parse_selector, resolve
+from fdi_audit.logs.mcap_decode import Decoders
+from fdi_audit.logs.mcap_scan import CORRUPT, ScanState, scan
+from fdi_audit.logs.validate import check_finite, check_increasing
 
-#: what the mcap package raises on damaged input (lz4: RuntimeError; bad seeks: OSError)
-_CORRUPT = (McapError, struct.error, ValueError, EOFError, KeyError, IndexError, RuntimeError,
-            OverflowError, MemoryError, OSError, zstandard.ZstdError)
 _MAX_LISTED = 20
+_STAMPS = (("header", "stamp"), ("timestamp",))
+_LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
 
 
-def _split(selector: str) -> tuple[str | None, str]:
-    """'/topic:field' -> ('/topic', 'field'); 'field' -> (None, 'field')."""
-    if ":" in selector:
-        topic, field = selector.rsplit(":", 1)
-        return topic, field
-    return None, selector
-
-
-class _Source:
-    """Message iteration over an open MCAP file; linear when the summary lacks channels."""
-
-    def __init__(self, f):
-        self.f = f
-        self.reader = make_reader(f)
-        summary = self.reader.get_summary()
-        self.indexed = summary is not None and bool(summary.channels)
-        self.channels = list(summary.channels.values()) if self.indexed else None
-
-    def messages(self, topics, log_time_order):
-        if self.indexed:
-            return self.reader.iter_messages(topics=topics, log_time_order=log_time_order)
-        self.f.seek(0)
-        return NonSeekingReader(self.f).iter_messages(topics=topics, log_time_order=log_time_order)
-
-    def json_fields(self, source: str) -> dict[str, list[str]]:
-        """{topic: top-level keys of its first message} for every JSON channel."""
-        first: dict[str, object] = {}
-        if self.indexed:
-            topics = sorted({c.topic for c in self.channels if c.message_encoding == "json"})
-            others = sorted({f"{c.topic} [{c.message_encoding}]" for c in self.channels
-                             if c.message_encoding != "json"})
-            for topic in topics:
-                for _, _, msg in self.messages([topic], log_time_order=False):
-                    first[topic] = msg.data
-                    break
-        else:
-            topics_set, others_set = set(), set()
-            for _, ch, msg in self.messages(None, log_time_order=False):
-                if ch.message_encoding != "json":
-                    others_set.add(f"{ch.topic} [{ch.message_encoding}]")
-                    continue
-                topics_set.add(ch.topic)
-                first.setdefault(ch.topic, msg.data)
-            topics, others = sorted(topics_set), sorted(others_set)
-        if not topics:
-            if not others:
-                raise LogDataError(f"{source} contains no messages; record or export a log with "
-                                   f"JSON messages carrying the input and output")
-            raise LogReadError(f"{source} has no JSON-encoded channel (found: "
-                               f"{listing(others, _MAX_LISTED)}); only JSON MCAP channels are "
-                               f"supported yet: re-export the signals as JSON messages")
-        if not first:
-            raise LogDataError(f"the JSON channels of {source} ({listing(topics)}) have no "
-                               f"messages; record or export a log with messages on them")
-        fields = {}
-        for topic, data in first.items():
-            try:
-                msg = json.loads(data)
-            except ValueError:
-                msg = None
-            fields[topic] = list(msg) if isinstance(msg, dict) else []
-        return fields
-
-
-def _select(fields: dict[str, list[str]], input_col: str, output_col: str, source: str) -> str:
-    """The one topic whose messages carry both the input and the output field."""
-    (it, inf), (ot, outf) = _split(input_col), _split(output_col)
-    if it and ot and it != ot:
-        raise SelectorError(f"--input is on {it} but --output on {ot}; both fields must be in the "
-                            f"same message for now: pick one topic for both")
-    want = it or ot
-    cands = [tp for tp, keys in fields.items()
-             if (want is None or tp == want) and inf in keys and outf in keys]
-    if not cands:
-        pairs = [f"{tp}:{k}" for tp, keys in fields.items() for k in keys]
-        where = f" on {want}" if want else ""
-        raise SelectorError(f"no JSON channel of {source}{where} has both fields {inf!r} and "
-                            f"{outf!r}; available topic:field pairs: "
-                            f"{listing(pairs, _MAX_LISTED)}; pass "
-                            f"--input TOPIC:FIELD --output TOPIC:FIELD (one topic for both)")
-    if len(cands) > 1:
-        raise SelectorError(f"fields {inf!r} and {outf!r} are on several topics of {source}: "
-                            f"{listing(cands)}; pick one, e.g. --input {cands[0]}:{inf} "
-                            f"--output {cands[0]}:{outf}")
-    return cands[0]
-
-
-def _fits_float(v: int | float) -> bool:
-    try:
-        float(v)
-        return True
-    except OverflowError:
-        return False
-
-
-def _numbers(values: list, field: str, topic: str, source: str) -> np.ndarray:
-    """JSON numbers as float64, shape (n,); raises naming the first non-number."""
-    bad = next((i for i, v in enumerate(values) if type(v) not in (int, float)), None)
-    if bad is None:
+def header_stamp_ns(msg) -> int:
+    """header.stamp (sec, nanosec) or protobuf timestamp (seconds, nanos) as int ns."""
+    for path in _STAMPS:
         try:
-            return np.fromiter(values, dtype=np.float64, count=len(values))
-        except OverflowError:
-            bad = next(i for i, v in enumerate(values) if not _fits_float(v))
-    raise LogDataError(f"field {field!r} of message {bad + 1} on {topic} of {source} is "
-                       f"{one_line(repr(values[bad]), 40)}, not a float64 number; fix the "
-                       f"exporter so every message carries a number")
+            st = resolve(msg, tuple(("key", p) for p in path))
+        except _LOOKUP:
+            continue
+        for s, n in (("sec", "nanosec"), ("seconds", "nanos"), ("sec", "nsec")):
+            try:
+                sec, nsec = resolve(st, (("key", s),)), resolve(st, (("key", n),))
+            except _LOOKUP:
+                continue
+            if is_number(sec) and is_number(nsec):
+                return int(sec) * 1_000_000_000 + int(nsec)
+    raise KeyError("header.stamp")
+
+
+class _Signal:
+    """Values and times of one selector, collected message by message."""
+
+    def __init__(self, selector: str, flag: str):
+        self.sel = parse_selector(selector, flag)
+        self.flag = flag
+        self.topic: str | None = self.sel.topic
+        self.values = array("d")
+        self.times = array("q")  # becomes "d" when a time is not an int64
+
+    def add(self, v, t) -> None:
+        """Append value ``v`` at time ``t`` (int ns or a number in the time unit)."""
+        self.values.append(float(v))
+        try:
+            self.times.append(t)
+        except (TypeError, OverflowError):
+            self.times = array("d", self.times)
+            self.times.append(float(t))
+
+    def reset(self, topic: str) -> None:
+        self.topic, self.values, self.times = topic, array("d"), array("q")
 
 
 def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
@@ -143,57 +77,223 @@ def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = 
     sample_time = check_sample_time(sample_time)
     path = Path(path)
     source = path.name
+    sig_u, sig_y = _Signal(input_col, "--input"), _Signal(output_col, "--output")
+    mode, tsel = _time_mode(time_col)
+    warnings: list[str] = []
     try:
         f = open(path, "rb")
+        size = os.fstat(f.fileno()).st_size
     except OSError as e:
         raise LogReadError(f"cannot read {source}: {e.strerror or e}; check that the file "
                            f"exists and is readable") from None
+    state = ScanState(size)
+    with f:
+        try:
+            fields, tdiv = _collect(f, size, state, warnings, source, sig_u, sig_y, mode, tsel,
+                                    divisor)
+        except FdiAuditError:
+            raise
+        except CORRUPT as e:
+            raise LogReadError(f"{source} is corrupt ({type(e).__name__}: {str(e)[:100]}); "
+                               f"re-export or re-record it") from None
+    for sig in (sig_u, sig_y):
+        if sig.topic is None or sig.topic not in fields:
+            _no_match(sig, fields, source, state)
+    name = {"field": f"time field {tsel.text if tsel else ''!r}", "header": "header.stamp"
+            }.get(mode, mode) if tdiv != 1e9 or mode != "field" else "log_time"
+    return _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name)
+
+
+def _time_mode(time_col):
+    if time_col in (None, "log_time"):
+        return "log_time", None
+    if time_col in ("header", "publish_time"):
+        return time_col, None
+    return "field", parse_selector(time_col, "--time")
+
+
+def _collect(f, size, state, warnings, source, sig_u, sig_y, mode, tsel, divisor):
+    """Scan the file once, filling the two signals. Returns ({topic: numeric paths}, divisor
+    of the collected times to seconds)."""
+    decoders = Decoders(source)
+    fields: dict[str, list[str]] = {}   # first message's numeric paths per decoded topic
+    skip: set[str] = set()              # topics that cannot serve
+    unsupported: dict[str, str] = {}
+    want = {s.topic for s in (sig_u, sig_y)}
+    tdiv = {"field": divisor}.get(mode, 1e9)
+    tfield_ok: dict[str, bool] = {}
+    for ch, msg in scan(f, size, None, warnings, state, source):
+        if ch.topic in skip:
+            continue
+        schema = state.schemas.get(ch.schema_id)
+        if ch.topic not in fields:
+            why = decoders.why_unsupported(ch, schema)
+            if why:
+                unsupported[ch.topic] = why
+                skip.add(ch.topic)
+                if ch.topic in want:
+                    raise LogReadError(f"channel {ch.topic} of {source} cannot be decoded: {why}")
+                continue
+        d = decoders.decode(ch, schema, msg.data)
+        if ch.topic not in fields:
+            fields[ch.topic] = numeric_paths(d)
+            if None not in want and ch.topic not in want:
+                skip.add(ch.topic)
+                continue
+            if not _claim(ch.topic, d, (sig_u, sig_y), source):
+                skip.add(ch.topic)
+                continue
+        t = _time_of(d, msg, ch.topic, mode, tsel, tfield_ok, source)
+        for sig in (sig_u, sig_y):
+            if sig.topic == ch.topic:
+                _take(sig, d, t, ch.topic, fields[ch.topic], source)
+    if not fields:
+        if unsupported:
+            raise LogReadError(f"{source} has no channel that can be decoded (found: "
+                               f"{listing([f'{t} [{w}]' for t, w in unsupported.items()], 5)})")
+        raise LogDataError(f"{source} contains no messages; record or export a log with "
+                           f"messages carrying the input and output")
+    if mode == "header":
+        used = {s.topic for s in (sig_u, sig_y)}
+        bare = sorted(t for t, ok in tfield_ok.items() if not ok and t in used)
+        if bare and len(bare) == len(used):
+            raise SelectorError(f"the selected topics of {source} ({listing(bare)}) have no "
+                                f"header.stamp; leave --time unset to use log_time")
+        if bare:
+            warnings.append(f"{source}: {listing(bare)} has no header.stamp; its log_time is "
+                            f"used with --time header")
+    if mode == "field" and not any(tfield_ok.values()):
+        tdiv = 1e9  # default "t" fell back to log_time everywhere
+    elif mode == "field" and not all(tfield_ok.get(s.topic, True) for s in (sig_u, sig_y)):
+        raise SelectorError(f"time field {tsel.text!r} is on some but not all of the selected "
+                            f"topics of {source}; pass --time log_time or --time header")
+    return fields, tdiv
+
+
+def _take(sig: _Signal, d, t, topic: str, paths: list[str], source: str) -> None:
+    """Append the value of ``sig`` in decoded message ``d`` at time ``t``, or raise: a
+    SelectorError when the first message lacks it, a LogDataError for a later one."""
     try:
-        with f:
-            src = _Source(f)
-            fields = src.json_fields(source)
-            topic = _select(fields, input_col, output_col, source)
-            tfield = None
-            if time_col is not None:
-                tt, tf = _split(time_col)
-                if tt is not None and (tt != topic or tf not in fields[topic]):
-                    raise SelectorError(f"time field {time_col!r} not found in {source}; fields "
-                                        f"of {topic}: {listing(fields[topic])}; pass --time "
-                                        f"{topic}:FIELD, or leave --time unset to use log_time")
-                tfield = tf if tf in fields[topic] else None
-            names = [_split(input_col)[1], _split(output_col)[1]] + ([tfield] if tfield else [])
-            cols: list[list] = [[] for _ in names]
-            log_times: list[int] = []
-            for k, (_, _, msg) in enumerate(src.messages([topic], log_time_order=False)):
-                try:
-                    d = json.loads(msg.data)
-                    for c, name in zip(cols, names):
-                        c.append(d[name])
-                except (ValueError, KeyError, TypeError):
-                    raise LogDataError(f"message {k + 1} on {topic} of {source} is not a JSON "
-                                       f"object with fields {', '.join(map(repr, names))}; every "
-                                       f"message on the topic must carry them") from None
-                log_times.append(msg.log_time)
-    except FdiAuditError:
-        raise
-    except _CORRUPT as e:
-        detail = f"{type(e).__name__}: {one_line(e, 120)}" if str(e) else type(e).__name__
-        raise LogReadError(f"{source} is corrupt or truncated ({detail}); re-export or "
-                           f"re-record it (salvaging damaged MCAP files is not supported yet)"
-                           ) from None
-    order = np.argsort(np.asarray(log_times, dtype=np.int64), kind="stable")  # file order on ties
-    if np.any(order[1:] < order[:-1]):
-        cols, log_times = [[c[i] for i in order] for c in cols], [log_times[i] for i in order]
-    u, y = (_numbers(c, n, topic, source) for c, n in zip(cols[:2], names[:2]))
-    locate = lambda i: f"message {i + 1} on {topic}"  # noqa: E731
-    check_finite(u, f"field {names[0]!r}", source=source, locate=locate)
-    check_finite(y, f"field {names[1]!r}", source=source, locate=locate)
-    if tfield:
-        tvals = cols[2] if sample_time is None else cols[2][:1]  # with sample_time: t0 only
-        if sample_time is not None and type(tvals[0]) not in (int, float):
-            tvals = [0.0]
-        raw, div, tname = _numbers(tvals, tfield, topic, source), divisor, f"field {tfield!r}"
+        v = resolve(d, sig.sel.steps)
+    except _LOOKUP:
+        v = None
+    if is_number(v):
+        try:
+            return sig.add(v, t)
+        except OverflowError:
+            v = str(v)
+    what = "missing" if v is None else f"{str(v)[:40]!r}, not a float64 number"
+    have = listing([f"{topic}:{p}" for p in paths], _MAX_LISTED)
+    if not sig.values:
+        raise SelectorError(f"{sig.flag} {topic}:{sig.sel.text} matches no numeric field of "
+                            f"{source}; fields of {topic}: {have}; pass {sig.flag} TOPIC:FIELD")
+    raise LogDataError(f"field {sig.sel.text!r} ({sig.flag}) of message {len(sig.values) + 1} "
+                       f"on {topic} of {source} is {what}; every message on the topic must "
+                       f"carry it (fields of its first message: {have})")
+
+
+def _claim(topic, d, sigs, source) -> bool:
+    """Give ``topic`` to every signal without a topic whose path it carries; True if any
+    uses it. A path found on two topics is ambiguous."""
+    used = False
+    for sig, other in (sigs, sigs[::-1]):
+        if sig.sel.topic is None:
+            try:
+                ok = is_number(resolve(d, sig.sel.steps))
+            except _LOOKUP:
+                ok = False
+            if ok and other.sel.topic in (sig.topic, topic) and sig.topic is not None:
+                ok = topic == other.sel.topic  # prefer the other signal's topic
+            elif ok and sig.topic is not None and sig.topic != topic:
+                both = f"{sig.topic}, {topic}"
+                raise SelectorError(f"field {sig.sel.text!r} is on several topics of {source}: "
+                                    f"{both}; pick one, e.g. {sig.flag} {sig.topic}:"
+                                    f"{sig.sel.text}")
+            if ok and sig.topic != topic:
+                sig.reset(topic)
+        used |= sig.topic == topic
+    return used
+
+
+def _time_of(d, msg, topic, mode, tsel, tfield_ok, source):
+    if mode == "log_time":
+        return msg.log_time
+    if mode == "publish_time":
+        return msg.publish_time
+    if mode == "header":
+        has = tfield_ok.get(topic)
+        try:
+            stamp = header_stamp_ns(d) if has is not False else None
+        except _LOOKUP:
+            if has:
+                raise SelectorError(f"a message on {topic} of {source} has no header.stamp; "
+                                    f"pass --time log_time instead of --time header") from None
+            stamp = None
+        tfield_ok[topic] = stamp is not None
+        return msg.log_time if stamp is None else stamp
+    ok = tfield_ok.get(topic)
+    if ok is None and tsel.topic not in (None, topic):
+        ok = False
+    if ok is not False:
+        try:
+            v = resolve(d, tsel.steps)
+        except _LOOKUP:
+            v = None
+        if is_number(v):
+            tfield_ok[topic] = True
+            return v
+        if ok or tsel.topic is not None:
+            given = f"{tsel.topic}:{tsel.text}" if tsel.topic else tsel.text
+            raise SelectorError(f"time field {given!r} not found in a message on {topic} of "
+                                f"{source}; pass --time TOPIC:FIELD, --time header, or leave "
+                                f"--time unset to use log_time")
+    tfield_ok[topic] = False
+    return msg.log_time
+
+
+def _no_match(sig, fields, source, state):
+    pairs = [f"{tp}:{p}" for tp, ps in fields.items() for p in ps]
+    damaged = " (the file is damaged; not all of it was read)" if not state.complete else ""
+    if sig.sel.topic and sig.sel.topic not in fields:
+        what = f"topic {sig.sel.topic} of {sig.flag} is not in {source}{damaged}"
     else:
-        raw, div, tname = np.asarray(log_times, dtype=np.int64), 1e9, "log_time"
-    t, ts, t0 = timebase(raw, div, len(u), sample_time, source=source, name=tname, locate=locate)
-    return LogData(str(path), t, u, y, ts, t0, sha256_file(path))
+        where = f" on {sig.sel.topic}" if sig.sel.topic else ""
+        what = f"{sig.flag} {sig.sel.text!r} matches no numeric field{where} in {source}{damaged}"
+    raise SelectorError(f"{what}; available: {listing(pairs, _MAX_LISTED)}; pass {sig.flag} "
+                        f"TOPIC:FIELD (see `fdi-audit inspect {source}`)")
+
+
+def _arrays(sig, tdiv, source):
+    if not sig.values:
+        raise LogDataError(f"{sig.flag} {sig.topic}:{sig.sel.text} has no readable messages in "
+                           f"{source}; record a longer log")
+    raw = np.frombuffer(sig.times, dtype=np.int64 if sig.times.typecode == "q" else np.float64)
+    v = np.frombuffer(sig.values, dtype=np.float64)
+    order = np.argsort(raw, kind="stable")
+    raw, v = raw[order], v[order]
+    locate = lambda i: f"message {i + 1} on {sig.topic}"  # noqa: E731
+    check_finite(v, f"field {sig.sel.text!r}", source=source, locate=locate)
+    if raw.dtype != np.int64:
+        check_finite(raw, "time", source=source, locate=locate)
+    return raw, v, locate
+
+
+def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name) -> LogData:
+    (ru, u, _), (ry, y, locate) = _arrays(sig_u, tdiv, source), _arrays(sig_y, tdiv, source)
+    base = min(ru[0], ry[0])
+    t0 = float(base) / tdiv
+    with np.errstate(over="ignore", invalid="ignore"):
+        tu, ty = (np.asarray(r - base, dtype=np.float64) / tdiv for r in (ru, ry))
+    if not (np.isfinite(tu).all() and np.isfinite(ty).all()):
+        raise LogDataError(f"the time span of {source} overflows float64; check --time-unit")
+    check_increasing(ty, ry.astype(np.float64), name, source=source, locate=locate)
+    check_increasing(tu, ru.astype(np.float64), name, source=source,
+                     locate=lambda i: f"message {i + 1} on {sig_u.topic}")
+    if sample_time is not None and sig_u.topic == sig_y.topic:  # rows uniformly spaced
+        n = len(y)
+        return LogData(str(path), np.arange(n, dtype=np.float64) * sample_time, u, y,
+                       sample_time, t0, sha256_file(path), warnings=warnings)
+    a = align(tu, u, ty, y, sample_time, source=source)
+    t0 += float(a.t[0])
+    return LogData(str(path), a.t - a.t[0], a.u, a.y, a.sample_time, t0, sha256_file(path),
+                   pieces=a.pieces, jitter=a.jitter, warnings=warnings + a.warnings)

@@ -11,7 +11,8 @@ from fdi_audit.logs.mcap_reader import read_mcap
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
-_SUPPORTED = "supported: CSV (.csv, .tsv, .txt with a header row) and MCAP (.mcap, JSON channels)"
+_SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 2 CDR or "
+              "protobuf channels)")
 
 
 def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
@@ -20,10 +21,14 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     """Read a CSV or MCAP log into uniform arrays (see ``LogData``).
 
     ``time_col`` names the time column / message field (None: no time column, then
-    ``sample_time`` is required); its values are in ``time_unit`` (s, ms, us, ns). A given
-    ``sample_time`` [s] wins over any time column: t = arange(n) * sample_time. CSV: a missing
-    ``time_col`` is an error unless ``sample_time`` is given. MCAP: a ``time_col`` that is not a
-    message field falls back to the message log_time; selectors may be ``TOPIC:FIELD``.
+    ``sample_time`` is required); its values are in ``time_unit`` (s, ms, us, ns) or, in CSV,
+    ISO-8601 datetimes. A given ``sample_time`` [s] wins over the time column of rows that
+    hold both u and y: t = arange(n) * sample_time. CSV: a missing ``time_col`` is an error
+    unless ``sample_time`` is given. MCAP: selectors are ``TOPIC:PATH`` (``fields``), u and y
+    may be on different topics; ``time_col`` may be "header" (header.stamp), "log_time",
+    "publish_time" or a field, and the default "t" falls back to log_time. Irregular or
+    gappy timestamps are aligned onto one grid (``align``): see ``LogData.pieces``,
+    ``jitter`` and ``warnings``.
     """
     p = Path(path)
     try:

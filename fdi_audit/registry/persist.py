@@ -7,12 +7,12 @@ from typing import Callable
 import numpy as np
 from sqlalchemy import select
 
-from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, read_logs
+from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, read_logs, stage1
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
-from fdi_audit.pipeline import classify, run_stage1
+from fdi_audit.pipeline import classify
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, utcnow
 from fdi_audit.registry.stats import batch
@@ -55,7 +55,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
             continue
         if progress:
             progress(log.path)
-        result = LogResult(log, run_stage1(log.u, log.y, config))
+        result = LogResult(log, stage1(log, config))
         fresh[log.sha256] = result
         results.append(result)
 

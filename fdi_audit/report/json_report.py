@@ -13,6 +13,14 @@ def finite(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
+def sample_seconds(log):
+    """k -> seconds since the log's first sample; k = len(log) is one sample past the last
+    (the end of the last segment). Gaps in the recording are kept."""
+    def seconds(k: int) -> float:
+        return float(log.t[k]) if k < len(log.t) else float(log.t[-1] + log.sample_time)
+    return seconds
+
+
 def analysis_to_json(result: AnalysisResult) -> dict:
     """Segments are contiguous over each log, start/end sample indices (end exclusive),
     t_start/t_end seconds since the log's first sample."""
@@ -20,18 +28,20 @@ def analysis_to_json(result: AnalysisResult) -> dict:
     logs = []
     for r in result.logs:
         ts = r.log.sample_time
+        seconds = sample_seconds(r.log)
         segments = [{
             "kind": s.kind, "start": s.start, "end": s.end,
-            "t_start": s.start * ts, "t_end": s.end * ts,
+            "t_start": seconds(s.start), "t_end": seconds(s.end),
             "cluster": s.cluster, "label": labels.get(s.cluster),
             "new_cluster": s.new_cluster,
             "distance": finite(s.distance),
             "detected_at": s.detected_at,
-            "t_detected": None if s.detected_at is None else s.detected_at * ts,
+            "t_detected": None if s.detected_at is None else seconds(s.detected_at),
             "test": s.test, "patterns": s.patterns,
         } for s in r.segments]
         logs.append({"path": r.log.path, "sha256": r.log.sha256, "samples": len(r.log.y),
-                     "sample_time": ts, "segments": segments})
+                     "sample_time": ts, "pieces": [list(p) for p in r.log.pieces],
+                     "warnings": list(r.log.warnings), "segments": segments})
     clusters = [{"id": c.id, "label": c.label, "count": c.count,
                  "mean": c.mean.tolist(), "covariance": c.covariance.tolist(),
                  "new": c.id in result.new_clusters} for c in result.clusters]

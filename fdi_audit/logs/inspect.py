@@ -1,0 +1,152 @@
+"""``inspect_log(path) -> dict``: what a log holds, so a user can pick selectors.
+
+MCAP: per channel the topic, encodings, message count, rate [Hz], time span [s] and the
+selectors of the numeric fields of its first message. CSV: columns, which are numeric, row
+count and the span/rate of a time column named t/time/timestamp. ``format_inspect`` renders
+the dict as text (without its ``warnings``, which go to stderr); the dict itself is the
+``--json`` output.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import os
+from pathlib import Path
+
+from fdi_audit.errors import FdiAuditError, LogReadError
+from fdi_audit.logs.fields import numeric_paths
+from fdi_audit.logs.mcap_decode import Decoders
+from fdi_audit.logs.mcap_scan import CORRUPT, ScanState, scan
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+TIME_NAMES = ("t", "time", "timestamp", "stamp")
+
+
+def inspect_log(path: str | Path) -> dict:
+    """Summary dict of the CSV or MCAP log at ``path`` (see module docstring)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            magic = f.read(len(MCAP_MAGIC))
+    except OSError as e:
+        raise LogReadError(f"cannot read {p}: {e.strerror or e}; check the path") from None
+    return _mcap(p) if magic == MCAP_MAGIC else _csv(p)
+
+
+def _mcap(p: Path) -> dict:
+    warnings: list[str] = []
+    chans: dict[str, dict] = {}
+    decoders = Decoders(p.name)
+    with open(p, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        state = ScanState(size)
+        try:
+            for ch, msg in scan(f, size, None, warnings, state, p.name):
+                c = chans.get(ch.topic)
+                if c is None:
+                    schema = state.schemas.get(ch.schema_id)
+                    c = chans[ch.topic] = {
+                        "topic": ch.topic, "message_encoding": ch.message_encoding,
+                        "schema": schema.name if schema else None,
+                        "schema_encoding": schema.encoding if schema else None,
+                        "messages": 0, "first": msg.log_time, "last": msg.log_time,
+                        "fields": [], "decodable": True, "note": None}
+                    why = decoders.why_unsupported(ch, schema)
+                    try:
+                        if why:
+                            raise LogReadError(why)
+                        c["fields"] = [f"{ch.topic}:{x}" for x in
+                                       numeric_paths(decoders.decode(ch, schema, msg.data))]
+                    except FdiAuditError as e:
+                        c["decodable"], c["note"] = False, str(e)
+                c["messages"] += 1
+                c["first"] = min(c["first"], msg.log_time)
+                c["last"] = max(c["last"], msg.log_time)
+        except CORRUPT as e:
+            warnings.append(f"{p.name}: reading stopped ({type(e).__name__})")
+    for c in chans.values():
+        span = (c["last"] - c["first"]) / 1e9
+        c["rate_hz"] = (c["messages"] - 1) / span if span > 0 else None
+        c["first"], c["last"] = c["first"] / 1e9, c["last"] / 1e9
+    starts = [c["first"] for c in chans.values()]
+    ends = [c["last"] for c in chans.values()]
+    return {"path": str(p), "format": "mcap", "bytes": size, "complete": state.complete,
+            "messages": sum(c["messages"] for c in chans.values()),
+            "time_span": _span(starts, ends), "channels": sorted(chans.values(),
+                                                                 key=lambda c: c["topic"]),
+            "warnings": warnings}
+
+
+def _span(starts, ends) -> dict | None:
+    if not starts:
+        return None
+    a, b = min(starts), max(ends)
+    return {"start": a, "end": b, "duration": b - a}
+
+
+def _num(s: str) -> float | None:
+    try:
+        return float(s)
+    except ValueError:
+        return None
+
+
+def _csv(p: Path) -> dict:
+    try:
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            lines = (ln for ln in f if ln.strip() and not ln.lstrip().startswith("#"))
+            first = next(lines, None)
+            if first is None:
+                raise LogReadError(f"{p.name} is empty; nothing to inspect")
+            delim = max((",", "\t", ";"), key=first.count)
+            rows = csv.reader(itertools.chain([first], lines), delimiter=delim)
+            header = [h.strip() for h in next(rows)]
+            n, firstrow, lastrow = 0, None, None
+            for row in rows:
+                if len(row) >= len(header):
+                    n += 1
+                    firstrow = firstrow or row
+                    lastrow = row
+    except (UnicodeDecodeError, csv.Error, OSError) as e:
+        raise LogReadError(f"{p.name} is not a readable CSV or MCAP log ({type(e).__name__}); "
+                           f"pass a CSV with a header row or an MCAP file") from None
+    numeric = [h for i, h in enumerate(header)
+               if firstrow is not None and _num(firstrow[i]) is not None]
+    doc = {"path": str(p), "format": "csv", "delimiter": delim, "columns": header,
+           "numeric_columns": numeric, "rows": n, "time_column": None, "time_span": None,
+           "rate_hz": None, "warnings": []}
+    tcol = next((h for h in header if h.lower() in TIME_NAMES and h in numeric), None)
+    if tcol and lastrow is not None:
+        i = header.index(tcol)
+        a, b = _num(firstrow[i]), _num(lastrow[i])
+        if a is not None and b is not None:
+            doc["time_column"], doc["time_span"] = tcol, _span([a], [b])
+            doc["rate_hz"] = (n - 1) / (b - a) if b > a else None
+    return doc
+
+
+def format_inspect(doc: dict) -> str:
+    """Human-readable text of an ``inspect_log`` dict."""
+    out = [f"{doc['path']} ({doc['format']})"]
+    span = doc.get("time_span")
+    if span:
+        out.append(f"  time span: {span['duration']:.6g} s (from {span['start']:.6f})")
+    if doc["format"] == "mcap":
+        out.append(f"  {doc['messages']} messages, {len(doc['channels'])} channel(s)"
+                   + ("" if doc["complete"] else ", file incomplete"))
+        for c in doc["channels"]:
+            rate = f"{c['rate_hz']:.4g} Hz" if c["rate_hz"] else "-"
+            out.append(f"  {c['topic']}  [{c['message_encoding']}"
+                       f"{', ' + c['schema'] if c['schema'] else ''}]  {c['messages']} msgs, "
+                       f"{rate}")
+            if not c["decodable"]:
+                out.append(f"      cannot decode: {c['note']}")
+            for sel in c["fields"]:
+                out.append(f"      {sel}")
+    else:
+        rate = f", {doc['rate_hz']:.4g} Hz" if doc["rate_hz"] else ""
+        out.append(f"  {doc['rows']} rows{rate}; columns (numeric marked *):")
+        out.append("      " + ", ".join(c + ("*" if c in doc["numeric_columns"] else "")
+                                         for c in doc["columns"]))
+    return "\n".join(out)

@@ -1,0 +1,132 @@
+"""Terminal summary tables (rich): segments per log, clusters. Colour only on a TTY.
+
+``print_summary`` renders to a rich Console; piped output gets ASCII tables with no colour
+and no width limit, so ``grep`` and ``cut`` work on it."""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import IO
+
+from fdi_audit.analysis import AnalysisResult
+
+KIND_STYLE = {"transition": "yellow", "converged": "green", "guard": "magenta"}
+
+
+def console(file: IO | None = None, stderr: bool = False, quiet: bool = False):
+    """A rich Console on ``file`` (default stdout / stderr): colour only when it is a TTY."""
+    from rich.console import Console
+
+    file = file or (sys.stderr if stderr else sys.stdout)
+    tty = file.isatty() if hasattr(file, "isatty") else False
+    return Console(file=file, force_terminal=tty, no_color=not tty, highlight=False,
+                   width=None if tty else 400, quiet=quiet, soft_wrap=not tty)
+
+
+def _box(con):
+    from rich import box
+    return box.ROUNDED if con.is_terminal else box.ASCII
+
+
+def _distance(d: float | None) -> str:
+    return "-" if d is None or not math.isfinite(d) else f"{d:.3g}"
+
+
+def segments_table(result: AnalysisResult, index: int, con):
+    """Table of log ``index``: from [s], to [s], kind, cluster, label, distance Q, note."""
+    from rich.table import Table
+    from rich.text import Text
+
+    r = result.logs[index]
+    ts = r.log.sample_time
+    labels = {c.id: c.label for c in result.clusters}
+    title = f"{r.log.path}: {len(r.log.y)} samples, sample time {ts:g} s"
+    if r.stored:
+        title += (f"\n  already analysed (same sha256): stored run {r.run_id}, not counted again "
+                  f"(--force re-analyses it)")
+    table = Table(title=Text(title), box=_box(con), title_justify="left")
+    for name, justify in (("from [s]", "right"), ("to [s]", "right"), ("kind", "left"),
+                          ("cluster", "right"), ("label", "left"), ("Q", "right"), ("note", "left")):
+        table.add_column(Text(name), justify=justify)
+    for s in r.segments:
+        note = []
+        if s.new_cluster:
+            note.append("NEW cluster")
+        if s.detected_at is not None:
+            note.append(f"{s.test} test fired at {s.detected_at * ts:.2f} s")
+        cells = [f"{s.start * ts:.2f}", f"{s.end * ts:.2f}", s.kind,
+                 "-" if s.cluster is None else str(s.cluster), labels.get(s.cluster) or "-",
+                 _distance(s.distance), "; ".join(note)]
+        table.add_row(*map(Text, cells), style=KIND_STYLE.get(s.kind))
+    return table
+
+
+def clusters_table(result: AnalysisResult, con, seen: dict[int, tuple[str | None, str | None]] | None = None):
+    """Clusters: id, label, count, mean theta, new; first/last seen when ``seen`` is given
+    ({id: (first run path, last run path)}, e.g. from the registry)."""
+    from rich.table import Table
+    from rich.text import Text
+
+    table = Table(title=f"clusters ({len(result.clusters)}, new in this run: {len(result.new_clusters)})",
+                  box=_box(con), title_justify="left")
+    for name in ("id", "label", "count", "theta", "new") + (("first seen", "last seen") if seen else ()):
+        table.add_column(Text(name), justify="right" if name in ("id", "count") else "left")
+    for c in result.clusters:
+        row = [str(c.id), c.label or "-", str(c.count), " ".join(f"{v:+.4f}" for v in c.mean),
+               "NEW" if c.id in result.new_clusters else ""]
+        if seen:
+            first, last = seen.get(c.id, (None, None))
+            row += [first or "-", last or "-"]
+        table.add_row(*map(Text, row), style="bold" if c.id in result.new_clusters else None)
+    return table
+
+
+def cluster_seen(registry: str | None) -> dict[int, tuple[str | None, str | None]]:
+    """{cluster id: (first seen, last seen)} run paths from the registry."""
+    from fdi_audit.registry.service import list_clusters
+
+    return {row["id"]: (row.get("first_seen"), row.get("last_seen")) for row in list_clusters(registry)[1]}
+
+
+def print_summary(result: AnalysisResult, con, seen=None) -> None:
+    """Every log's segment table, then the cluster table, then the registry line."""
+    for i in range(len(result.logs)):
+        con.print(segments_table(result, i, con))
+    con.print(clusters_table(result, con, seen))
+    if result.registry is not None:
+        con.print(f"registry: {result.registry} (system {result.system!r})", markup=False)
+
+
+def progress_bar(quiet: bool = False):
+    """A rich Progress on stderr (transient; disabled with ``quiet`` or when not a TTY).
+    Use as a context manager; ``callback(progress, description)`` gives a
+    ``(done, total)`` function for ``report.trace.traced``."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    con = console(stderr=True)
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                    TimeRemainingColumn(), console=con, transient=True,
+                    disable=quiet or not con.is_terminal)
+
+
+def callback(progress, description: str):
+    """A ``(done, total)`` callback advancing one task of ``progress``."""
+    task = progress.add_task(description, total=None)
+
+    def update(done: int, total: int) -> None:
+        progress.update(task, completed=done, total=total)
+
+    return update
+
+
+def log_callback(progress, total: int):
+    """A ``progress(path)`` callback for ``analysis.analyze*``: one step per log."""
+    task = progress.add_task("analysing", total=total)
+    state = {"seen": 0}
+
+    def update(path: str) -> None:
+        progress.update(task, completed=state["seen"], description=f"analysing {path}")
+        state["seen"] += 1
+
+    return update
