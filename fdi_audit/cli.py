@@ -12,7 +12,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from fdi_audit.errors import FdiAuditError
+from fdi_audit.errors import ConfigError, FdiAuditError
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
                   help="Find and recognise faults in input/output logs of dynamic systems.")
@@ -196,6 +196,57 @@ def inspect_(
     typer.echo(json.dumps(doc, indent=2) if as_json else format_inspect(doc))
     for w in doc["warnings"]:
         typer.echo(f"fdi-audit: warning: {w}", err=True)
+
+
+@app.command()
+@guarded
+def calibrate(
+    log: Annotated[Path, typer.Argument(help="CSV or MCAP log.")],
+    time: Annotated[str, typer.Option("--time", help="Time column/field, as for analyze.")] = "t",
+    time_unit: Annotated[str, typer.Option(help="Unit of the time column: s, ms, us or ns.")] = "s",
+    input_: Annotated[str, typer.Option("--input", help="Input column/field u.")] = "u",
+    output_: Annotated[str, typer.Option("--output", help="Output column/field y.")] = "y",
+    sample_time: Annotated[Optional[float], typer.Option(help="Sample time [s].")] = None,
+    config: Annotated[Optional[Path], typer.Option(help="TOML file to start from.")] = None,
+    preset: Annotated[str, typer.Option(help="Starting configuration: default or paper.")] = "default",
+    write: Annotated[Optional[Path], typer.Option("--write", help="Write the calibrated config as TOML.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the calibration as JSON.")] = False,
+):
+    """Show what the default derives from a log: noise structure and estimator, model,
+    noise variance, the thresholds in the log's units, excitation, a window of six time
+    constants (the paper's rule). --write pins it as a config for analyze --config.
+
+    Example: fdi-audit calibrate run.csv --write fdi.toml && fdi-audit analyze run.csv --config fdi.toml
+    """
+    from fdi_audit.analysis import Selectors, read_logs
+    from fdi_audit.calibration import calibrate as run, calibrated_config_toml
+    from fdi_audit.config import load_config
+
+    cfg = load_config(config, preset)
+    data = read_logs([str(log)], Selectors(None if time.lower() == "none" else time, input_,
+                                           output_, time_unit, sample_time))[0]
+    report = run(data.u, data.y, data.sample_time, cfg)
+    if write is not None:
+        try:
+            write.write_text(calibrated_config_toml(report, cfg), encoding="utf-8")
+        except OSError as err:
+            raise ConfigError(f"cannot write {write}: {err.strerror}; pass a writable --write path") from None
+    if as_json:
+        typer.echo(json.dumps(report, indent=2))
+        return
+    t = report["thresholds"]
+    typer.echo(f"{log}: {len(data.y)} samples, sample time {data.sample_time:g} s")
+    typer.echo(f"  noise: {report['noise']} -> estimator {report['estimator']}; "
+               f"noise variance {report['noise_variance']:.4g}")
+    typer.echo("  theta: [" + " ".join(f"{v:+.4f}" for v in report["theta"]) + "]")
+    typer.echo(f"  slowest time constant {report['slowest_time_constant_s']:.4g} s; "
+               f"6 of them = window {report['suggested_window']} (configured: {cfg.detection.window})")
+    typer.echo(f"  excitation: worst window condition number {report['excitation_condition_worst']:.3g}")
+    typer.echo(f"  thresholds: A = {t['accept_A']:.4g}, B = {t['new_B']:.4g}, parameter F = "
+               + ", ".join(f"{v:.4g}" for v in t["parameter_F"])
+               + f", energy aT = {t['energy_aT']:.4g}, trace aP = {t['trace_aP'] or float('nan'):.4g}")
+    if write is not None:
+        typer.echo(f"  wrote {write}")
 
 
 @app.command()

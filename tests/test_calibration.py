@@ -23,3 +23,20 @@ def test_calibrate_finds_the_noise_structure_and_the_papers_window(tmp_path, noi
     cfg = load_config(path)
     assert cfg.estimator.name == expected
     assert cfg.clustering.accept == pytest.approx(report["thresholds"]["accept_A"])
+
+
+def test_calibrate_command_prints_and_writes_a_config_analyze_accepts(tmp_path):
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+
+    runner = CliRunner()
+    log, cfg = tmp_path / "run.csv", tmp_path / "fdi.toml"
+    assert runner.invoke(app, ["simulate", "-o", str(log), "--schedule", "nominal:40", "--snr", "40"]).exit_code == 0
+    res = runner.invoke(app, ["calibrate", str(log), "--write", str(cfg)])
+    assert res.exit_code == 0, res.output
+    assert "output-error -> estimator sriv" in res.stdout and cfg.exists()
+    res = runner.invoke(app, ["analyze", str(log), "--config", str(cfg), "--json",
+                              "--registry", str(tmp_path / "r.sqlite")])
+    assert res.exit_code == 0, res.output
+    assert '"name": "sriv"' in res.stdout
