@@ -4,9 +4,25 @@ A plant's parameters object has ``state_space() -> (A (n, n), B (n, 1), C (1, n)
 
 from __future__ import annotations
 
+from dataclasses import asdict, fields, replace
+
 import numpy as np
 from scipy.linalg import expm
 from scipy.signal import ss2tf
+
+
+class PlantParams:
+    """Mixin for a frozen dataclass of physical parameters."""
+
+    def with_overrides(self, overrides: dict[str, float]):
+        return replace(self, **overrides)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
 
 
 def discretise(p, sample_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

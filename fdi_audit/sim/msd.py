@@ -5,26 +5,18 @@ dynamics differ from the servo's (overdamped closed loop). States: x [m], v [m/s
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 
 import numpy as np
 
+from fdi_audit.sim.discrete import PlantParams
+
 
 @dataclass(frozen=True)
-class MassSpringDamperParams:
+class MassSpringDamperParams(PlantParams):
     m: float = 1.0  # mass [kg]
     c: float = 2.5  # viscous damping [N s/m]
     k: float = 40.0  # stiffness [N/m]
-
-    def with_overrides(self, overrides: dict[str, float]) -> "MassSpringDamperParams":
-        return replace(self, **overrides)
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
-
-    @classmethod
-    def names(cls) -> list[str]:
-        return [f.name for f in fields(cls)]
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """dx/dt = A x + B F, x = C state; A (2, 2), B (2, 1), C (1, 2)."""

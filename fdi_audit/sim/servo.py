@@ -7,13 +7,15 @@ current i [A].
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 
 import numpy as np
 
+from fdi_audit.sim.discrete import PlantParams
+
 
 @dataclass(frozen=True)
-class ServoParams:
+class ServoParams(PlantParams):
     """Physical parameters. Defaults: the paper's nominal servo (Ra, F from the paper;
     Kt, Kb, J, K2, K3 chosen for no overshoot, closed-loop poles ~ -3.2 and -9.7 1/s)."""
 
@@ -25,16 +27,6 @@ class ServoParams:
     F: float = 0.001  # viscous friction [N m s / rad]
     K2: float = 0.3  # speed (tacho) feedback gain [V s / rad]
     K3: float = 1.0  # position loop gain [V / rad]
-
-    def with_overrides(self, overrides: dict[str, float]) -> "ServoParams":
-        return replace(self, **overrides)
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
-
-    @classmethod
-    def names(cls) -> list[str]:
-        return [f.name for f in fields(cls)]
 
     @property
     def order(self) -> int:
