@@ -11,7 +11,7 @@ from fdi_audit.clustering import ClusterState, DecisionDirectedClusterer
 from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError
 from fdi_audit.logs import LogData, read_log
-from fdi_audit.pipeline import Segment, Stretch, classify, run_stage1
+from fdi_audit.pipeline import Segment, Stretch, classify, map_stage1, run_stage1
 
 
 @dataclass(frozen=True)
@@ -55,15 +55,14 @@ class AnalysisResult:
 
 def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors(),
             clusters: list[ClusterState] | None = None,
-            progress: Callable[[str], None] | None = None) -> AnalysisResult:
+            progress: Callable[[str], None] | None = None, jobs: int = 1) -> AnalysisResult:
     """Read every log first (so bad input fails before anything is learned), run stage 1 on
-    each, then cluster all patterns in the order the logs were given."""
+    each (in ``jobs`` processes), then cluster all patterns in the order the logs were given."""
     logs = read_logs(paths, selectors)
-    results = []
     for log in logs:
         if progress:
             progress(log.path)
-        results.append(LogResult(log, stage1(log, config)))
+    results = [LogResult(log, s) for log, s in zip(logs, map_stage1(stage1, logs, config, jobs))]
     clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim, clusters)
     for result, segments in zip(results, classify([r.stretches for r in results], clusterer)):
         result.segments = segments

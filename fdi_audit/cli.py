@@ -130,6 +130,7 @@ def analyze(
     force: Annotated[bool, typer.Option("--force", help="Re-analyse logs already in the registry: their old patterns are taken out of their clusters and the run is replaced.")] = False,
     fail_on_new: Annotated[bool, typer.Option("--fail-on-new", help="Exit 3 if a converged segment is in a new or unlabelled cluster.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the fdi-audit/analysis-1 JSON.")] = False,
+    jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Run stage 1 of the logs in N processes; the results equal the sequential run.")] = 1,
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Write a PNG: residual energy, parameter test, decisions, parameters, cluster ellipses (needs the plot extra).")] = None,
     annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write an MCAP: the input log plus channels for parameters, residuals, zones, decisions and foxglove.Log events.")] = None,
     pair: Annotated[Optional[str], typer.Option(help="Two parameters for the cluster ellipses in --plot, e.g. a1,a2.")] = None,
@@ -164,7 +165,7 @@ def analyze(
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
-                     progress=log_callback(bar, len(logs)))
+                     progress=log_callback(bar, len(logs)), jobs=jobs)
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:
             typer.echo(f"fdi-audit: warning: {w}", err=True)

@@ -8,6 +8,7 @@ order and turns stretches into segments."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -212,20 +213,47 @@ class Segment:
     patterns: int = 0
 
 
-def run_stage1(u: np.ndarray, y: np.ndarray, config: Config) -> list[Stretch]:
-    """Stage 1 over whole arrays u, y (shape (n,)). Refuses logs shorter than two windows."""
-    return traced_stage1(u, y, config, 0)[0]
+KERNELS = ("auto", "compiled", "reference")
+
+
+def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None) -> ZoneTracker:
+    """The stage-1 tracker for ``config``. ``kernel``: "reference" (the readable Python
+    ``ZoneTracker``), "compiled" (the numba kernel; raises if it does not cover the
+    configuration) or "auto" (compiled when numba is installed, the estimator is covered
+    and no trace is kept). None reads the environment variable FDI_AUDIT_KERNEL (default
+    "auto")."""
+    kernel = kernel or os.environ.get("FDI_AUDIT_KERNEL", "auto")
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown stage-1 kernel {kernel!r}; choose from {', '.join(KERNELS)}")
+    if kernel == "reference" or trace_every > 0:
+        return ZoneTracker(config, trace_every)
+    from fdi_audit import kernel as compiled
+
+    if kernel == "compiled" or (compiled.covers(config) and compiled.available()):
+        return compiled.compiled_tracker(config)
+    return ZoneTracker(config, trace_every)
+
+
+def check_length(y: np.ndarray, config: Config) -> None:
+    need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
+    if len(y) < need:
+        raise LogDataError(
+            f"the log has {len(y)} samples but the detector needs at least {need} "
+            f"(two windows of N = {config.detection.window}); record longer or pass a smaller --window")
+
+
+def run_stage1(u: np.ndarray, y: np.ndarray, config: Config, kernel: str | None = None) -> list[Stretch]:
+    """Stage 1 over whole arrays u, y (shape (n,)). Refuses logs shorter than two windows.
+    ``kernel``: see ``make_tracker`` (compiled by default when available)."""
+    check_length(y, config)
+    return make_tracker(config, 0, kernel).feed(u, y).finish()
 
 
 def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
                   trace_every: int) -> tuple[list[Stretch], Trace | None]:
     """Stage 1 that also keeps the per-sample ``Trace`` every ``trace_every`` samples
     (0 = none): (stretches, trace or None)."""
-    need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
-    if len(y) < need:
-        raise LogDataError(
-            f"the log has {len(y)} samples but the detector needs at least {need} "
-            f"(two windows of N = {config.detection.window}); record longer or pass a smaller --window")
+    check_length(y, config)
     tracker = ZoneTracker(config, trace_every).feed(u, y)
     return tracker.finish(), tracker.trace
 
@@ -272,3 +300,20 @@ def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[
                 segments.append(Segment(kind, start, p.end, cluster, new, d.distance, patterns=1))
         segments[-1].end = s.end
     return segments
+
+
+def _map_job(args):
+    fn, item, config = args
+    return fn(item, config)
+
+
+def map_stage1(fn, items: list, config: Config, jobs: int = 1) -> list:
+    """``[fn(item, config) for item in items]``, in ``jobs`` worker processes when jobs > 1,
+    results in input order (e.g. ``fn`` = ``analysis.stage1`` over LogData). ``fn`` must be
+    a module-level function and items picklable. Errors raised in a worker re-raise here."""
+    if jobs <= 1 or len(items) <= 1:
+        return [fn(item, config) for item in items]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
+        return list(pool.map(_map_job, [(fn, item, config) for item in items]))

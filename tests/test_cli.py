@@ -141,3 +141,14 @@ def test_python_dash_m_and_help_have_examples():
     assert out.returncode == 0 and "analyze" in out.stdout
     for cmd in ("simulate", "analyze"):
         assert "Example" in run(cmd, "--help").stdout
+
+
+def test_jobs_gives_the_same_analysis_as_one_process(logs, tmp_path):
+    def segments(*extra, reg):
+        res = run("analyze", logs / "run.csv", logs / "run.mcap", "--json", "--force",
+                  "--registry", tmp_path / reg, *extra)
+        assert res.exit_code == 0, res.output
+        doc = json.loads(res.stdout)
+        return [log["segments"] for log in doc["logs"]], doc["clusters"]
+
+    assert segments("--jobs", 2, reg="a.sqlite") == segments(reg="b.sqlite")

@@ -12,7 +12,8 @@ from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
-from fdi_audit.pipeline import classify
+from fdi_audit.logs import LogData
+from fdi_audit.pipeline import classify, map_stage1
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, utcnow
 from fdi_audit.registry.stats import batch
@@ -21,7 +22,8 @@ from fdi_audit.report.json_report import finite
 
 def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
                           selectors: Selectors = Selectors(), force: bool = False,
-                          progress: Callable[[str], None] | None = None) -> AnalysisResult:
+                          progress: Callable[[str], None] | None = None,
+                          jobs: int = 1) -> AnalysisResult:
     """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
 
     All logs are read and stage 1 runs on each before the registry is written; stage 2
@@ -44,20 +46,16 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                                     f"under different --system NAMEs")
             repo.check_system(stored_system, config.model, log.sample_time, log.path)
         known = set(repo.runs_by_sha(session, stored_system.id, [g.sha256 for g in logs])) if stored_system else set()
-    results: list[LogResult] = []
-    fresh: dict[str, LogResult] = {}  # sha256 -> the result that analyses it
+    todo: dict[str, LogData] = {}  # sha256 -> the log that analyses it (once per content)
     for log in logs:
-        if log.sha256 in fresh:
-            results.append(fresh[log.sha256])
-            continue
-        if log.sha256 in known and not force:
-            results.append(LogResult(log, [], stored=True))
-            continue
+        if log.sha256 not in todo and (log.sha256 not in known or force):
+            todo[log.sha256] = log
+    for log in todo.values():
         if progress:
             progress(log.path)
-        result = LogResult(log, stage1(log, config))
-        fresh[log.sha256] = result
-        results.append(result)
+    fresh = {sha: LogResult(log, stretches) for (sha, log), stretches
+             in zip(todo.items(), map_stage1(stage1, list(todo.values()), config, jobs))}
+    results = [fresh.get(log.sha256) or LogResult(log, [], stored=True) for log in logs]
 
     with registry.write() as session:
         sysrow = repo.get_system(session, system)

@@ -1,0 +1,262 @@
+"""Stage-1 speed, side by side in one run (by hand, never in the tests):
+
+    python bench/speed.py [--samples 1000000 10000000] [--reference 20000]
+
+- the reference Python ZoneTracker (on --reference samples, it is slow) and the compiled
+  numba stage 1 (default and paper presets) on simulated logs of --samples samples;
+- a plain C build (gcc -O2, via a temporary file and ctypes) of a comparable loop: RLS
+  (symmetric update) + one moving window's regression sums and residual ring + the paper's
+  energy and trace tests per sample (the work of the paper preset, without zones);
+- filterpy (KalmanFilter stepped per sample), padasip and statsmodels RecursiveLS if
+  installed (skipped otherwise);
+- peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log.
+
+The logs: the servo simulator's four conditions (nominal, a, b, c; 40 dB SNR), 80 000
+samples, tiled to the requested length (every tile boundary is another change)."""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+C_LOOP = r"""
+#include <string.h>
+/* RLS (symmetric form) + moving-window sums + energy and trace tests; returns the number of
+   samples whose tests pass (so the work cannot be optimised away). d = na + nb <= 20. */
+long loop(const double *u, const double *y, long n, int na, int nb, int nk, int N,
+          double p0, double aT, double aP, double *theta_out) {
+    enum { D = 20 };
+    int d = na + nb;
+    double theta[D] = {0}, P[D * D] = {0}, phi[D], g[D];
+    double R[D * D] = {0}, r[D] = {0}, yy = 0;
+    static double wphi[100000 * 4 + 1], wy[100000], weps[100000];
+    double uh[D + 8] = {0}, yh[D + 8] = {0};
+    long count = 0, passed = 0;
+    int first = na > nk + nb - 1 ? na : nk + nb - 1;
+    for (int i = 0; i < d; i++) P[i * d + i] = p0;
+    for (long k = 0; k < n; k++) {
+        for (int j = nk + nb - 1; j > 0; j--) uh[j] = uh[j - 1];
+        uh[0] = u[k];
+        if (k >= first) {
+            for (int j = 0; j < na; j++) phi[j] = yh[j];
+            for (int j = 0; j < nb; j++) phi[na + j] = uh[nk + j];
+            double den = 1.0, pt = 0.0;
+            for (int a = 0; a < d; a++) {
+                double acc = 0;
+                for (int b = 0; b < d; b++) acc += P[a * d + b] * phi[b];
+                g[a] = acc;
+            }
+            for (int a = 0; a < d; a++) { den += phi[a] * g[a]; pt += phi[a] * theta[a]; }
+            double eps = y[k] - pt, q = eps / den;
+            for (int a = 0; a < d; a++) theta[a] += g[a] * q;
+            for (int a = 0; a < d; a++)
+                for (int b = 0; b < d; b++) P[a * d + b] -= g[a] * g[b] / den;
+            long i = count % N;
+            double *row = wphi + i * d;
+            if (count >= N) {
+                for (int a = 0; a < d; a++) {
+                    for (int b = 0; b < d; b++) R[a * d + b] -= row[a] * row[b];
+                    r[a] -= row[a] * wy[i];
+                }
+                yy -= wy[i] * wy[i];
+            }
+            memcpy(row, phi, d * sizeof(double));
+            wy[i] = y[k]; weps[i] = eps;
+            for (int a = 0; a < d; a++) {
+                for (int b = 0; b < d; b++) R[a * d + b] += phi[a] * phi[b];
+                r[a] += phi[a] * y[k];
+            }
+            yy += y[k] * y[k];
+            count++;
+            if (count >= N) {
+                double en = 0, tr = 0;
+                for (int t = 0; t < N; t++) en += weps[t] * weps[t];
+                for (int a = 0; a < d; a++) tr += P[a * d + a];
+                if (en < aT && tr < aP) passed++;
+                else if (en >= aT && tr >= aP) for (int a = 0; a < d; a++) { /* reset */
+                    for (int b = 0; b < d; b++) P[a * d + b] = a == b ? p0 : 0.0; }
+            }
+        }
+        for (int j = na - 1; j > 0; j--) yh[j] = yh[j - 1];
+        yh[0] = y[k];
+    }
+    memcpy(theta_out, theta, d * sizeof(double));
+    return passed + (long)(R[0] + r[0] + yy) * 0;
+}
+"""
+
+
+def make_log(samples: int) -> tuple[np.ndarray, np.ndarray]:
+    from fdi_audit.sim import parse_schedule, simulate
+
+    r = simulate(parse_schedule("nominal:400,a:400,b:400,c:400"), seed=1, snr_db=40)
+    return np.resize(r.u, samples), np.resize(r.y, samples)  # tiled, one allocation each
+
+
+def rate(fn, samples: int, repeat: int = 1) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return samples / best
+
+
+def bench_c(u, y) -> float | None:
+    if shutil.which("gcc") is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        src, lib = os.path.join(tmp, "loop.c"), os.path.join(tmp, "loop.so")
+        with open(src, "w") as f:
+            f.write(C_LOOP)
+        subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", lib, src], check=True)
+        so = ctypes.CDLL(lib)
+        so.loop.restype = ctypes.c_long
+        dp = ctypes.POINTER(ctypes.c_double)
+        so.loop.argtypes = [dp, dp, ctypes.c_long, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                            ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
+        theta = np.zeros(4)
+        args = (u.ctypes.data_as(dp), y.ctypes.data_as(dp), len(y), 2, 2, 1, 100, 1000.0, 0.01, 1.0,
+                theta.ctypes.data_as(dp))
+        return rate(lambda: so.loop(*args), len(y), repeat=2)
+
+
+def bench_filterpy(u, y) -> float | None:
+    try:
+        from filterpy.kalman import KalmanFilter
+    except ImportError:
+        return None
+    from fdi_audit.estimation.regressor import regressor_matrix
+
+    Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
+
+    def run():
+        kf = KalmanFilter(dim_x=4, dim_z=1)
+        kf.P *= 1000.0
+        kf.R = np.eye(1)
+        for phi, yk in zip(Phi, Y):
+            kf.predict()
+            kf.update(np.array([[yk]]), H=phi.reshape(1, -1))
+    return rate(run, len(Y))
+
+
+def bench_padasip(u, y) -> float | None:
+    try:
+        import padasip as pa
+    except ImportError:
+        return None
+    from fdi_audit.estimation.regressor import regressor_matrix
+
+    Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
+    return rate(lambda: pa.filters.FilterRLS(4, mu=1.0, w="zeros").run(Y, Phi), len(Y))
+
+
+def bench_statsmodels(u, y) -> float | None:
+    try:
+        from statsmodels.regression.recursive_ls import RecursiveLS
+    except ImportError:
+        return None
+    from fdi_audit.estimation.regressor import regressor_matrix
+
+    Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
+    return rate(lambda: RecursiveLS(Y, Phi).fit(), len(Y))
+
+
+def child_rss(samples: int, preset: str) -> dict:
+    """Run the compiled stage 1 on a fresh log in this process; report rate and peak RSS."""
+    from fdi_audit.config import load_config
+    from fdi_audit.pipeline import run_stage1
+
+    u, y = make_log(samples)
+    cfg = load_config(preset=preset)
+    run_stage1(u[:5000], y[:5000], cfg, kernel="compiled")  # load the cached kernel
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    sps = rate(lambda: run_stage1(u, y, cfg, kernel="compiled"), samples)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return {"samples": samples, "preset": preset, "samples_per_s": sps,
+            "peak_rss_mb": peak / 1024, "rss_before_stage1_mb": before / 1024,
+            "input_arrays_mb": (u.nbytes + y.nbytes) / 2**20}
+
+
+def _stage1_of(log, config):
+    from fdi_audit.pipeline import run_stage1
+
+    return run_stage1(log[0], log[1], config)
+
+
+def bench_jobs(samples: int) -> None:
+    """How ``map_stage1`` (the stage 1 of ``analyze --jobs N``) scales: 4 logs."""
+    from fdi_audit.config import load_config
+    from fdi_audit.pipeline import map_stage1
+
+    cfg = load_config(preset="paper")
+    logs = [make_log(samples) for _ in range(4)]
+    total = sum(len(y) for _, y in logs)
+    for jobs in (1, 2, 4):
+        print(f"map_stage1, 4 logs x {samples} samples, paper preset, jobs={jobs}: "
+              f"{rate(lambda: map_stage1(_stage1_of, logs, cfg, jobs), total):,.0f} samples/s "
+              f"({os.cpu_count()} CPUs; includes process start and pickling)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, nargs="+", default=[1_000_000, 10_000_000])
+    ap.add_argument("--reference", type=int, default=20_000, help="samples for the slow reference")
+    ap.add_argument("--jobs-only", action="store_true", help="only the --jobs scaling")
+    ap.add_argument("--child", nargs=2, metavar=("SAMPLES", "PRESET"), help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(child_rss(int(args.child[0]), args.child[1])))
+        return
+    from fdi_audit.config import load_config
+    from fdi_audit.pipeline import run_stage1
+
+    if args.jobs_only:
+        bench_jobs(min(args.samples))
+        return
+    rows = []
+    small_u, small_y = make_log(args.reference)
+    for preset in ("default", "paper"):
+        cfg = load_config(preset=preset)
+        rows.append((f"reference ZoneTracker, {preset} preset", args.reference,
+                     rate(lambda: run_stage1(small_u, small_y, cfg, kernel="reference"), args.reference)))
+    for name, fn in (("filterpy KalmanFilter per sample", bench_filterpy), ("padasip FilterRLS", bench_padasip),
+                     ("statsmodels RecursiveLS.filter", bench_statsmodels)):
+        r = fn(small_u, small_y)
+        rows.append((name, args.reference, r))
+    for n in args.samples:
+        u, y = make_log(n)
+        rows.append(("C loop gcc -O2 (RLS + window sums + energy/trace)", n, bench_c(u, y)))
+        for preset in ("default", "paper"):
+            cfg = load_config(preset=preset)
+            run_stage1(u[:5000], y[:5000], cfg, kernel="compiled")
+            rows.append((f"compiled stage 1, {preset} preset", n,
+                         rate(lambda: run_stage1(u, y, cfg, kernel="compiled"), n)))
+        del u, y
+    print(f"{'what':55s} {'samples':>10s} {'samples/s':>12s}")
+    for name, n, r in rows:
+        print(f"{name:55s} {n:>10d} {'skipped' if r is None else f'{r:12,.0f}':>12s}")
+    bench_jobs(min(args.samples))
+    biggest = max(args.samples)
+    for preset in ("paper", "default"):
+        out = subprocess.run([sys.executable, __file__, "--child", str(biggest), preset],
+                             capture_output=True, text=True, check=True)
+        info = json.loads(out.stdout.strip().splitlines()[-1])
+        print(f"child process, compiled stage 1, {preset} preset, {biggest} samples: "
+              f"{info['samples_per_s']:,.0f} samples/s, peak RSS {info['peak_rss_mb']:.0f} MB "
+              f"(of which the u, y arrays {info['input_arrays_mb']:.0f} MB; "
+              f"{info['rss_before_stage1_mb']:.0f} MB before stage 1)")
+
+
+if __name__ == "__main__":
+    main()

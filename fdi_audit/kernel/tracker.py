@@ -1,0 +1,181 @@
+"""``CompiledZoneTracker``: stage 1 with the per-sample work in the numba kernel.
+
+The tracker is a ``ZoneTracker`` whose numeric state (estimator, windows, raw samples,
+detector state) lives in flat arrays the kernel advances in place. The kernel returns at
+the rare events (the zone converges or a transition begins) and Python then runs the
+reference ``ZoneTracker.step_zones`` unchanged on the same state, synchronised into the
+reference objects; tiles are buffered by the kernel and turned into ``Pattern`` objects in
+bulk. Memory is fixed (windows, 4 N raw samples, a tile buffer) plus the output stretches.
+
+Importing this module imports numba (about 0.15 s, plus the cached compile on first use)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fdi_audit.config import RESIDUAL_TESTS, Config
+from fdi_audit.detection.window import WindowFit
+from fdi_audit.estimation import RLS, RecursiveIV
+from fdi_audit.kernel import stage1 as K
+from fdi_audit.pipeline import Pattern, ZoneTracker
+
+
+def blasable(a: np.ndarray) -> bool:
+    """Whether numpy hands this 1-D array to BLAS in a dot product (positive, aligned
+    stride); otherwise it sums sequentially."""
+    return len(a) <= 1 or (a.strides[0] > 0 and a.strides[0] % a.itemsize == 0)
+
+
+_FAST_DOT: dict[int, bool] = {}
+
+
+def fast_dot_ok(n: int) -> bool:
+    """Whether the kernel's FMA dot loop gives numpy's (OpenBLAS ddot) bits for every
+    length up to n on this machine; checked once per process on random data."""
+    if n not in _FAST_DOT:
+        rng = np.random.default_rng(12345)
+        ok = True
+        for m in range(1, n + 1):
+            a, b = rng.normal(size=(2, 2000, m)) * np.exp(rng.normal(size=(2, 2000, m)))
+            ok = ok and all(K.fma_dot(x, w, m) == x @ w for x, w in zip(a, b))
+        _FAST_DOT[n] = ok
+    return _FAST_DOT[n]
+
+
+class CompiledZoneTracker(ZoneTracker):
+    """Drop-in ``ZoneTracker`` (no ``trace``) for the rls, iv, sriv and auto estimators."""
+
+    def __init__(self, config: Config, tile_capacity: int = 4096):
+        super().__init__(config, 0)
+        est = self.estimator
+        if not isinstance(est, (RLS, RecursiveIV)):
+            raise TypeError(f"the compiled stage 1 does not cover {type(est).__name__}")
+        m, d = config.model, config.detection
+        dim = m.dim
+        self.is_iv = isinstance(est, RecursiveIV)
+        self.icfg = np.zeros(14, np.int64)
+        self.icfg[K.NA], self.icfg[K.NB], self.icfg[K.NK] = m.na, m.nb, m.nk
+        self.icfg[K.FIRST] = self.first
+        self.icfg[K.KIND] = 1 if self.is_iv else 0
+        self.icfg[K.PREFILTER] = 1 if self.is_iv and est.prefilter else 0
+        self.icfg[K.WINDOW] = d.window
+        self.icfg[K.LAGS] = d.lags
+        self.icfg[K.NSCALES] = len(self.windows)
+        self.icfg[K.ENERGY_ABS] = d.energy_threshold is not None
+        self.icfg[K.TRACE_ABS] = d.trace_threshold is not None
+        self.icfg[K.NTESTS] = len(d.tests)
+        self.icfg[K.TILE_CAP] = tile_capacity
+        self.icfg[K.FAST_DOT] = fast_dot_ok(max(dim, 1))
+        self.fcfg = np.zeros(6)
+        self.fcfg[K.FORGET] = config.estimator.forgetting
+        self.fcfg[K.WHITE_Z], self.fcfg[K.MEAN_Z] = d.whiteness_z, d.mean_z
+        self.fcfg[K.ENERGY_THR] = d.energy_threshold or 0.0
+        self.fcfg[K.TRACE_THR] = d.trace_threshold or 0.0
+        self.fcfg[K.ENERGY_FACTOR] = self.detector.energy_factor
+        self.tests = np.array([RESIDUAL_TESTS.index(t) for t in d.tests], np.int64)
+        self.fthr = np.array(self.detector.f_thresholds, float)
+        self.istate = np.zeros(11, np.int64)
+        self.fstate = np.zeros(1)
+        self.theta = np.zeros(dim)
+        self.P = np.zeros((dim, dim))
+        self.aux = np.zeros(dim)
+        na = m.na
+        self.x_hist, self.xf_hist, self.yf_hist = np.zeros(na), np.zeros(na), np.zeros(na)
+        self.uf_hist = np.zeros(max(na, m.nb))
+        # window buffers: the reference objects' arrays become views of packed arrays
+        sizes = [w.size for w in self.windows]
+        self.sizes = np.array(sizes, np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        total, S = int(sum(sizes)), len(sizes)
+        self.wphi, self.wz = np.zeros((total, dim)), np.zeros((total, dim))
+        self.wy, self.weps = np.zeros(total), np.zeros(total)
+        for w, o, s in zip(self.windows, self.offsets, sizes):
+            w.phi, w.z, w.y, w.eps = (self.wphi[o:o + s], self.wz[o:o + s],
+                                      self.wy[o:o + s], self.weps[o:o + s])
+        self.wcount = np.zeros(S, np.int64)
+        self.R, self.Rzp, self.Rzz = (np.zeros((S, dim, dim)) for _ in range(3))
+        self.r, self.rz = np.zeros((S, dim)), np.zeros((S, dim))
+        self.yy = np.zeros(S)
+        self.rawbuf = self.raw.phi  # (4 N, 2): (y, u); its sums are never read
+        self.fit_theta, self.fit_cov, self.fit_inv = np.zeros(dim), np.zeros((dim, dim)), np.zeros((dim, dim))
+        self.tile_end = np.zeros(tile_capacity, np.int64)
+        self.tile_theta = np.zeros((tile_capacity, dim))
+        self.tile_cov = np.zeros((tile_capacity, dim, dim))
+
+    # ---- state: reference objects <-> packed arrays
+    def pack(self) -> None:
+        est, det, st = self.estimator, self.detector, self.istate
+        st[K.K] = self.k
+        st[K.STATE] = det.state == "converged"
+        st[K.TILE_ORIGIN] = self.stretches[-1].start
+        st[K.RAW_COUNT] = self.raw.count
+        st[K.NTILES] = 0
+        self.theta[:] = est.theta
+        self.P[:] = est.P
+        if self.is_iv:
+            st[K.HAS_AUX] = est.auxiliary is not None
+            if est.auxiliary is not None:
+                self.aux[:] = est.auxiliary
+                self.x_hist[:], self.xf_hist[:] = est.x_hist, est.xf_hist
+                self.yf_hist[:], self.uf_hist[:] = est.yf_hist, est.uf_hist
+                st[K.HIST_SEQ] = sum(bit for bit, h in ((K.SEQ_UF, est.uf_hist), (K.SEQ_YF, est.yf_hist),
+                                                        (K.SEQ_X, est.x_hist), (K.SEQ_XF, est.xf_hist))
+                                     if not blasable(h))
+        for s, w in enumerate(self.windows):
+            self.wcount[s] = w.count
+            self.R[s], self.r[s], self.yy[s] = w.R, w.r, w.yy
+            self.Rzp[s], self.rz[s], self.Rzz[s] = w.Rzp, w.rz, w.Rzz
+
+    def unpack(self) -> None:
+        est, det, st = self.estimator, self.detector, self.istate
+        self.k = int(st[K.K])
+        self.raw.count = int(st[K.RAW_COUNT])
+        det.state = "converged" if st[K.STATE] else "transition"
+        est.theta = self.theta.copy()
+        est.P = self.P.copy()
+        if self.is_iv and est.auxiliary is not None:
+            est.x_hist, est.xf_hist = self.x_hist.copy(), self.xf_hist.copy()
+            est.yf_hist, est.uf_hist = self.yf_hist.copy(), self.uf_hist.copy()
+        for s, w in enumerate(self.windows):
+            w.count = int(self.wcount[s])
+            w.R, w.r, w.yy = self.R[s].copy(), self.r[s].copy(), float(self.yy[s])
+            w.Rzp, w.rz, w.Rzz = self.Rzp[s].copy(), self.rz[s].copy(), self.Rzz[s].copy()
+
+    def flush_tiles(self) -> None:
+        n, lag = self.config.detection.window, self.config.detection.lag
+        for j in range(int(self.istate[K.NTILES])):
+            end = int(self.tile_end[j])
+            self.uncommitted.append((end + lag, Pattern(end - n, end, self.tile_theta[j].copy(),
+                                                        self.tile_cov[j].copy())))
+        self.istate[K.NTILES] = 0
+
+    def feed(self, u: np.ndarray, y: np.ndarray) -> "CompiledZoneTracker":
+        u = np.ascontiguousarray(u, dtype=float)
+        y = np.ascontiguousarray(y, dtype=float)
+        i, n = 0, len(y)
+        det = self.detector
+        while i < n:
+            self.pack()
+            i, code = K.advance(
+                u, y, i, self.icfg, self.fcfg, self.tests, self.fthr, self.istate, self.fstate,
+                self.theta, self.P, self.u_hist, self.y_hist, self.aux, self.x_hist, self.xf_hist,
+                self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
+                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
+                self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end,
+                self.tile_theta, self.tile_cov)
+            self.unpack()
+            self.flush_tiles()
+            if code in (K.CONVERGED, K.ENTERED):
+                k = int(self.istate[K.EVENT_K])
+                self.commit(k)
+                det.entered, det.converged = code == K.ENTERED, code == K.CONVERGED
+                if code == K.ENTERED:
+                    det.failed = self.config.detection.tests[int(self.istate[K.FAILED])]
+                det.fit = (WindowFit(self.fit_theta.copy(), float(self.fstate[0]), self.fit_cov.copy(),
+                                     self.fit_inv.copy()) if self.istate[K.FIT_OK] == 1 else None)
+                self.k = k
+                self.step_zones()
+                self.k = k + 1
+            else:
+                self.commit(self.k)
+        return self
