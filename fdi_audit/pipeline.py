@@ -140,23 +140,36 @@ class ZoneTracker:
                 self.stretches.append(Stretch("transition", end, end, k, det.failed))
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
-        elif det.converged:
-            threshold = det.f_thresholds[0] * self.config.model.dim
-            raw = self.raw.ordered(self.raw.phi)[-(k + 1 - self.reset_at):]
-            if self.estimator.refresh(det.fit.cov, threshold, raw[:, 1], raw[:, 0]) == "changed":
-                # the working regression changed: the zone goes on until the windows hold
-                # a full N samples of it
-                self.estimator.reset_covariance()
-                for window in self.windows:
-                    window.clear()
-                det.restart()
-            else:
+        elif det.converged or self.stuck(k):
+            if self.refresh(k) == "same" and det.converged:
                 current.end = k + 1
                 self.stretches.append(Stretch("converged", k + 1, k + 1))
         elif det.state == "converged" and (k + 1 - current.start) % n == 0 and det.fit is not None:
             pattern = Pattern(k + 1 - n, k + 1, det.fit.theta.copy(), det.fit.cov)
             self.uncommitted.append((k + 1 + self.config.detection.lag, pattern))
         self.commit(k + 1)
+
+    def stuck(self, k: int) -> bool:
+        """A zone that has not converged for another 4 N samples since the last reset: the
+        estimator may refine on the longer record (e.g. a biased start-up that never fits)."""
+        det, n = self.detector, self.config.detection.window
+        return (det.state == "transition" and det.fit is not None and k + 1 > self.reset_at + n
+                and (k + 1 - self.reset_at) % (4 * n) == 0)
+
+    def refresh(self, k: int) -> str:
+        """Offer the estimator its converged (or stuck) estimate and the raw record since the
+        last reset. If its working regression changed, the zone goes on until the windows
+        hold a full N samples of it."""
+        det = self.detector
+        threshold = det.f_thresholds[0] * self.config.model.dim
+        raw = self.raw.ordered(self.raw.phi)[-(k + 1 - self.reset_at):]
+        change = self.estimator.refresh(det.fit.cov, threshold, raw[:, 1], raw[:, 0])
+        if change == "changed":
+            self.estimator.reset_covariance()
+            for window in self.windows:
+                window.clear()
+            det.restart()
+        return change
 
     def commit_consistent(self, stretch: Stretch) -> None:
         """On a detection: commit the waiting tiles that end before the estimated change
@@ -289,13 +302,14 @@ def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[
             d = decided[(li, si, pi)]
             kind = "guard" if d.action == "guard" else "converged"
             cluster = None if kind == "guard" else d.cluster
-            new = cluster is not None and founded_at.get(cluster, (None,))[:2] == (li, si)
+            new = cluster is not None and founded_at.get(cluster) == (li, si, pi)
             start = s.start if pi == 0 else p.start
             prev = segments[-1] if segments else None
             if prev and prev.kind == kind and prev.cluster == cluster and prev.start >= s.start:
                 prev.end = p.end
                 prev.patterns += 1
                 prev.distance = max(prev.distance, d.distance)
+                prev.new_cluster = prev.new_cluster or new
             else:
                 segments.append(Segment(kind, start, p.end, cluster, new, d.distance, patterns=1))
         segments[-1].end = s.end

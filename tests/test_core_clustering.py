@@ -74,3 +74,15 @@ def test_floor_bounds_the_covariance_from_below():
     assert np.all(np.linalg.eigvalsh(floored - 0.5 * r0) > -1e-12)
     big = 10 * np.eye(2)
     np.testing.assert_allclose(apply_floor(big, r0, 0.5), big)
+
+
+def test_only_the_segment_that_founds_a_cluster_is_marked_new():
+    """One long converged stretch whose patterns go 1, 2, 1: the return to cluster 1 is not
+    new (it was founded in the first segment of the same stretch)."""
+    from fdi_audit.pipeline import Pattern, Stretch, classify
+
+    cov = 1e-4 * np.eye(2)
+    xs = [np.zeros(2)] * 3 + [np.ones(2)] * 3 + [np.zeros(2)] * 3
+    stretch = Stretch("converged", 0, 90, patterns=[Pattern(10 * i, 10 * i + 10, x, cov) for i, x in enumerate(xs)])
+    segments = classify([[stretch]], clusterer(floor=1.0))[0]
+    assert [(s.cluster, s.new_cluster) for s in segments] == [(1, True), (2, True), (1, False)]

@@ -41,6 +41,18 @@ def test_compiled_equals_reference(estimator, noise):
     assert sum(len(s.patterns) for s in ref) > 0 or estimator == "sriv"
 
 
+def test_stuck_start_up_refresh_identical():
+    """The mass-spring-damper's biased least-squares start-up never converges: the zone is
+    refreshed after 4 N samples (ZoneTracker.stuck), in both paths alike."""
+    from fdi_audit.sim import PLANTS
+
+    msd = PLANTS["msd"]
+    r = simulate(parse_schedule("nominal:90,spring-loss:90", msd), seed=2, snr_db=40,
+                 sample_time=msd.sample_time, base=msd.params)
+    ref = assert_identical(r.u, r.y, load_config())
+    assert [s.kind for s in ref] == ["transition", "converged", "transition", "converged"]
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_preset_identical(seed):
     r = simulate(SCHEDULE, seed=seed, snr_db=40 if seed else None)

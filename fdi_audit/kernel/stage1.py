@@ -3,8 +3,8 @@ tests, sample by sample, over a block of (u, y).
 
 It works on the numeric state of a ``ZoneTracker`` packed into flat arrays (see
 ``fdi_audit.kernel.tracker``) and returns to Python at the first sample where something
-rare happens (the zone state changes, or the tile buffer is full) or at the end of the
-block. Every operation follows the order of the reference (``ZoneTracker`` with
+rare happens (the zone state changes, a zone is stuck for another 4 N samples, or the
+tile buffer is full) or at the end of the block. Every operation follows the order of the reference (``ZoneTracker`` with
 ``MovingWindow``, ``ZoneDetector`` and the estimators' ``*_step`` kernels); only the
 matrix products that numpy hands to BLAS (window recompute, inverse, solve) may round
 differently in the last bits.
@@ -19,11 +19,11 @@ import numpy as np
 from numba import njit
 
 # return codes
-BLOCK_END, CONVERGED, ENTERED, TILES_FULL = 0, 1, 2, 3
+BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK = 0, 1, 2, 3, 4
 # test codes (the order of config.RESIDUAL_TESTS)
 WHITENESS, MEAN, ENERGY, TRACE, PARAMETER = 0, 1, 2, 3, 4
 # istate slots
-K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, HIST_SEQ, FIT_LEVEL = range(11)
+K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, HIST_SEQ, FIT_LEVEL, RESET_AT = range(12)
 # HIST_SEQ bits: the history (uf, yf, x, xf) is a negative-stride view (just set by a batch
 # refinement), which numpy does not hand to BLAS: its dot is a plain sequential sum
 SEQ_UF, SEQ_YF, SEQ_X, SEQ_XF = 1, 2, 4, 8
@@ -453,6 +453,11 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                     istate[STATE] = 0
                     istate[FAILED] = failed
                     code = ENTERED
+                elif (istate[STATE] == 0 and k + 1 > istate[RESET_AT] + n_win
+                      and (k + 1 - istate[RESET_AT]) % (4 * n_win) == 0
+                      and _ensure_fit(3, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
+                                      fit_theta, fit_cov, fit_inv)):
+                    code = STUCK  # ZoneTracker.stuck: the reference refreshes the estimator
                 if code != BLOCK_END:
                     _ensure_fit(3, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
                                 fit_theta, fit_cov, fit_inv)

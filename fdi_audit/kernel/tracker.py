@@ -74,7 +74,7 @@ class CompiledZoneTracker(ZoneTracker):
         self.fcfg[K.ENERGY_FACTOR] = self.detector.energy_factor
         self.tests = np.array([RESIDUAL_TESTS.index(t) for t in d.tests], np.int64)
         self.fthr = np.array(self.detector.f_thresholds, float)
-        self.istate = np.zeros(11, np.int64)
+        self.istate = np.zeros(12, np.int64)
         self.fstate = np.zeros(1)
         self.theta = np.zeros(dim)
         self.P = np.zeros((dim, dim))
@@ -109,6 +109,7 @@ class CompiledZoneTracker(ZoneTracker):
         st[K.STATE] = det.state == "converged"
         st[K.TILE_ORIGIN] = self.stretches[-1].start
         st[K.RAW_COUNT] = self.raw.count
+        st[K.RESET_AT] = self.reset_at
         st[K.NTILES] = 0
         self.theta[:] = est.theta
         self.P[:] = est.P
@@ -165,7 +166,7 @@ class CompiledZoneTracker(ZoneTracker):
                 self.tile_theta, self.tile_cov)
             self.unpack()
             self.flush_tiles()
-            if code in (K.CONVERGED, K.ENTERED):
+            if code in (K.CONVERGED, K.ENTERED, K.STUCK):
                 k = int(self.istate[K.EVENT_K])
                 self.commit(k)
                 det.entered, det.converged = code == K.ENTERED, code == K.CONVERGED
