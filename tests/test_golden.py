@@ -69,3 +69,19 @@ def test_realistic_sensor_noise_shuffled_faults(seed, snr):
     assert s.impure == 0
     assert s.false_transitions == 0
     assert max(s.delays) <= 5.0, s.delays
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_same_faults_at_40_and_30_db_are_one_cluster_each(seed):
+    """Two logs, one clusterer (as with one registry): nominal and high friction recorded at
+    40 dB, then at 30 dB in the other order. A consistent estimator makes them the same
+    clusters; only two clusters exist at the end."""
+    cfg = load_config()
+    a = simulate(parse_schedule("nominal:30,high-friction:30"), seed=seed, snr_db=40)
+    b = simulate(parse_schedule("high-friction:30,nominal:30"), seed=100 + seed, snr_db=30)
+    clusterer = DecisionDirectedClusterer(cfg.clustering, cfg.model.dim)
+    first, second = classify([run_stage1(a.u, a.y, cfg), run_stage1(b.u, b.y, cfg)], clusterer)
+    assert len(clusterer.clusters) == 2
+    sa, sb = score(first, a.condition, a.names, 0.02), score(second, b.condition, b.names, 0.02)
+    for name in ("nominal", "high-friction"):
+        assert sa.mapping[name] == sb.mapping[name] and len(sa.mapping[name]) == 1

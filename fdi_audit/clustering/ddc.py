@@ -52,24 +52,34 @@ class DecisionDirectedClusterer:
         self.pending: list[PendingPattern] = []
         self.resolved: dict[Hashable, Decision] = {}
         self.founded: set[int] = set()
+        self.sources: dict[int, set] = {}  # cluster id -> logs its members came from here
+        self.source: Hashable = None  # the log of the pattern being decided
 
-    def distance(self, cluster: ClusterState, x: np.ndarray) -> float:
-        """Eq. 8: Q = (x - m)' R^-1 (x - m)."""
+    def set_source(self, group: Hashable) -> None:
+        self.source = group[0] if isinstance(group, tuple) else group
+
+    def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
+        """Eq. 8: Q = (x - m)' R^-1 (x - m). R is the cluster's covariance; for a pattern from
+        a log the cluster has no member of yet, plus the part of the pattern's own
+        covariance ``cov`` (d, d) that exceeds the members' (another log may be noisier)."""
         diff = x - cluster.mean
-        return float(diff @ np.linalg.solve(cluster.covariance, diff))
+        R = cluster.covariance
+        if self.source not in self.sources.get(cluster.id, ()):
+            R = R + excess(cov, cluster.r0)
+        return float(diff @ np.linalg.solve(R, diff))
 
-    def nearest(self, x: np.ndarray) -> tuple[ClusterState | None, float]:
+    def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
         """Eq. 9: the cluster with the smallest Q, and that Q (inf with no clusters)."""
         best, best_q = None, np.inf
         for cluster in self.clusters:
-            q = self.distance(cluster, x)
+            q = self.distance(cluster, x, cov)
             if q < best_q:
                 best, best_q = cluster, q
         return best, best_q
 
-    def decide(self, x: np.ndarray) -> Decision:
+    def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
-        cluster, q = self.nearest(x)
+        cluster, q = self.nearest(x, cov)
         if cluster is None or q >= self.new:
             return Decision("new", None, q)
         if q < self.accept:
@@ -79,7 +89,8 @@ class DecisionDirectedClusterer:
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
         cov = cap_condition(cov, self.config.max_condition)
-        decision = self.decide(x)
+        self.set_source(group)
+        decision = self.decide(x, cov)
         if decision.action == "guard":
             self.pending.append(PendingPattern(key, x, cov, group))
             return decision
@@ -107,6 +118,7 @@ class DecisionDirectedClusterer:
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
             cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
         cluster.covariance = apply_floor(cluster.covariance, cluster.r0, self.config.floor)
+        self.sources.setdefault(cluster.id, set()).add(self.source)
 
     def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
         """Eq. 12: a new cluster {m = x, R = R0, n = 1}."""
@@ -115,6 +127,7 @@ class DecisionDirectedClusterer:
         self.next_id += 1
         self.clusters.append(cluster)
         self.founded.add(cluster.id)
+        self.sources[cluster.id] = {self.source}
         return cluster
 
     def resolve_pending(self) -> None:
@@ -123,7 +136,8 @@ class DecisionDirectedClusterer:
         while changed and self.pending:
             changed = False
             for p in list(self.pending):
-                decision = self.decide(p.x)
+                self.set_source(p.group)
+                decision = self.decide(p.x, p.cov)
                 if decision.action != "guard":
                     self.pending.remove(p)
                     self.resolved[p.key] = self.apply(decision, p.x, p.cov)
@@ -137,19 +151,32 @@ class DecisionDirectedClusterer:
         if not members:
             return
         self.pending = [p for p in self.pending if p.group != group]
+        self.set_source(group)
         pooled = np.mean([p.x for p in members], axis=0)
-        cluster, q = self.nearest(pooled)
+        cluster, q = self.nearest(pooled, np.mean([p.cov for p in members], axis=0))
         if cluster is not None and (q < self.accept or cluster.id in segment_clusters):
             for p in members:
                 self.join(cluster, p.x, p.cov)
-                self.resolved[p.key] = Decision("join", cluster.id, self.distance(cluster, p.x))
+                self.resolved[p.key] = Decision("join", cluster.id, self.distance(cluster, p.x, p.cov))
         else:
             first = self.found(members[0].x, members[0].cov)
             self.resolved[members[0].key] = Decision("new", first.id, q)
             for p in members[1:]:
                 self.join(first, p.x, p.cov)
-                self.resolved[p.key] = Decision("join", first.id, self.distance(first, p.x))
+                self.resolved[p.key] = Decision("join", first.id, self.distance(first, p.x, p.cov))
         self.resolve_pending()
+
+
+def excess(cov: np.ndarray, r0: np.ndarray) -> np.ndarray:
+    """The part of ``cov`` that exceeds ``r0`` (both (d, d) symmetric positive definite):
+    cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero."""
+    L = np.linalg.cholesky(r0)
+    Linv = np.linalg.inv(L)
+    W = Linv @ (cov - r0) @ Linv.T
+    w, V = np.linalg.eigh((W + W.T) / 2)
+    if w.max() <= 0:
+        return np.zeros_like(cov)
+    return L @ ((V * np.maximum(w, 0.0)) @ V.T) @ L.T
 
 
 def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
