@@ -24,6 +24,22 @@ RegistryOption = Annotated[Optional[str], typer.Option(
          "Default: ./fdi-registry.sqlite.")]
 
 
+# the log selectors and configuration options shared by analyze and calibrate
+TimeOption = Annotated[str, typer.Option("--time", help="Time column/field (MCAP: log_time, header = header.stamp, publish_time or TOPIC:FIELD); 'none' for no time column.")]
+TimeUnitOption = Annotated[str, typer.Option(help="Unit of the time column: s, ms, us or ns.")]
+InputOption = Annotated[str, typer.Option("--input", help="Input column/field u; MCAP: TOPIC:FIELD, e.g. /cmd:data (see `fdi-audit inspect`).")]
+OutputOption = Annotated[str, typer.Option("--output", help="Output column/field y, e.g. /joint_states:position[name=servo].")]
+SampleTimeOption = Annotated[Optional[float], typer.Option(help="Sample time [s]; rows are taken as uniformly spaced.")]
+ConfigOption = Annotated[Optional[Path], typer.Option(help="TOML file with [model], [estimator], [detection], [clustering].")]
+StartPresetOption = Annotated[str, typer.Option(help="Starting configuration: default or paper.")]
+
+
+def selectors_of(time: str, input_: str, output_: str, time_unit: str, sample_time: float | None):
+    from fdi_audit.analysis import Selectors
+
+    return Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
+
+
 def guarded(fn):
     """Turn errors into one line on stderr and an exit code (a traceback only with --debug)."""
 
@@ -105,13 +121,13 @@ def simulate(
 @guarded
 def analyze(
     logs: Annotated[list[Path], typer.Argument(help="CSV or MCAP logs, analysed in this order.")],
-    time: Annotated[str, typer.Option("--time", help="Time column/field (MCAP: log_time, header = header.stamp, publish_time or TOPIC:FIELD); 'none' for no time column.")] = "t",
-    time_unit: Annotated[str, typer.Option(help="Unit of the time column: s, ms, us or ns.")] = "s",
-    input_: Annotated[str, typer.Option("--input", help="Input column/field u; MCAP: TOPIC:FIELD, e.g. /cmd:data (see `fdi-audit inspect`).")] = "u",
-    output_: Annotated[str, typer.Option("--output", help="Output column/field y, e.g. /joint_states:position[name=servo].")] = "y",
-    sample_time: Annotated[Optional[float], typer.Option(help="Sample time [s]; rows are taken as uniformly spaced.")] = None,
-    config: Annotated[Optional[Path], typer.Option(help="TOML file with [model], [estimator], [detection], [clustering].")] = None,
-    preset: Annotated[str, typer.Option(help="Starting configuration: default or paper.")] = "default",
+    time: TimeOption = "t",
+    time_unit: TimeUnitOption = "s",
+    input_: InputOption = "u",
+    output_: OutputOption = "y",
+    sample_time: SampleTimeOption = None,
+    config: ConfigOption = None,
+    preset: StartPresetOption = "default",
     window: Annotated[Optional[int], typer.Option(help="Window length N [samples].")] = None,
     lags: Annotated[Optional[int], typer.Option(help="Whiteness test lags M.")] = None,
     tests: Annotated[Optional[str], typer.Option(help="Enabled tests, comma separated: whiteness,mean,energy,trace,parameter.")] = None,
@@ -146,7 +162,6 @@ def analyze(
 
     Example: fdi-audit analyze run.mcap --plot run.png --annotate run-annotated.mcap
     """
-    from fdi_audit.analysis import Selectors
     from fdi_audit.registry.persist import analyze_with_registry as run
     from fdi_audit.registry import Registry
     from fdi_audit.config import load_config
@@ -161,7 +176,7 @@ def analyze(
                              trace_threshold=trace_threshold,
                              tests=None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip()))
     cfg = cfg.with_overrides("clustering", accept=accept, new=new)
-    selectors = Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
+    selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
@@ -203,13 +218,13 @@ def inspect_(
 @guarded
 def calibrate(
     log: Annotated[Path, typer.Argument(help="CSV or MCAP log.")],
-    time: Annotated[str, typer.Option("--time", help="Time column/field, as for analyze.")] = "t",
-    time_unit: Annotated[str, typer.Option(help="Unit of the time column: s, ms, us or ns.")] = "s",
-    input_: Annotated[str, typer.Option("--input", help="Input column/field u.")] = "u",
-    output_: Annotated[str, typer.Option("--output", help="Output column/field y.")] = "y",
-    sample_time: Annotated[Optional[float], typer.Option(help="Sample time [s].")] = None,
-    config: Annotated[Optional[Path], typer.Option(help="TOML file to start from.")] = None,
-    preset: Annotated[str, typer.Option(help="Starting configuration: default or paper.")] = "default",
+    time: TimeOption = "t",
+    time_unit: TimeUnitOption = "s",
+    input_: InputOption = "u",
+    output_: OutputOption = "y",
+    sample_time: SampleTimeOption = None,
+    config: ConfigOption = None,
+    preset: StartPresetOption = "default",
     write: Annotated[Optional[Path], typer.Option("--write", help="Write the calibrated config as TOML.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the calibration as JSON.")] = False,
 ):
@@ -219,13 +234,12 @@ def calibrate(
 
     Example: fdi-audit calibrate run.csv --write fdi.toml && fdi-audit analyze run.csv --config fdi.toml
     """
-    from fdi_audit.analysis import Selectors, read_logs
+    from fdi_audit.analysis import read_logs
     from fdi_audit.calibration import calibrate as run, calibrated_config_toml
     from fdi_audit.config import load_config
 
     cfg = load_config(config, preset)
-    data = read_logs([str(log)], Selectors(None if time.lower() == "none" else time, input_,
-                                           output_, time_unit, sample_time))[0]
+    data = read_logs([str(log)], selectors_of(time, input_, output_, time_unit, sample_time))[0]
     report = run(data.u, data.y, data.sample_time, cfg)
     if write is not None:
         try:
