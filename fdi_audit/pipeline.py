@@ -48,7 +48,8 @@ class Stretch:
 @dataclass
 class Trace:
     """Per-sample history for plots, kept every ``every`` samples: ``k`` sample index,
-    ``theta`` (m, d) running estimate, ``energy`` window sum of squared a-priori residuals,
+    ``theta`` (m, d) running estimate, ``energy`` window sum of squared a-priori residuals
+    (nan while the window is not full),
     ``statistic`` F of the parameter test on the N window (nan when not full), ``converged``
     (bool). Lists while recording; ``arrays()`` gives numpy arrays."""
 
@@ -64,7 +65,7 @@ class Trace:
         fit = detector.fit
         self.k.append(k)
         self.theta.append(theta.copy())
-        self.energy.append(float(eps @ eps))
+        self.energy.append(float(eps @ eps) if window.full else np.nan)
         self.statistic.append(np.nan if fit is None else
                               parameter_statistic(theta, fit.theta, fit.cov))
         self.converged.append(detector.state == "converged")
