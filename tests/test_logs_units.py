@@ -89,3 +89,15 @@ def test_inspect_mcap_and_csv(tmp_path):
     assert doc["rate_hz"] == pytest.approx(50)
     with pytest.raises(LogReadError):
         inspect_log(tmp_path / "missing.csv")
+
+
+def test_sample_seconds_keep_gaps_and_extend_past_the_end():
+    import numpy as np
+
+    from fdi_audit.logs import LogData
+
+    t = np.array([0.0, 0.1, 0.2, 5.0, 5.1])  # a gap after 0.2 s
+    log = LogData("x", t, np.zeros(5), np.zeros(5), 0.1, 0.0, "", pieces=[(0, 3), (3, 5)])
+    assert log.seconds(3) == 5.0
+    assert log.seconds(5) == pytest.approx(5.2)  # the end of the last segment
+    np.testing.assert_allclose(log.seconds(np.array([0, 2, 4, 6])), [0.0, 0.2, 5.1, 5.3])

@@ -42,6 +42,20 @@ class LogData:
     def __len__(self) -> int:
         return len(self.t)
 
+    def seconds(self, k):
+        """Seconds since the first sample of sample index ``k`` (int or int array); gaps in
+        the recording are kept, and k = len(self) is one sample time past the last sample
+        (where the last segment ends)."""
+        return seconds_of(self.t, self.sample_time, k)
+
+
+def seconds_of(t: np.ndarray, sample_time: float, k):
+    """``t[k]`` (t: (n,) seconds), extended past the end by whole sample times."""
+    k = np.asarray(k)
+    past = np.maximum(k - (len(t) - 1), 0)
+    out = t[np.minimum(k, len(t) - 1)] + past * sample_time
+    return float(out) if out.ndim == 0 else out
+
 
 def time_divisor(time_unit: str) -> float:
     """Divisor from ``time_unit`` (s, ms, us, ns) to seconds."""

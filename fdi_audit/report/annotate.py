@@ -24,6 +24,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 
 from fdi_audit.errors import LogWriteError
+from fdi_audit.report.json_report import finite
 from fdi_audit.report.trace import LogView
 
 LOG_LEVELS = {"UNKNOWN": 0, "DEBUG": 1, "INFO": 2, "WARNING": 3, "ERROR": 4, "FATAL": 5}
@@ -53,11 +54,6 @@ def _object_schema(title: str, props: dict[str, dict]) -> bytes:
                        "required": list(props)}).encode()
 
 
-def _num(x) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
 def log_message(ns: int, level: str, message: str, source: str) -> dict:
     """A foxglove.Log message at ``ns`` nanoseconds."""
     return {"timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
@@ -67,17 +63,17 @@ def log_message(ns: int, level: str, message: str, source: str) -> dict:
 
 def events(view: LogView, t0_ns: int) -> list[tuple[int, dict]]:
     """(log_time ns, foxglove.Log) for every transition zone and decided segment."""
-    ts, labels, name = view.sample_time, view.labels, Path(view.path).name
+    labels, name = view.labels, Path(view.path).name
     out = []
     for s in view.segments:
-        at = t0_ns + round(s.start * ts * 1e9)
+        at = t0_ns + round(view.seconds(s.start) * 1e9)
         if s.kind == "transition":
             what = ("start-up transient" if s.detected_at is None
-                    else f"{s.test} test fired at {s.detected_at * ts:.2f} s")
-            out.append((at, log_message(at, "WARNING", f"transition zone {s.start * ts:.2f}-"
-                                        f"{s.end * ts:.2f} s: {what}", name)))
+                    else f"{s.test} test fired at {view.seconds(s.detected_at):.2f} s")
+            out.append((at, log_message(at, "WARNING", f"transition zone {view.seconds(s.start):.2f}-"
+                                        f"{view.seconds(s.end):.2f} s: {what}", name)))
         elif s.kind == "guard":
-            out.append((at, log_message(at, "INFO", f"guard zone from {s.start * ts:.2f} s: "
+            out.append((at, log_message(at, "INFO", f"guard zone from {view.seconds(s.start):.2f} s: "
                                         "not decided yet", name)))
         else:
             label = labels.get(s.cluster)
@@ -86,7 +82,7 @@ def events(view: LogView, t0_ns: int) -> list[tuple[int, dict]]:
             text = ("NEW " if s.new_cluster else "") + text
             q = s.distance
             q = f"Q = {q:.3g}" if q is not None and math.isfinite(q) else "first pattern"
-            out.append((at, log_message(at, level, f"{text} from {s.start * ts:.2f} s, {q}", name)))
+            out.append((at, log_message(at, level, f"{text} from {view.seconds(s.start):.2f} s, {q}", name)))
     return out
 
 
@@ -128,9 +124,9 @@ class _Annotator:
             while e < len(evs) and evs[e][0] <= ns:
                 self.add("/fdi_audit/events", *evs[e])
                 e += 1
-            self.add("/fdi_audit/parameters", ns, {"k": k} | {n: _num(x) for n, x in zip(v.names, v.theta[i])})
-            self.add("/fdi_audit/residuals", ns, {"k": k, "energy": _num(v.energy[i]),
-                                                  "statistic": _num(v.statistic[i])})
+            self.add("/fdi_audit/parameters", ns, {"k": k} | {n: finite(x) for n, x in zip(v.names, v.theta[i])})
+            self.add("/fdi_audit/residuals", ns, {"k": k, "energy": finite(v.energy[i]),
+                                                  "statistic": finite(v.statistic[i])})
             self.add("/fdi_audit/zone", ns, {"k": k, "state": kinds[i], "converged": bool(v.converged[i])})
             c = -1 if np.isnan(decision[i]) else int(decision[i])
             self.add("/fdi_audit/decision", ns, {"k": k, "cluster": c, "label": labels.get(c),

@@ -5,8 +5,8 @@ from __future__ import annotations
 import base64
 import html
 import json
-import math
 
+from fdi_audit.report.tables import format_distance
 from fdi_audit.report.trace import LogView
 
 _STYLE = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1400px;color:#222}
@@ -19,20 +19,16 @@ def _e(x) -> str:
     return html.escape("-" if x is None else str(x))
 
 
-def _q(d) -> str:
-    return "-" if d is None or not math.isfinite(d) else f"{d:.3g}"
-
-
 def segments_html(view: LogView) -> str:
-    ts, labels = view.sample_time, view.labels
+    labels = view.labels
     rows = []
     for s in view.segments:
         note = "NEW cluster" if s.new_cluster else ""
         if s.detected_at is not None:
-            note = f"{s.test} test fired at {s.detected_at * ts:.2f} s"
-        rows.append(f'<tr class="{s.kind}"><td>{s.start * ts:.2f}</td><td>{s.end * ts:.2f}</td>'
+            note = f"{s.test} test fired at {view.seconds(s.detected_at):.2f} s"
+        rows.append(f'<tr class="{s.kind}"><td>{view.seconds(s.start):.2f}</td><td>{view.seconds(s.end):.2f}</td>'
                     f"<td>{s.kind}</td><td>{_e(s.cluster)}</td><td>{_e(labels.get(s.cluster))}</td>"
-                    f"<td>{_q(s.distance)}</td><td>{_e(note)}</td></tr>")
+                    f"<td>{format_distance(s.distance)}</td><td>{_e(note)}</td></tr>")
     head = "".join(f"<th>{h}</th>" for h in ("from [s]", "to [s]", "kind", "cluster", "label", "Q", "note"))
     return f"<table><tr>{head}</tr>{''.join(rows)}</table>"
 

@@ -13,14 +13,6 @@ def finite(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
-def sample_seconds(log):
-    """k -> seconds since the log's first sample; k = len(log) is one sample past the last
-    (the end of the last segment). Gaps in the recording are kept."""
-    def seconds(k: int) -> float:
-        return float(log.t[k]) if k < len(log.t) else float(log.t[-1] + log.sample_time)
-    return seconds
-
-
 def analysis_to_json(result: AnalysisResult) -> dict:
     """Segments are contiguous over each log, start/end sample indices (end exclusive),
     t_start/t_end seconds since the log's first sample."""
@@ -28,7 +20,7 @@ def analysis_to_json(result: AnalysisResult) -> dict:
     logs = []
     for r in result.logs:
         ts = r.log.sample_time
-        seconds = sample_seconds(r.log)
+        seconds = r.log.seconds
         segments = [{
             "kind": s.kind, "start": s.start, "end": s.end,
             "t_start": seconds(s.start), "t_end": seconds(s.end),

@@ -37,9 +37,8 @@ def _colour(cluster_id: int):
 
 def shade_zones(ax, view: LogView) -> None:
     """Shade the transition zones (seconds on the x axis)."""
-    ts = view.sample_time
     for i, s in enumerate(s for s in view.segments if s.kind == "transition"):
-        ax.axvspan(s.start * ts, s.end * ts, color=ZONE_COLOUR, alpha=0.5, lw=0,
+        ax.axvspan(view.seconds(s.start), view.seconds(s.end), color=ZONE_COLOUR, alpha=0.5, lw=0,
                    label="transition zone" if i == 0 else None)
 
 
@@ -81,13 +80,13 @@ def draw_parameters(ax, view: LogView) -> None:
     """Parameter trajectories; each cluster's mean as dashed lines over its segments."""
     shade_zones(ax, view)
     means = {c.id: c.mean for c in view.clusters}
-    ts = view.sample_time
     for j, name in enumerate(view.names):
         colour = f"C{j % 10}"
         ax.plot(view.t, view.theta[:, j], lw=0.8, color=colour, label=name)
         for s in view.segments:
             if s.kind == "converged" and s.cluster in means:
-                ax.hlines(means[s.cluster][j], s.start * ts, s.end * ts, colors=colour, ls="--", lw=1.5)
+                ax.hlines(means[s.cluster][j], view.seconds(s.start), view.seconds(s.end),
+                          colors=colour, ls="--", lw=1.5)
     ax.set_ylabel("estimated parameter")
     ax.set_xlabel("time [s]")
     ax.set_title("parameter trajectories (dashed: cluster means)")

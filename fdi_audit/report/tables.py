@@ -29,7 +29,8 @@ def _box(con):
     return box.ROUNDED if con.is_terminal else box.ASCII
 
 
-def _distance(d: float | None) -> str:
+def format_distance(d: float | None) -> str:
+    """Q for a table cell: '-' when there is none (the first pattern ever) or it is inf."""
     return "-" if d is None or not math.isfinite(d) else f"{d:.3g}"
 
 
@@ -54,10 +55,10 @@ def segments_table(result: AnalysisResult, index: int, con):
         if s.new_cluster:
             note.append("NEW cluster")
         if s.detected_at is not None:
-            note.append(f"{s.test} test fired at {s.detected_at * ts:.2f} s")
-        cells = [f"{s.start * ts:.2f}", f"{s.end * ts:.2f}", s.kind,
+            note.append(f"{s.test} test fired at {r.log.seconds(s.detected_at):.2f} s")
+        cells = [f"{r.log.seconds(s.start):.2f}", f"{r.log.seconds(s.end):.2f}", s.kind,
                  "-" if s.cluster is None else str(s.cluster), labels.get(s.cluster) or "-",
-                 _distance(s.distance), "; ".join(note)]
+                 format_distance(s.distance), "; ".join(note)]
         table.add_row(*map(Text, cells), style=KIND_STYLE.get(s.kind))
     return table
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from fdi_audit.clustering import ClusterState
 from fdi_audit.config import Config
+from fdi_audit.logs.data import seconds_of
 from fdi_audit.pipeline import Segment, Stretch, ZoneTracker, traced_stage1
 
 #: at most this many trace points per log unless ``every`` is given
@@ -24,6 +25,7 @@ class LogView:
     """Everything the figures and the annotated MCAP need for one log.
 
     ``k`` (m,) sample indices of the trace; ``t`` (m,) seconds since the first sample;
+    ``log_t`` (n,) the log's own sample times (gaps kept);
     ``theta`` (m, d); ``energy`` (m,) window sum of squared a-priori residuals;
     ``statistic`` (m,) parameter-test F (nan when the window is not full); ``converged``
     (m,) bool. ``segments`` / ``stretches`` in sample indices; ``clusters`` the analysis'
@@ -35,6 +37,7 @@ class LogView:
     samples: int
     k: np.ndarray
     t: np.ndarray
+    log_t: np.ndarray
     theta: np.ndarray
     energy: np.ndarray
     statistic: np.ndarray
@@ -46,6 +49,10 @@ class LogView:
     energy_threshold: float | None = None
     statistic_threshold: float | None = None
     new_clusters: set[int] = field(default_factory=set)
+
+    def seconds(self, k):
+        """Seconds since the first sample of sample index k (``LogData.seconds``)."""
+        return seconds_of(self.log_t, self.sample_time, k)
 
     @property
     def labels(self) -> dict[int, str | None]:
@@ -122,7 +129,7 @@ def build_view(log, trace, stretches, segments, clusters, config, new_clusters) 
         from fdi_audit.detection import ZoneDetector
         stat_threshold = ZoneDetector(d, config.model.dim).f_thresholds[0]
     energy_threshold = d.energy_threshold if "energy" in d.tests else None
-    return LogView(log.path, log.sample_time, len(log.y), a["k"], a["k"] * log.sample_time,
+    return LogView(log.path, log.sample_time, len(log.y), a["k"], log.seconds(a["k"]), log.t,
                    a["theta"].reshape(len(a["k"]), config.model.dim), a["energy"], a["statistic"],
                    a["converged"].astype(bool), segments, stretches, clusters, parameter_names(config),
                    energy_threshold, stat_threshold, set(new_clusters or ()))
