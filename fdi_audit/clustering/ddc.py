@@ -167,30 +167,28 @@ class DecisionDirectedClusterer:
         self.resolve_pending()
 
 
+def raise_in_metric(M: np.ndarray, r0: np.ndarray, low: float) -> tuple[np.ndarray, np.ndarray]:
+    """The eigenvalues of the symmetric (d, d) M measured in the metric of r0 (symmetric
+    positive definite), and M with those eigenvalues raised to at least ``low``."""
+    L = np.linalg.cholesky(r0)
+    Linv = np.linalg.inv(L)
+    W = Linv @ M @ Linv.T
+    w, V = np.linalg.eigh((W + W.T) / 2)
+    return w, L @ ((V * np.maximum(w, low)) @ V.T) @ L.T
+
+
 def excess(cov: np.ndarray, r0: np.ndarray) -> np.ndarray:
     """The part of ``cov`` that exceeds ``r0`` (both (d, d) symmetric positive definite):
     cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero."""
-    L = np.linalg.cholesky(r0)
-    Linv = np.linalg.inv(L)
-    W = Linv @ (cov - r0) @ Linv.T
-    w, V = np.linalg.eigh((W + W.T) / 2)
-    if w.max() <= 0:
-        return np.zeros_like(cov)
-    return L @ ((V * np.maximum(w, 0.0)) @ V.T) @ L.T
+    return raise_in_metric(cov - r0, r0, 0.0)[1]
 
 
 def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
     """Raise the eigenvalues of R, measured in the metric of r0, to at least ``floor``.
 
     R, r0: (d, d) symmetric positive definite. Returns a symmetric (d, d) matrix."""
-    L = np.linalg.cholesky(r0)
-    Linv = np.linalg.inv(L)
-    W = Linv @ R @ Linv.T
-    w, V = np.linalg.eigh((W + W.T) / 2)
-    if w.min() >= floor:
-        return (R + R.T) / 2
-    W = (V * np.maximum(w, floor)) @ V.T
-    return L @ W @ L.T
+    w, raised = raise_in_metric(R, r0, floor)
+    return (R + R.T) / 2 if w.min() >= floor else raised
 
 
 def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
