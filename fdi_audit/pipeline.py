@@ -18,6 +18,7 @@ from fdi_audit.config import Config
 from fdi_audit.detection import MovingWindow, ZoneDetector
 from fdi_audit.detection.tests import parameter_statistic
 from fdi_audit.estimation import make_estimator
+from fdi_audit.estimation.regressor import push
 from fdi_audit.errors import LogDataError
 
 
@@ -111,8 +112,7 @@ class ZoneTracker:
 
     def update(self, u: float, y: float) -> "ZoneTracker":
         """Process sample k = self.k with input u(k) and output y(k)."""
-        self.u_hist = np.roll(self.u_hist, 1)
-        self.u_hist[0] = u
+        self.u_hist = push(self.u_hist, u)
         self.raw.update(np.array([y, u]), 0.0, 0.0)
         if self.k >= self.first:
             phi = self.regressor()
@@ -123,8 +123,7 @@ class ZoneTracker:
             self.step_zones()
             if self.trace is not None and self.k % self.trace.every == 0:
                 self.trace.record(self.k, est.theta, self.windows[0], self.detector)
-        self.y_hist = np.roll(self.y_hist, 1)
-        self.y_hist[0] = y
+        self.y_hist = push(self.y_hist, y)
         self.k += 1
         return self
 

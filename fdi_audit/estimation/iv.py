@@ -9,8 +9,8 @@ and x through 1/A(q) of the auxiliary model: for sensor noise the equation error
 A(q) v(t) then becomes the white v(t), so the window tests and covariances are calibrated.
 
 The auxiliary model comes from batch refined-IV iterations on the raw data since the last
-reset (``refresh``), repeated at each convergence until the recursive estimate no longer
-moves significantly from it (``refresh``); until there is one, the estimator is plain RLS
+reset, repeated at each convergence until the recursive estimate no longer moves
+significantly from it (``refresh``); until there is one, the estimator is plain RLS
 (z = phi)."""
 
 from __future__ import annotations
@@ -19,11 +19,7 @@ import numpy as np
 
 from fdi_audit.estimation.kernels import is_stable, iv_step
 from fdi_audit.estimation.refine import noise_structure, refine_iv
-
-
-def push(history: np.ndarray, value: float) -> np.ndarray:
-    """Shift ``history`` (newest first) by one and put ``value`` in front."""
-    return np.concatenate([[value], history[:-1]]) if len(history) else history
+from fdi_audit.estimation.regressor import push
 
 
 class RecursiveIV:

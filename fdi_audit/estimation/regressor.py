@@ -15,3 +15,8 @@ def regressor_matrix(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) ->
     cols = [y[first - i:n - i] for i in range(1, na + 1)]
     cols += [u[first - nk - j:n - nk - j] for j in range(nb)]
     return np.column_stack(cols), y[first:], first
+
+
+def push(history: np.ndarray, value: float) -> np.ndarray:
+    """Shift ``history`` (newest first) by one and put ``value`` in front."""
+    return np.concatenate([[value], history[:-1]]) if len(history) else history
