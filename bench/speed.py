@@ -29,73 +29,6 @@ import time
 
 import numpy as np
 
-C_LOOP = r"""
-#include <string.h>
-/* RLS (symmetric form) + moving-window sums + energy and trace tests; returns the number of
-   samples whose tests pass (so the work cannot be optimised away). d = na + nb <= 20. */
-long loop(const double *u, const double *y, long n, int na, int nb, int nk, int N,
-          double p0, double aT, double aP, double *theta_out) {
-    enum { D = 20 };
-    int d = na + nb;
-    double theta[D] = {0}, P[D * D] = {0}, phi[D], g[D];
-    double R[D * D] = {0}, r[D] = {0}, yy = 0;
-    static double wphi[100000 * 4 + 1], wy[100000], weps[100000];
-    double uh[D + 8] = {0}, yh[D + 8] = {0};
-    long count = 0, passed = 0;
-    int first = na > nk + nb - 1 ? na : nk + nb - 1;
-    for (int i = 0; i < d; i++) P[i * d + i] = p0;
-    for (long k = 0; k < n; k++) {
-        for (int j = nk + nb - 1; j > 0; j--) uh[j] = uh[j - 1];
-        uh[0] = u[k];
-        if (k >= first) {
-            for (int j = 0; j < na; j++) phi[j] = yh[j];
-            for (int j = 0; j < nb; j++) phi[na + j] = uh[nk + j];
-            double den = 1.0, pt = 0.0;
-            for (int a = 0; a < d; a++) {
-                double acc = 0;
-                for (int b = 0; b < d; b++) acc += P[a * d + b] * phi[b];
-                g[a] = acc;
-            }
-            for (int a = 0; a < d; a++) { den += phi[a] * g[a]; pt += phi[a] * theta[a]; }
-            double eps = y[k] - pt, q = eps / den;
-            for (int a = 0; a < d; a++) theta[a] += g[a] * q;
-            for (int a = 0; a < d; a++)
-                for (int b = 0; b < d; b++) P[a * d + b] -= g[a] * g[b] / den;
-            long i = count % N;
-            double *row = wphi + i * d;
-            if (count >= N) {
-                for (int a = 0; a < d; a++) {
-                    for (int b = 0; b < d; b++) R[a * d + b] -= row[a] * row[b];
-                    r[a] -= row[a] * wy[i];
-                }
-                yy -= wy[i] * wy[i];
-            }
-            memcpy(row, phi, d * sizeof(double));
-            wy[i] = y[k]; weps[i] = eps;
-            for (int a = 0; a < d; a++) {
-                for (int b = 0; b < d; b++) R[a * d + b] += phi[a] * phi[b];
-                r[a] += phi[a] * y[k];
-            }
-            yy += y[k] * y[k];
-            count++;
-            if (count >= N) {
-                double en = 0, tr = 0;
-                for (int t = 0; t < N; t++) en += weps[t] * weps[t];
-                for (int a = 0; a < d; a++) tr += P[a * d + a];
-                if (en < aT && tr < aP) passed++;
-                else if (en >= aT && tr >= aP) for (int a = 0; a < d; a++) { /* reset */
-                    for (int b = 0; b < d; b++) P[a * d + b] = a == b ? p0 : 0.0; }
-            }
-        }
-        for (int j = na - 1; j > 0; j--) yh[j] = yh[j - 1];
-        yh[0] = y[k];
-    }
-    memcpy(theta_out, theta, d * sizeof(double));
-    return passed + (long)(R[0] + r[0] + yy) * 0;
-}
-"""
-
-
 def make_log(samples: int) -> tuple[np.ndarray, np.ndarray]:
     from fdi_audit.sim import parse_schedule, simulate
 
@@ -112,23 +45,68 @@ def rate(fn, samples: int, repeat: int = 1) -> float:
     return samples / best
 
 
-def bench_c(u, y) -> float | None:
+def c_tracker_class(tmp: str):
+    """A CompiledZoneTracker whose per-sample loop is bench/stage1_advance.c (a plain C port
+    of stage1.advance, gcc -O2, loaded with ctypes); None without gcc."""
     if shutil.which("gcc") is None:
         return None
-    with tempfile.TemporaryDirectory() as tmp:
-        src, lib = os.path.join(tmp, "loop.c"), os.path.join(tmp, "loop.so")
-        with open(src, "w") as f:
-            f.write(C_LOOP)
-        subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", lib, src], check=True)
-        so = ctypes.CDLL(lib)
-        so.loop.restype = ctypes.c_long
-        dp = ctypes.POINTER(ctypes.c_double)
-        so.loop.argtypes = [dp, dp, ctypes.c_long, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
-                            ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
-        theta = np.zeros(4)
-        args = (u.ctypes.data_as(dp), y.ctypes.data_as(dp), len(y), 2, 2, 1, 100, 1000.0, 0.01, 1.0,
-                theta.ctypes.data_as(dp))
-        return rate(lambda: so.loop(*args), len(y), repeat=2)
+    from fdi_audit.kernel.tracker import CompiledZoneTracker
+
+    lib = os.path.join(tmp, "stage1_advance.so")
+    src = os.path.join(os.path.dirname(os.path.abspath(__file__)), "stage1_advance.c")
+    subprocess.run(["gcc", "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", lib, src, "-lm"], check=True)
+    so = ctypes.CDLL(lib)
+    so.advance.restype = ctypes.c_int64
+    code = np.zeros(1, np.int64)
+
+    class CTracker(CompiledZoneTracker):
+        def advance(self, u, y, start):
+            st = self.state_arrays()
+            ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
+            i64 = ctypes.c_int64
+            args = [ptr(u), ptr(y), i64(len(u)), i64(start)] + [ptr(a) for a in st[:8]]
+            args += [ptr(self.u_hist), i64(len(self.u_hist)), ptr(self.y_hist), i64(len(self.y_hist))]
+            args += [ptr(a) for a in (self.aux, self.x_hist, self.xf_hist, self.yf_hist, self.uf_hist)]
+            args += [i64(len(self.uf_hist)), ptr(self.rawbuf), i64(len(self.rawbuf))]
+            args += [ptr(a) for a in st[16:]] + [ctypes.c_int(len(self.theta)), ptr(code)]
+            return int(so.advance(*args)), int(code[0])
+
+    return CTracker
+
+
+def same_stretches(a, b) -> bool:
+    """Identical stretches and pattern estimates, to the last bit."""
+    key = lambda s: (s.kind, s.start, s.end, s.detected_at, s.test, len(s.patterns))  # noqa: E731
+    return [key(s) for s in a] == [key(s) for s in b] and all(
+        np.array_equal(p.theta, q.theta) and np.array_equal(p.cov, q.cov)
+        for s, t in zip(a, b) for p, q in zip(s.patterns, t.patterns))
+
+
+def bench_kernel_vs_c(u, y, preset: str, c_tracker) -> list[tuple]:
+    """Rows (what, samples, samples/s) for the numba stage 1 and the C port on (u, y), and
+    whether their stretches are bit-identical."""
+    from fdi_audit.config import load_config
+    from fdi_audit.kernel.tracker import CompiledZoneTracker
+
+    cfg = load_config(preset=preset)
+    CompiledZoneTracker(cfg).feed(u[:5000], y[:5000])  # load the cached kernel
+    out = {}
+    rows = []
+    for name, cls in (("numba", CompiledZoneTracker), ("C", c_tracker)):
+        if cls is None:
+            rows.append((f"stage 1 {name}, {preset} preset", len(u), None))
+            continue
+        best = np.inf
+        for _ in range(2):
+            t = time.perf_counter()
+            out[name] = cls(cfg).feed(u, y).finish()
+            best = min(best, time.perf_counter() - t)
+        rows.append((f"stage 1 {name}, {preset} preset", len(u), len(u) / best))
+    if "C" in out:
+        ratio = rows[0][2] / rows[1][2]
+        rows.append((f"  numba / C = {ratio:.0%}, bit-identical: {same_stretches(out['numba'], out['C'])}",
+                     len(u), None))
+    return rows
 
 
 def bench_filterpy(u, y) -> float | None:
@@ -234,18 +212,16 @@ def main() -> None:
                      ("statsmodels RecursiveLS.filter", bench_statsmodels)):
         r = fn(small_u, small_y)
         rows.append((name, args.reference, r))
-    for n in args.samples:
-        u, y = make_log(n)
-        rows.append(("C loop gcc -O2 (RLS + window sums + energy/trace)", n, bench_c(u, y)))
-        for preset in ("default", "paper"):
-            cfg = load_config(preset=preset)
-            run_stage1(u[:5000], y[:5000], cfg, kernel="compiled")
-            rows.append((f"compiled stage 1, {preset} preset", n,
-                         rate(lambda: run_stage1(u, y, cfg, kernel="compiled"), n)))
-        del u, y
+    with tempfile.TemporaryDirectory() as tmp:
+        c_tracker = c_tracker_class(tmp)
+        for n in args.samples:
+            u, y = make_log(n)
+            for preset in ("default", "paper"):
+                rows += bench_kernel_vs_c(u, y, preset, c_tracker)
+            del u, y
     print(f"{'what':55s} {'samples':>10s} {'samples/s':>12s}")
     for name, n, r in rows:
-        print(f"{name:55s} {n:>10d} {'skipped' if r is None else f'{r:12,.0f}':>12s}")
+        print(f"{name:55s} {n:>10d} {'' if r is None else f'{r:12,.0f}':>12s}")
     bench_jobs(min(args.samples))
     biggest = max(args.samples)
     for preset in ("paper", "default"):

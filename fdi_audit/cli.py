@@ -162,6 +162,7 @@ def analyze(
 
     Example: fdi-audit analyze run.mcap --plot run.png --annotate run-annotated.mcap
     """
+    from fdi_audit.kernel import will_compile
     from fdi_audit.registry.persist import analyze_with_registry as run
     from fdi_audit.registry import Registry
     from fdi_audit.config import load_config
@@ -178,6 +179,9 @@ def analyze(
     cfg = cfg.with_overrides("clustering", accept=accept, new=new)
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
+    if not quiet and will_compile(cfg):
+        typer.echo("fdi-audit: compiling the stage-1 kernel for this machine "
+                   "(once after an install or upgrade, about half a minute)", err=True)
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
                      progress=log_callback(bar, len(logs)), jobs=jobs)

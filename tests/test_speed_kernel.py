@@ -1,6 +1,7 @@
 """The compiled stage 1 (numba kernel) against the readable reference ZoneTracker: the
 same stretches, and the same pattern thetas and covariances to the last bit."""
 
+import os
 import subprocess
 import sys
 
@@ -125,3 +126,39 @@ def test_map_stage1_over_logdata_equals_sequential(tmp_path):
     assert [flat(s) for s in parallel] == [flat(s) for s in sequential]
     assert all(np.array_equal(p.theta, q.theta) for a, b in zip(parallel, sequential)
                for x, w in zip(a, b) for p, q in zip(x.patterns, w.patterns))
+
+
+def test_sequential_arithmetic_matches_numpy_within_rounding():
+    """The reference's fixed-order sums are ordinary linear algebra (to rounding)."""
+    from fdi_audit import sequential as sq
+
+    rng = np.random.default_rng(7)
+    for d in (1, 2, 4, 7):
+        M = rng.normal(size=(d, d)) + d * np.eye(d)
+        b = rng.normal(size=d)
+        X, Y = rng.normal(size=(50, d)), rng.normal(size=(50, d))
+        np.testing.assert_allclose(sq.inverse(M), np.linalg.inv(M), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(sq.solve(M, b), np.linalg.solve(M, b), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(sq.matmul(M, X[:d]), M @ X[:d])
+        np.testing.assert_allclose(sq.gram(X, Y), X.T @ Y)
+        np.testing.assert_allclose(sq.gram(X, Y[:, 0]), X.T @ Y[:, 0])
+        np.testing.assert_allclose(sq.matvec(M, b), M @ b)
+        np.testing.assert_allclose(sq.vecmat(b, M), b @ M)
+    with pytest.raises(np.linalg.LinAlgError):
+        sq.inverse(np.ones((3, 3)))
+    with pytest.raises(np.linalg.LinAlgError):
+        sq.solve(np.zeros((2, 2)), np.ones(2))
+    assert sq.dot(np.array([0.1, 0.2, 0.3]), np.ones(3)) == (0.1 + 0.2) + 0.3  # left to right
+
+
+def test_first_compile_is_detected(tmp_path):
+    """An empty numba cache means analyze announces the compile; a filled one does not."""
+    r = simulate(SCHEDULE, seed=1, snr_db=40)
+    run_stage1(r.u[:2000], r.y[:2000], load_config(), kernel="compiled")
+    from fdi_audit.kernel import needs_compile
+
+    assert not needs_compile()
+    out = subprocess.run([sys.executable, "-c", "from fdi_audit.kernel import needs_compile; print(needs_compile())"],
+                         capture_output=True, text=True, check=True,
+                         env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
+    assert out.stdout.strip() == "True"

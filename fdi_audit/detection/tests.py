@@ -6,33 +6,37 @@ from __future__ import annotations
 
 import numpy as np
 
+from fdi_audit.sequential import dot, solve, total
+
 
 def whiteness(eps: np.ndarray, lags: int, z: float = 1.96) -> bool:
     """Eq. 4: |r(tau)| / r(0) * sqrt(N) <= z for tau = 1..lags; eps shape (N,)."""
     n = len(eps)
-    r0 = eps @ eps
+    r0 = dot(eps, eps)
     if r0 <= 0:
         return True
-    r = np.array([eps[tau:] @ eps[:n - tau] for tau in range(1, lags + 1)])
-    return bool(np.all(np.abs(r) / r0 * np.sqrt(n) <= z))
+    return all(abs(dot(eps[tau:], eps[:n - tau])) / r0 * np.sqrt(n) <= z for tau in range(1, lags + 1))
 
 
 def zero_mean(eps: np.ndarray, z: float = 1.96) -> bool:
     """Eq. 5: sqrt(N) |mean| / s <= z; eps shape (N,)."""
-    s = eps.std(ddof=1)
+    n = len(eps)
+    mean = total(eps) / n
+    dev = eps - mean
+    s = np.sqrt(dot(dev, dev) / (n - 1))
     if s <= 0:
         return bool(np.all(eps == 0))
-    return bool(np.sqrt(len(eps)) * abs(eps.mean()) / s <= z)
+    return bool(np.sqrt(n) * abs(mean) / s <= z)
 
 
 def energy(eps: np.ndarray, threshold: float) -> bool:
     """Eq. 6: the window's sum of squares is below aT."""
-    return bool(eps @ eps < threshold)
+    return bool(dot(eps, eps) < threshold)
 
 
 def trace(P: np.ndarray, threshold: float) -> bool:
     """Eq. 7: trace(P) below aP."""
-    return bool(np.trace(P) < threshold)
+    return bool(total(np.diag(P)) < threshold)
 
 
 def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, cov_w: np.ndarray) -> float:
@@ -43,6 +47,6 @@ def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, cov_w: np.ndarra
     in the window's residual sum of squares when theta_w replaces theta, over d lambda."""
     diff = theta - theta_w
     try:
-        return float(diff @ np.linalg.solve(cov_w, diff) / len(theta))
+        return float(dot(diff, solve(cov_w, diff)) / len(theta))
     except np.linalg.LinAlgError:
         return np.inf

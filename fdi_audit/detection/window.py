@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fdi_audit.sequential import dot, gram, inverse, matmul, matvec, vecmat
+
 
 @dataclass(frozen=True)
 class WindowFit:
@@ -26,7 +28,8 @@ class MovingWindow:
     residual eps) with running sums. After ``update``: ``R`` = sum phi phi', ``r`` = sum
     phi y, ``yy`` = sum y^2, ``Rzp`` = sum z phi', ``rz`` = sum z y, ``Rzz`` = sum z z';
     ``full`` once ``size`` samples are in. The sums are recomputed exactly every ``size``
-    samples so rounding does not accumulate over long logs."""
+    samples so rounding does not accumulate over long logs. All sums in the order of
+    ``fdi_audit.sequential`` (the compiled stage 1 repeats them bit for bit)."""
 
     def __init__(self, size: int, dim: int):
         self.size = size
@@ -80,12 +83,12 @@ class MovingWindow:
     def recompute(self) -> None:
         if not self.full:
             self.phi[:] = self.z[:] = self.y[:] = self.eps[:] = 0.0
-        self.R = self.phi.T @ self.phi
-        self.r = self.phi.T @ self.y
-        self.yy = float(self.y @ self.y)
-        self.Rzp = self.z.T @ self.phi
-        self.rz = self.z.T @ self.y
-        self.Rzz = self.z.T @ self.z
+        self.R = gram(self.phi, self.phi)
+        self.r = gram(self.phi, self.y)
+        self.yy = dot(self.y, self.y)
+        self.Rzp = gram(self.z, self.phi)
+        self.rz = gram(self.z, self.y)
+        self.Rzz = gram(self.z, self.z)
 
     def ordered(self, buffer: np.ndarray) -> np.ndarray:
         """A buffer's rows in time order, oldest first (fewer than ``size`` until full)."""
@@ -102,13 +105,13 @@ class MovingWindow:
         if not self.full:
             return None
         try:
-            A = np.linalg.inv(self.Rzp)
+            A = inverse(self.Rzp)
         except np.linalg.LinAlgError:
             return None
-        theta = A @ self.rz
+        theta = matvec(A, self.rz)
         if not np.all(np.isfinite(theta)):
             return None
-        rss = max(self.yy - 2 * theta @ self.r + theta @ self.R @ theta, 0.0)
+        rss = max(self.yy - dot(2 * theta, self.r) + dot(vecmat(theta, self.R), theta), 0.0)
         noise_var = rss / (self.size - self.dim)
-        cov = noise_var * (A @ self.Rzz @ A.T)
+        cov = noise_var * matmul(matmul(A, self.Rzz), A.T)
         return WindowFit(theta, noise_var, (cov + cov.T) / 2, A)

@@ -8,6 +8,7 @@ from scipy.stats import chi2, f as f_dist
 from fdi_audit.config import DetectionConfig
 from fdi_audit.detection import tests
 from fdi_audit.detection.window import MovingWindow
+from fdi_audit.sequential import total
 
 
 class ZoneDetector:
@@ -65,7 +66,7 @@ class ZoneDetector:
             elif name == "trace":
                 threshold = c.trace_threshold
                 if threshold is None:
-                    threshold = float(np.trace(fit.inv_info)) if fit is not None else -np.inf
+                    threshold = total(np.diag(fit.inv_info)) if fit is not None else -np.inf
                 ok = tests.trace(P, threshold)
             else:
                 ok = self.parameter_ok(windows, theta)

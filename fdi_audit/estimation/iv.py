@@ -20,6 +20,7 @@ import numpy as np
 from fdi_audit.estimation.kernels import is_stable, iv_step
 from fdi_audit.estimation.refine import noise_structure, refine_iv
 from fdi_audit.estimation.regressor import push
+from fdi_audit.sequential import dot
 
 
 class RecursiveIV:
@@ -52,7 +53,7 @@ class RecursiveIV:
 
     def filtered(self, value: float, history: np.ndarray) -> float:
         """value / A(q) one step on: value + a' history (newest first)."""
-        return value + self.auxiliary[:self.na] @ history[:self.na] if self.prefilter else value
+        return value + dot(self.auxiliary[:self.na], history[:self.na]) if self.prefilter else value
 
     def update(self, phi: np.ndarray, y: float) -> "RecursiveIV":
         phi = np.asarray(phi, float)
@@ -65,7 +66,7 @@ class RecursiveIV:
             self.phi_w = np.concatenate([self.yf_hist, u_part]) if self.prefilter else phi
             self.z = np.concatenate([self.xf_hist, u_part if self.prefilter else phi[na:]])
             self.y_w = self.filtered(float(y), self.yf_hist)
-            x = self.auxiliary[:na] @ self.x_hist + self.auxiliary[na:] @ phi[na:]
+            x = dot(self.auxiliary[:na], self.x_hist) + dot(self.auxiliary[na:], phi[na:])
             self.xf_hist = push(self.xf_hist, self.filtered(x, self.xf_hist))
             self.x_hist = push(self.x_hist, x)
             self.yf_hist = push(self.yf_hist, self.y_w)

@@ -1,8 +1,10 @@
-"""Pure numeric kernels of the recursive estimators (no state, no I/O)."""
+"""Pure numeric kernels of the recursive estimators (no state, no I/O). Sums run in the\norder of ``fdi_audit.sequential``, which the compiled stage 1 reproduces."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from fdi_audit.sequential import dot, matvec, vecmat
 
 
 def rls_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, y: float,
@@ -12,9 +14,9 @@ def rls_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, y: float,
     theta: (d,), P: (d, d) symmetric, phi: (d,). Returns new (theta, P, eps) where
     eps = y - phi' theta_old is the a-priori residual. Uses the symmetric update
     P := (P - g g' / (lambda + phi' g)) / lambda, g = P phi, which keeps P symmetric."""
-    g = P @ phi
-    den = forgetting + phi @ g
-    eps = y - phi @ theta
+    g = matvec(P, phi)
+    den = forgetting + dot(phi, g)
+    eps = y - dot(phi, theta)
     theta = theta + g * (eps / den)
     P = (P - np.outer(g, g) / den) / forgetting
     return theta, P, float(eps)
@@ -26,11 +28,11 @@ def iv_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, z: np.ndarray, y:
 
     theta: (d,), P: (d, d) (not symmetric in general), phi: (d,) regressor, z: (d,)
     instrument. Returns (theta, P, eps), eps = y - phi' theta_old. With z = phi it is RLS."""
-    g = P @ z
-    den = forgetting + phi @ g
-    eps = y - phi @ theta
+    g = matvec(P, z)
+    den = forgetting + dot(phi, g)
+    eps = y - dot(phi, theta)
     theta = theta + g * (eps / den)
-    P = (P - np.outer(g, phi @ P) / den) / forgetting
+    P = (P - np.outer(g, vecmat(phi, P)) / den) / forgetting
     return theta, P, float(eps)
 
 

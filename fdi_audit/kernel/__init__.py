@@ -3,6 +3,8 @@ called, so the CLI's ``--help`` and the commands that analyse nothing stay fast.
 
 from __future__ import annotations
 
+import os
+
 COMPILED_ESTIMATORS = ("rls", "iv", "sriv", "auto")
 
 
@@ -16,8 +18,24 @@ def available() -> bool:
 
 
 def covers(config) -> bool:
-    """True if the compiled stage 1 covers this configuration (kalman does not)."""
+    """True if the compiled stage 1 covers this configuration (kalman and els do not)."""
     return config.estimator.name in COMPILED_ESTIMATORS
+
+
+def needs_compile() -> bool:
+    """True if the compiled stage 1 is not in numba's on-disk cache yet (first run after an
+    install or upgrade: compiling takes about half a minute). Imports numba."""
+    try:
+        from fdi_audit.kernel import stage1
+    except ImportError:
+        return False
+    return not os.path.exists(stage1.advance._cache._cache_file._index_path)
+
+
+def will_compile(config) -> bool:
+    """True if analysing with ``config`` will first compile the stage-1 kernel."""
+    return (os.environ.get("FDI_AUDIT_KERNEL", "auto") != "reference" and covers(config)
+            and available() and needs_compile())
 
 
 def compiled_tracker(config):

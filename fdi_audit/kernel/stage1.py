@@ -4,10 +4,10 @@ tests, sample by sample, over a block of (u, y).
 It works on the numeric state of a ``ZoneTracker`` packed into flat arrays (see
 ``fdi_audit.kernel.tracker``) and returns to Python at the first sample where something
 rare happens (the zone state changes, a zone is stuck for another 4 N samples, or the
-tile buffer is full) or at the end of the block. Every operation follows the order of the reference (``ZoneTracker`` with
-``MovingWindow``, ``ZoneDetector`` and the estimators' ``*_step`` kernels); only the
-matrix products that numpy hands to BLAS (window recompute, inverse, solve) may round
-differently in the last bits.
+tile buffer is full) or at the end of the block. Every operation follows the order of the
+reference (``ZoneTracker`` with ``MovingWindow``, ``ZoneDetector`` and the estimators'
+``*_step`` kernels), whose sums are those of ``fdi_audit.sequential``: the results are the
+same to the last bit. Nothing here allocates per sample or calls BLAS/LAPACK.
 
 Importing this module imports numba; do it lazily."""
 
@@ -23,143 +23,200 @@ BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK = 0, 1, 2, 3, 4
 # test codes (the order of config.RESIDUAL_TESTS)
 WHITENESS, MEAN, ENERGY, TRACE, PARAMETER = 0, 1, 2, 3, 4
 # istate slots
-K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, HIST_SEQ, FIT_LEVEL, RESET_AT = range(12)
-# HIST_SEQ bits: the history (uf, yf, x, xf) is a negative-stride view (just set by a batch
-# refinement), which numpy does not hand to BLAS: its dot is a plain sequential sum
-SEQ_UF, SEQ_YF, SEQ_X, SEQ_XF = 1, 2, 4, 8
+K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT = range(11)
 # icfg slots
-NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FAST_DOT = range(14)
+NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP = range(13)
 # fcfg slots
 FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR = range(6)
 
 
-@njit(cache=True)
-def _pairwise_block(a, lo, n):
-    """numpy's pairwise_sum (umath loops) of a[lo:lo + n] for n <= 128."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    while i < n - (n % 8):
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
+@njit(cache=True, inline="always")
+def _dot(a, b, n):
+    """sequential.dot of a[:n], b[:n]."""
+    if n == 0:
+        return 0.0
+    acc = a[0] * b[0]
+    for i in range(1, n):
+        acc += a[i] * b[i]
+    return acc
 
 
-@njit(cache=True)
-def _pairwise(a, lo, n):
-    """The bits of ``a[lo:lo + n].sum()``: numpy's pairwise summation, its recursion
-    (halves rounded down to a multiple of 8) unrolled on an explicit stack (numba cannot
-    load recursive functions from its cache)."""
-    if n <= 128:
-        return _pairwise_block(a, lo, n)
-    los = np.empty(64, np.int64)
-    ns = np.empty(64, np.int64)
-    phase = np.zeros(64, np.int64)
-    vals = np.empty(64)
-    top, vtop = 0, 0
-    los[0], ns[0], phase[0] = lo, n, 0
-    while top >= 0:
-        l, m = los[top], ns[top]
-        if m <= 128:
-            vals[vtop] = _pairwise_block(a, l, m)
-            vtop += 1
-            top -= 1
-            continue
-        n2 = m // 2
-        n2 -= n2 % 8
-        if phase[top] == 0:
-            phase[top] = 1
-            top += 1
-            los[top], ns[top], phase[top] = l, n2, 0
-        elif phase[top] == 1:
-            phase[top] = 2
-            top += 1
-            los[top], ns[top], phase[top] = l + n2, m - n2, 0
-        else:
-            vals[vtop - 2] = vals[vtop - 2] + vals[vtop - 1]
-            vtop -= 1
-            top -= 1
-    return vals[0]
+@njit(cache=True, inline="always")
+def _matvec(A, x, out):
+    """out = sequential.matvec(A, x)."""
+    for i in range(A.shape[0]):
+        acc = A[i, 0] * x[0]
+        for j in range(1, A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = acc
 
 
-@njit(cache=True)
-def _fit_inverse(s, rz, Rzp, theta, A):
-    """First stage of MovingWindow.fit: A = inv(Rzp), theta = A rz, with numpy's calls
-    (numba routes np.dot and np.linalg.solve to the same OpenBLAS / LAPACK); False when
-    the reference returns None (singular, or theta not finite)."""
-    d = theta.shape[0]
-    try:
-        # numpy.linalg.inv is gesv on I, returned C-ordered (numba returns F order)
-        Ai = np.ascontiguousarray(np.linalg.solve(Rzp[s], np.eye(d)))
-    except Exception:
+@njit(cache=True, inline="always")
+def _vecmat(x, A, out):
+    """out = sequential.vecmat(x, A)."""
+    for j in range(A.shape[1]):
+        acc = x[0] * A[0, j]
+        for i in range(1, A.shape[0]):
+            acc += x[i] * A[i, j]
+        out[j] = acc
+
+
+@njit(cache=True, inline="always")
+def _matmul(A, B, out):
+    """out = sequential.matmul(A, B)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            acc = A[i, 0] * B[0, j]
+            for k in range(1, A.shape[1]):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _trace(P):
+    """sequential.total of the diagonal."""
+    acc = P[0, 0]
+    for i in range(1, P.shape[0]):
+        acc += P[i, i]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _pivot(W, c):
+    """sequential._pivot: False when the pivot is zero or not finite."""
+    d = W.shape[0]
+    p = c
+    best = abs(W[c, c])
+    if not math.isnan(best):  # np.argmax: the first maximum, a nan counts as the maximum
+        for i in range(c + 1, d):
+            v = abs(W[i, c])
+            if math.isnan(v):
+                p = i
+                break
+            if v > best:
+                best = v
+                p = i
+    piv = W[p, c]
+    if piv == 0.0 or not math.isfinite(piv):
         return False
-    th = np.dot(Ai, rz[s])
-    for i in range(d):
-        if not math.isfinite(th[i]):
-            return False
-    for i in range(d):
-        theta[i] = th[i]
-        for j in range(d):
-            A[i, j] = Ai[i, j]
+    if p != c:
+        for j in range(W.shape[1]):
+            t = W[c, j]
+            W[c, j] = W[p, j]
+            W[p, j] = t
     return True
 
 
-@njit(cache=True)
-def _fit_noise(s, size, R, r, yy, theta):
-    """Second stage: the residual variance of the fit."""
-    rss = yy[s] - np.dot(2 * theta, r[s]) + np.dot(np.dot(theta, R[s]), theta)
-    if rss < 0.0:  # max(rss, 0.0)
-        rss = 0.0
-    return rss / (size - theta.shape[0])
-
-
-@njit(cache=True)
-def _fit_cov(s, nv, Rzz, A, cov):
-    """Third stage: cov = nv A Rzz A', symmetrised."""
-    d = A.shape[0]
-    c = nv * np.dot(np.dot(A, Rzz[s]), A.T)
+@njit(cache=True, inline="always")
+def _inverse(M, out, W):
+    """out = sequential.inverse(M); W: (d, 2 d) work. False when M is singular."""
+    d = M.shape[0]
     for i in range(d):
         for j in range(d):
-            cov[i, j] = (c[i, j] + c[j, i]) / 2
+            W[i, j] = M[i, j]
+            W[i, d + j] = 1.0 if i == j else 0.0
+    for c in range(d):
+        if not _pivot(W, c):
+            return False
+        piv = W[c, c]
+        for j in range(2 * d):
+            W[c, j] = W[c, j] / piv
+        for i in range(d):
+            if i != c:
+                f = W[i, c]
+                for j in range(2 * d):
+                    W[i, j] = W[i, j] - f * W[c, j]
+    for i in range(d):
+        for j in range(d):
+            out[i, j] = W[i, d + j]
+    return True
 
 
-@njit(cache=True)
-def _fit(s, off, size, wphi, R, r, yy, Rzp, rz, Rzz, theta, cov, A):
-    """MovingWindow.fit of window s into theta, cov, A (= inv_info); (ok, noise_var)."""
-    if not _fit_inverse(s, rz, Rzp, theta, A):
-        return False, 0.0
-    nv = _fit_noise(s, size, R, r, yy, theta)
-    _fit_cov(s, nv, Rzz, A, cov)
-    return True, nv
+@njit(cache=True, inline="always")
+def _solve(M, b, x, W):
+    """x = sequential.solve(M, b); W: (d, d + 1) work. False when M is singular."""
+    d = M.shape[0]
+    for i in range(d):
+        for j in range(d):
+            W[i, j] = M[i, j]
+        W[i, d] = b[i]
+    for c in range(d):
+        if not _pivot(W, c):
+            return False
+        for i in range(c + 1, d):
+            f = W[i, c] / W[c, c]
+            for j in range(c, d + 1):
+                W[i, j] = W[i, j] - f * W[c, j]
+    for i in range(d - 1, -1, -1):
+        acc = 0.0
+        if i + 1 < d:
+            acc = W[i, i + 1] * x[i + 1]
+            for j in range(i + 2, d):
+                acc += W[i, j] * x[j]
+        x[i] = (W[i, d] - acc) / W[i, i]
+    return True
 
 
-@njit(cache=True)
-def _statistic(theta, theta_w, cov_w):
-    diff = theta - theta_w
-    try:
-        x = np.linalg.solve(cov_w, diff)
-    except Exception:
+@njit(cache=True, inline="always")
+def _fit_inverse(s, rz, Rzp, theta, A, W):
+    """First stage of MovingWindow.fit: A = inverse(Rzp), theta = A rz; False when the
+    reference returns None (singular, or theta not finite)."""
+    if not _inverse(Rzp[s], A, W):
+        return False
+    _matvec(A, rz[s], theta)
+    for i in range(theta.shape[0]):
+        if not math.isfinite(theta[i]):
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
+def _fit_noise(s, size, R, r, yy, theta, v):
+    """Second stage: the residual variance of the fit; v: (d,) work."""
+    d = theta.shape[0]
+    two_r = (2 * theta[0]) * r[s, 0]
+    for i in range(1, d):
+        two_r += (2 * theta[i]) * r[s, i]
+    _vecmat(theta, R[s], v)
+    rss = yy[s] - two_r + _dot(v, theta, d)
+    if rss < 0.0:  # max(rss, 0.0), nan kept
+        rss = 0.0
+    return rss / (size - d)
+
+
+@njit(cache=True, inline="always")
+def _fit_cov(s, nv, Rzz, A, cov, T, C):
+    """Third stage: cov = nv A Rzz A', symmetrised; T, C: (d, d) work."""
+    d = A.shape[0]
+    _matmul(A, Rzz[s], T)
+    _matmul(T, A.T, C)
+    for i in range(d):
+        for j in range(d):
+            C[i, j] = nv * C[i, j]
+    for i in range(d):
+        for j in range(d):
+            cov[i, j] = (C[i, j] + C[j, i]) / 2
+
+
+@njit(cache=True, inline="always")
+def _statistic(theta, theta_w, cov_w, diff, x, W):
+    """tests.parameter_statistic; diff, x: (d,), W: (d, d + 1) work."""
+    d = theta.shape[0]
+    for i in range(d):
+        diff[i] = theta[i] - theta_w[i]
+    if not _solve(cov_w, diff, x, W):
         return np.inf
-    return np.dot(diff, x) / theta.shape[0]
+    return _dot(diff, x, d) / d
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _cov_of(s, size, R, r, yy, Rzz, theta, A, cov, v, T, C):
+    """The covariance of window s's fit (theta, A from ``_fit_inverse``) into cov."""
+    _fit_cov(s, _fit_noise(s, size, R, r, yy, theta, v), Rzz, A, cov, T, C)
+    return cov
+
+
+@njit(cache=True, inline="always")
 def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz, phi, z, yv, eps):
     d = phi.shape[0]
     c = wcount[s]
@@ -191,84 +248,45 @@ def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, 
         rz[s, a] += (1.0 * z[a]) * yv
     yy[s] += (1.0 * yv) * yv
     wcount[s] = c + 1
-    if i == size - 1:  # MovingWindow.recompute (the window is full here)
-        X = wphi[off:off + size]
-        Z = wz[off:off + size]
-        Y = wy[off:off + size]
-        R[s] = np.dot(X.T, X)
-        r[s] = np.dot(X.T, Y)
-        yy[s] = np.dot(Y, Y)
-        Rzp[s] = np.dot(Z.T, X)
-        rz[s] = np.dot(Z.T, Y)
-        Rzz[s] = np.dot(Z.T, Z)
-
-
-@njit(cache=True, fastmath={"contract"})
-def fma_dot(a, b, n):
-    """a[:n] @ b[:n] as a sequential fused multiply-add loop: the bits of OpenBLAS's ddot
-    for short vectors on FMA machines (checked at run time by ``fast_dot_ok``)."""
-    acc = 0.0
-    for i in range(n):
-        acc += a[i] * b[i]
-    return acc
-
-
-@njit(cache=True)
-def blas_dot(a, b, n):
-    return np.dot(a[:n], b[:n])
+    if i == size - 1:  # MovingWindow.recompute (the window is full here): sequential.gram
+        for a in range(d):
+            for b in range(d):
+                acc_r = wphi[off, a] * wphi[off, b]
+                acc_zp = wz[off, a] * wphi[off, b]
+                acc_zz = wz[off, a] * wz[off, b]
+                for t in range(off + 1, off + size):
+                    acc_r += wphi[t, a] * wphi[t, b]
+                    acc_zp += wz[t, a] * wphi[t, b]
+                    acc_zz += wz[t, a] * wz[t, b]
+                R[s, a, b] = acc_r
+                Rzp[s, a, b] = acc_zp
+                Rzz[s, a, b] = acc_zz
+            acc_r = wphi[off, a] * wy[off]
+            acc_z = wz[off, a] * wy[off]
+            for t in range(off + 1, off + size):
+                acc_r += wphi[t, a] * wy[t]
+                acc_z += wz[t, a] * wy[t]
+            r[s, a] = acc_r
+            rz[s, a] = acc_z
+        yy[s] = _dot(wy[off:off + size], wy[off:off + size], size)
 
 
 @njit(cache=True)
-def _dot(a, b, n, fast):
-    """a[:n] @ b[:n] with numpy's bits: the FMA loop when it is known to equal BLAS here."""
-    if n == 0:
-        return 0.0
-    if fast:
-        return fma_dot(a, b, n)
-    return np.dot(a[:n], b[:n])
-
-
-@njit(cache=True)
-def _trace(P):
-    """np.trace(P): numpy's pairwise sum of the diagonal (sequential below 8)."""
-    d = P.shape[0]
-    if d < 8:
-        acc = 0.0
-        for i in range(d):
-            acc += P[i, i]
-        return acc
-    return _pairwise(np.diag(P).copy(), 0, d)
-
-
-@njit(cache=True)
-def _vdot(a, b, n, seq, fast):
-    """a[:n] @ b[:n] as numpy computes it (0.0 when n = 0): BLAS ddot, or, when ``seq``
-    (b is a view numpy cannot pass to BLAS), numpy's own sequential loop."""
-    if n == 0:
-        return 0.0
-    if seq:
-        acc = 0.0
-        for i in range(n):
-            acc += a[i] * b[i]
-        return acc
-    return _dot(a, b, n, fast)
-
-
-@njit(cache=True)
-def _ensure_fit(level, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv):
+def _ensure_fit(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work):
     """The shortest window's fit, each stage computed at most once per sample: level 1
     inverse and theta, 2 noise variance, 3 covariance. FIT_OK: -1 not yet, 0 none, 1 ok."""
+    W, v, T, C = work
     if istate[FIT_OK] < 0:
-        ok = _fit_inverse(0, rz, Rzp, fit_theta, fit_inv)
+        ok = _fit_inverse(s0, rz, Rzp, fit_theta, fit_inv, W)
         istate[FIT_OK] = 1 if ok else 0
         istate[FIT_LEVEL] = 1
     if istate[FIT_OK] != 1:
         return False
     if level >= 2 and istate[FIT_LEVEL] < 2:
-        fstate[0] = _fit_noise(0, size0, R, r, yy, fit_theta)
+        fstate[0] = _fit_noise(s0, size0, R, r, yy, fit_theta, v)
         istate[FIT_LEVEL] = 2
     if level >= 3 and istate[FIT_LEVEL] < 3:
-        _fit_cov(0, fstate[0], Rzz, fit_inv, fit_cov)
+        _fit_cov(s0, fstate[0], Rzz, fit_inv, fit_cov, T, C)
         istate[FIT_LEVEL] = 3
     return True
 
@@ -284,14 +302,19 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
     kind, prefilter, n_win, lags = icfg[KIND], icfg[PREFILTER], icfg[WINDOW], icfg[LAGS]
     nscales, ntests, cap = icfg[NSCALES], icfg[NTESTS], icfg[TILE_CAP]
     forget = fcfg[FORGET]
-    fast = icfg[FAST_DOT] == 1
     d = theta.shape[0]
     phi = np.zeros(d)
     z = np.zeros(d)
     phi_w = np.zeros(d)
+    g = np.zeros(d)
+    h = np.zeros(d)
     wtheta = np.zeros(d)
     wcov = np.zeros((d, d))
     wA = np.zeros((d, d))
+    diff = np.zeros(d)
+    xs = np.zeros(d)
+    work = (np.zeros((d, 2 * d)), np.zeros(d), np.zeros((d, d)), np.zeros((d, d)))
+    solve_work = np.zeros((d, d + 1))
     nu = u_hist.shape[0]
     ny = y_hist.shape[0]
     nuf = uf_hist.shape[0]
@@ -320,11 +343,9 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
             # ---- the regression the estimator solves (RecursiveIV.update)
             yw = yk
             if kind == 1 and istate[HAS_AUX] == 1:
-                seq = istate[HIST_SEQ]
-                istate[HIST_SEQ] = 0  # the pushes below make every history contiguous
                 val = phi[na]
                 if prefilter == 1:
-                    val = val + _vdot(aux, uf_hist, na, (seq & SEQ_UF) != 0, fast)
+                    val = val + _dot(aux, uf_hist, na)
                 for j in range(nuf - 1, 0, -1):
                     uf_hist[j] = uf_hist[j - 1]
                 if nuf > 0:
@@ -342,11 +363,11 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                 for j in range(nb):
                     z[na + j] = uf_hist[j] if prefilter == 1 else phi[na + j]
                 if prefilter == 1:
-                    yw = yk + _vdot(aux, yf_hist, na, (seq & SEQ_YF) != 0, fast)
-                xv = _vdot(aux, x_hist, na, (seq & SEQ_X) != 0, fast) + _dot(aux[na:], phi[na:], nb, fast)
+                    yw = yk + _dot(aux, yf_hist, na)
+                xv = _dot(aux, x_hist, na) + _dot(aux[na:], phi[na:], nb)
                 xfv = xv
                 if prefilter == 1:
-                    xfv = xv + _vdot(aux, xf_hist, na, (seq & SEQ_XF) != 0, fast)
+                    xfv = xv + _dot(aux, xf_hist, na)
                 for j in range(na - 1, 0, -1):
                     xf_hist[j] = xf_hist[j - 1]
                     x_hist[j] = x_hist[j - 1]
@@ -360,9 +381,9 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                     phi_w[j] = phi[j]
                     z[j] = phi[j]
             # ---- rls_step (kind 0) / iv_step (kind 1)
-            g = np.dot(P, z)
-            den = forget + _dot(phi_w, g, d, fast)
-            eps = yw - _dot(phi_w, theta, d, fast)
+            _matvec(P, z, g)
+            den = forget + _dot(phi_w, g, d)
+            eps = yw - _dot(phi_w, theta, d)
             q = eps / den
             for a in range(d):
                 theta[a] = theta[a] + g[a] * q
@@ -371,7 +392,7 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                     for b in range(d):
                         P[a, b] = (P[a, b] - (g[a] * g[b]) / den) / forget
             else:
-                h = np.dot(phi_w, P)
+                _vecmat(phi_w, P, h)
                 for a in range(d):
                     for b in range(d):
                         P[a, b] = (P[a, b] - (g[a] * h[b]) / den) / forget
@@ -395,17 +416,24 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                             eps_t[size0 - head + t] = weps[off0 + t]
                         have_eps = True
                     if test == WHITENESS:
-                        r0 = np.dot(eps_t, eps_t)
+                        r0 = _dot(eps_t, eps_t, size0)
                         if r0 > 0:
                             for tau in range(1, lags + 1):
-                                rt = np.dot(eps_t[tau:], eps_t[:size0 - tau])
+                                rt = _dot(eps_t[tau:], eps_t, size0 - tau)
                                 if not (abs(rt) / r0 * sqrt_n0 <= fcfg[WHITE_Z]):
                                     ok = False
                                     break
                     elif test == MEAN:
-                        mean = _pairwise(eps_t, 0, size0) / size0
-                        dev = eps_t - mean
-                        sd = np.sqrt(_pairwise(dev * dev, 0, size0) / (size0 - 1))
+                        acc = eps_t[0]
+                        for t in range(1, size0):
+                            acc += eps_t[t]
+                        mean = acc / size0
+                        dev = eps_t[0] - mean
+                        acc = dev * dev
+                        for t in range(1, size0):
+                            dev = eps_t[t] - mean
+                            acc += dev * dev
+                        sd = np.sqrt(acc / (size0 - 1))
                         if sd <= 0:
                             for t in range(size0):
                                 if eps_t[t] != 0.0:
@@ -413,34 +441,36 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                         else:
                             ok = sqrt_n0 * abs(mean) / sd <= fcfg[MEAN_Z]
                     elif test == ENERGY:
-                        en = np.dot(eps_t, eps_t)
+                        en = _dot(eps_t, eps_t, size0)
                         if icfg[ENERGY_ABS] == 1:
                             ok = en < fcfg[ENERGY_THR]
                         else:
-                            ok = (_ensure_fit(2, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
-                                              fit_theta, fit_cov, fit_inv)
+                            ok = (_ensure_fit(2, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
+                                              fit_theta, fit_cov, fit_inv, work)
                                   and en < fstate[0] * fcfg[ENERGY_FACTOR])
                     elif test == TRACE:
                         if icfg[TRACE_ABS] == 1:
                             thr = fcfg[TRACE_THR]
-                        elif _ensure_fit(1, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
-                                         fit_theta, fit_cov, fit_inv):
+                        elif _ensure_fit(1, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
+                                         fit_theta, fit_cov, fit_inv, work):
                             thr = _trace(fit_inv)
                         else:
                             thr = -np.inf
                         ok = _trace(P) < thr
                     else:  # parameter
-                        if not _ensure_fit(3, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
-                                           fit_theta, fit_cov, fit_inv):
+                        if not _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
+                                           fit_theta, fit_cov, fit_inv, work):
                             ok = False
-                        elif _statistic(theta, fit_theta, fit_cov) > fthr[0]:
+                        elif _statistic(theta, fit_theta, fit_cov, diff, xs, solve_work) > fthr[0]:
                             ok = False
                         elif istate[STATE] == 1:
+                            W, v, T, C = work
                             for s in range(1, nscales):
                                 if wcount[s] >= sizes[s]:
-                                    w_ok, _nv = _fit(s, offsets[s], sizes[s], wphi, R, r, yy, Rzp, rz, Rzz,
-                                                     wtheta, wcov, wA)
-                                    if not w_ok or _statistic(theta, wtheta, wcov) > fthr[s]:
+                                    if (not _fit_inverse(s, rz, Rzp, wtheta, wA, W)
+                                            or _statistic(theta, wtheta, _cov_of(s, sizes[s], R, r, yy, Rzz,
+                                                                                 wtheta, wA, wcov, v, T, C),
+                                                          diff, xs, solve_work) > fthr[s]):
                                         ok = False
                                         break
                     if not ok:
@@ -455,15 +485,15 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                     code = ENTERED
                 elif (istate[STATE] == 0 and k + 1 > istate[RESET_AT] + n_win
                       and (k + 1 - istate[RESET_AT]) % (4 * n_win) == 0
-                      and _ensure_fit(3, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
-                                      fit_theta, fit_cov, fit_inv)):
+                      and _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
+                                      fit_theta, fit_cov, fit_inv, work)):
                     code = STUCK  # ZoneTracker.stuck: the reference refreshes the estimator
                 if code != BLOCK_END:
-                    _ensure_fit(3, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
-                                fit_theta, fit_cov, fit_inv)
+                    _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
+                                fit_theta, fit_cov, fit_inv, work)
                 elif istate[STATE] == 1 and (k + 1 - istate[TILE_ORIGIN]) % n_win == 0:
-                    if _ensure_fit(3, istate, fstate, off0, size0, wphi, R, r, yy, Rzp, rz, Rzz,
-                                   fit_theta, fit_cov, fit_inv):
+                    if _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
+                                   fit_theta, fit_cov, fit_inv, work):
                         nt = istate[NTILES]
                         tile_end[nt] = k + 1
                         for a in range(d):

@@ -20,28 +20,6 @@ from fdi_audit.kernel import stage1 as K
 from fdi_audit.pipeline import Pattern, ZoneTracker
 
 
-def blasable(a: np.ndarray) -> bool:
-    """Whether numpy hands this 1-D array to BLAS in a dot product (positive, aligned
-    stride); otherwise it sums sequentially."""
-    return len(a) <= 1 or (a.strides[0] > 0 and a.strides[0] % a.itemsize == 0)
-
-
-_FAST_DOT: dict[int, bool] = {}
-
-
-def fast_dot_ok(n: int) -> bool:
-    """Whether the kernel's FMA dot loop gives numpy's (OpenBLAS ddot) bits for every
-    length up to n on this machine; checked once per process on random data."""
-    if n not in _FAST_DOT:
-        rng = np.random.default_rng(12345)
-        ok = True
-        for m in range(1, n + 1):
-            a, b = rng.normal(size=(2, 2000, m)) * np.exp(rng.normal(size=(2, 2000, m)))
-            ok = ok and all(K.fma_dot(x, w, m) == x @ w for x, w in zip(a, b))
-        _FAST_DOT[n] = ok
-    return _FAST_DOT[n]
-
-
 class CompiledZoneTracker(ZoneTracker):
     """Drop-in ``ZoneTracker`` (no ``trace``) for the rls, iv, sriv and auto estimators."""
 
@@ -53,7 +31,7 @@ class CompiledZoneTracker(ZoneTracker):
         m, d = config.model, config.detection
         dim = m.dim
         self.is_iv = isinstance(est, RecursiveIV)
-        self.icfg = np.zeros(14, np.int64)
+        self.icfg = np.zeros(13, np.int64)
         self.icfg[K.NA], self.icfg[K.NB], self.icfg[K.NK] = m.na, m.nb, m.nk
         self.icfg[K.FIRST] = self.first
         self.icfg[K.KIND] = 1 if self.is_iv else 0
@@ -65,7 +43,6 @@ class CompiledZoneTracker(ZoneTracker):
         self.icfg[K.TRACE_ABS] = d.trace_threshold is not None
         self.icfg[K.NTESTS] = len(d.tests)
         self.icfg[K.TILE_CAP] = tile_capacity
-        self.icfg[K.FAST_DOT] = fast_dot_ok(max(dim, 1))
         self.fcfg = np.zeros(6)
         self.fcfg[K.FORGET] = config.estimator.forgetting
         self.fcfg[K.WHITE_Z], self.fcfg[K.MEAN_Z] = d.whiteness_z, d.mean_z
@@ -74,7 +51,7 @@ class CompiledZoneTracker(ZoneTracker):
         self.fcfg[K.ENERGY_FACTOR] = self.detector.energy_factor
         self.tests = np.array([RESIDUAL_TESTS.index(t) for t in d.tests], np.int64)
         self.fthr = np.array(self.detector.f_thresholds, float)
-        self.istate = np.zeros(12, np.int64)
+        self.istate = np.zeros(11, np.int64)
         self.fstate = np.zeros(1)
         self.theta = np.zeros(dim)
         self.P = np.zeros((dim, dim))
@@ -119,9 +96,6 @@ class CompiledZoneTracker(ZoneTracker):
                 self.aux[:] = est.auxiliary
                 self.x_hist[:], self.xf_hist[:] = est.x_hist, est.xf_hist
                 self.yf_hist[:], self.uf_hist[:] = est.yf_hist, est.uf_hist
-                st[K.HIST_SEQ] = sum(bit for bit, h in ((K.SEQ_UF, est.uf_hist), (K.SEQ_YF, est.yf_hist),
-                                                        (K.SEQ_X, est.x_hist), (K.SEQ_XF, est.xf_hist))
-                                     if not blasable(h))
         for s, w in enumerate(self.windows):
             self.wcount[s] = w.count
             self.R[s], self.r[s], self.yy[s] = w.R, w.r, w.yy
@@ -150,6 +124,19 @@ class CompiledZoneTracker(ZoneTracker):
                                                         self.tile_cov[j].copy())))
         self.istate[K.NTILES] = 0
 
+    def state_arrays(self) -> tuple:
+        """The packed state in the argument order of ``stage1.advance`` after (u, y, start)."""
+        return (self.icfg, self.fcfg, self.tests, self.fthr, self.istate, self.fstate,
+                self.theta, self.P, self.u_hist, self.y_hist, self.aux, self.x_hist, self.xf_hist,
+                self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
+                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
+                self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end,
+                self.tile_theta, self.tile_cov)
+
+    def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
+        """Run the kernel from ``start`` to the next event: (next index, return code)."""
+        return K.advance(u, y, start, *self.state_arrays())
+
     def feed(self, u: np.ndarray, y: np.ndarray) -> "CompiledZoneTracker":
         u = np.ascontiguousarray(u, dtype=float)
         y = np.ascontiguousarray(y, dtype=float)
@@ -157,13 +144,7 @@ class CompiledZoneTracker(ZoneTracker):
         det = self.detector
         while i < n:
             self.pack()
-            i, code = K.advance(
-                u, y, i, self.icfg, self.fcfg, self.tests, self.fthr, self.istate, self.fstate,
-                self.theta, self.P, self.u_hist, self.y_hist, self.aux, self.x_hist, self.xf_hist,
-                self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
-                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
-                self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end,
-                self.tile_theta, self.tile_cov)
+            i, code = self.advance(u, y, i)
             self.unpack()
             self.flush_tiles()
             if code in (K.CONVERGED, K.ENTERED, K.STUCK):

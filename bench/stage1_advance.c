@@ -1,0 +1,409 @@
+/* Stage 1's per-sample loop in plain C: a line-by-line port of fdi_audit/kernel/stage1.py
+   `advance` (same state arrays, same operations in the same order), so that bench/speed.py
+   can drive the same CompiledZoneTracker with it and compare speed on identical work; the
+   bench checks the results are bit-identical. Build: gcc -O2 -ffp-contract=off -shared -fPIC. */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+typedef int64_t i64;
+enum { BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK };
+enum { WHITENESS, MEAN, ENERGY, TRACE, PARAMETER };
+enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT };
+enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP };
+enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR };
+#define DMAX 16
+
+static double dot(const double *a, const double *b, i64 n) {
+    if (n == 0) return 0.0;
+    double acc = a[0] * b[0];
+    for (i64 i = 1; i < n; i++) acc += a[i] * b[i];
+    return acc;
+}
+
+static void matvec(const double *A, const double *x, double *out, int d) {
+    for (int i = 0; i < d; i++) {
+        double acc = A[i * d] * x[0];
+        for (int j = 1; j < d; j++) acc += A[i * d + j] * x[j];
+        out[i] = acc;
+    }
+}
+
+static void vecmat(const double *x, const double *A, double *out, int d) {
+    for (int j = 0; j < d; j++) {
+        double acc = x[0] * A[j];
+        for (int i = 1; i < d; i++) acc += x[i] * A[i * d + j];
+        out[j] = acc;
+    }
+}
+
+/* out = A B, or A B' when bt */
+static void matmul(const double *A, const double *B, double *out, int d, int bt) {
+    for (int i = 0; i < d; i++)
+        for (int j = 0; j < d; j++) {
+            double acc = A[i * d] * (bt ? B[j * d] : B[j]);
+            for (int k = 1; k < d; k++) acc += A[i * d + k] * (bt ? B[j * d + k] : B[k * d + j]);
+            out[i * d + j] = acc;
+        }
+}
+
+static double trace(const double *P, int d) {
+    double acc = P[0];
+    for (int i = 1; i < d; i++) acc += P[i * d + i];
+    return acc;
+}
+
+static int pivot(double *W, int c, int d, int cols) {
+    int p = c;
+    double best = fabs(W[c * cols + c]);
+    if (!isnan(best))
+        for (int i = c + 1; i < d; i++) {
+            double v = fabs(W[i * cols + c]);
+            if (isnan(v)) { p = i; break; }
+            if (v > best) { best = v; p = i; }
+        }
+    double piv = W[p * cols + c];
+    if (piv == 0.0 || !isfinite(piv)) return 0;
+    if (p != c)
+        for (int j = 0; j < cols; j++) {
+            double t = W[c * cols + j];
+            W[c * cols + j] = W[p * cols + j];
+            W[p * cols + j] = t;
+        }
+    return 1;
+}
+
+static int inverse(const double *M, double *out, int d) {
+    double W[DMAX * 2 * DMAX];
+    int cols = 2 * d;
+    for (int i = 0; i < d; i++)
+        for (int j = 0; j < d; j++) {
+            W[i * cols + j] = M[i * d + j];
+            W[i * cols + d + j] = i == j ? 1.0 : 0.0;
+        }
+    for (int c = 0; c < d; c++) {
+        if (!pivot(W, c, d, cols)) return 0;
+        double piv = W[c * cols + c];
+        for (int j = 0; j < cols; j++) W[c * cols + j] = W[c * cols + j] / piv;
+        for (int i = 0; i < d; i++)
+            if (i != c) {
+                double f = W[i * cols + c];
+                for (int j = 0; j < cols; j++) W[i * cols + j] = W[i * cols + j] - f * W[c * cols + j];
+            }
+    }
+    for (int i = 0; i < d; i++)
+        for (int j = 0; j < d; j++) out[i * d + j] = W[i * cols + d + j];
+    return 1;
+}
+
+static int solve(const double *M, const double *b, double *x, int d) {
+    double W[DMAX * (DMAX + 1)];
+    int cols = d + 1;
+    for (int i = 0; i < d; i++) {
+        for (int j = 0; j < d; j++) W[i * cols + j] = M[i * d + j];
+        W[i * cols + d] = b[i];
+    }
+    for (int c = 0; c < d; c++) {
+        if (!pivot(W, c, d, cols)) return 0;
+        for (int i = c + 1; i < d; i++) {
+            double f = W[i * cols + c] / W[c * cols + c];
+            for (int j = c; j < cols; j++) W[i * cols + j] = W[i * cols + j] - f * W[c * cols + j];
+        }
+    }
+    for (int i = d - 1; i >= 0; i--) {
+        double acc = 0.0;
+        if (i + 1 < d) {
+            acc = W[i * cols + i + 1] * x[i + 1];
+            for (int j = i + 2; j < d; j++) acc += W[i * cols + j] * x[j];
+        }
+        x[i] = (W[i * cols + d] - acc) / W[i * cols + i];
+    }
+    return 1;
+}
+
+static int fit_inverse(const double *Rzp, const double *rz, double *theta, double *A, int d) {
+    if (!inverse(Rzp, A, d)) return 0;
+    matvec(A, rz, theta, d);
+    for (int i = 0; i < d; i++)
+        if (!isfinite(theta[i])) return 0;
+    return 1;
+}
+
+static double fit_noise(i64 size, const double *R, const double *r, double yy, const double *theta, int d) {
+    double v[DMAX];
+    double two_r = (2 * theta[0]) * r[0];
+    for (int i = 1; i < d; i++) two_r += (2 * theta[i]) * r[i];
+    vecmat(theta, R, v, d);
+    double rss = yy - two_r + dot(v, theta, d);
+    if (rss < 0.0) rss = 0.0;
+    return rss / (double)(size - d);
+}
+
+static void window_cov(double nv, const double *Rzz, const double *A, double *cov, int d) {
+    double T[DMAX * DMAX], C[DMAX * DMAX];
+    matmul(A, Rzz, T, d, 0);
+    matmul(T, A, C, d, 1);
+    for (int i = 0; i < d * d; i++) C[i] = nv * C[i];
+    for (int i = 0; i < d; i++)
+        for (int j = 0; j < d; j++) cov[i * d + j] = (C[i * d + j] + C[j * d + i]) / 2;
+}
+
+static double statistic(const double *theta, const double *theta_w, const double *cov_w, int d) {
+    double diff[DMAX], x[DMAX];
+    for (int i = 0; i < d; i++) diff[i] = theta[i] - theta_w[i];
+    if (!solve(cov_w, diff, x, d)) return INFINITY;
+    return dot(diff, x, d) / d;
+}
+
+static void window_update(int s, i64 off, i64 size, i64 *wcount, double *wphi, double *wz, double *wy,
+                          double *weps, double *R, double *r, double *yy, double *Rzp, double *rz,
+                          double *Rzz, const double *phi, const double *z, double yv, double eps, int d) {
+    i64 c = wcount[s], i = c % size, row = off + i;
+    double *Rs = R + s * d * d, *Rzps = Rzp + s * d * d, *Rzzs = Rzz + s * d * d;
+    double *rs = r + s * d, *rzs = rz + s * d;
+    if (c >= size) {
+        double py = wy[row];
+        for (int a = 0; a < d; a++) {
+            double pa = wphi[row * d + a], za = wz[row * d + a];
+            for (int b = 0; b < d; b++) {
+                Rs[a * d + b] += -1.0 * (pa * wphi[row * d + b]);
+                Rzps[a * d + b] += -1.0 * (za * wphi[row * d + b]);
+                Rzzs[a * d + b] += -1.0 * (za * wz[row * d + b]);
+            }
+            rs[a] += (-1.0 * pa) * py;
+            rzs[a] += (-1.0 * za) * py;
+        }
+        yy[s] += (-1.0 * py) * py;
+    }
+    for (int a = 0; a < d; a++) {
+        wphi[row * d + a] = phi[a];
+        wz[row * d + a] = z[a];
+    }
+    wy[row] = yv;
+    weps[row] = eps;
+    for (int a = 0; a < d; a++) {
+        for (int b = 0; b < d; b++) {
+            Rs[a * d + b] += 1.0 * (phi[a] * phi[b]);
+            Rzps[a * d + b] += 1.0 * (z[a] * phi[b]);
+            Rzzs[a * d + b] += 1.0 * (z[a] * z[b]);
+        }
+        rs[a] += (1.0 * phi[a]) * yv;
+        rzs[a] += (1.0 * z[a]) * yv;
+    }
+    yy[s] += (1.0 * yv) * yv;
+    wcount[s] = c + 1;
+    if (i == size - 1) {
+        for (int a = 0; a < d; a++) {
+            for (int b = 0; b < d; b++) {
+                double acc_r = wphi[off * d + a] * wphi[off * d + b];
+                double acc_zp = wz[off * d + a] * wphi[off * d + b];
+                double acc_zz = wz[off * d + a] * wz[off * d + b];
+                for (i64 t = off + 1; t < off + size; t++) {
+                    acc_r += wphi[t * d + a] * wphi[t * d + b];
+                    acc_zp += wz[t * d + a] * wphi[t * d + b];
+                    acc_zz += wz[t * d + a] * wz[t * d + b];
+                }
+                Rs[a * d + b] = acc_r;
+                Rzps[a * d + b] = acc_zp;
+                Rzzs[a * d + b] = acc_zz;
+            }
+            double acc_r = wphi[off * d + a] * wy[off], acc_z = wz[off * d + a] * wy[off];
+            for (i64 t = off + 1; t < off + size; t++) {
+                acc_r += wphi[t * d + a] * wy[t];
+                acc_z += wz[t * d + a] * wy[t];
+            }
+            rs[a] = acc_r;
+            rzs[a] = acc_z;
+        }
+        yy[s] = dot(wy + off, wy + off, size);
+    }
+}
+
+typedef struct {
+    i64 *istate; double *fstate; i64 size0; double *R, *r, *yy, *Rzp, *rz, *Rzz;
+    double *fit_theta, *fit_cov, *fit_inv; int d;
+} Fit;
+
+static int ensure_fit(int level, Fit *f) {
+    i64 *st = f->istate;
+    int d = f->d;
+    if (st[FIT_OK] < 0) {
+        st[FIT_OK] = fit_inverse(f->Rzp, f->rz, f->fit_theta, f->fit_inv, d) ? 1 : 0;
+        st[FIT_LEVEL] = 1;
+    }
+    if (st[FIT_OK] != 1) return 0;
+    if (level >= 2 && st[FIT_LEVEL] < 2) {
+        f->fstate[0] = fit_noise(f->size0, f->R, f->r, f->yy[0], f->fit_theta, d);
+        st[FIT_LEVEL] = 2;
+    }
+    if (level >= 3 && st[FIT_LEVEL] < 3) {
+        window_cov(f->fstate[0], f->Rzz, f->fit_inv, f->fit_cov, d);
+        st[FIT_LEVEL] = 3;
+    }
+    return 1;
+}
+
+/* returns the next index; *code_out the return code (as stage1.advance) */
+i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,
+            const i64 *tests, const double *fthr, i64 *istate, double *fstate, double *theta, double *P,
+            double *u_hist, i64 nu, double *y_hist, i64 ny, const double *aux, double *x_hist,
+            double *xf_hist, double *yf_hist, double *uf_hist, i64 nuf, double *raw, i64 raw_size,
+            const i64 *offsets, const i64 *sizes, i64 *wcount, double *wphi, double *wz, double *wy,
+            double *weps, double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz,
+            double *fit_theta, double *fit_cov, double *fit_inv, i64 *tile_end, double *tile_theta,
+            double *tile_cov, int d, i64 *code_out) {
+    i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], first = icfg[FIRST];
+    i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
+    i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
+    double forget = fcfg[FORGET];
+    double phi[DMAX], z[DMAX], phi_w[DMAX], g[DMAX], h[DMAX], wtheta[DMAX], wcov[DMAX * DMAX], wA[DMAX * DMAX];
+    i64 size0 = sizes[0], off0 = offsets[0];
+    static double eps_t[1 << 20];  /* window 0 residuals in time order (N <= 2^20) */
+    double sqrt_n0 = sqrt((double)size0);
+    Fit fit = {istate, fstate, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, d};
+    for (i64 idx = start; idx < n; idx++) {
+        double uk = u[idx], yk = y[idx];
+        i64 k = istate[K];
+        for (i64 j = nu - 1; j > 0; j--) u_hist[j] = u_hist[j - 1];
+        u_hist[0] = uk;
+        i64 rc = istate[RAW_COUNT];
+        raw[(rc % raw_size) * 2] = yk;
+        raw[(rc % raw_size) * 2 + 1] = uk;
+        istate[RAW_COUNT] = rc + 1;
+        i64 code = BLOCK_END;
+        if (k >= first) {
+            for (i64 j = 0; j < na; j++) phi[j] = y_hist[j];
+            for (i64 j = 0; j < nb; j++) phi[na + j] = u_hist[nk + j];
+            double yw = yk;
+            if (kind == 1 && istate[HAS_AUX] == 1) {
+                double val = phi[na];
+                if (prefilter == 1) val = val + dot(aux, uf_hist, na);
+                for (i64 j = nuf - 1; j > 0; j--) uf_hist[j] = uf_hist[j - 1];
+                if (nuf > 0) uf_hist[0] = val;
+                if (prefilter == 1) {
+                    for (i64 j = 0; j < na; j++) phi_w[j] = yf_hist[j];
+                    for (i64 j = 0; j < nb; j++) phi_w[na + j] = uf_hist[j];
+                } else
+                    for (int j = 0; j < d; j++) phi_w[j] = phi[j];
+                for (i64 j = 0; j < na; j++) z[j] = xf_hist[j];
+                for (i64 j = 0; j < nb; j++) z[na + j] = prefilter == 1 ? uf_hist[j] : phi[na + j];
+                if (prefilter == 1) yw = yk + dot(aux, yf_hist, na);
+                double xv = dot(aux, x_hist, na) + dot(aux + na, phi + na, nb);
+                double xfv = xv;
+                if (prefilter == 1) xfv = xv + dot(aux, xf_hist, na);
+                for (i64 j = na - 1; j > 0; j--) {
+                    xf_hist[j] = xf_hist[j - 1];
+                    x_hist[j] = x_hist[j - 1];
+                    yf_hist[j] = yf_hist[j - 1];
+                }
+                if (na > 0) { xf_hist[0] = xfv; x_hist[0] = xv; yf_hist[0] = yw; }
+            } else
+                for (int j = 0; j < d; j++) { phi_w[j] = phi[j]; z[j] = phi[j]; }
+            matvec(P, z, g, d);
+            double den = forget + dot(phi_w, g, d);
+            double eps = yw - dot(phi_w, theta, d);
+            double q = eps / den;
+            for (int a = 0; a < d; a++) theta[a] = theta[a] + g[a] * q;
+            if (kind == 0) {
+                for (int a = 0; a < d; a++)
+                    for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * g[b]) / den) / forget;
+            } else {
+                vecmat(phi_w, P, h, d);
+                for (int a = 0; a < d; a++)
+                    for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * h[b]) / den) / forget;
+            }
+            for (int s = 0; s < nscales; s++)
+                window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
+                              phi_w, z, yw, eps, d);
+            if (wcount[0] >= size0) {
+                istate[FIT_OK] = -1;
+                i64 failed = -1, head = wcount[0] % size0;
+                int have_eps = 0;
+                for (i64 ti = 0; ti < ntests; ti++) {
+                    i64 test = tests[ti];
+                    int ok = 1;
+                    if ((test == WHITENESS || test == MEAN || test == ENERGY) && !have_eps) {
+                        for (i64 t = 0; t < size0 - head; t++) eps_t[t] = weps[off0 + head + t];
+                        for (i64 t = 0; t < head; t++) eps_t[size0 - head + t] = weps[off0 + t];
+                        have_eps = 1;
+                    }
+                    if (test == WHITENESS) {
+                        double r0 = dot(eps_t, eps_t, size0);
+                        if (r0 > 0)
+                            for (i64 tau = 1; tau <= lags; tau++) {
+                                double rt = dot(eps_t + tau, eps_t, size0 - tau);
+                                if (!(fabs(rt) / r0 * sqrt_n0 <= fcfg[WHITE_Z])) { ok = 0; break; }
+                            }
+                    } else if (test == MEAN) {
+                        double acc = eps_t[0];
+                        for (i64 t = 1; t < size0; t++) acc += eps_t[t];
+                        double mean = acc / size0, dev = eps_t[0] - mean;
+                        acc = dev * dev;
+                        for (i64 t = 1; t < size0; t++) { dev = eps_t[t] - mean; acc += dev * dev; }
+                        double sd = sqrt(acc / (size0 - 1));
+                        if (sd <= 0) {
+                            for (i64 t = 0; t < size0; t++) if (eps_t[t] != 0.0) ok = 0;
+                        } else
+                            ok = sqrt_n0 * fabs(mean) / sd <= fcfg[MEAN_Z];
+                    } else if (test == ENERGY) {
+                        double en = dot(eps_t, eps_t, size0);
+                        if (icfg[ENERGY_ABS] == 1) ok = en < fcfg[ENERGY_THR];
+                        else ok = ensure_fit(2, &fit) && en < fstate[0] * fcfg[ENERGY_FACTOR];
+                    } else if (test == TRACE) {
+                        double thr;
+                        if (icfg[TRACE_ABS] == 1) thr = fcfg[TRACE_THR];
+                        else if (ensure_fit(1, &fit)) thr = trace(fit_inv, d);
+                        else thr = -INFINITY;
+                        ok = trace(P, d) < thr;
+                    } else {
+                        if (!ensure_fit(3, &fit)) ok = 0;
+                        else if (statistic(theta, fit_theta, fit_cov, d) > fthr[0]) ok = 0;
+                        else if (istate[STATE] == 1)
+                            for (i64 s = 1; s < nscales; s++)
+                                if (wcount[s] >= sizes[s]) {
+                                    if (!fit_inverse(Rzp + s * d * d, rz + s * d, wtheta, wA, d)) { ok = 0; break; }
+                                    window_cov(fit_noise(sizes[s], R + s * d * d, r + s * d, yy[s], wtheta, d),
+                                            Rzz + s * d * d, wA, wcov, d);
+                                    if (statistic(theta, wtheta, wcov, d) > fthr[s]) { ok = 0; break; }
+                                }
+                    }
+                    if (!ok) { failed = ti; break; }
+                }
+                if (istate[STATE] == 0 && failed < 0) {
+                    istate[STATE] = 1;
+                    code = CONVERGED;
+                } else if (istate[STATE] == 1 && failed >= 0) {
+                    istate[STATE] = 0;
+                    istate[FAILED] = failed;
+                    code = ENTERED;
+                } else if (istate[STATE] == 0 && k + 1 > istate[RESET_AT] + n_win &&
+                           (k + 1 - istate[RESET_AT]) % (4 * n_win) == 0 && ensure_fit(3, &fit)) {
+                    code = STUCK;
+                }
+                if (code != BLOCK_END) {
+                    ensure_fit(3, &fit);
+                } else if (istate[STATE] == 1 && (k + 1 - istate[TILE_ORIGIN]) % n_win == 0) {
+                    if (ensure_fit(3, &fit)) {
+                        i64 nt = istate[NTILES];
+                        tile_end[nt] = k + 1;
+                        memcpy(tile_theta + nt * d, fit_theta, d * sizeof(double));
+                        memcpy(tile_cov + nt * d * d, fit_cov, d * d * sizeof(double));
+                        istate[NTILES] = nt + 1;
+                        if (nt + 1 >= cap) code = TILES_FULL;
+                    }
+                }
+            } else
+                istate[FIT_OK] = 0;
+        }
+        for (i64 j = ny - 1; j > 0; j--) y_hist[j] = y_hist[j - 1];
+        y_hist[0] = yk;
+        istate[K] = k + 1;
+        if (code != BLOCK_END) {
+            istate[EVENT_K] = k;
+            *code_out = code;
+            return idx + 1;
+        }
+    }
+    *code_out = BLOCK_END;
+    return n;
+}
