@@ -41,17 +41,22 @@ class ModelConfig:
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Recursive estimator: "auto" (default: SRIV under sensor noise, RLS under equation
-    error, decided from the data), "rls" (the paper), "iv", "sriv" or "kalman" (filterpy,
-    random-walk parameters with variance ``process_noise`` per sample, in units of the
-    noise variance). ``p0``: P := p0 I at start and at every reset. ``forgetting``:
-    exponential forgetting factor lambda in (0, 1]; 1 = none (the paper's choice)."""
+    error, decided from the data), "rls" (the paper), "els" (extended least squares, ARMAX
+    with ``nc`` noise coefficients; None = na, which covers white sensor noise, C = A),
+    "iv", "sriv" or "kalman" (filterpy, random-walk parameters with variance
+    ``process_noise`` per sample, in units of the noise variance). ``p0``: P := p0 I at
+    start and at every reset. ``forgetting``: exponential forgetting factor lambda in
+    (0, 1]; 1 = none (the paper's choice)."""
 
     name: str = "auto"
     p0: float = 1000.0
     forgetting: float = 1.0
     process_noise: float = 0.0
+    nc: int | None = None
 
     def __post_init__(self):
+        _require(self.nc is None or (type(self.nc) is int and 0 <= self.nc <= 10),
+                 "nc (els noise order) must be a whole number in 0..10, or omitted for nc = na")
         _require(self.process_noise >= 0, "process_noise (kalman) must be >= 0")
         _require(self.p0 > 0, "estimator p0 must be positive (e.g. 1000)")
         _require(0 < self.forgetting <= 1, "forgetting factor must be in (0, 1]; 1 turns it off")

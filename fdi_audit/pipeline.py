@@ -88,7 +88,7 @@ class ZoneTracker:
         self.first = max(m.na, m.nk + m.nb - 1)
         e = config.estimator
         self.estimator = make_estimator(e.name, m.dim, p0=e.p0, forgetting=e.forgetting,
-                                        process_noise=e.process_noise, na=m.na, nk=m.nk,
+                                        process_noise=e.process_noise, na=m.na, nk=m.nk, nc=e.nc,
                                         record=config.detection.window)
         d = config.detection
         self.windows = [MovingWindow(s * d.window, m.dim) for s in d.parameter_scales]

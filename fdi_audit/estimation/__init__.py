@@ -3,22 +3,28 @@
 import inspect
 
 from fdi_audit.errors import ConfigError
+from fdi_audit.estimation.els import ELS
 from fdi_audit.estimation.iv import SRIV, AutoIV, RecursiveIV
 from fdi_audit.estimation.kalman import KalmanTracker
 from fdi_audit.estimation.rls import RLS
 
-ESTIMATORS = {"rls": RLS, "iv": RecursiveIV, "sriv": SRIV, "auto": AutoIV, "kalman": KalmanTracker}
+ESTIMATORS = {"rls": RLS, "els": ELS, "iv": RecursiveIV, "sriv": SRIV, "auto": AutoIV, "kalman": KalmanTracker}
+
+
+def estimator_class(name: str) -> type:
+    """The estimator class registered under ``name``; ConfigError for an unknown name."""
+    try:
+        return ESTIMATORS[name]
+    except KeyError:
+        raise ConfigError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}") from None
 
 
 def make_estimator(name: str, dim: int, **settings):
     """Build the estimator registered under ``name`` for ``dim`` parameters, passing it the
-    ``settings`` its constructor takes (p0, forgetting, na, nk, record, process_noise)."""
-    try:
-        cls = ESTIMATORS[name]
-    except KeyError:
-        raise ConfigError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}") from None
+    ``settings`` its constructor takes (p0, forgetting, na, nk, nc, record, process_noise)."""
+    cls = estimator_class(name)
     accepted = inspect.signature(cls).parameters
     return cls(dim, **{k: v for k, v in settings.items() if k in accepted})
 
 
-__all__ = ["ESTIMATORS", "RLS", "AutoIV", "KalmanTracker", "RecursiveIV", "SRIV", "make_estimator"]
+__all__ = ["ESTIMATORS", "ELS", "RLS", "AutoIV", "KalmanTracker", "RecursiveIV", "SRIV", "estimator_class", "make_estimator"]
