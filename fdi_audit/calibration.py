@@ -9,6 +9,7 @@ import numpy as np
 from scipy.stats import chi2, f as f_dist
 
 from fdi_audit.config import Config
+from fdi_audit.estimation import estimator_class
 from fdi_audit.estimation.refine import noise_structure, refine_iv
 from fdi_audit.estimation.regressor import regressor_matrix
 
@@ -25,7 +26,8 @@ def slowest_time_constant(theta: np.ndarray, na: int, sample_time: float) -> flo
 def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) -> dict:
     """What the default pipeline derives from u, y (shape (n,)) at ``sample_time`` [s].
 
-    Returns a JSON-ready dict: the noise structure and estimator, the model estimate, the
+    Returns a JSON-ready dict: the noise structure, the estimator (the configured one; for
+    "auto" sriv under sensor noise, rls under equation error), the model estimate, the
     noise variance, the thresholds as numbers in the log's units (A, B, the parameter
     test's F bounds, an equivalent absolute aT and aP), an excitation measure (the
     condition number of the normalised window information, worst over windows) and a
@@ -52,9 +54,13 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
             traces.append(float(np.trace(np.linalg.inv(R))))
     alpha = d.parameter_alpha / len(d.parameter_scales)
     c = config.clustering
+    estimator = config.estimator.name
+    if estimator == "auto":
+        estimator = "sriv" if noise == "output-error" else "rls"
+    estimator_class(estimator)  # an unknown name fails here, not in a later analyze
     return {
         "noise": noise,
-        "estimator": "sriv" if noise == "output-error" else "rls",
+        "estimator": estimator,
         "theta": theta.tolist(),
         "noise_variance": noise_var,
         "slowest_time_constant_s": tau,
@@ -84,7 +90,9 @@ def calibrated_config_toml(report: dict, config: Config) -> str:
              f"# energy test at this noise level: energy_threshold = {t['energy_aT']:.6g}",
              "[model]"]
     lines += [f"{k} = {v}" for k, v in asdict(config.model).items()]
-    lines += ["[estimator]", f'name = "{report["estimator"]}"',
-              "[detection]", f"window = {config.detection.window}",
+    lines += ["[estimator]", f'name = "{report["estimator"]}"']
+    if config.estimator.nc is not None:
+        lines.append(f"nc = {config.estimator.nc}")
+    lines += ["[detection]", f"window = {config.detection.window}",
               "[clustering]", f"accept = {t['accept_A']!r}", f"new = {t['new_B']!r}"]
     return "\n".join(lines) + "\n"

@@ -136,7 +136,7 @@ def analyze(
     na: Annotated[Optional[int], typer.Option(help="ARX output order.")] = None,
     nb: Annotated[Optional[int], typer.Option(help="ARX input order.")] = None,
     nk: Annotated[Optional[int], typer.Option(help="Dead time [samples].")] = None,
-    estimator: Annotated[Optional[str], typer.Option(help="Estimator: auto (default), rls (the paper), iv, sriv, kalman.")] = None,
+    estimator: Annotated[Optional[str], typer.Option(help="Estimator: auto (default), rls (the paper), els (ARMAX), iv, sriv, kalman.")] = None,
     p0: Annotated[Optional[float], typer.Option(help="Initial/reset covariance P = p0 I.")] = None,
     forgetting: Annotated[Optional[float], typer.Option(help="Forgetting factor in (0, 1].")] = None,
     accept: Annotated[Optional[float], typer.Option(help="Clustering threshold A on Q.")] = None,
@@ -225,6 +225,7 @@ def calibrate(
     sample_time: SampleTimeOption = None,
     config: ConfigOption = None,
     preset: StartPresetOption = "default",
+    estimator: Annotated[Optional[str], typer.Option(help="Pin the estimator (rls, els, iv, sriv, kalman) instead of choosing it from the noise structure.")] = None,
     write: Annotated[Optional[Path], typer.Option("--write", help="Write the calibrated config as TOML.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the calibration as JSON.")] = False,
 ):
@@ -238,7 +239,7 @@ def calibrate(
     from fdi_audit.calibration import calibrate as run, calibrated_config_toml
     from fdi_audit.config import load_config
 
-    cfg = load_config(config, preset)
+    cfg = load_config(config, preset).with_overrides("estimator", name=estimator)
     data = read_logs([str(log)], selectors_of(time, input_, output_, time_unit, sample_time))[0]
     report = run(data.u, data.y, data.sample_time, cfg)
     if write is not None:
@@ -251,7 +252,8 @@ def calibrate(
         return
     t = report["thresholds"]
     typer.echo(f"{log}: {len(data.y)} samples, sample time {data.sample_time:g} s")
-    typer.echo(f"  noise: {report['noise']} -> estimator {report['estimator']}; "
+    chosen = "; configured" if cfg.estimator.name != "auto" else " ->"
+    typer.echo(f"  noise: {report['noise']}{chosen} estimator {report['estimator']}; "
                f"noise variance {report['noise_variance']:.4g}")
     typer.echo("  theta: [" + " ".join(f"{v:+.4f}" for v in report["theta"]) + "]")
     typer.echo(f"  slowest time constant {report['slowest_time_constant_s']:.4g} s; "
