@@ -1,4 +1,5 @@
-"""Plants and their faults by name, and the schedule syntax ``nominal:30,high-friction:30``."""
+"""Plants and their faults by name, and the schedule syntax ``nominal:30,high-friction:30``
+(an item's input may be changed from the PRBS: ``nominal@hold:10``, ``nominal@sine=4:20``)."""
 
 from __future__ import annotations
 
@@ -36,11 +37,29 @@ def get_plant(name: str) -> Plant:
 
 @dataclass(frozen=True)
 class Condition:
-    """One stretch of a schedule: ``name`` as written, resolved overrides, duration [s]."""
+    """One stretch of a schedule: ``name`` as written, resolved overrides, duration [s] and
+    the input: "prbs" (the default), "hold" (the last input value held) or "sine=PERIOD"
+    (one sinusoid of PERIOD seconds with the PRBS's variance)."""
 
     name: str
     overrides: tuple[tuple[str, float], ...]
     duration: float
+    input: str = "prbs"
+
+
+def parse_input(text: str, item: str) -> str:
+    """``hold``, ``prbs`` or ``sine=PERIOD`` (PERIOD > 0 s) after the ``@`` of ``item``."""
+    kind, _, period = text.strip().partition("=")
+    if kind in ("prbs", "hold") and not period:
+        return kind
+    if kind == "sine":
+        try:
+            if float(period) > 0:
+                return f"sine={float(period):g}"
+        except ValueError:
+            pass
+    raise ScheduleError(f"input {text!r} in {item!r} must be prbs, hold or sine=PERIOD "
+                        "(seconds > 0), e.g. nominal@hold:10 or nominal@sine=4:20")
 
 
 def resolve_condition(token: str, plant: Plant = PLANTS["servo"]) -> tuple[str, dict[str, float]]:
@@ -86,20 +105,22 @@ def parse_overrides(items: list[str], plant: Plant = PLANTS["servo"]) -> dict[st
 
 
 def parse_schedule(text: str, plant: Plant = PLANTS["servo"]) -> list[Condition]:
-    """Parse ``COND:SECONDS[,COND:SECONDS...]`` into conditions, in order."""
+    """Parse ``COND[@INPUT]:SECONDS[,...]`` into conditions, in order (INPUT: ``parse_input``)."""
     conditions = []
     for item in text.split(","):
         token, sep, seconds = item.strip().rpartition(":")
         if not sep or not token:
             raise ScheduleError(
                 f"schedule item {item.strip()!r} needs the form CONDITION:SECONDS, "
-                "e.g. nominal:30,high-friction:30")
+                "e.g. nominal:30,high-friction:30 (nominal@hold:10 holds the input)")
         try:
             duration = float(seconds)
         except ValueError:
             raise ScheduleError(f"duration {seconds!r} in {item.strip()!r} is not a number of seconds") from None
         if not duration > 0:
             raise ScheduleError(f"duration in {item.strip()!r} must be positive")
+        token, at, input_ = token.partition("@")
+        input_ = parse_input(input_, item.strip()) if at else "prbs"
         name, overrides = resolve_condition(token, plant)
-        conditions.append(Condition(name, tuple(sorted(overrides.items())), duration))
+        conditions.append(Condition(name, tuple(sorted(overrides.items())), duration, input_))
     return conditions

@@ -27,6 +27,22 @@ class SimResult:
     truth: dict = field(default_factory=dict)
 
 
+def replace_inputs(u: np.ndarray, schedule: list[Condition], counts: list[int], sample_time: float,
+                   operating_point: float, variance: float) -> None:
+    """Overwrite, in place, the PRBS ``u`` (n,) of the items whose input is "hold" (the
+    value before the item, the operating point at the start) or "sine=PERIOD" (a sinusoid
+    about the operating point with the PRBS's variance, phase 0 at the item's start)."""
+    k = 0
+    for c, count in zip(schedule, counts):
+        if c.input == "hold":
+            u[k:k + count] = u[k - 1] if k else operating_point
+        elif c.input.startswith("sine="):
+            period = float(c.input.partition("=")[2])
+            phase = 2 * np.pi * np.arange(count) * sample_time / period
+            u[k:k + count] = operating_point + np.sqrt(2 * variance) * np.sin(phase)
+        k += count
+
+
 def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0.02,
              snr_db: float | None = None, noise_std: float | None = None,
              equation_noise_std: float = 0.0, operating_point: float = 0.0,
@@ -47,6 +63,7 @@ def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0
     counts = [max(1, int(round(c.duration / sample_time))) for c in schedule]
     n = sum(counts)
     u = operating_point + prbs(n, rng, prbs_variance, prbs_clock)
+    replace_inputs(u, schedule, counts, sample_time, operating_point, prbs_variance)
     psi = np.empty(n)
     cond = np.empty(n, dtype=np.int64)
     names: list[str] = []
@@ -89,7 +106,7 @@ def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0
     segments = []
     start = 0
     for c, count in zip(schedule, counts):
-        segments.append({"condition": c.name, "start": start, "end": start + count,
+        segments.append({"condition": c.name, "input": c.input, "start": start, "end": start + count,
                          "t_start": start * sample_time, "t_end": (start + count) * sample_time})
         start += count
     truth = {
