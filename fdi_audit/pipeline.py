@@ -2,9 +2,11 @@
 
 Stage 1 (``ZoneTracker``) is per log and streaming: estimator -> window tests -> zones, and
 it cuts each converged stretch into disjoint tiles of N samples whose window estimates are
-the patterns (decorrelated, so cluster statistics learn the real spread). Stage 2
-(``classify``) runs the decision-directed clusterer over the patterns of one or more logs in
-order and turns stretches into segments."""
+the patterns (decorrelated, so cluster statistics learn the real spread). Beside it an
+``ExcitationMonitor`` checks the input window by window (fed the same blocks);
+``finish_stage1`` marks its unexcited spans in the stretches (``fdi_audit.unexcited``), so
+they are never classified. Stage 2 (``classify``) runs the decision-directed clusterer over
+the patterns of one or more logs in order and turns stretches into segments."""
 
 from __future__ import annotations
 
@@ -16,10 +18,12 @@ import numpy as np
 from fdi_audit.clustering import Decision, DecisionDirectedClusterer
 from fdi_audit.config import Config
 from fdi_audit.detection import MovingWindow, ZoneDetector
+from fdi_audit.detection.excitation import ExcitationMonitor
 from fdi_audit.detection.tests import parameter_statistic
 from fdi_audit.estimation import make_estimator
 from fdi_audit.estimation.regressor import push
 from fdi_audit.errors import LogDataError
+from fdi_audit.unexcited import mark_unexcited
 
 
 @dataclass
@@ -34,7 +38,8 @@ class Pattern:
 
 @dataclass
 class Stretch:
-    """A run of samples [start, end) in one zone state. A transition carries the sample
+    """A run of samples [start, end) in one zone state ("transition" | "converged", and
+    "unexcited" after ``finish_stage1``). A transition carries the sample
     its test fired at (``detected_at``, None for start-up) and the test's name; a converged
     stretch carries its committed patterns."""
 
@@ -213,7 +218,8 @@ class ZoneTracker:
 
 @dataclass
 class Segment:
-    """One row of the analysis: kind "transition" | "converged" | "guard", [start, end)."""
+    """One row of the analysis: kind "transition" | "converged" | "guard" | "unexcited",
+    [start, end)."""
 
     kind: str
     start: int
@@ -255,11 +261,25 @@ def check_length(y: np.ndarray, config: Config) -> None:
             f"(two windows of N = {config.detection.window}); record longer or pass a smaller --window")
 
 
+def excitation_monitor(config: Config) -> ExcitationMonitor:
+    """The input's excitation check for ``config``: order na + nb, the detector's window."""
+    return ExcitationMonitor(config.model.dim, config.detection.window)
+
+
+def finish_stage1(tracker, monitor: ExcitationMonitor, config: Config) -> list[Stretch]:
+    """Close the tracker's stretches and mark the monitor's unexcited spans in them. Stage 1
+    of one gap-free piece, streaming: feed both the same blocks (``tracker.feed(u, y)``,
+    ``monitor.feed(u)``), then call this."""
+    reach = max(config.detection.parameter_scales) * config.detection.window
+    return mark_unexcited(tracker.finish(), monitor.spans(), reach)
+
+
 def run_stage1(u: np.ndarray, y: np.ndarray, config: Config, kernel: str | None = None) -> list[Stretch]:
-    """Stage 1 over whole arrays u, y (shape (n,)). Refuses logs shorter than two windows.
-    ``kernel``: see ``make_tracker`` (compiled by default when available)."""
+    """Stage 1 over whole arrays u, y (shape (n,)), unexcited input marked. Refuses logs
+    shorter than two windows. ``kernel``: see ``make_tracker`` (compiled by default when
+    available)."""
     check_length(y, config)
-    return make_tracker(config, 0, kernel).feed(u, y).finish()
+    return finish_stage1(make_tracker(config, 0, kernel).feed(u, y), excitation_monitor(config).feed(u), config)
 
 
 def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
@@ -268,7 +288,7 @@ def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
     (0 = none): (stretches, trace or None)."""
     check_length(y, config)
     tracker = ZoneTracker(config, trace_every).feed(u, y)
-    return tracker.finish(), tracker.trace
+    return finish_stage1(tracker, excitation_monitor(config).feed(u), config), tracker.trace
 
 
 def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
@@ -295,8 +315,8 @@ def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) ->
 def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[Segment]:
     segments: list[Segment] = []
     for si, s in enumerate(stretches):
-        if s.kind == "transition":
-            segments.append(Segment("transition", s.start, s.end, detected_at=s.detected_at, test=s.test))
+        if s.kind != "converged":
+            segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test))
             continue
         for pi, p in enumerate(s.patterns):
             d = decided[(li, si, pi)]

@@ -14,7 +14,8 @@ import numpy as np
 from fdi_audit.clustering import ClusterState
 from fdi_audit.config import Config
 from fdi_audit.logs.data import seconds_of
-from fdi_audit.pipeline import Segment, Stretch, ZoneTracker, traced_stage1
+from fdi_audit.pipeline import (Segment, Stretch, ZoneTracker, excitation_monitor, finish_stage1,
+                                traced_stage1)
 
 #: at most this many trace points per log unless ``every`` is given
 MAX_POINTS = 50_000
@@ -67,7 +68,7 @@ class LogView:
         return out
 
     def kind_at(self) -> list[str]:
-        """Segment kind at each trace sample ("transition" | "converged" | "guard")."""
+        """Segment kind at each trace sample ("transition" | "converged" | "guard" | "unexcited")."""
         kinds = np.array(["transition"] * len(self.k), dtype=object)
         for s in self.segments:
             kinds[(self.k >= s.start) & (self.k < s.end)] = s.kind
@@ -100,11 +101,12 @@ def traced(u: np.ndarray, y: np.ndarray, config: Config, every: int,
     n = len(y)
     if n < 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb):
         return traced_stage1(u, y, config, every)  # raises the pipeline's own error
-    tracker = ZoneTracker(config, every)
+    tracker, monitor = ZoneTracker(config, every), excitation_monitor(config)
     for i in range(0, n, block):
         tracker.feed(u[i:i + block], y[i:i + block])
+        monitor.feed(u[i:i + block])
         progress(min(i + block, n), n)
-    return tracker.finish(), tracker.trace
+    return finish_stage1(tracker, monitor, config), tracker.trace
 
 
 def log_view(log, segments: list[Segment], clusters: list[ClusterState], config: Config,
