@@ -9,6 +9,7 @@ import numpy as np
 from scipy.stats import chi2, f as f_dist
 
 from fdi_audit.config import Config
+from fdi_audit.detection.excitation import ExcitationMonitor
 from fdi_audit.estimation.refine import noise_structure, refine_iv
 from fdi_audit.estimation.regressor import regressor_matrix
 
@@ -27,9 +28,10 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
 
     Returns a JSON-ready dict: the noise structure and estimator, the model estimate, the
     noise variance, the thresholds as numbers in the log's units (A, B, the parameter
-    test's F bounds, an equivalent absolute aT and aP), an excitation measure (the
-    condition number of the normalised window information, worst over windows) and a
-    window length of about six slowest time constants (the paper's rule)."""
+    test's F bounds, an equivalent absolute aT and aP), the excitation of the input per
+    window as ``analyze`` checks it (``detection.excitation``: the weakest direction's
+    information in samples, worst over windows, the threshold, and the unexcited spans in
+    seconds) and a window length of about six slowest time constants (the paper's rule)."""
     m, d = config.model, config.detection
     n = min(len(y), 4 * d.window)
     u0, y0 = u[:n], y[:n]
@@ -43,13 +45,12 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     tau = slowest_time_constant(theta, m.na, sample_time)
     window = int(np.clip(np.ceil(6 * tau / sample_time), 50, 2000)) if np.isfinite(tau) else d.window
     Phi_all, _, _ = regressor_matrix(u, y, m.na, m.nb, m.nk)
-    conditions, traces = [], []
+    traces = []
     for start in range(0, len(Phi_all) - d.window + 1, d.window):
         R = Phi_all[start:start + d.window].T @ Phi_all[start:start + d.window]
-        scale = np.sqrt(np.diag(R))
-        if np.all(scale > 0):
-            conditions.append(float(np.linalg.cond(R / np.outer(scale, scale))))
+        if np.linalg.matrix_rank(R) == m.dim:
             traces.append(float(np.trace(np.linalg.inv(R))))
+    excitation = ExcitationMonitor(m.dim, d.window).feed(u)
     alpha = d.parameter_alpha / len(d.parameter_scales)
     c = config.clustering
     return {
@@ -59,7 +60,13 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
         "noise_variance": noise_var,
         "slowest_time_constant_s": tau,
         "suggested_window": window,
-        "excitation_condition_worst": max(conditions) if conditions else None,
+        "excitation": {
+            "worst_information": min(excitation.information) if excitation.information else None,
+            "threshold": excitation.min_information,
+            "unexcited_windows": sum(excitation.flags),
+            "windows": len(excitation.information),
+            "unexcited_s": [[a * sample_time, b * sample_time] for a, b in excitation.spans()],
+        },
         "thresholds": {
             "accept_A": c.accept if c.accept is not None else float(chi2.isf(c.accept_alpha, m.dim)),
             "new_B": c.new if c.new is not None else float(chi2.isf(c.new_alpha, m.dim)),

@@ -84,7 +84,8 @@ def simulate(
     schedule: Annotated[str, typer.Option(help="CONDITION:SECONDS,... ; servo conditions: nominal, "
                                           "no-speed-feedback (a), low-armature-resistance (b), "
                                           "high-friction (c); msd: nominal, spring-loss, added-damping, "
-                                          "payload; or overrides like F=0.003 or c+J=6e-4.")]
+                                          "payload; or overrides like F=0.003 or c+J=6e-4. CONDITION@hold holds the input, "
+                                          "CONDITION@sine=PERIOD drives one sinusoid (e.g. nominal@hold:10).")]
     = "nominal:30,a:30,b:30,c:30,nominal:30",
     plant: Annotated[str, typer.Option(help="servo (the paper's) or msd (mass-spring-damper).")] = "servo",
     seed: Annotated[int, typer.Option(help="Random seed (PRBS and noise).")] = 0,
@@ -256,7 +257,11 @@ def calibrate(
     typer.echo("  theta: [" + " ".join(f"{v:+.4f}" for v in report["theta"]) + "]")
     typer.echo(f"  slowest time constant {report['slowest_time_constant_s']:.4g} s; "
                f"6 of them = window {report['suggested_window']} (configured: {cfg.detection.window})")
-    typer.echo(f"  excitation: worst window condition number {report['excitation_condition_worst']:.3g}")
+    e = report["excitation"]
+    spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in e["unexcited_s"]) or "none"
+    typer.echo(f"  excitation: weakest direction worst {e['worst_information'] or 0:.3g} samples' worth "
+               f"(unexcited below {e['threshold']:g}); unexcited windows {e['unexcited_windows']} "
+               f"of {e['windows']}: {spans}")
     typer.echo(f"  thresholds: A = {t['accept_A']:.4g}, B = {t['new_B']:.4g}, parameter F = "
                + ", ".join(f"{v:.4g}" for v in t["parameter_F"])
                + f", energy aT = {t['energy_aT']:.4g}, trace aP = {t['trace_aP'] or float('nan'):.4g}")

@@ -13,12 +13,15 @@ class Score:
     """``delays``: seconds from each true change to its detection (inf = missed).
     ``false_transitions``: transition zones that contain no true change.
     ``mapping``: condition -> clusters its converged samples went to; ``impure``: converged
-    segments whose samples span more than one condition."""
+    segments whose samples span more than one condition. ``unexcited_changes``: true
+    changes inside unexcited input (or the transition next to it that fired no test):
+    unobservable, so neither detected nor missed; they have no delay."""
 
     delays: list[float] = field(default_factory=list)
     false_transitions: int = 0
     mapping: dict[str, set[int]] = field(default_factory=dict)
     impure: int = 0
+    unexcited_changes: int = 0
 
     @property
     def one_cluster_per_condition(self) -> bool:
@@ -31,11 +34,16 @@ class Score:
 
 
 def score(segments, condition: np.ndarray, names: list[str], sample_time: float) -> Score:
-    """segments: objects with kind, start, end, cluster, detected_at (sample indices).
-    condition: (n,) int condition index per sample; names: condition names."""
+    """segments: objects with kind, start, end, cluster, detected_at, test (sample indices).
+    condition: (n,) int condition index per sample; names: condition names. Unexcited
+    segments are neither detections nor false alarms and are not classified."""
     changes = np.flatnonzero(np.diff(condition)) + 1
     result = Score(mapping={name: set() for name in names})
+    unobservable = [(s.start, s.end) for s in segments if s.kind == "unexcited" or s.test == "unexcited"]
     for c in changes:
+        if any(a <= c < b for a, b in unobservable):
+            result.unexcited_changes += 1
+            continue
         hits = [s.detected_at for s in segments
                 if s.kind == "transition" and s.detected_at is not None and s.start <= c < s.end]
         result.delays.append((min(hits) - c) * sample_time if hits and min(hits) >= c else np.inf)

@@ -176,13 +176,16 @@ def cluster_detail(session: Session, row: Cluster) -> dict:
 
 
 def run_summaries(session: Session) -> list[dict]:
-    rows = session.execute(select(Run, System.name).join(System, Run.system_id == System.id).order_by(Run.id))
+    """One dict per run; ``unexcited_s``: seconds of its log the input did not excite."""
+    rows = session.execute(select(Run, System).join(System, Run.system_id == System.id).order_by(Run.id))
     out = []
     for run, system in rows:
         clusters = sorted({s.cluster_id for s in run.segments if s.cluster_id is not None})
-        out.append({"id": run.id, "system": system, "path": run.path, "sha256": run.sha256,
+        unexcited = sum(s.end - s.start for s in run.segments if s.kind == "unexcited")
+        out.append({"id": run.id, "system": system.name, "path": run.path, "sha256": run.sha256,
                     "samples": run.samples, "analysed_at": iso(run.analysed_at),
-                    "segments": len(run.segments), "clusters": clusters})
+                    "segments": len(run.segments), "clusters": clusters,
+                    "unexcited_s": unexcited * system.sample_time})
     return out
 
 

@@ -30,6 +30,7 @@ def runs_table(display: str, runs: list[dict]) -> str:
     lines = [f"registry {display}: {len(runs)} runs"]
     for r in runs:
         clusters = ",".join(str(c) for c in r["clusters"]) or "-"
+        unexcited = f"unexcited {r['unexcited_s']:.1f} s  " if r["unexcited_s"] else ""
         lines.append(f"  {r['id']:>4} {r['system']:<12} {r['analysed_at'][:19]}  {r['sha256'][:12]}  "
-                     f"clusters {clusters:<10} {r['path']}")
+                     f"clusters {clusters:<10} {unexcited}{r['path']}")
     return "\n".join(lines)

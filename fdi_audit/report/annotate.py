@@ -5,9 +5,9 @@ publish_time, sequence, data bytes) of the input, in file order. Added (JSON, js
 
     /fdi_audit/parameters  {"k", "a1".."b_nb"}            running ARX estimate
     /fdi_audit/residuals   {"k", "energy", "statistic"}   window energy, parameter-test F
-    /fdi_audit/zone        {"k", "state", "converged"}    transition | converged | guard
+    /fdi_audit/zone        {"k", "state", "converged"}    transition | converged | guard | unexcited
     /fdi_audit/decision    {"k", "cluster", "label", "new"} cluster id, -1 outside clusters
-    /fdi_audit/events      foxglove.Log                   zone entered / cluster decided
+    /fdi_audit/events      foxglove.Log                   zone entered / cluster decided / unexcited
 
 and metadata records ``fdi_audit`` (tool, version), ``fdi_audit.config`` (JSON) and
 ``fdi_audit.source`` (path, sha256). For CSV input the new file holds the aligned u, y on
@@ -62,14 +62,19 @@ def log_message(ns: int, level: str, message: str, source: str) -> dict:
 
 
 def events(view: LogView, t0_ns: int) -> list[tuple[int, dict]]:
-    """(log_time ns, foxglove.Log) for every transition zone and decided segment."""
+    """(log_time ns, foxglove.Log) for every transition zone, unexcited span and decided segment."""
     labels, name = view.labels, Path(view.path).name
     out = []
     for s in view.segments:
         at = t0_ns + round(view.seconds(s.start) * 1e9)
-        if s.kind == "transition":
-            what = ("start-up transient" if s.detected_at is None
-                    else f"{s.test} test fired at {view.seconds(s.detected_at):.2f} s")
+        if s.kind == "unexcited":
+            out.append((at, log_message(at, "WARNING", f"unexcited input {view.seconds(s.start):.2f}-"
+                                        f"{view.seconds(s.end):.2f} s: the input does not excite the "
+                                        "model, not classified", name)))
+        elif s.kind == "transition":
+            what = (f"{s.test} test fired at {view.seconds(s.detected_at):.2f} s" if s.detected_at is not None
+                    else "next to unexcited input, no test fired" if s.test == "unexcited"
+                    else "start-up transient")
             out.append((at, log_message(at, "WARNING", f"transition zone {view.seconds(s.start):.2f}-"
                                         f"{view.seconds(s.end):.2f} s: {what}", name)))
         elif s.kind == "guard":

@@ -6,12 +6,13 @@ import base64
 import html
 import json
 
-from fdi_audit.report.tables import format_distance
+from fdi_audit.report.tables import format_distance, segment_note
 from fdi_audit.report.trace import LogView
 
 _STYLE = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1400px;color:#222}
 table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:.25em .6em;text-align:left}
 th{background:#f3f3f3}tr.transition td{background:#fdf1e7}tr.guard td{background:#f6e8f6}
+tr.unexcited td{background:#e3e9f4}
 img{max-width:100%;border:1px solid #ddd}code,pre{background:#f6f6f6}"""
 
 
@@ -23,9 +24,7 @@ def segments_html(view: LogView) -> str:
     labels = view.labels
     rows = []
     for s in view.segments:
-        note = "NEW cluster" if s.new_cluster else ""
-        if s.detected_at is not None:
-            note = f"{s.test} test fired at {view.seconds(s.detected_at):.2f} s"
+        note = segment_note(s, view.seconds)
         rows.append(f'<tr class="{s.kind}"><td>{view.seconds(s.start):.2f}</td><td>{view.seconds(s.end):.2f}</td>'
                     f"<td>{s.kind}</td><td>{_e(s.cluster)}</td><td>{_e(labels.get(s.cluster))}</td>"
                     f"<td>{format_distance(s.distance)}</td><td>{_e(note)}</td></tr>")

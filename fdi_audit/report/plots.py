@@ -17,6 +17,8 @@ from fdi_audit.report.trace import LogView
 #: confidence of the cluster ellipses (chi-square, 2 degrees of freedom)
 CONFIDENCE = 0.95
 ZONE_COLOUR = "#f4c7a1"
+#: unexcited input: grey-blue and hatched, so it is not read as a transition zone
+UNEXCITED_COLOUR = "#9fb3d1"
 
 
 def _figure(width: float, height: float):
@@ -36,10 +38,14 @@ def _colour(cluster_id: int):
 
 
 def shade_zones(ax, view: LogView) -> None:
-    """Shade the transition zones (seconds on the x axis)."""
+    """Shade the transition zones and, hatched in another colour, the unexcited spans
+    (seconds on the x axis)."""
     for i, s in enumerate(s for s in view.segments if s.kind == "transition"):
         ax.axvspan(view.seconds(s.start), view.seconds(s.end), color=ZONE_COLOUR, alpha=0.5, lw=0,
                    label="transition zone" if i == 0 else None)
+    for i, s in enumerate(s for s in view.segments if s.kind == "unexcited"):
+        ax.axvspan(view.seconds(s.start), view.seconds(s.end), facecolor=UNEXCITED_COLOUR, alpha=0.4,
+                   hatch="//", edgecolor="#5a6f8f", lw=0, label="unexcited input" if i == 0 else None)
 
 
 def draw_residuals(ax, view: LogView) -> None:

@@ -11,7 +11,7 @@ from typing import IO
 
 from fdi_audit.analysis import AnalysisResult
 
-KIND_STYLE = {"transition": "yellow", "converged": "green", "guard": "magenta"}
+KIND_STYLE = {"transition": "yellow", "converged": "green", "guard": "magenta", "unexcited": "blue"}
 
 
 def console(file: IO | None = None, stderr: bool = False, quiet: bool = False):
@@ -34,6 +34,21 @@ def format_distance(d: float | None) -> str:
     return "-" if d is None or not math.isfinite(d) else f"{d:.3g}"
 
 
+def segment_note(s, seconds) -> str:
+    """The note of segment ``s``: new cluster, the test that fired (``seconds(k)`` turns a
+    sample index into seconds), unexcited input and what follows it."""
+    note = []
+    if s.new_cluster:
+        note.append("NEW cluster")
+    if s.detected_at is not None:
+        note.append(f"{s.test} test fired at {seconds(s.detected_at):.2f} s")
+    if s.kind == "unexcited":
+        note.append("input does not excite the model: not classified")
+    elif s.test == "unexcited":
+        note.append("next to unexcited input, no test fired")
+    return "; ".join(note)
+
+
 def segments_table(result: AnalysisResult, index: int, con):
     """Table of log ``index``: from [s], to [s], kind, cluster, label, distance Q, note."""
     from rich.table import Table
@@ -51,14 +66,9 @@ def segments_table(result: AnalysisResult, index: int, con):
                           ("cluster", "right"), ("label", "left"), ("Q", "right"), ("note", "left")):
         table.add_column(Text(name), justify=justify)
     for s in r.segments:
-        note = []
-        if s.new_cluster:
-            note.append("NEW cluster")
-        if s.detected_at is not None:
-            note.append(f"{s.test} test fired at {r.log.seconds(s.detected_at):.2f} s")
         cells = [f"{r.log.seconds(s.start):.2f}", f"{r.log.seconds(s.end):.2f}", s.kind,
                  "-" if s.cluster is None else str(s.cluster), labels.get(s.cluster) or "-",
-                 format_distance(s.distance), "; ".join(note)]
+                 format_distance(s.distance), segment_note(s, r.log.seconds)]
         table.add_row(*map(Text, cells), style=KIND_STYLE.get(s.kind))
     return table
 
