@@ -43,13 +43,20 @@ def information(u: np.ndarray, order: int) -> float:
     vectors [u(t) .. u(t-order+1)] of ``u`` (shape (n,), n >= order): m * lambda_min of
     their centred information matrix scaled to trace ``order`` (m = n - order + 1 vectors).
     0 for a constant input."""
-    lags = sliding_window_view(np.asarray(u, float), order)
-    lags = lags - lags.mean(axis=0)
-    R = lags.T @ lags
-    scale = np.trace(R) / order
-    if not scale > 0:
-        return 0.0
-    return len(lags) * float(max(np.linalg.eigvalsh(R / scale)[0], 0.0))
+    return float(information_of_lags(sliding_window_view(np.asarray(u, float), order)[None])[0])
+
+
+def information_of_lags(lags: np.ndarray) -> np.ndarray:
+    """``information`` of k windows at once: lags (k, m, order) lag vectors -> (k,)."""
+    lags = lags - lags.mean(axis=1, keepdims=True)
+    R = np.matmul(lags.transpose(0, 2, 1), lags)
+    scale = np.trace(R, axis1=1, axis2=2) / lags.shape[2]
+    out = np.zeros(len(lags))
+    ok = scale > 0
+    if ok.any():
+        lam = np.linalg.eigvalsh(R[ok] / scale[ok, None, None])[:, 0]
+        out[ok] = lags.shape[1] * np.maximum(lam, 0.0)
+    return out
 
 
 class ExcitationMonitor:
@@ -75,23 +82,38 @@ class ExcitationMonitor:
 
     def feed(self, u: np.ndarray) -> "ExcitationMonitor":
         u = np.asarray(u, float).ravel()
+        self.samples += len(u)
         i = 0
+        if not self.information:  # the first window has no samples before it
+            take = min(len(u), self.window - self.filled)
+            self.buffer[self.filled:self.filled + take] = u[:take]
+            self.filled += take
+            i = take
+            if self.filled == self.window:
+                self.close_windows(self.buffer[:self.window][None])
         while i < len(u):
-            # the first window has no samples before it
-            full = len(self.buffer) if self.information else self.window
-            take = min(len(u) - i, full - self.filled)
+            take = min(len(u) - i, len(self.buffer) - self.filled)
+            if self.filled == self.order - 1 and take == len(self.buffer) - self.filled:
+                # whole windows straight from u, all at once (the history overlaps each)
+                k = (len(u) - i) // self.window
+                head = np.concatenate([self.buffer[:self.order - 1], u[i:i + k * self.window]])
+                self.close_windows(sliding_window_view(head, len(self.buffer))[::self.window])
+                i += k * self.window
+                continue
             self.buffer[self.filled:self.filled + take] = u[i:i + take]
             self.filled += take
-            self.samples += take
             i += take
-            if self.filled == full:
-                self.close_window()
+            if self.filled == len(self.buffer):
+                self.close_windows(self.buffer[None])
         return self
 
-    def close_window(self) -> None:
-        self.information.append(information(self.buffer[:self.filled], self.order))
+    def close_windows(self, windows: np.ndarray) -> None:
+        """Append the information of complete windows (k, samples) and keep the last
+        order - 1 samples as the next window's history."""
+        lags = sliding_window_view(windows, self.order, axis=1)
+        self.information.extend(information_of_lags(lags).tolist())
         keep = self.order - 1
-        self.buffer[:keep] = self.buffer[self.filled - keep:self.filled]
+        self.buffer[:keep] = windows[-1, windows.shape[1] - keep:]
         self.filled = keep
 
     @property
