@@ -97,10 +97,10 @@ def bench_kernel_vs_c(u, y, preset: str, c_tracker) -> list[tuple]:
             rows.append((f"stage 1 {name}, {preset} preset", len(u), None))
             continue
         best = np.inf
-        for _ in range(2):
-            t = time.perf_counter()
+        for _ in range(2):  # CPU time of this process: fairer than wall time on a loaded machine
+            t = time.process_time()
             out[name] = cls(cfg).feed(u, y).finish()
-            best = min(best, time.perf_counter() - t)
+            best = min(best, time.process_time() - t)
         rows.append((f"stage 1 {name}, {preset} preset", len(u), len(u) / best))
     if "C" in out:
         ratio = rows[0][2] / rows[1][2]

@@ -10,7 +10,7 @@ typedef int64_t i64;
 enum { BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK };
 enum { WHITENESS, MEAN, ENERGY, TRACE, PARAMETER };
 enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT };
-enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP };
+enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED };
 enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR };
 #define DMAX 16
 
@@ -148,11 +148,23 @@ static void window_cov(double nv, const double *Rzz, const double *A, double *co
         for (int j = 0; j < d; j++) cov[i * d + j] = (C[i * d + j] + C[j * d + i]) / 2;
 }
 
-static double statistic(const double *theta, const double *theta_w, const double *cov_w, int d) {
-    double diff[DMAX], x[DMAX];
+static double statistic(const double *theta, const double *theta_w, double nv, const double *Rzp,
+                        const double *Rzz, int d) {
+    double diff[DMAX], w[DMAX], x[DMAX];
+    if (!(nv > 0.0)) return INFINITY;
     for (int i = 0; i < d; i++) diff[i] = theta[i] - theta_w[i];
-    if (!solve(cov_w, diff, x, d)) return INFINITY;
-    return dot(diff, x, d) / d;
+    matvec(Rzp, diff, w, d);
+    if (!solve(Rzz, w, x, d)) return INFINITY;
+    return dot(w, x, d) / (nv * d);
+}
+
+/* MovingWindow.estimate: theta by one solve; its noise variance, or -1 for None */
+static double estimate(i64 size, const double *R, const double *r, double yy, const double *Rzp,
+                       const double *rz, double *theta, int d) {
+    if (!solve(Rzp, rz, theta, d)) return -1.0;
+    for (int i = 0; i < d; i++)
+        if (!isfinite(theta[i])) return -1.0;
+    return fit_noise(size, R, r, yy, theta, d);
 }
 
 static void window_update(int s, i64 off, i64 size, i64 *wcount, double *wphi, double *wz, double *wy,
@@ -256,7 +268,7 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
     i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
     i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
     double forget = fcfg[FORGET];
-    double phi[DMAX], z[DMAX], phi_w[DMAX], g[DMAX], h[DMAX], wtheta[DMAX], wcov[DMAX * DMAX], wA[DMAX * DMAX];
+    double phi[DMAX], z[DMAX], phi_w[DMAX], g[DMAX], h[DMAX], wtheta[DMAX];
     i64 size0 = sizes[0], off0 = offsets[0];
     static double eps_t[1 << 20];  /* window 0 residuals in time order (N <= 2^20) */
     double sqrt_n0 = sqrt((double)size0);
@@ -317,6 +329,7 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
                               phi_w, z, yw, eps, d);
             if (wcount[0] >= size0) {
                 istate[FIT_OK] = -1;
+                int fit_ok = icfg[FIT_NEED] > 0 && ensure_fit((int)icfg[FIT_NEED], &fit);
                 i64 failed = -1, head = wcount[0] % size0;
                 int have_eps = 0;
                 for (i64 ti = 0; ti < ntests; ti++) {
@@ -348,23 +361,25 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
                     } else if (test == ENERGY) {
                         double en = dot(eps_t, eps_t, size0);
                         if (icfg[ENERGY_ABS] == 1) ok = en < fcfg[ENERGY_THR];
-                        else ok = ensure_fit(2, &fit) && en < fstate[0] * fcfg[ENERGY_FACTOR];
+                        else ok = fit_ok && en < fstate[0] * fcfg[ENERGY_FACTOR];
                     } else if (test == TRACE) {
                         double thr;
                         if (icfg[TRACE_ABS] == 1) thr = fcfg[TRACE_THR];
-                        else if (ensure_fit(1, &fit)) thr = trace(fit_inv, d);
+                        else if (fit_ok) thr = trace(fit_inv, d);
                         else thr = -INFINITY;
                         ok = trace(P, d) < thr;
                     } else {
-                        if (!ensure_fit(3, &fit)) ok = 0;
-                        else if (statistic(theta, fit_theta, fit_cov, d) > fthr[0]) ok = 0;
+                        if (!fit_ok) ok = 0;
+                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, d) > fthr[0]) ok = 0;
                         else if (istate[STATE] == 1)
                             for (i64 s = 1; s < nscales; s++)
                                 if (wcount[s] >= sizes[s]) {
-                                    if (!fit_inverse(Rzp + s * d * d, rz + s * d, wtheta, wA, d)) { ok = 0; break; }
-                                    window_cov(fit_noise(sizes[s], R + s * d * d, r + s * d, yy[s], wtheta, d),
-                                            Rzz + s * d * d, wA, wcov, d);
-                                    if (statistic(theta, wtheta, wcov, d) > fthr[s]) { ok = 0; break; }
+                                    double nv = estimate(sizes[s], R + s * d * d, r + s * d, yy[s], Rzp + s * d * d,
+                                                         rz + s * d, wtheta, d);
+                                    if (nv == -1.0 || statistic(theta, wtheta, nv, Rzp + s * d * d, Rzz + s * d * d, d) > fthr[s]) {
+                                        ok = 0;
+                                        break;
+                                    }
                                 }
                     }
                     if (!ok) { failed = ti; break; }

@@ -73,7 +73,7 @@ class Trace:
         self.theta.append(theta.copy())
         self.energy.append(float(eps @ eps) if window.full else np.nan)
         self.statistic.append(np.nan if fit is None else
-                              parameter_statistic(theta, fit.theta, fit.cov))
+                              parameter_statistic(theta, fit.theta, fit.noise_var, window.Rzp, window.Rzz))
         self.converged.append(detector.state == "converged")
 
     def arrays(self) -> dict[str, np.ndarray]:

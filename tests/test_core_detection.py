@@ -68,5 +68,22 @@ def test_parameter_statistic_is_the_drop_in_residual_sum_of_squares():
     theta_w = np.linalg.lstsq(Phi, y, rcond=None)[0]
     theta = theta_w + [0.05, 0.0, -0.02, 0.01]
     drop = np.sum((y - Phi @ theta) ** 2) - np.sum((y - Phi @ theta_w) ** 2)
-    F = t.parameter_statistic(theta, theta_w, 0.5 * np.linalg.inv(Phi.T @ Phi))
+    R = Phi.T @ Phi
+    F = t.parameter_statistic(theta, theta_w, 0.5, R, R)
     np.testing.assert_allclose(F, drop / (4 * 0.5), rtol=1e-9)
+
+
+def test_parameter_statistic_uses_the_iv_covariance():
+    """With instruments, the statistic is the Mahalanobis distance in the window estimate's
+    covariance noise_var Rzp^-1 Rzz Rzp^-T, over d; inf without noise or with singular Z'Z."""
+    rng = np.random.default_rng(4)
+    Phi, Z = rng.normal(size=(2, 200, 4))
+    Z = Z + Phi
+    Rzp, Rzz = Z.T @ Phi, Z.T @ Z
+    A = np.linalg.inv(Rzp)
+    cov = 0.3 * A @ Rzz @ A.T
+    diff = np.array([0.1, -0.2, 0.05, 0.0])
+    np.testing.assert_allclose(t.parameter_statistic(diff, np.zeros(4), 0.3, Rzp, Rzz),
+                               diff @ np.linalg.solve(cov, diff) / 4, rtol=1e-9)
+    assert t.parameter_statistic(diff, np.zeros(4), 0.0, Rzp, Rzz) == np.inf
+    assert t.parameter_statistic(diff, np.zeros(4), 0.3, Rzp, np.zeros((4, 4))) == np.inf

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit.sequential import dot, solve, total
+from fdi_audit.sequential import dot, matvec, solve, total
 
 
 def whiteness(eps: np.ndarray, lags: int, z: float = 1.96) -> bool:
@@ -39,14 +39,20 @@ def trace(P: np.ndarray, threshold: float) -> bool:
     return bool(total(np.diag(P)) < threshold)
 
 
-def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, cov_w: np.ndarray) -> float:
-    """F statistic of the window estimate theta_w against theta (eq. 14's ellipsoid):
+def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, noise_var: float,
+                        Rzp: np.ndarray, Rzz: np.ndarray) -> float:
+    """F statistic of a window estimate theta_w against theta (eq. 14's ellipsoid):
 
-    (theta - theta_w)' cov_w^-1 (theta - theta_w) / d, cov_w (d, d) the window estimate's
-    covariance. For least squares, cov_w = lambda (Phi'Phi)^-1 and the statistic is the drop
-    in the window's residual sum of squares when theta_w replaces theta, over d lambda."""
-    diff = theta - theta_w
+    (theta - theta_w)' cov_w^-1 (theta - theta_w) / d with the window estimate's covariance
+    cov_w = noise_var Rzp^-1 Rzz Rzp^-T (Rzp = Z'Phi, Rzz = Z'Z, both (d, d)), computed as
+    w' Rzz^-1 w / (noise_var d), w = Rzp (theta - theta_w), without inverting cov_w. For
+    least squares (Rzp = Rzz = Phi'Phi) it is the drop in the window's residual sum of squares
+    when theta_w replaces theta, over d noise_var. inf when the window cannot say (zero noise
+    variance or singular Z'Z)."""
+    if not noise_var > 0:
+        return np.inf
+    w = matvec(Rzp, theta - theta_w)
     try:
-        return float(dot(diff, solve(cov_w, diff)) / len(theta))
+        return float(dot(w, solve(Rzz, w)) / (noise_var * len(theta)))
     except np.linalg.LinAlgError:
         return np.inf

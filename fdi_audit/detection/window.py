@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fdi_audit.sequential import dot, gram, inverse, matmul, matvec, vecmat
+from fdi_audit.sequential import dot, gram, inverse, matmul, matvec, solve, vecmat
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,24 @@ class MovingWindow:
         theta = matvec(A, self.rz)
         if not np.all(np.isfinite(theta)):
             return None
-        rss = max(self.yy - dot(2 * theta, self.r) + dot(vecmat(theta, self.R), theta), 0.0)
-        noise_var = rss / (self.size - self.dim)
+        noise_var = self.noise_var(theta)
         cov = noise_var * matmul(matmul(A, self.Rzz), A.T)
         return WindowFit(theta, noise_var, (cov + cov.T) / 2, A)
+
+    def estimate(self) -> tuple[np.ndarray, float] | None:
+        """(theta (d,), noise variance) of the window's IV (or LS) fit by one solve, without
+        the inverse and covariance of ``fit``; None as for ``fit``."""
+        if not self.full:
+            return None
+        try:
+            theta = solve(self.Rzp, self.rz)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(theta)):
+            return None
+        return theta, self.noise_var(theta)
+
+    def noise_var(self, theta: np.ndarray) -> float:
+        """Residual variance of the window's samples under theta (d,)."""
+        rss = max(self.yy - dot(2 * theta, self.r) + dot(vecmat(theta, self.R), theta), 0.0)
+        return rss / (self.size - self.dim)

@@ -39,9 +39,13 @@ class ZoneDetector:
         if self.state == "transition":
             windows = windows[:1]
         for window, threshold in zip(windows, self.f_thresholds):
-            fit = self.fit if window is windows[0] else window.fit()
-            if window.full and (fit is None or tests.parameter_statistic(
-                    theta, fit.theta, fit.cov) > threshold):
+            if not window.full:
+                continue
+            if window is windows[0]:
+                fit = (self.fit.theta, self.fit.noise_var) if self.fit is not None else None
+            else:
+                fit = window.estimate()
+            if fit is None or tests.parameter_statistic(theta, *fit, window.Rzp, window.Rzz) > threshold:
                 return False
         return True
 

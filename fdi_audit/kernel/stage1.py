@@ -25,12 +25,12 @@ WHITENESS, MEAN, ENERGY, TRACE, PARAMETER = 0, 1, 2, 3, 4
 # istate slots
 K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT = range(11)
 # icfg slots
-NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP = range(13)
+NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED = range(14)
 # fcfg slots
 FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR = range(6)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _dot(a, b, n):
     """sequential.dot of a[:n], b[:n]."""
     if n == 0:
@@ -41,7 +41,7 @@ def _dot(a, b, n):
     return acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _matvec(A, x, out):
     """out = sequential.matvec(A, x)."""
     for i in range(A.shape[0]):
@@ -51,7 +51,7 @@ def _matvec(A, x, out):
         out[i] = acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _vecmat(x, A, out):
     """out = sequential.vecmat(x, A)."""
     for j in range(A.shape[1]):
@@ -61,7 +61,7 @@ def _vecmat(x, A, out):
         out[j] = acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _matmul(A, B, out):
     """out = sequential.matmul(A, B)."""
     for i in range(A.shape[0]):
@@ -72,7 +72,7 @@ def _matmul(A, B, out):
             out[i, j] = acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _trace(P):
     """sequential.total of the diagonal."""
     acc = P[0, 0]
@@ -81,7 +81,7 @@ def _trace(P):
     return acc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _pivot(W, c):
     """sequential._pivot: False when the pivot is zero or not finite."""
     d = W.shape[0]
@@ -107,7 +107,7 @@ def _pivot(W, c):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _inverse(M, out, W):
     """out = sequential.inverse(M); W: (d, 2 d) work. False when M is singular."""
     d = M.shape[0]
@@ -132,7 +132,7 @@ def _inverse(M, out, W):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _solve(M, b, x, W):
     """x = sequential.solve(M, b); W: (d, d + 1) work. False when M is singular."""
     d = M.shape[0]
@@ -157,7 +157,7 @@ def _solve(M, b, x, W):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _fit_inverse(s, rz, Rzp, theta, A, W):
     """First stage of MovingWindow.fit: A = inverse(Rzp), theta = A rz; False when the
     reference returns None (singular, or theta not finite)."""
@@ -170,7 +170,7 @@ def _fit_inverse(s, rz, Rzp, theta, A, W):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _fit_noise(s, size, R, r, yy, theta, v):
     """Second stage: the residual variance of the fit; v: (d,) work."""
     d = theta.shape[0]
@@ -184,7 +184,7 @@ def _fit_noise(s, size, R, r, yy, theta, v):
     return rss / (size - d)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _fit_cov(s, nv, Rzz, A, cov, T, C):
     """Third stage: cov = nv A Rzz A', symmetrised; T, C: (d, d) work."""
     d = A.shape[0]
@@ -198,25 +198,33 @@ def _fit_cov(s, nv, Rzz, A, cov, T, C):
             cov[i, j] = (C[i, j] + C[j, i]) / 2
 
 
-@njit(cache=True, inline="always")
-def _statistic(theta, theta_w, cov_w, diff, x, W):
-    """tests.parameter_statistic; diff, x: (d,), W: (d, d + 1) work."""
+@njit(cache=True, inline="always", error_model="numpy")
+def _statistic(theta, theta_w, nv, Rzp, Rzz, diff, w, x, W):
+    """tests.parameter_statistic; diff, w, x: (d,), W: (d, d + 1) work."""
     d = theta.shape[0]
+    if not nv > 0.0:
+        return np.inf
     for i in range(d):
         diff[i] = theta[i] - theta_w[i]
-    if not _solve(cov_w, diff, x, W):
+    _matvec(Rzp, diff, w)
+    if not _solve(Rzz, w, x, W):
         return np.inf
-    return _dot(diff, x, d) / d
+    return _dot(w, x, d) / (nv * d)
 
 
-@njit(cache=True, inline="always")
-def _cov_of(s, size, R, r, yy, Rzz, theta, A, cov, v, T, C):
-    """The covariance of window s's fit (theta, A from ``_fit_inverse``) into cov."""
-    _fit_cov(s, _fit_noise(s, size, R, r, yy, theta, v), Rzz, A, cov, T, C)
-    return cov
+@njit(cache=True, inline="always", error_model="numpy")
+def _estimate(s, size, R, r, yy, Rzp, rz, theta, W, v):
+    """MovingWindow.estimate of window s: theta by one solve; its noise variance, or -1.0
+    when the reference returns None (singular, or theta not finite)."""
+    if not _solve(Rzp[s], rz[s], theta, W):
+        return -1.0
+    for i in range(theta.shape[0]):
+        if not math.isfinite(theta[i]):
+            return -1.0
+    return _fit_noise(s, size, R, r, yy, theta, v)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz, phi, z, yv, eps):
     d = phi.shape[0]
     c = wcount[s]
@@ -271,8 +279,7 @@ def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, 
         yy[s] = _dot(wy[off:off + size], wy[off:off + size], size)
 
 
-@njit(cache=True)
-def _ensure_fit(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work):
+def _fit_stages(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work):
     """The shortest window's fit, each stage computed at most once per sample: level 1
     inverse and theta, 2 noise variance, 3 covariance. FIT_OK: -1 not yet, 0 none, 1 ok."""
     W, v, T, C = work
@@ -291,7 +298,12 @@ def _ensure_fit(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_th
     return True
 
 
-@njit(cache=True)
+# the same function inlined at the one per-sample call and called at the rare events
+_ensure_fit_inline = njit(cache=True, inline="always", error_model="numpy")(_fit_stages)
+_ensure_fit = njit(cache=True, error_model="numpy")(_fit_stages)
+
+
+@njit(cache=True, error_model="numpy")
 def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
             theta, P, u_hist, y_hist, aux, x_hist, xf_hist, yf_hist, uf_hist, raw,
             offsets, sizes, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
@@ -309,10 +321,10 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
     g = np.zeros(d)
     h = np.zeros(d)
     wtheta = np.zeros(d)
-    wcov = np.zeros((d, d))
-    wA = np.zeros((d, d))
     diff = np.zeros(d)
+    xw = np.zeros(d)
     xs = np.zeros(d)
+    xv_work = np.zeros(d)
     work = (np.zeros((d, 2 * d)), np.zeros(d), np.zeros((d, d)), np.zeros((d, d)))
     solve_work = np.zeros((d, d + 1))
     nu = u_hist.shape[0]
@@ -402,7 +414,10 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                                R, r, yy, Rzp, rz, Rzz, phi_w, z, yw, eps)
             # ---- detector
             if wcount[0] >= size0:
-                istate[FIT_OK] = -1  # the fit is computed when first needed
+                istate[FIT_OK] = -1
+                # the fit stages the enabled tests use, once (the rare events add the covariance)
+                fit_ok = icfg[FIT_NEED] > 0 and _ensure_fit_inline(
+                    icfg[FIT_NEED], istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work)
                 failed = -1
                 head = wcount[0] % size0  # ring index of the oldest sample of window 0
                 have_eps = False
@@ -445,32 +460,27 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                         if icfg[ENERGY_ABS] == 1:
                             ok = en < fcfg[ENERGY_THR]
                         else:
-                            ok = (_ensure_fit(2, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
-                                              fit_theta, fit_cov, fit_inv, work)
-                                  and en < fstate[0] * fcfg[ENERGY_FACTOR])
+                            ok = fit_ok and en < fstate[0] * fcfg[ENERGY_FACTOR]
                     elif test == TRACE:
                         if icfg[TRACE_ABS] == 1:
                             thr = fcfg[TRACE_THR]
-                        elif _ensure_fit(1, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
-                                         fit_theta, fit_cov, fit_inv, work):
+                        elif fit_ok:
                             thr = _trace(fit_inv)
                         else:
                             thr = -np.inf
                         ok = _trace(P) < thr
                     else:  # parameter
-                        if not _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
-                                           fit_theta, fit_cov, fit_inv, work):
+                        if not fit_ok:
                             ok = False
-                        elif _statistic(theta, fit_theta, fit_cov, diff, xs, solve_work) > fthr[0]:
+                        elif _statistic(theta, fit_theta, fstate[0], Rzp[0], Rzz[0], diff, xw, xs,
+                                        solve_work) > fthr[0]:
                             ok = False
                         elif istate[STATE] == 1:
-                            W, v, T, C = work
                             for s in range(1, nscales):
                                 if wcount[s] >= sizes[s]:
-                                    if (not _fit_inverse(s, rz, Rzp, wtheta, wA, W)
-                                            or _statistic(theta, wtheta, _cov_of(s, sizes[s], R, r, yy, Rzz,
-                                                                                 wtheta, wA, wcov, v, T, C),
-                                                          diff, xs, solve_work) > fthr[s]):
+                                    nv = _estimate(s, sizes[s], R, r, yy, Rzp, rz, wtheta, solve_work, xv_work)
+                                    if (nv == -1.0 or _statistic(theta, wtheta, nv, Rzp[s], Rzz[s], diff, xw, xs,
+                                                                 solve_work) > fthr[s]):
                                         ok = False
                                         break
                     if not ok:

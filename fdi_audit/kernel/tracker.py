@@ -31,7 +31,7 @@ class CompiledZoneTracker(ZoneTracker):
         m, d = config.model, config.detection
         dim = m.dim
         self.is_iv = isinstance(est, RecursiveIV)
-        self.icfg = np.zeros(13, np.int64)
+        self.icfg = np.zeros(14, np.int64)
         self.icfg[K.NA], self.icfg[K.NB], self.icfg[K.NK] = m.na, m.nb, m.nk
         self.icfg[K.FIRST] = self.first
         self.icfg[K.KIND] = 1 if self.is_iv else 0
@@ -43,6 +43,8 @@ class CompiledZoneTracker(ZoneTracker):
         self.icfg[K.TRACE_ABS] = d.trace_threshold is not None
         self.icfg[K.NTESTS] = len(d.tests)
         self.icfg[K.TILE_CAP] = tile_capacity
+        self.icfg[K.FIT_NEED] = max([2 if t == "parameter" or (t == "energy" and d.energy_threshold is None) else
+                                     1 if t == "trace" and d.trace_threshold is None else 0 for t in d.tests])
         self.fcfg = np.zeros(6)
         self.fcfg[K.FORGET] = config.estimator.forgetting
         self.fcfg[K.WHITE_Z], self.fcfg[K.MEAN_Z] = d.whiteness_z, d.mean_z
