@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 import warnings
@@ -54,19 +53,15 @@ import multiprocessing
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-# a private numba cache: the shared one can go stale while the kernel is being edited
-os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "fdi-audit-peers-numba"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import accuracy  # noqa: E402  (bench/accuracy.py: the schedule and its fault list)
 
-from fdi_audit.clustering import DecisionDirectedClusterer  # noqa: E402
 from fdi_audit.config import load_config  # noqa: E402
 from fdi_audit.estimation.kernels import rls_step  # noqa: E402
 from fdi_audit.estimation.regressor import regressor_matrix  # noqa: E402
-from fdi_audit.pipeline import classify, run_stage1  # noqa: E402
-from fdi_audit.sim import PLANTS, parse_schedule, simulate  # noqa: E402
+from fdi_audit.scoring import assignment  # noqa: E402
+from fdi_audit.sim import PLANTS  # noqa: E402
 
 DETECT_WINDOW = 10.0  # s after a change in which the first alarm counts as its detection
 OFFLINE_LEAD = 2.0  # s before a change an offline change point may lie
@@ -112,9 +107,7 @@ def window_fits(phi, y, cond):
 # ---------------------------------------------------------------- the methods
 
 def fdi_audit_run(r):
-    cfg = load_config(preset="default")
-    segments = classify([run_stage1(r.u, r.y, cfg)],
-                        DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[0]
+    segments = accuracy.analyse(r, load_config(preset="default"))
     alarms = [s.detected_at for s in segments if s.kind == "transition" and s.detected_at is not None]
     conv = [s for s in segments if s.kind == "converged" and s.cluster is not None]
     conds = [r.condition[s.start:s.end] for s in conv]
@@ -187,14 +180,8 @@ def kmeans_isolation(fits, k):
 
 def matched(truth: np.ndarray, pred: np.ndarray) -> tuple[int, int]:
     """(correct after the best one-to-one cluster-to-condition matching, total)."""
-    if len(truth) == 0:
-        return 0, 0
-    ti, tv = np.unique(truth, return_inverse=True)
-    pi, pv = np.unique(pred, return_inverse=True)
-    confusion = np.zeros((len(ti), len(pi)), int)
-    np.add.at(confusion, (tv, pv), 1)
-    rows, cols = linear_sum_assignment(-confusion)
-    return int(confusion[rows, cols].sum()), len(truth)
+    pairs = assignment(truth, pred)
+    return sum(int(np.sum((truth == t) & (pred == p))) for t, p in pairs.items()), len(truth)
 
 
 def detection(alarms, changes, n, dt, offline: bool):
@@ -265,6 +252,7 @@ def main() -> None:
     ap.add_argument("--plants", nargs="+", default=["servo", "msd"], choices=sorted(PLANTS))
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
+    accuracy.use_private_numba_cache()
     tasks = [(p, s, seed) for p in args.plants for s in args.snr
              for seed in range(args.first_seed, args.first_seed + args.seeds)]
     t0 = time.perf_counter()
