@@ -1,6 +1,6 @@
 """Monte-Carlo accuracy of the pipeline on simulated plants (run by hand).
 
-    python bench/accuracy.py --plant servo msd --snr 50 40 30 20 --seeds 50 --first-seed 200
+    python bench/accuracy.py --plant servo msd --snr 50 40 30 20 --seeds 50 --first-seed 200 --estimator auto
     python bench/accuracy.py --plant servo msd --snr 50 40 30 20 --seeds 10 --first-seed 200 --estimator rls iv sriv kalman
 
 Each run: nominal, two shuffled faults, nominal, the third fault, the first fault again,
@@ -79,8 +79,9 @@ def simulate_run(seed: int, snr: float, plant: str = "servo") -> SimResult:
                     base=p.params)
 
 
-def config_for(preset: str, estimator: str | None) -> Config:
-    return load_config(preset=preset).with_overrides("estimator", name=estimator)
+def config_for(base: Config | None, estimator: str | None) -> Config:
+    """``base`` (None: the default configuration) with ``estimator`` (None: its own)."""
+    return (base or load_config()).with_overrides("estimator", name=estimator)
 
 
 def analyse(r: SimResult, cfg: Config) -> list[Segment]:
@@ -111,10 +112,10 @@ class RunOutcome:
                 and all(np.isfinite(d)) and max(d) <= 5.0)
 
 
-def one_run(seed: int, snr: float, preset: str = "default", estimator: str | None = None,
+def one_run(seed: int, snr: float, base: Config | None = None, estimator: str | None = None,
             plant: str = "servo") -> RunOutcome:
     r = simulate_run(seed, snr, plant)
-    segments = analyse(r, config_for(preset, estimator))
+    segments = analyse(r, config_for(base, estimator))
     at = np.flatnonzero(np.diff(r.condition)) + 1
     changes = [(r.names[r.condition[c - 1]], r.names[r.condition[c]]) for c in at]
     ts = PLANTS[plant].sample_time
@@ -132,25 +133,25 @@ def second_seed(seed: int, plant: str) -> int:
     return other
 
 
-def across_logs(seed: int, snrs: tuple[float, float], preset: str = "default",
+def across_logs(seed: int, snrs: tuple[float, float], base: Config | None = None,
                 estimator: str | None = None, plant: str = "servo") -> tuple[int, int, int]:
     """Two logs (seed at snrs[0], ``second_seed`` at snrs[1]) analysed one after the other into
     one temporary SQLite registry from MCAP files: (conditions of the second log recognised
     as the cluster they got in the first, conditions comparable, clusters the second founded)."""
-    cfg = config_for(preset, estimator)
+    cfg = config_for(base, estimator)
     logs = [simulate_run(seed, snrs[0], plant), simulate_run(second_seed(seed, plant), snrs[1], plant)]
-    matches, founded = [], 0
+    matches, founded = [], []
     with tempfile.TemporaryDirectory(prefix="fdi-bench-") as tmp, Registry(str(Path(tmp) / "registry.sqlite")) as reg:
         for i, r in enumerate(logs):
             path = str(Path(tmp) / f"log{i}.mcap")
             write_log(path, r.t, r.u, r.y)
             result = analyze_with_registry([path], cfg, reg)
-            segments = result.logs[0].segments
-            if len(result.logs[0].log.y) != len(r.y):
-                raise FdiAuditError(f"{path}: read {len(result.logs[0].log.y)} samples, wrote {len(r.y)}")
-            matches.append(match_clusters(segments, r.condition, r.names))
-            founded = len(result.new_clusters)
-    return (*across_log_recurrence(*matches), founded)
+            log = result.logs[0]
+            if len(log.log.y) != len(r.y):
+                raise FdiAuditError(f"{path}: read {len(log.log.y)} samples, wrote {len(r.y)}")
+            matches.append(match_clusters(log.segments, r.condition, r.names))
+            founded.append(len(result.new_clusters))
+    return (*across_log_recurrence(*matches), founded[1])
 
 
 # ---------------------------------------------------------------- aggregation and tables
@@ -240,12 +241,12 @@ def run_tasks(tasks: list, jobs: int) -> list:
 
 
 def evaluate(plants: list[str], snrs: list[float], seeds: range, estimators: list[str],
-             across: tuple[float, float] | None = (40, 30), preset: str = "default", jobs: int = 1):
+             across: tuple[float, float] | None = (40, 30), base: Config | None = None, jobs: int = 1):
     """({estimator: {plant: {snr: Cell}}}, {estimator: {plant: [across_logs(...)]}})."""
     runs = [(e, p, s, seed) for e in estimators for p in plants for s in snrs for seed in seeds]
     pairs = [(e, p, seed) for e in estimators for p in plants for seed in seeds] if across else []
-    tasks = ([("run", (seed, s, preset, e, p)) for e, p, s, seed in runs]
-             + [("across", (seed, across, preset, e, p)) for e, p, seed in pairs])
+    tasks = ([("run", (seed, s, base, e, p)) for e, p, s, seed in runs]
+             + [("across", (seed, across, base, e, p)) for e, p, seed in pairs])
     results = run_tasks(tasks, jobs)
     cells: dict = {e: {p: {s: Cell(p) for s in snrs} for p in plants} for e in estimators}
     for (e, p, s, _), outcome in zip(runs, results):
@@ -263,6 +264,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=200)
     ap.add_argument("--preset", default="default")
+    ap.add_argument("--window", type=int, default=None, help="override the detection window N [samples]")
+    ap.add_argument("--scales", type=int, nargs="+", default=None,
+                    help="override the parameter test's window scales (multiples of N, from 1)")
     ap.add_argument("--estimator", nargs="+", choices=list(ESTIMATORS), default=None,
                     help="estimators to benchmark (default: all, the preset's first)")
     ap.add_argument("--across", type=float, nargs=2, default=[40, 30], metavar=("SNR1", "SNR2"),
@@ -271,12 +275,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = ap.parse_args(argv)
     use_private_numba_cache()
-    default = load_config(preset=args.preset).estimator.name
+    try:
+        base = load_config(preset=args.preset).with_overrides("detection", window=args.window,
+                                                              parameter_scales=args.scales)
+    except FdiAuditError as err:
+        ap.error(str(err))
+    default = base.estimator.name
     estimators = args.estimator or sorted(ESTIMATORS, key=lambda e: e != default)
     across = None if args.no_across else tuple(args.across)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    one_run(seeds[0], args.snr[0], args.preset, estimators[0], args.plant[0])  # fill the numba cache once
-    cells, recurrence = evaluate(args.plant, args.snr, seeds, estimators, across, args.preset, args.jobs)
+    one_run(seeds[0], args.snr[0], base, estimators[0], args.plant[0])  # fill the numba cache once
+    cells, recurrence = evaluate(args.plant, args.snr, seeds, estimators, across, base, args.jobs)
     for e in estimators:
         print(f"\n## estimator {e}{' (the default)' if e == default else ''}, "
               f"seeds {seeds.start}..{seeds.stop - 1}\n")
