@@ -86,3 +86,39 @@ def test_only_the_segment_that_founds_a_cluster_is_marked_new():
     stretch = Stretch("converged", 0, 90, patterns=[Pattern(10 * i, 10 * i + 10, x, cov) for i, x in enumerate(xs)])
     segments = classify([[stretch]], clusterer(floor=1.0))[0]
     assert [(s.cluster, s.new_cluster) for s in segments] == [(1, True), (2, True), (1, False)]
+
+
+def test_a_one_pattern_cluster_founded_inside_a_stretch_of_another_joins_it():
+    """A stretch is one condition: a stray tile that founded its own cluster while two other
+    tiles of the stretch are in one cluster joins that cluster; genuine new clusters stay."""
+    c = clusterer()
+    cov = 0.01 * np.eye(2)
+    xs = [np.zeros(2), np.array([1.5, 0.0]), np.array([0.02, 0.0])]
+    ds = [c.add(x, cov, key=("s", i), group="s") for i, x in enumerate(xs)]
+    assert [d.cluster for d in ds] == [1, 2, 1]
+    c.absorb_strays("s", [(("s", i), x, cov, d.cluster) for i, (x, d) in enumerate(zip(xs, ds))])
+    assert [cl.id for cl in c.clusters] == [1] and c.founded == {1}
+    assert c.resolved[("s", 1)].cluster == 1 and c.clusters[0].count == 3
+    assert c.add(np.array([5.0, 5.0]), cov).cluster == 2  # the freed id is used again
+
+    c = clusterer()  # one pattern each: no majority, both clusters stay
+    ds = [c.add(x, cov, key=i, group="t") for i, x in enumerate(xs[:2])]
+    c.absorb_strays("t", [(i, x, cov, d.cluster) for i, (x, d) in enumerate(zip(xs[:2], ds))])
+    assert len(c.clusters) == 2
+
+
+def test_servo_stray_tile_no_longer_splits_a_condition():
+    """bench/accuracy.py seed 246 at 40 dB: the second tile of the no-speed-feedback stretch
+    used to found a cluster of its own (Q = 198 from a one-tile cluster)."""
+    from fdi_audit.config import load_config
+    from fdi_audit.pipeline import classify, run_stage1
+    from fdi_audit.scoring import score
+    from fdi_audit.sim import parse_schedule, simulate
+
+    order = ["nominal", "low-armature-resistance", "high-friction", "nominal", "no-speed-feedback",
+             "low-armature-resistance"]
+    r = simulate(parse_schedule(",".join(f"{c}:30" for c in order)), seed=246, snr_db=40)
+    cfg = load_config()
+    segments = classify([run_stage1(r.u, r.y, cfg)], DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[0]
+    s = score(segments, r.condition, r.names, 0.02)
+    assert s.one_cluster_per_condition and s.distinct_clusters, s.mapping

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from typing import Hashable
 
@@ -165,6 +166,33 @@ class DecisionDirectedClusterer:
                 self.join(first, p.x, p.cov)
                 self.resolved[p.key] = Decision("join", first.id, self.distance(first, p.x, p.cov))
         self.resolve_pending()
+
+    def absorb_strays(self, group: Hashable, members: list[tuple[Hashable, np.ndarray, np.ndarray, int]]) -> None:
+        """One converged stretch is one condition (the detector found no change inside it).
+        A cluster this stretch founded that holds just one of its patterns, while at least
+        two other patterns of the stretch are in one cluster, is that pattern straying
+        (e.g. a tile estimate beyond B of a young cluster whose R is one tile's own
+        covariance): it joins the stretch's cluster and the founded one is dropped.
+        members: (key, x (d,), cov (d, d), cluster id) of the stretch's decided patterns."""
+        votes = Counter(cluster for *_, cluster in members)
+        if len(votes) < 2:
+            return
+        major, n_major = votes.most_common(1)[0]
+        if n_major < 2:
+            return
+        self.set_source(group)
+        for key, x, cov, cluster_id in members:
+            stray = self.by_id(cluster_id)
+            if cluster_id == major or votes[cluster_id] != 1 or stray.count != 1 or cluster_id not in self.founded:
+                continue
+            self.clusters.remove(stray)
+            self.founded.discard(cluster_id)
+            self.sources.pop(cluster_id, None)
+            if cluster_id == self.next_id - 1:
+                self.next_id -= 1
+            target = self.by_id(major)
+            self.resolved[key] = Decision("join", major, self.distance(target, x, cap_condition(cov, self.config.max_condition)))
+            self.join(target, x, cap_condition(cov, self.config.max_condition))
 
 
 def raise_in_metric(M: np.ndarray, r0: np.ndarray, low: float) -> tuple[np.ndarray, np.ndarray]:
