@@ -25,12 +25,21 @@ from fdi_audit.logs.mcap_scan import CORRUPT, ScanState, scan
 from fdi_audit.logs.validate import check_finite, check_increasing
 
 _MAX_LISTED = 20
+#: smallest file read in bulk by default [bytes]: below it, loading the numba kernels
+#: (~1 s in a fresh process) costs more than decoding message by message (~0.2 M/s)
+BULK_MIN_BYTES = 4 * 2**20
 _STAMPS = (("header", "stamp"), ("timestamp",))
 _LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
 
 
 def header_stamp_ns(msg) -> int:
     """header.stamp (sec, nanosec) or protobuf timestamp (seconds, nanos) as int ns."""
+    sec, nsec = header_stamp(msg)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def header_stamp(msg) -> tuple:
+    """The (seconds, nanoseconds) numbers of header.stamp or a protobuf timestamp."""
     for path in _STAMPS:
         try:
             st = resolve(msg, tuple(("key", p) for p in path))
@@ -42,7 +51,7 @@ def header_stamp_ns(msg) -> int:
             except _LOOKUP:
                 continue
             if is_number(sec) and is_number(nsec):
-                return int(sec) * 1_000_000_000 + int(nsec)
+                return sec, nsec
     raise KeyError("header.stamp")
 
 
@@ -65,43 +74,74 @@ class _Signal:
             self.times = array("d", self.times)
             self.times.append(float(t))
 
+    def extend(self, values: np.ndarray, times: np.ndarray) -> None:
+        """Append float64 ``values`` at ``times`` (int64 ns or float64 in the time unit), as
+        ``add`` one by one would (one float time turns all times into floats)."""
+        self.values.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+        if times.dtype != np.int64 and self.times.typecode == "q":
+            self.times = array("d", self.times)
+        self.times.frombytes(np.ascontiguousarray(times, dtype=self.times.typecode).tobytes())
+
     def reset(self, topic: str) -> None:
         self.topic, self.values, self.times = topic, array("d"), array("q")
 
 
 def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
               output_col: str = "y", time_unit: str = "s",
-              sample_time: float | None = None) -> LogData:
-    """Read an MCAP log; see the module docstring for selectors and time base."""
+              sample_time: float | None = None, bulk: bool | None = None) -> LogData:
+    """Read an MCAP log; see the module docstring for selectors and time base. ``bulk``:
+    decode the fixed-layout channels of an undamaged file in bulk (``mcap_bulk``), with the
+    same result as message by message (False); None: in bulk from ``BULK_MIN_BYTES`` on."""
+    return _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk)[0]
+
+
+def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
+    """(LogData, {"bulk": messages decoded in bulk, "single": one by one} or None when the
+    file was read message by message only)."""
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     path = Path(path)
     source = path.name
-    sig_u, sig_y = _Signal(input_col, "--input"), _Signal(output_col, "--output")
-    mode, tsel = _time_mode(time_col)
-    warnings: list[str] = []
+    for selector, flag in ((input_col, "--input"), (output_col, "--output")):
+        parse_selector(selector, flag)  # selector errors before any I/O
+    _time_mode(time_col)
     try:
         f = open(path, "rb")
         size = os.fstat(f.fileno()).st_size
     except OSError as e:
         raise LogReadError(f"cannot read {source}: {e.strerror or e}; check that the file "
                            f"exists and is readable") from None
-    state = ScanState(size)
+
+    def collector():
+        warnings: list[str] = []
+        return _Collector(source, ScanState(size), warnings, input_col, output_col, time_col,
+                          divisor)
+
+    stats = None
     with f:
         try:
-            fields, tdiv = _collect(f, size, state, warnings, source, sig_u, sig_y, mode, tsel,
-                                    divisor)
+            c = collector()
+            if bulk or (bulk is None and size >= BULK_MIN_BYTES):
+                from fdi_audit.logs.mcap_bulk import collect_bulk
+                stats = collect_bulk(f, size, c)
+            if stats is None:  # message by message, salvaging what a damaged file holds
+                f.seek(0)
+                c = collector()
+                for ch, msg in scan(f, size, None, c.warnings, c.state, source):
+                    c.message(ch, msg)
+            fields, tdiv = c.finish()
         except FdiAuditError:
             raise
         except CORRUPT as e:
             raise LogReadError(f"{source} is corrupt ({type(e).__name__}: {str(e)[:100]}); "
                                f"re-export or re-record it") from None
-    for sig in (sig_u, sig_y):
+    for sig in c.sigs:
         if sig.topic is None or sig.topic not in fields:
-            _no_match(sig, fields, source, state)
+            _no_match(sig, fields, source, c.state)
+    mode, tsel = c.mode, c.tsel
     name = {"field": f"time field {tsel.text if tsel else ''!r}", "header": "header.stamp"
             }.get(mode, mode) if tdiv != 1e9 or mode != "field" else "log_time"
-    return _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name)
+    return _finish(path, c.sig_u, c.sig_y, tdiv, sample_time, c.warnings, source, name), stats
 
 
 def _time_mode(time_col):
@@ -112,62 +152,83 @@ def _time_mode(time_col):
     return "field", parse_selector(time_col, "--time")
 
 
-def _collect(f, size, state, warnings, source, sig_u, sig_y, mode, tsel, divisor):
-    """Scan the file once, filling the two signals. Returns ({topic: numeric paths}, divisor
-    of the collected times to seconds)."""
-    decoders = Decoders(source)
-    fields: dict[str, list[str]] = {}   # first message's numeric paths per decoded topic
-    skip: set[str] = set()              # topics that cannot serve
-    unsupported: dict[str, str] = {}
-    want = {s.topic for s in (sig_u, sig_y)}
-    tdiv = {"field": divisor}.get(mode, 1e9)
-    tfield_ok: dict[str, bool] = {}
-    for ch, msg in scan(f, size, None, warnings, state, source):
-        if ch.topic in skip:
-            continue
-        schema = state.schemas.get(ch.schema_id)
-        if ch.topic not in fields:
-            why = decoders.why_unsupported(ch, schema)
+class _Collector:
+    """Fills the two signals message by message (``message``) in file order; the bulk path
+    (``mcap_bulk``) reads its state and extends the signals of proven channels directly."""
+
+    def __init__(self, source, state, warnings, input_col, output_col, time_col, divisor):
+        self.source, self.state, self.warnings = source, state, warnings
+        self.sig_u, self.sig_y = _Signal(input_col, "--input"), _Signal(output_col, "--output")
+        self.mode, self.tsel = _time_mode(time_col)
+        self.divisor = divisor
+        self.decoders = Decoders(source)
+        self.fields: dict[str, list[str]] = {}  # first message's numeric paths per topic
+        self.skip: set[str] = set()             # topics that cannot serve
+        self.unsupported: dict[str, str] = {}
+        self.want = {s.topic for s in (self.sig_u, self.sig_y)}
+        self.tfield_ok: dict[str, bool] = {}
+
+    @property
+    def sigs(self) -> tuple[_Signal, _Signal]:
+        return self.sig_u, self.sig_y
+
+    def message(self, ch, msg) -> None:
+        """Decode message ``msg`` of channel ``ch`` and append what the signals select."""
+        if ch.topic in self.skip:
+            return
+        schema = self.state.schemas.get(ch.schema_id)
+        if ch.topic not in self.fields:
+            why = self.decoders.why_unsupported(ch, schema)
             if why:
-                unsupported[ch.topic] = why
-                skip.add(ch.topic)
-                if ch.topic in want:
-                    raise LogReadError(f"channel {ch.topic} of {source} cannot be decoded: {why}")
-                continue
-        d = decoders.decode(ch, schema, msg.data)
-        if ch.topic not in fields:
-            fields[ch.topic] = numeric_paths(d)
-            if None not in want and ch.topic not in want:
-                skip.add(ch.topic)
-                continue
-            if not _claim(ch.topic, d, (sig_u, sig_y), source):
-                skip.add(ch.topic)
-                continue
-        t = _time_of(d, msg, ch.topic, mode, tsel, tfield_ok, source)
-        for sig in (sig_u, sig_y):
+                self.unsupported[ch.topic] = why
+                self.skip.add(ch.topic)
+                if ch.topic in self.want:
+                    raise LogReadError(f"channel {ch.topic} of {self.source} cannot be decoded: "
+                                       f"{why}")
+                return
+        d = self.decoders.decode(ch, schema, msg.data)
+        if ch.topic not in self.fields:
+            self.fields[ch.topic] = numeric_paths(d)
+            if None not in self.want and ch.topic not in self.want:
+                self.skip.add(ch.topic)
+                return
+            if not _claim(ch.topic, d, self.sigs, self.source):
+                self.skip.add(ch.topic)
+                return
+        t = _time_of(d, msg, ch.topic, self.mode, self.tsel, self.tfield_ok, self.source)
+        for sig in self.sigs:
             if sig.topic == ch.topic:
-                _take(sig, d, t, ch.topic, fields[ch.topic], source)
-    if not fields:
-        if unsupported:
-            raise LogReadError(f"{source} has no channel that can be decoded (found: "
-                               f"{listing([f'{t} [{w}]' for t, w in unsupported.items()], 5)})")
-        raise LogDataError(f"{source} contains no messages; record or export a log with "
-                           f"messages carrying the input and output")
-    if mode == "header":
-        used = {s.topic for s in (sig_u, sig_y)}
-        bare = sorted(t for t, ok in tfield_ok.items() if not ok and t in used)
-        if bare and len(bare) == len(used):
-            raise SelectorError(f"the selected topics of {source} ({listing(bare)}) have no "
-                                f"header.stamp; leave --time unset to use log_time")
-        if bare:
-            warnings.append(f"{source}: {listing(bare)} has no header.stamp; its log_time is "
-                            f"used with --time header")
-    if mode == "field" and not any(tfield_ok.values()):
-        tdiv = 1e9  # default "t" fell back to log_time everywhere
-    elif mode == "field" and not all(tfield_ok.get(s.topic, True) for s in (sig_u, sig_y)):
-        raise SelectorError(f"time field {tsel.text!r} is on some but not all of the selected "
-                            f"topics of {source}; pass --time log_time or --time header")
-    return fields, tdiv
+                _take(sig, d, t, ch.topic, self.fields[ch.topic], self.source)
+
+    def finish(self) -> tuple[dict[str, list[str]], float]:
+        """Checks after the last message. Returns ({topic: numeric paths}, divisor of the
+        collected times to seconds)."""
+        mode, source, sigs = self.mode, self.source, self.sigs
+        if not self.fields:
+            if self.unsupported:
+                found = [f"{t} [{w}]" for t, w in self.unsupported.items()]
+                raise LogReadError(f"{source} has no channel that can be decoded (found: "
+                                   f"{listing(found, 5)})")
+            raise LogDataError(f"{source} contains no messages; record or export a log with "
+                               f"messages carrying the input and output")
+        ok = self.tfield_ok
+        if mode == "header":
+            used = {s.topic for s in sigs}
+            bare = sorted(t for t, good in ok.items() if not good and t in used)
+            if bare and len(bare) == len(used):
+                raise SelectorError(f"the selected topics of {source} ({listing(bare)}) have "
+                                    f"no header.stamp; leave --time unset to use log_time")
+            if bare:
+                self.warnings.append(f"{source}: {listing(bare)} has no header.stamp; "
+                                           f"its log_time is used with --time header")
+        tdiv = {"field": self.divisor}.get(mode, 1e9)
+        if mode == "field" and not any(ok.values()):
+            tdiv = 1e9  # default "t" fell back to log_time everywhere
+        elif mode == "field" and not all(ok.get(s.topic, True) for s in sigs):
+            raise SelectorError(f"time field {self.tsel.text!r} is on some but not all of the "
+                                f"selected topics of {source}; pass --time log_time or --time "
+                                f"header")
+        return self.fields, tdiv
 
 
 def _take(sig: _Signal, d, t, topic: str, paths: list[str], source: str) -> None:

@@ -47,7 +47,8 @@ class ScanState:
     messages: int = 0
 
 
-def _decompress(chunk: Chunk) -> bytes:
+def decompress(chunk: Chunk) -> bytes:
+    """The records bytes of ``chunk``, within the limits; raises on any failure."""
     n = chunk.uncompressed_size
     if n > MAX_CHUNK or (n > 16 * 2**20 and n > MAX_RATIO * len(chunk.data)):
         raise ValueError(f"chunk claims {n} uncompressed bytes from {len(chunk.data)}")
@@ -70,7 +71,7 @@ def _decompress(chunk: Chunk) -> bytes:
     return data
 
 
-def _message(data: bytes, pos: int, end: int) -> Message:
+def message(data: bytes, pos: int, end: int) -> Message:
     if end - pos < 22:
         raise ValueError("message record shorter than its header")
     cid, seq, log_time, pub = _MSG.unpack_from(data, pos)
@@ -78,7 +79,7 @@ def _message(data: bytes, pos: int, end: int) -> Message:
                    data=data[pos + 22:end])
 
 
-def _small(op: int, body: bytes):
+def small(op: int, body: bytes):
     """Schema or Channel record from its body bytes (rare records: the stock parser)."""
     stream = ReadDataStream(io.BytesIO(body))
     return Schema.read(stream) if op == Opcode.SCHEMA else Channel.read(stream)
@@ -86,7 +87,12 @@ def _small(op: int, body: bytes):
 
 def _chunk_records(chunk: Chunk) -> list:
     """Schema/Channel/Message records of ``chunk``; raises on any malformed record."""
-    data = _decompress(chunk)
+    return records_of(decompress(chunk))
+
+
+def records_of(data: bytes) -> list:
+    """Schema/Channel/Message records of decompressed chunk bytes; raises on any malformed
+    record."""
     n, pos, out = len(data), 0, []
     while pos < n:
         if n - pos < 9:
@@ -97,18 +103,32 @@ def _chunk_records(chunk: Chunk) -> list:
         if end > n:
             raise ValueError(f"record of {length} bytes overruns its chunk")
         if op == Opcode.MESSAGE:
-            out.append(_message(data, pos, end))
+            out.append(message(data, pos, end))
         elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-            out.append(_small(op, data[pos:end]))
+            out.append(small(op, data[pos:end]))
         pos = end
     return out
 
 
-class _Truncated(Exception):
+def route(record, state: ScanState) -> Channel | None:
+    """Register a Schema/Channel record in ``state``; for a Message, its channel (None if the
+    channel is unknown, then the message is dropped)."""
+    if isinstance(record, Message):
+        ch = state.channels.get(record.channel_id)
+        state.messages += ch is not None
+        return ch
+    if isinstance(record, Schema):
+        state.schemas[record.id] = record
+    else:
+        state.channels[record.id] = record
+    return None
+
+
+class Truncated(Exception):
     pass
 
 
-def _records(f, size: int):
+def records(f, size: int):
     """(opcode, body bytes) of the top-level records that matter; others are skipped.
     No read is longer than what is left of the file."""
     if f.read(8) != MAGIC:
@@ -116,14 +136,14 @@ def _records(f, size: int):
     while True:
         head = f.read(9)
         if len(head) < 9:
-            raise _Truncated("file ends inside a record header" if head else "file ends")
+            raise Truncated("file ends inside a record header" if head else "file ends")
         op, length = _HEAD.unpack(head)
         if length > size - f.tell():
-            raise _Truncated(f"a record claims {length} bytes, more than the file holds")
+            raise Truncated(f"a record claims {length} bytes, more than the file holds")
         if op in _KEEP:
             body = f.read(length)
             if len(body) < length:
-                raise _Truncated("file ends inside a record")
+                raise Truncated("file ends inside a record")
             yield op, body
             if op == Opcode.FOOTER:
                 return
@@ -134,12 +154,12 @@ def _records(f, size: int):
 def _batch(op: int, body: bytes, k: int, state: ScanState, warnings: list[str], source: str):
     """The records inside top-level record ``k``; a corrupt chunk is skipped with a warning."""
     if op == Opcode.MESSAGE:
-        return [_message(body, 0, len(body))]
+        return [message(body, 0, len(body))]
     if op == Opcode.FOOTER:
         state.complete = True
         return []
     if op != Opcode.CHUNK:
-        return [_small(op, body)]
+        return [small(op, body)]
     chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
     try:
         return _chunk_records(chunk)
@@ -154,14 +174,14 @@ def _batch(op: int, body: bytes, k: int, state: ScanState, warnings: list[str], 
 def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: ScanState,
          source: str):
     """Yield (channel, message) for messages on ``topics`` (None: all) of open file ``f``."""
-    records = _records(f, size)
+    stream = records(f, size)
     k = 0
     while not state.complete:
         try:
-            op, body = next(records)
+            op, body = next(stream)
         except StopIteration:
             break
-        except (_Truncated, *CORRUPT) as e:
+        except (Truncated, *CORRUPT) as e:
             why = str(e)[:60] or type(e).__name__
             if state.good_bytes <= 8 and not state.channels:
                 raise LogReadError(f"{source} is not a readable MCAP file ({why}); re-export "
@@ -179,17 +199,9 @@ def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: Scan
                             f"({type(e).__name__}); skipped")
             batch = []
         for r in batch:
-            if isinstance(r, Message):
-                ch = state.channels.get(r.channel_id)
-                if ch is None:
-                    continue
-                state.messages += 1
-                if topics is None or ch.topic in topics:
-                    yield ch, r
-            elif isinstance(r, Schema):
-                state.schemas[r.id] = r
-            else:
-                state.channels[r.id] = r
+            ch = route(r, state)
+            if ch is not None and (topics is None or ch.topic in topics):
+                yield ch, r
         state.good_bytes = f.tell()
     if not state.complete:
         warnings.append(f"{source} ends without a footer after byte {state.good_bytes} of {size}"

@@ -1,0 +1,232 @@
+"""The bulk path of the MCAP reader: whole chunks at a time instead of message by message.
+
+``collect_bulk(f, size, collector)`` walks the file forward like ``mcap_scan.scan``, but
+decompresses each chunk once, finds its message records in one numba pass
+(``mcap_kernels.walk_messages``) and, for every selected channel whose first message gave a
+layout (``mcap_layout``), checks and extracts the selected numbers of all its messages in
+the chunk at once. The collector's own ``message`` (the one-by-one path) still decodes:
+
+- every chunk that holds the first message of a channel, or schema/channel records;
+- the messages of a topic without a layout, on several channels, or not selected;
+- a topic's messages in a chunk where one of them does not match the layout.
+
+So the signals get the same numbers in the same order, and errors are raised at the same
+message, as message by message. A damaged or unusual file (truncated, a corrupt chunk, no
+footer, log times >= 2**63) returns None: the caller reads it again with the salvage scan."""
+
+from __future__ import annotations
+
+import io
+import struct
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Chunk
+
+from fdi_audit.errors import FdiAuditError
+from fdi_audit.logs import mcap_kernels as K
+from fdi_audit.logs.fields import resolve
+from fdi_audit.logs.mcap_layout import ITok, layout_of, place_of
+from fdi_audit.logs.mcap_reader import header_stamp
+from fdi_audit.logs.mcap_scan import CORRUPT, Truncated, decompress, message, records, route, small
+
+_BATCH = 1 << 16          #: top-level messages of an unchunked file walked at once
+_HEAD = struct.Struct("<BQ")
+_LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
+_MAX_SEC = 9_000_000_000  #: |header.stamp.sec| above which sec * 1e9 + nsec may overflow int64
+
+
+class _Unusual(Exception):
+    """The file needs the salvage scan."""
+
+
+def collect_bulk(f, size: int, collector) -> dict | None:
+    """Feed every message of MCAP file ``f`` (``size`` bytes, at offset 0) to ``collector``.
+    Returns {"bulk": messages extracted in bulk, "single": decoded one by one}, or None if
+    the file needs the salvage scan (``collector`` is then half filled: discard it)."""
+    walk = _Walk(collector)
+    try:
+        walk.run(f, size)
+    except FdiAuditError:
+        raise
+    except (Truncated, _Unusual, *CORRUPT):
+        return None
+    return walk.stats if collector.state.complete else None
+
+
+class _Walk:
+    def __init__(self, collector):
+        self.c = collector
+        self.first: dict[int, bytes] = {}   # first payload per channel id
+        self.plans: dict[tuple, object] = {}
+        self.stats = {"bulk": 0, "single": 0}
+
+    def run(self, f, size: int) -> None:
+        pending: list[bytes] = []
+        for op, body in records(f, size):
+            if op == Opcode.MESSAGE:
+                pending.append(_HEAD.pack(op, len(body)) + body)
+                if len(pending) >= _BATCH:
+                    self.chunk(b"".join(pending))
+                    pending.clear()
+                continue
+            if pending:
+                self.chunk(b"".join(pending))
+                pending.clear()
+            if op == Opcode.CHUNK:
+                self.chunk(decompress(Chunk.read(ReadDataStream(io.BytesIO(body)))))
+            elif op == Opcode.FOOTER:
+                self.c.state.complete = True
+                return
+            else:
+                route(small(op, body), self.c.state)
+
+    def chunk(self, data: bytes) -> None:
+        """All records of decompressed chunk ``data``: one by one up to the last
+        schema/channel record and first message of a channel, the rest in bulk."""
+        buf = np.frombuffer(data, dtype=np.uint8)
+        cap = len(buf) // 9 + 1
+        op, cid, start, end = (np.empty(cap, dtype=np.int64) for _ in range(4))
+        log, pub = np.empty(cap, dtype=np.uint64), np.empty(cap, dtype=np.uint64)
+        n = K.walk_records(buf, op, cid, log, pub, start, end)
+        if n == K.MALFORMED:
+            raise _Unusual
+        op, cid, log, pub, start, end = op[:n], cid[:n], log[:n], pub[:n], start[:n], end[:n]
+        if n and max(int(log.max()), int(pub.max())) >= 2**63:
+            raise _Unusual  # the one-by-one path turns such times into floats
+        split = self.split(op, cid)
+        for k in range(split):
+            self.record(data, int(op[k]), int(start[k]), int(end[k]))
+        msg = np.flatnonzero(op[split:] == K.OP_MESSAGE) + split
+        cid, log, pub, start, end = cid[msg], log[msg], pub[msg], start[msg], end[msg]
+        slow = self.bulk_topics(buf, cid, log.view(np.int64), pub.view(np.int64), start, end)
+        for k in np.flatnonzero(np.isin(cid, slow)).tolist():
+            self.record(data, K.OP_MESSAGE, int(start[k]), int(end[k]))
+
+    def split(self, op, cid) -> int:
+        """Number of leading records to go one by one: through the last schema/channel record
+        and the first message of every channel seen for the first time."""
+        other = np.flatnonzero((op == K.OP_SCHEMA) | (op == K.OP_CHANNEL))
+        split = int(other[-1]) + 1 if len(other) else 0
+        ids, first = np.unique(cid, return_index=True)
+        known = self.c.state.channels
+        for i, k in zip(ids.tolist(), first.tolist()):
+            if i >= 0 and i not in self.first and (len(other) or i in known):
+                split = max(split, k + 1)
+        return split
+
+    def record(self, data: bytes, op: int, start: int, end: int) -> None:
+        """One record of a chunk, as the salvage scan handles it."""
+        if op == K.OP_MESSAGE:
+            r = message(data, start - 22, end)
+        elif op in (K.OP_SCHEMA, K.OP_CHANNEL):
+            r = small(op, data[start:end])
+        else:
+            return
+        ch = route(r, self.c.state)
+        if ch is not None:
+            self.single(ch, r)
+
+    def single(self, ch, msg) -> None:
+        self.first.setdefault(ch.id, msg.data)
+        self.stats["single"] += 1
+        self.c.message(ch, msg)
+
+    def bulk_topics(self, buf, cid, log, pub, start, end):
+        """Extract the messages (after ``split``) of the topics that can go in bulk; returns
+        the channel ids left for one by one."""
+        c, channels = self.c, self.c.state.channels
+        by_topic: dict[str, list[int]] = {}
+        for i in np.unique(cid).tolist():
+            ch = channels.get(i)
+            if ch is not None and ch.topic not in c.skip:
+                by_topic.setdefault(ch.topic, []).append(i)
+        slow: list[int] = []
+        for topic, ids in by_topic.items():
+            owners = [s for s in c.sigs if s.topic == topic]
+            plan = self.plan(topic, ids[0], owners) if len(ids) == 1 and owners else None
+            sel = cid == ids[0]
+            got = None if plan is None else _extract(plan, buf, start[sel], end[sel],
+                                                    log[sel], pub[sel])
+            if got is None:
+                slow += ids
+                continue
+            times, values = got
+            for sig, v in zip(owners, values):
+                sig.extend(v, times)
+            self.stats["bulk"] += len(times)
+        return slow
+
+    def plan(self, topic: str, cid: int, owners):
+        """(layout, value places, time source) of channel ``cid``, or None."""
+        c = self.c
+        ok = c.tfield_ok.get(topic)
+        key = (cid, tuple(s.flag for s in owners), ok)
+        if key not in self.plans:
+            ch = c.state.channels[cid]
+            self.plans[key] = _plan(layout_of(ch, c.state.schemas.get(ch.schema_id),
+                                              self.first[cid]), owners, c.mode, c.tsel, ok)
+        return self.plans[key]
+
+
+def _plan(got, owners, mode, tsel, ok):
+    if got is None:
+        return None
+    layout, tapped = got
+    places = [place_of(_resolve(tapped, s.sel.steps)) for s in owners]
+    if mode == "log_time" or (mode in ("header", "field") and not ok):
+        when = ("log_time",)
+    elif mode == "publish_time":
+        when = ("publish_time",)
+    elif mode == "header":
+        try:
+            stamp = header_stamp(tapped)
+        except _LOOKUP:
+            return None
+        if not all(isinstance(s, ITok) for s in stamp):
+            return None  # int(float) seconds: one by one
+        when = ("header", *map(place_of, stamp))
+    else:
+        when = ("field", place_of(_resolve(tapped, tsel.steps)))
+    times = list(when[1:])
+    if None in places or None in times or any(_unsigned64(p) for p in times):
+        return None
+    return layout, places, when
+
+
+def _unsigned64(place) -> bool:
+    """A uint64 time: the one-by-one path turns those above 2**63 into floats."""
+    return isinstance(place, tuple) and place[1].kind == "u" and place[1].itemsize == 8
+
+
+def _resolve(msg, steps):
+    try:
+        return resolve(msg, steps)
+    except _LOOKUP:
+        return None
+
+
+def _extract(plan, buf, start, end, log, pub):
+    """(times, [float64 values per owner]) of one channel's messages in a chunk, or None if
+    one of them does not fit the plan."""
+    layout, places, when = plan
+    got = layout.extract(buf, start, end, places + list(when[1:]))
+    if got is None:
+        return None
+    values = [v.astype(np.float64) for v in got[:len(places)]]
+    extra = got[len(places):]
+    if when[0] == "log_time":
+        return log, values
+    if when[0] == "publish_time":
+        return pub, values
+    if when[0] == "field":
+        t = extra[0]
+        return (t.astype(np.int64) if t.dtype.kind in "iu" else t.astype(np.float64)), values
+    sec, nsec = extra
+    if sec.dtype.kind not in "iu" or nsec.dtype.kind not in "iu":
+        return None
+    sec, nsec = sec.astype(np.int64), nsec.astype(np.int64)
+    if len(sec) and (np.abs(sec).max() > _MAX_SEC or np.abs(nsec).max() > _MAX_SEC):
+        return None
+    return sec * 1_000_000_000 + nsec, values

@@ -1,0 +1,301 @@
+"""The bulk MCAP path (mcap_bulk) against the stock mcap reader and against the message-by-
+message path, on every layout the mcap writers produce: chunked or not, zstd / lz4 / none,
+with or without summary and message indexes, CDR alignment padding, unknown records,
+out-of-order chunks, interleaved channels; JSON numbers against json.loads; fallbacks."""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer as Ros2Writer
+
+from fdi_audit.errors import FdiAuditError
+from fdi_audit.logs.mcap_bulk import collect_bulk
+from fdi_audit.logs.mcap_reader import _Collector, _read
+from fdi_audit.logs.mcap_scan import ScanState
+
+from test_logs_mcap import COMPRESSIONS, JOINT_STATE, write_proto
+
+N = 1500
+ROS2_SEL = ("/cmd:data", "/joint_states:position[name=servo]")
+LAYOUTS = [dict(compression=c, chunked=True, summary=s, chunk_size=k)
+           for c in COMPRESSIONS for s in (True, False) for k in (4096, 64 * 1024)] + \
+          [dict(compression="none", chunked=False, summary=s, chunk_size=4096)
+           for s in (True, False)]
+LAYOUT_IDS = [f"{d['compression']}-{'chunked' if d['chunked'] else 'unchunked'}-"
+              f"{'summary' if d['summary'] else 'bare'}-{d['chunk_size']}" for d in LAYOUTS]
+
+
+def signal(n=N, seed=0):
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal(n)
+    return u, np.cumsum(u) * 0.01 + rng.standard_normal(n) * 1e-3
+
+
+def ros2_source(n=N, *, names=None, frames=None, late_ns=0, extra=True) -> bytes:
+    """u as std_msgs/Float64 on /cmd, y as JointState position[name=servo] on /joint_states
+    (odd-length strings: alignment padding), an unselected /extra topic interleaved.
+    ``names(k)`` / ``frames(k)``: per-message joint names / frame_id (variable layout)."""
+    u, y = signal(n)
+    f = io.BytesIO()
+    w = Ros2Writer(f, chunk_size=1 << 30, compression=CompressionType.NONE)
+    fl = w.register_msgdef("std_msgs/msg/Float64", "float64 data")
+    js = w.register_msgdef("sensor_msgs/msg/JointState", JOINT_STATE)
+    for k in range(n):
+        ns = 10**9 + k * 20_000_000
+        w.write_message("/cmd", fl, {"data": u[k]}, log_time=ns, publish_time=ns + 7, sequence=k)
+        nm = names(k) if names else ["wheel", "servo"]
+        w.write_message("/joint_states", js, {
+            "header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9},
+                       "frame_id": frames(k) if frames else "base"},
+            "name": nm, "position": [0.5 * i for i in range(len(nm) - 1)] + [y[k]],
+            "velocity": [u[k]] * len(nm), "effort": []},
+            log_time=ns + late_ns, publish_time=ns + 11, sequence=k)
+        if extra and k % 3 == 0:
+            w.write_message("/extra", fl, {"data": -u[k]}, log_time=ns + 1)
+    w.finish()
+    return f.getvalue()
+
+
+def json_source(n=N, *, payload=None) -> bytes:
+    """{"t": .., "u": .., "y": ..} on /servo (``payload(k, u, y)`` overrides), /extra interleaved."""
+    u, y = signal(n)
+    f = io.BytesIO()
+    w = Writer(f, chunk_size=1 << 30, compression=CompressionType.NONE)
+    w.start()
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    cid = w.register_channel("/servo", "json", sid)
+    xid = w.register_channel("/extra", "json", sid)
+    for k in range(n):
+        ns = k * 20_000_000
+        data = payload(k, u[k], y[k]) if payload else \
+            json.dumps({"t": k * 0.02, "u": u[k], "y": y[k], "tag": "a\"b,1"}).encode()
+        w.add_message(cid, log_time=ns, publish_time=ns + 5, sequence=k, data=data)
+        if k % 4 == 0:
+            w.add_message(xid, log_time=ns, publish_time=ns, data=b'{"u": 1, "q": [1, 2]}')
+    w.finish()
+    return f.getvalue()
+
+
+def relayout(src: bytes, *, compression="zstd", chunked=True, summary=True, chunk_size=4096,
+             reverse_halves=False, junk=False) -> bytes:
+    """The messages of ``src`` rewritten by the mcap writer in another layout (file order
+    kept, or the second half first: chunks out of log-time order); ``junk``: metadata and
+    attachment records between them."""
+    reader = make_reader(io.BytesIO(src))
+    msgs = list(reader.iter_messages(log_time_order=False))
+    if reverse_halves:
+        msgs = msgs[len(msgs) // 2:] + msgs[:len(msgs) // 2]
+    out = io.BytesIO()
+    w = Writer(out, compression=COMPRESSIONS[compression], use_chunking=chunked,
+               chunk_size=chunk_size, use_summary_offsets=summary, use_statistics=summary,
+               index_types=IndexType.ALL if summary else IndexType.NONE,
+               repeat_channels=summary, repeat_schemas=summary)
+    w.start(profile="", library="test")
+    ids = {}
+    for schema, channel, m in msgs:
+        if channel.id not in ids:
+            sid = 0 if schema is None else w.register_schema(schema.name, schema.encoding,
+                                                            schema.data)
+            ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid)
+        if junk and m.sequence % 50 == 0:  # top-level records between chunks, skipped
+            w.add_metadata("note", {"k": str(m.sequence)})
+            w.add_attachment(m.log_time, m.log_time, "a.bin", "application/octet-stream",
+                             b"\x00" * 13)
+        w.add_message(ids[channel.id], log_time=m.log_time, publish_time=m.publish_time,
+                      sequence=m.sequence, data=m.data)
+    w.finish()
+    return out.getvalue()
+
+
+def stock_signals(data: bytes, selectors, time="log_time"):
+    """(values, times) per selector in file order, from the stock reader and decoders."""
+    reader = make_reader(io.BytesIO(data))
+    decoders = DecoderFactory()
+    out = []
+    for sel in selectors:
+        topic, path = sel.split(":")
+        vals, times = [], []
+        for schema, channel, m in reader.iter_messages(topics=[topic], log_time_order=False):
+            d = json.loads(m.data) if channel.message_encoding == "json" else \
+                decoders.decoder_for(channel.message_encoding, schema)(m.data)
+            vals.append(_pick(d, path))
+            times.append({"log_time": m.log_time, "publish_time": m.publish_time}[time])
+        out.append((np.array(vals, dtype=np.float64), np.array(times, dtype=np.int64)))
+    return out
+
+
+def _pick(d, path):
+    if path == "position[name=servo]":
+        return d.position[list(d.name).index("servo")]
+    return d[path] if isinstance(d, dict) else getattr(d, path)
+
+
+def bulk_collect(path, selectors, time="log_time"):
+    """The collector filled by the bulk path, and its stats."""
+    size = path.stat().st_size
+    c = _Collector(path.name, ScanState(size), [], selectors[0], selectors[1], time, 1.0)
+    with open(path, "rb") as f:
+        stats = collect_bulk(f, size, c)
+    return c, stats
+
+
+def same_log(a, b):
+    for name in ("t", "u", "y"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name  # -0.0, bits
+    assert (a.sample_time, a.t0, a.pieces, a.jitter, a.warnings) == \
+        (b.sample_time, b.t0, b.pieces, b.jitter, b.warnings)
+
+
+def read_both(path, selectors, time="t"):
+    kw = dict(time_col=time, input_col=selectors[0], output_col=selectors[1], time_unit="s",
+              sample_time=None)
+    fast, stats = _read(path, bulk=True, **kw)
+    slow, none = _read(path, bulk=False, **kw)
+    assert none is None
+    same_log(fast, slow)
+    return fast, stats
+
+
+@pytest.fixture(scope="module")
+def sources():
+    return {"ros2": ros2_source(), "json": json_source()}
+
+
+@pytest.mark.parametrize("layout", LAYOUTS, ids=LAYOUT_IDS)
+@pytest.mark.parametrize("kind", ["ros2", "json"])
+def test_bulk_equals_stock_reader_and_one_by_one(sources, tmp_path, kind, layout):
+    sel = ROS2_SEL if kind == "ros2" else ("/servo:u", "/servo:y")
+    p = tmp_path / "a.mcap"
+    p.write_bytes(relayout(sources[kind], **layout))
+    c, stats = bulk_collect(p, sel)
+    ref = stock_signals(p.read_bytes(), sel)
+    for sig, (v, t) in zip(c.sigs, ref):
+        assert np.frombuffer(sig.values).tobytes() == v.tobytes()
+        assert np.array_equal(np.frombuffer(sig.times, dtype=np.int64), t)
+    assert stats["bulk"] > 0.9 * N * (2 if kind == "ros2" else 1)  # the bulk path did the work
+    log, _ = read_both(p, sel)
+    assert len(log) == N
+
+
+@pytest.mark.parametrize("time", ["t", "log_time", "publish_time", "header"])
+def test_time_bases_out_of_order_chunks_and_unknown_records(tmp_path, time):
+    p = tmp_path / "o.mcap"
+    p.write_bytes(relayout(ros2_source(late_ns=3_000_000), reverse_halves=True, junk=True))
+    log, stats = read_both(p, ROS2_SEL, time)
+    assert len(log) >= N - 1 and stats["bulk"] > 1.8 * N  # y 3 ms late: one sample less
+    assert np.all(np.diff(log.t) > 0)
+    pj = tmp_path / "j.mcap"
+    pj.write_bytes(relayout(json_source(), reverse_halves=True, junk=True))
+    for t in (time, "/servo:t"):
+        if t != "header":
+            log, stats = read_both(pj, ("/servo:u", "/servo:y"), t)
+            assert len(log) == N and stats["bulk"] > 0.9 * N
+
+
+def test_variable_layouts_fall_back_per_chunk(tmp_path):
+    """Joint names or frame_id changing mid-file, keys reordered, a nested value: the same
+    result as one by one, with the odd chunks decoded one by one."""
+    cases = {
+        "names": ros2_source(names=lambda k: ["wheel", "servo"] if k < N // 2 else
+                             ["arm", "wheel", "servo"]),
+        "frames": ros2_source(frames=lambda k: "base" if k % 200 else "base_link_long"),
+        "json-keys": json_source(payload=lambda k, u, y: json.dumps(
+            {"u": u, "y": y} if k % 300 != 150 else {"y": y, "u": u}).encode()),
+        "json-nested": json_source(payload=lambda k, u, y: json.dumps(
+            {"u": u, "y": y, "q": [1, {"a": k}] if k % 97 != 5 else [1, {"a": -k, "b": 2.5}]}).encode()),
+    }
+    for name, src in cases.items():
+        p = tmp_path / f"{name}.mcap"
+        p.write_bytes(relayout(src, chunk_size=2048))
+        sel = ROS2_SEL if not name.startswith("json") else ("/servo:u", "/servo:y")
+        log, stats = read_both(p, sel, "log_time")
+        assert stats["single"] > 10 and stats["bulk"] > N // 2, name
+
+
+def test_protobuf_and_undecodable_channels_one_by_one(tmp_path):
+    u, y = signal()
+    p = write_proto(tmp_path / "p.mcap", np.arange(N) * 0.02, u, y, compression="lz4")
+    log, stats = read_both(p, ("/servo:u", "/servo:y"))
+    assert stats["bulk"] == 0 and np.array_equal(log.u, u)
+
+
+def test_later_message_missing_field_same_error(tmp_path):
+    src = json_source(payload=lambda k, u, y: json.dumps(
+        {"u": u, "y": y} if k != 900 else {"u": u}).encode())
+    p = tmp_path / "m.mcap"
+    p.write_bytes(relayout(src))
+    errors = []
+    for bulk in (True, False):
+        with pytest.raises(FdiAuditError) as e:
+            _read(p, "t", "/servo:u", "/servo:y", "s", None, bulk)
+        errors.append(str(e.value))
+    assert errors[0] == errors[1] and "message 901" in errors[0]
+
+
+@pytest.mark.parametrize("cut", [0.3, 0.77, 0.999])
+def test_damaged_files_take_the_salvage_path(tmp_path, cut):
+    data = relayout(json_source(), chunk_size=2048)
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(data[: int(cut * len(data))])
+    assert bulk_collect(p, ("/servo:u", "/servo:y"))[1] is None
+    log, stats = read_both(p, ("/servo:u", "/servo:y"))
+    assert stats is None and any("truncated" in w or "footer" in w for w in log.warnings)
+    bad = bytearray(relayout(json_source(), chunk_size=2048, compression="none"))
+    i = bad.index(b'"u": ', len(bad) // 2)
+    bad[i + 7] ^= 0x10  # a digit changes: that chunk's CRC fails
+    p.write_bytes(bytes(bad))
+    log, stats = read_both(p, ("/servo:u", "/servo:y"))
+    assert stats is None and any("corrupt" in w for w in log.warnings)
+
+
+NUMBERS = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.floats(allow_nan=False, allow_infinity=False).map(lambda x: f"{x:.17e}"),
+    st.floats(allow_nan=False, allow_infinity=False, width=32).map(lambda x: f"{x:.9g}"),
+    st.integers(-10**19, 10**19).map(str),
+    st.tuples(st.integers(0, 10**19), st.integers(-400, 400)).map(lambda t: f"{t[0]}e{t[1]}"),
+    st.tuples(st.integers(0, 10**6), st.text("0123456789", min_size=1, max_size=22),
+              st.sampled_from(["", "E+3", "e-07", "E0"])).map(lambda t: f"-{t[0]}.{t[1]}{t[2]}"),
+    st.sampled_from(["-0", "0", "-0.0", "0e0", "1E400", "-1e400", "2.4703282292062328e-324",
+                     "4.9406564584124654e-324", "2.2250738585072011e-308", "1.7976931348623158e308",
+                     "9007199254740993", "0.1", "123456789012345678901234567890"]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(NUMBERS, min_size=1, max_size=40))
+def test_json_numbers_are_json_loads_floats(numbers):
+    """Bulk-extracted JSON numbers are bit for bit float(json.loads(...)), ints included."""
+    from fdi_audit.logs.mcap_layout import layout_of
+    from mcap.records import Channel
+    msgs = [f'{{"k": [1, "x\\"9"], "v": {t}}}'.encode() for t in ["1.5"] + numbers]
+    ch = Channel(id=1, topic="/j", message_encoding="json", metadata={}, schema_id=0)
+    layout, tapped = layout_of(ch, None, msgs[0])
+    buf = np.frombuffer(b"".join(msgs), dtype=np.uint8)
+    ends = np.cumsum([len(m) for m in msgs])
+    starts = ends - [len(m) for m in msgs]
+    got = layout.extract(buf, starts, ends, [tapped["v"].place])
+    want = [float(json.loads(m)["v"]) for m in msgs]
+    if got is None:  # a number beyond the kernel's digits: decoded one by one instead
+        assert any(_beyond_kernel(t) for t in numbers)
+        return
+    assert got[0].astype(np.float64).tobytes() == np.array(want).tobytes()
+
+
+def _beyond_kernel(token: str) -> bool:
+    """More than 18 digits of an int, 19 significant digits or 4 exponent digits."""
+    m = re.fullmatch(r"-?(\d+)(?:\.(\d+))?(?:[eE][-+]?(\d+))?", token)
+    whole, frac, exp = m.groups()
+    if frac is None and exp is None:
+        return len(whole) > 18
+    return len((whole + (frac or "")).lstrip("0")) > 19 or len(exp or "") > 4
