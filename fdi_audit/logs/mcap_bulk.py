@@ -109,11 +109,10 @@ class _Walk:
         and the first message of every channel seen for the first time."""
         other = np.flatnonzero((op == K.OP_SCHEMA) | (op == K.OP_CHANNEL))
         split = int(other[-1]) + 1 if len(other) else 0
-        ids, first = np.unique(cid, return_index=True)
         known = self.c.state.channels
-        for i, k in zip(ids.tolist(), first.tolist()):
-            if i >= 0 and i not in self.first and (len(other) or i in known):
-                split = max(split, k + 1)
+        for i in _ids(cid):
+            if i not in self.first and (len(other) or i in known):
+                split = max(split, int(np.argmax(cid == i)) + 1)
         return split
 
     def record(self, data: bytes, op: int, start: int, end: int) -> None:
@@ -138,7 +137,7 @@ class _Walk:
         the channel ids left for one by one."""
         c, channels = self.c, self.c.state.channels
         by_topic: dict[str, list[int]] = {}
-        for i in np.unique(cid).tolist():
+        for i in _ids(cid):
             ch = channels.get(i)
             if ch is not None and ch.topic not in c.skip:
                 by_topic.setdefault(ch.topic, []).append(i)
@@ -168,6 +167,11 @@ class _Walk:
             self.plans[key] = _plan(layout_of(ch, c.state.schemas.get(ch.schema_id),
                                               self.first[cid]), owners, c.mode, c.tsel, ok)
         return self.plans[key]
+
+
+def _ids(cid: np.ndarray) -> list[int]:
+    """The channel ids (uint16, -1 for other records) present in ``cid``."""
+    return np.flatnonzero(np.bincount(cid[cid >= 0], minlength=1)).tolist()
 
 
 def _plan(got, owners, mode, tsel, ok):
