@@ -170,18 +170,17 @@ def main() -> None:
     args.dir.mkdir(parents=True, exist_ok=True)
     check_cdr_encoding()
     warm_up(args.dir)
-    out = {}
     for kind in args.formats:
         print(f"{kind}: {args.pairs} message pairs", flush=True)
         big = log_file(args.dir, kind, args.pairs)
         res = {"file_mib": big.stat().st_size / 2**20, **read_rates(big, args.pairs)}
         small = log_file(args.dir, kind, args.compare_pairs)
         res.update(compare_rates(small, args.compare_pairs))
+        print(json.dumps({kind: res}, indent=1), flush=True)
         if not args.no_analyze:
             for preset in (None, "paper"):
-                res[f"analyze_{preset or 'default'}"] = analyze(big, args.pairs, preset)
-        out[kind] = res
-        print(json.dumps({kind: res}, indent=1), flush=True)
+                got = analyze(big, args.pairs, preset)
+                print(json.dumps({f"{kind} analyze {preset or 'default'}": got}), flush=True)
     print(f"rss of this process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB"
           f"; cpu count {os.cpu_count()}")
 

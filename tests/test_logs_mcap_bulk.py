@@ -67,7 +67,7 @@ def ros2_source(n=N, *, names=None, frames=None, late_ns=0, extra=True) -> bytes
 
 
 def json_source(n=N, *, payload=None) -> bytes:
-    """{"t": .., "u": .., "y": ..} on /servo (``payload(k, u, y)`` overrides), /extra interleaved."""
+    """{"t", "u", "y", "tag"} on /servo (``payload(k, u, y)`` instead), /extra interleaved."""
     u, y = signal(n)
     f = io.BytesIO()
     w = Writer(f, chunk_size=1 << 30, compression=CompressionType.NONE)
@@ -213,7 +213,7 @@ def test_variable_layouts_fall_back_per_chunk(tmp_path):
         "json-keys": json_source(payload=lambda k, u, y: json.dumps(
             {"u": u, "y": y} if k % 300 != 150 else {"y": y, "u": u}).encode()),
         "json-nested": json_source(payload=lambda k, u, y: json.dumps(
-            {"u": u, "y": y, "q": [1, {"a": k}] if k % 97 != 5 else [1, {"a": -k, "b": 2.5}]}).encode()),
+            {"u": u, "y": y, "q": [1, {"a": k}] if k % 97 != 5 else [{"b": 2.5}]}).encode()),
     }
     for name, src in cases.items():
         p = tmp_path / f"{name}.mcap"
@@ -230,17 +230,24 @@ def test_protobuf_and_undecodable_channels_one_by_one(tmp_path):
     assert stats["bulk"] == 0 and np.array_equal(log.u, u)
 
 
-def test_later_message_missing_field_same_error(tmp_path):
-    src = json_source(payload=lambda k, u, y: json.dumps(
-        {"u": u, "y": y} if k != 900 else {"u": u}).encode())
+@pytest.mark.parametrize("odd,why", [('{"u": 0.5}', "message 901"),
+                                     ('{"u": 0.5, "y": 1.0, "n": 1' + "0" * 5000 + "}",
+                                      "not valid JSON"),
+                                     ('{"u": 0.5, "y": "1.0", "n": 7}', "message 901")])
+def test_later_odd_message_same_error(tmp_path, odd, why):
+    """Message 901 lacks y, carries an int json.loads refuses, or a string: the bulk path
+    leaves its chunk to the one-by-one path, which raises the same error."""
+    def payload(k, u, y):
+        return (json.dumps({"u": u, "y": y, "n": 7}) if k != 900 else odd).encode()
+
     p = tmp_path / "m.mcap"
-    p.write_bytes(relayout(src))
+    p.write_bytes(relayout(json_source(payload=payload)))
     errors = []
     for bulk in (True, False):
         with pytest.raises(FdiAuditError) as e:
             _read(p, "t", "/servo:u", "/servo:y", "s", None, bulk)
         errors.append(str(e.value))
-    assert errors[0] == errors[1] and "message 901" in errors[0]
+    assert errors[0] == errors[1] and why in errors[0]
 
 
 @pytest.mark.parametrize("cut", [0.3, 0.77, 0.999])

@@ -2,7 +2,7 @@
 
 ``collect_bulk(f, size, collector)`` walks the file forward like ``mcap_scan.scan``, but
 decompresses each chunk once, finds its message records in one numba pass
-(``mcap_kernels.walk_messages``) and, for every selected channel whose first message gave a
+(``mcap_kernels.walk_records``) and, for every selected channel whose first message gave a
 layout (``mcap_layout``), checks and extracts the selected numbers of all its messages in
 the chunk at once. The collector's own ``message`` (the one-by-one path) still decodes:
 
@@ -24,7 +24,6 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Chunk
 
-from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs import mcap_kernels as K
 from fdi_audit.logs.fields import resolve
 from fdi_audit.logs.mcap_layout import ITok, layout_of, place_of
@@ -48,8 +47,6 @@ def collect_bulk(f, size: int, collector) -> dict | None:
     walk = _Walk(collector)
     try:
         walk.run(f, size)
-    except FdiAuditError:
-        raise
     except (Truncated, _Unusual, *CORRUPT):
         return None
     return walk.stats if collector.state.complete else None
@@ -61,6 +58,7 @@ class _Walk:
         self.first: dict[int, bytes] = {}   # first payload per channel id
         self.plans: dict[tuple, object] = {}
         self.stats = {"bulk": 0, "single": 0}
+        self.out = np.empty((6, 0), dtype=np.int64)  # walk_records' outputs, reused
 
     def run(self, f, size: int) -> None:
         pending: list[bytes] = []
@@ -86,9 +84,10 @@ class _Walk:
         """All records of decompressed chunk ``data``: one by one up to the last
         schema/channel record and first message of a channel, the rest in bulk."""
         buf = np.frombuffer(data, dtype=np.uint8)
-        cap = len(buf) // 9 + 1
-        op, cid, start, end = (np.empty(cap, dtype=np.int64) for _ in range(4))
-        log, pub = np.empty(cap, dtype=np.uint64), np.empty(cap, dtype=np.uint64)
+        if self.out.shape[1] <= len(buf) // 9:  # records are >= 9 bytes
+            self.out = np.empty((6, len(buf) // 9 + 1), dtype=np.int64)
+        op, cid, log, pub, start, end = self.out
+        log, pub = log.view(np.uint64), pub.view(np.uint64)
         n = K.walk_records(buf, op, cid, log, pub, start, end)
         if n == K.MALFORMED:
             raise _Unusual
@@ -98,11 +97,12 @@ class _Walk:
         split = self.split(op, cid)
         for k in range(split):
             self.record(data, int(op[k]), int(start[k]), int(end[k]))
-        msg = np.flatnonzero(op[split:] == K.OP_MESSAGE) + split
-        cid, log, pub, start, end = cid[msg], log[msg], pub[msg], start[msg], end[msg]
-        slow = self.bulk_topics(buf, cid, log.view(np.int64), pub.view(np.int64), start, end)
-        for k in np.flatnonzero(np.isin(cid, slow)).tolist():
-            self.record(data, K.OP_MESSAGE, int(start[k]), int(end[k]))
+        cid, start, end = cid[split:], start[split:], end[split:]  # cid -1: not a message
+        slow = self.bulk_topics(buf, cid, log[split:].view(np.int64),
+                                pub[split:].view(np.int64), start, end)
+        if slow:
+            for k in np.flatnonzero(np.isin(cid, slow)).tolist():
+                self.record(data, K.OP_MESSAGE, int(start[k]), int(end[k]))
 
     def split(self, op, cid) -> int:
         """Number of leading records to go one by one: through the last schema/channel record
@@ -145,7 +145,7 @@ class _Walk:
         for topic, ids in by_topic.items():
             owners = [s for s in c.sigs if s.topic == topic]
             plan = self.plan(topic, ids[0], owners) if len(ids) == 1 and owners else None
-            sel = cid == ids[0]
+            sel = np.flatnonzero(cid == ids[0])
             got = None if plan is None else _extract(plan, buf, start[sel], end[sel],
                                                     log[sel], pub[sel])
             if got is None:

@@ -40,7 +40,6 @@ POW5_HI, POW5_LO = _pow5_table()
 
 _U = np.uint64
 _M32 = _U(0xFFFFFFFF)
-_ALL = _U(0xFFFFFFFFFFFFFFFF)
 _PRECISION_MASK = _U(0xFFFFFFFFFFFFFFFF >> 55)  # 52 mantissa bits + 3
 
 

@@ -134,6 +134,16 @@ def _number(buf, p, end):
     return i, FLOAT, 0, eisel_lemire(w, np.int64(exp - frac), neg, POW5_HI, POW5_LO)
 
 
+@njit(cache=True, inline="always")
+def _string_state(c, in_str, esc):
+    """(inside a string, after a backslash) once byte ``c`` (not part of a number) is read."""
+    if not in_str:
+        return c == 34, False
+    if esc:
+        return True, False
+    return c != 34, c == 92
+
+
 @njit(cache=True)
 def json_template(buf, start, end, template, slots):
     """Split one JSON message into its bytes outside number tokens (``template``) and the
@@ -152,15 +162,7 @@ def json_template(buf, start, end, template, slots):
             k += 1
             i = stop
             continue
-        if in_str:
-            if esc:
-                esc = False
-            elif c == 92:
-                esc = True
-            elif c == 34:
-                in_str = False
-        elif c == 34:
-            in_str = True
+        in_str, esc = _string_state(c, in_str, esc)
         template[j] = c
         j += 1
         i += 1
@@ -172,7 +174,7 @@ def json_match(buf, start, end, template, slots, want, ival, fbits, kind):
     """For every message [start[i], end[i]): check it has the ``template`` with number tokens
     at ``slots``, and write token ``want[c]`` into column c of ``ival`` / ``fbits`` /
     ``kind`` (each (n, len(want))). Returns the index of the first message that does not
-    match or has an UNSUPPORTED wanted token, -1 if all do."""
+    match or has an UNSUPPORTED token, -1 if all do."""
     nt, ns = len(template), len(slots)
     col = np.full(ns, -1, dtype=np.int64)
     for c in range(len(want)):
@@ -185,11 +187,9 @@ def json_match(buf, start, end, template, slots, want, ival, fbits, kind):
                 if k >= ns or slots[k] != j:
                     return m
                 stop, kd, iv, fb = _number(buf, i, e)
-                if stop < 0:
+                if stop < 0 or kd == UNSUPPORTED:  # json.loads may refuse a huge int
                     return m
                 if col[k] >= 0:
-                    if kd == UNSUPPORTED:
-                        return m
                     ival[m, col[k]] = iv
                     fbits[m, col[k]] = fb
                     kind[m, col[k]] = kd
@@ -198,15 +198,7 @@ def json_match(buf, start, end, template, slots, want, ival, fbits, kind):
                 continue
             if j >= nt or c != template[j]:
                 return m
-            if in_str:
-                if esc:
-                    esc = False
-                elif c == 92:
-                    esc = True
-                elif c == 34:
-                    in_str = False
-            elif c == 34:
-                in_str = True
+            in_str, esc = _string_state(c, in_str, esc)
             j += 1
             i += 1
         if j != nt or k != ns:

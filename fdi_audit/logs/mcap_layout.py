@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_audit.logs import mcap_kernels as K
+from fdi_audit.logs.mcap_decode import MAX_JSON
 
 
 class ITok(int):
@@ -69,6 +70,8 @@ class JsonLayout:
         """The number tokens ``places`` (token indices) of every message: int64 where all
         are integers, else float64 (an integer as ``float(int)``); None on a mismatch."""
         n, w = len(start), len(places)
+        if n and int((end - start).max()) > MAX_JSON:
+            return None  # refused one by one
         ival = np.empty((n, w), dtype=np.int64)
         fbits = np.empty((n, w), dtype=np.uint64)
         kind = np.empty((n, w), dtype=np.int64)

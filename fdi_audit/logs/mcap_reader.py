@@ -5,7 +5,9 @@ Selectors: ``FIELD`` (any topic whose messages carry it) or ``TOPIC:PATH`` (see
 grid (``align``). Time base (``time_col``): ``"header"`` = the message's header.stamp
 (or protobuf ``timestamp``); ``"log_time"`` / ``"publish_time"``; a numeric field name /
 ``TOPIC:PATH`` read in ``time_unit``; the default ``"t"`` falls back to log_time when no
-such field exists. Damaged files are salvaged as far as they can be read (``mcap_scan``).
+such field exists. Damaged files are salvaged as far as they can be read (``mcap_scan``);
+undamaged files from ``BULK_MIN_BYTES`` on are read in bulk (``mcap_bulk``), with the same
+result.
 """
 
 from __future__ import annotations
@@ -113,9 +115,7 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
                            f"exists and is readable") from None
 
     def collector():
-        warnings: list[str] = []
-        return _Collector(source, ScanState(size), warnings, input_col, output_col, time_col,
-                          divisor)
+        return _Collector(source, ScanState(size), [], input_col, output_col, time_col, divisor)
 
     stats = None
     with f:
@@ -124,9 +124,10 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
             if bulk or (bulk is None and size >= BULK_MIN_BYTES):
                 from fdi_audit.logs.mcap_bulk import collect_bulk
                 stats = collect_bulk(f, size, c)
+                if stats is None:  # damaged or unusual: start again
+                    f.seek(0)
+                    c = collector()
             if stats is None:  # message by message, salvaging what a damaged file holds
-                f.seek(0)
-                c = collector()
                 for ch, msg in scan(f, size, None, c.warnings, c.state, source):
                     c.message(ch, msg)
             fields, tdiv = c.finish()
@@ -219,8 +220,8 @@ class _Collector:
                 raise SelectorError(f"the selected topics of {source} ({listing(bare)}) have "
                                     f"no header.stamp; leave --time unset to use log_time")
             if bare:
-                self.warnings.append(f"{source}: {listing(bare)} has no header.stamp; "
-                                           f"its log_time is used with --time header")
+                self.warnings.append(f"{source}: {listing(bare)} has no header.stamp; its "
+                                     f"log_time is used with --time header")
         tdiv = {"field": self.divisor}.get(mode, 1e9)
         if mode == "field" and not any(ok.values()):
             tdiv = 1e9  # default "t" fell back to log_time everywhere
@@ -330,8 +331,9 @@ def _arrays(sig, tdiv, source):
                            f"{source}; record a longer log")
     raw = np.frombuffer(sig.times, dtype=np.int64 if sig.times.typecode == "q" else np.float64)
     v = np.frombuffer(sig.values, dtype=np.float64)
-    order = np.argsort(raw, kind="stable")
-    raw, v = raw[order], v[order]
+    if raw.dtype != np.int64 or (raw[1:] < raw[:-1]).any():  # int64 in order: sort = identity
+        order = np.argsort(raw, kind="stable")
+        raw, v = raw[order], v[order]
     locate = lambda i: f"message {i + 1} on {sig.topic}"  # noqa: E731
     check_finite(v, f"field {sig.sel.text!r}", source=source, locate=locate)
     if raw.dtype != np.int64:

@@ -87,12 +87,7 @@ def small(op: int, body: bytes):
 
 def _chunk_records(chunk: Chunk) -> list:
     """Schema/Channel/Message records of ``chunk``; raises on any malformed record."""
-    return records_of(decompress(chunk))
-
-
-def records_of(data: bytes) -> list:
-    """Schema/Channel/Message records of decompressed chunk bytes; raises on any malformed
-    record."""
+    data = decompress(chunk)
     n, pos, out = len(data), 0, []
     while pos < n:
         if n - pos < 9:
