@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import re
+from decimal import Decimal
 
 import numpy as np
 import pytest
@@ -306,3 +307,31 @@ def _beyond_kernel(token: str) -> bool:
     if frac is None and exp is None:
         return len(whole) > 18
     return len((whole + (frac or "")).lstrip("0")) > 19 or len(exp or "") > 4
+
+
+def test_eisel_lemire_is_float_of_the_text():
+    """Random doubles as repr / %.17e / %.10g, exact halfway points between neighbouring
+    doubles (round half to even), subnormals, overflow: the bits of float(text)."""
+
+    from fdi_audit.logs.mcap_decimal import POW5_HI, POW5_LO, eisel_lemire
+    rng = np.random.default_rng(5)
+    x = rng.integers(0, 2**63, 20_000, dtype=np.int64).view(np.float64)
+    x = np.concatenate([x[np.isfinite(x)], rng.standard_normal(5000), rng.uniform(0, 2e-308, 3000)])
+    texts = [repr(v) for v in x.tolist()] + [f"{v:.17e}" for v in x[:5000]] + \
+        [f"{v:.10g}" for v in x[5000:10000]] + \
+        [format(Decimal(2**53 + 2 * int(k) + 1) * Decimal(2) ** int(e), "f")  # halfway
+         for k, e in zip(rng.integers(0, 2**52, 3000), rng.integers(-3, 11, 3000))] + \
+        ["5e-324", "2.4703282292062327e-324", "2.4703282292062328e-324", "1e-400", "1e308",
+         "1.7976931348623157e308", "1.7976931348623159e308", "9007199254740993", "1e23"]
+    checked = 0
+    for text in texts:
+        m = re.fullmatch(r"(-?)(\d+)(?:\.(\d+))?(?:[eE]([-+]?\d+))?", text)
+        neg, whole, frac, exp = m.groups()
+        digits = (whole + (frac or "")).lstrip("0") or "0"
+        if len(digits) > 19:
+            continue
+        q = int(exp or 0) - len(frac or "")
+        bits = eisel_lemire(np.uint64(int(digits)), q, neg == "-", POW5_HI, POW5_LO)
+        assert int(bits) == int(np.array(float(text)).view(np.uint64)), text
+        checked += 1
+    assert checked > 0.9 * len(texts)
