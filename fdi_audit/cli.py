@@ -84,7 +84,8 @@ def simulate(
     schedule: Annotated[str, typer.Option(help="CONDITION:SECONDS,... ; servo conditions: nominal, "
                                           "no-speed-feedback (a), low-armature-resistance (b), "
                                           "high-friction (c); msd: nominal, spring-loss, added-damping, "
-                                          "payload; or overrides like F=0.003 or c+J=6e-4.")]
+                                          "payload; or overrides like F=0.003 or c+J=6e-4. CONDITION@hold holds the input, "
+                                          "CONDITION@sine=PERIOD drives one sinusoid (e.g. nominal@hold:10).")]
     = "nominal:30,a:30,b:30,c:30,nominal:30",
     plant: Annotated[str, typer.Option(help="servo (the paper's) or msd (mass-spring-damper).")] = "servo",
     seed: Annotated[int, typer.Option(help="Random seed (PRBS and noise).")] = 0,
@@ -136,7 +137,7 @@ def analyze(
     na: Annotated[Optional[int], typer.Option(help="ARX output order.")] = None,
     nb: Annotated[Optional[int], typer.Option(help="ARX input order.")] = None,
     nk: Annotated[Optional[int], typer.Option(help="Dead time [samples].")] = None,
-    estimator: Annotated[Optional[str], typer.Option(help="Estimator: auto (default), rls (the paper), iv, sriv, kalman.")] = None,
+    estimator: Annotated[Optional[str], typer.Option(help="Estimator: auto (default), rls (the paper), els (ARMAX), iv, sriv, kalman.")] = None,
     p0: Annotated[Optional[float], typer.Option(help="Initial/reset covariance P = p0 I.")] = None,
     forgetting: Annotated[Optional[float], typer.Option(help="Forgetting factor in (0, 1].")] = None,
     accept: Annotated[Optional[float], typer.Option(help="Clustering threshold A on Q.")] = None,
@@ -162,6 +163,7 @@ def analyze(
 
     Example: fdi-audit analyze run.mcap --plot run.png --annotate run-annotated.mcap
     """
+    from fdi_audit.kernel import will_compile
     from fdi_audit.registry.persist import analyze_with_registry as run
     from fdi_audit.registry import Registry
     from fdi_audit.config import load_config
@@ -178,6 +180,9 @@ def analyze(
     cfg = cfg.with_overrides("clustering", accept=accept, new=new)
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
+    if not quiet and will_compile(cfg):
+        typer.echo("fdi-audit: compiling the stage-1 kernel for this machine "
+                   "(once after an install or upgrade, about half a minute)", err=True)
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
                      progress=log_callback(bar, len(logs)), jobs=jobs)
@@ -225,6 +230,7 @@ def calibrate(
     sample_time: SampleTimeOption = None,
     config: ConfigOption = None,
     preset: StartPresetOption = "default",
+    estimator: Annotated[Optional[str], typer.Option(help="Pin the estimator (rls, els, iv, sriv, kalman) instead of choosing it from the noise structure.")] = None,
     write: Annotated[Optional[Path], typer.Option("--write", help="Write the calibrated config as TOML.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the calibration as JSON.")] = False,
 ):
@@ -238,7 +244,7 @@ def calibrate(
     from fdi_audit.calibration import calibrate as run, calibrated_config_toml
     from fdi_audit.config import load_config
 
-    cfg = load_config(config, preset)
+    cfg = load_config(config, preset).with_overrides("estimator", name=estimator)
     data = read_logs([str(log)], selectors_of(time, input_, output_, time_unit, sample_time))[0]
     report = run(data.u, data.y, data.sample_time, cfg)
     if write is not None:
@@ -251,12 +257,17 @@ def calibrate(
         return
     t = report["thresholds"]
     typer.echo(f"{log}: {len(data.y)} samples, sample time {data.sample_time:g} s")
-    typer.echo(f"  noise: {report['noise']} -> estimator {report['estimator']}; "
+    chosen = "; configured" if cfg.estimator.name != "auto" else " ->"
+    typer.echo(f"  noise: {report['noise']}{chosen} estimator {report['estimator']}; "
                f"noise variance {report['noise_variance']:.4g}")
     typer.echo("  theta: [" + " ".join(f"{v:+.4f}" for v in report["theta"]) + "]")
     typer.echo(f"  slowest time constant {report['slowest_time_constant_s']:.4g} s; "
                f"6 of them = window {report['suggested_window']} (configured: {cfg.detection.window})")
-    typer.echo(f"  excitation: worst window condition number {report['excitation_condition_worst']:.3g}")
+    e = report["excitation"]
+    spans = ", ".join(f"{a:.2f}-{b:.2f} s" for a, b in e["unexcited_s"]) or "none"
+    typer.echo(f"  excitation: weakest direction worst {e['worst_information'] or 0:.3g} samples' worth "
+               f"(unexcited below {e['threshold']:g}); unexcited windows {e['unexcited_windows']} "
+               f"of {e['windows']}: {spans}")
     typer.echo(f"  thresholds: A = {t['accept_A']:.4g}, B = {t['new_B']:.4g}, parameter F = "
                + ", ".join(f"{v:.4g}" for v in t["parameter_F"])
                + f", energy aT = {t['energy_aT']:.4g}, trace aP = {t['trace_aP'] or float('nan'):.4g}")
