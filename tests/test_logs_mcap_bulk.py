@@ -1,6 +1,6 @@
 """The bulk MCAP path (mcap_bulk) against the stock mcap reader and against the message-by-
 message path, on every layout the mcap writers produce: chunked or not, zstd / lz4 / none,
-with or without summary and message indexes, CDR alignment padding, unknown records,
+with or without summary and message indexes, CDR alignment padding, skipped records,
 out-of-order chunks, interleaved channels; JSON numbers against json.loads; fallbacks."""
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def test_bulk_equals_stock_reader_and_one_by_one(sources, tmp_path, kind, layout
 
 
 @pytest.mark.parametrize("time", ["t", "log_time", "publish_time", "header"])
-def test_time_bases_out_of_order_chunks_and_unknown_records(tmp_path, time):
+def test_time_bases_out_of_order_chunks_and_skipped_records(tmp_path, time):
     p = tmp_path / "o.mcap"
     p.write_bytes(relayout(ros2_source(late_ns=3_000_000), reverse_halves=True, junk=True))
     log, stats = read_both(p, ROS2_SEL, time)
