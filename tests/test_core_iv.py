@@ -44,10 +44,30 @@ def test_noise_structure_tells_sensor_noise_from_equation_error(seed):
         r = simulate(parse_schedule("nominal:20"), seed=seed, **noise)
         return r.u[100:700], r.y[100:700]
 
-    for snr in (50, 30):
+    for snr in (50, 30, 20):
         assert noise_structure(*record(snr_db=snr), 2, 2, 1) == "output-error"
     for std in (0.002, 0.01):
         assert noise_structure(*record(equation_noise_std=std), 2, 2, 1) == "equation-error"
+
+
+def test_hausman_statistic_is_chi_square_under_equation_error_and_large_under_sensor_noise():
+    """LS against input-lag IV: chi-square with na = 2 degrees of freedom (the output lags
+    are the only regressors not instrumented by themselves) when LS is consistent (50 logs),
+    beyond the 1e-3 quantile when sensor noise biases LS, at 20 dB where the lag-1 test can
+    miss."""
+    from scipy.stats import chi2
+
+    from fdi_audit.estimation.refine import hausman_statistic
+
+    def statistic(**noise):
+        r = simulate(parse_schedule("nominal:20"), seed=noise.pop("seed"), **noise)
+        Phi, Y, first = regressor_matrix(r.u[100:700], r.y[100:700], 2, 2, 1)
+        Z, _, _ = regressor_matrix(r.u[100:700], r.u[100:700], 0, 4, 1)
+        return hausman_statistic(Phi[-len(Z):], Z, Y[-len(Z):])
+
+    h0 = [statistic(seed=s, equation_noise_std=0.005) for s in range(50)]
+    assert 1.0 < np.mean(h0) < 3.5 and max(h0) < chi2.isf(1e-4, 2)
+    assert all(statistic(seed=s, snr_db=20) > chi2.isf(1e-3, 2) for s in range(10))
 
 
 @pytest.mark.parametrize("name", ["sriv", "auto"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.signal import lfilter
+from scipy.stats import chi2
 
 from fdi_audit.estimation.kernels import is_stable
 from fdi_audit.estimation.regressor import regressor_matrix
@@ -49,15 +50,38 @@ def whiteness_score(e: np.ndarray, lags: int = 10) -> float:
     return 0.0 if r0 <= 0 else float(n * sum((e[t:] @ e[:n - t] / r0) ** 2 for t in range(1, lags + 1)))
 
 
+def hausman_statistic(Phi: np.ndarray, Z: np.ndarray, Y: np.ndarray) -> float:
+    """Durbin-Wu-Hausman statistic of least squares against instrumental variables for
+    Y = Phi theta + e (Phi, Z (n, d), Y (n,)): (theta_iv - theta_ls)' (V_iv - V_ls)^+ (...),
+    chi-square when least squares is consistent (regressors uncorrelated with e), with as
+    many degrees of freedom as regressors that are not their own instruments (for ARX with
+    input-lag instruments: the na output lags); large when they are not (sensor noise in the
+    y lags). 0 when the instruments do not identify theta."""
+    theta_ls = np.linalg.lstsq(Phi, Y, rcond=None)[0]
+    try:
+        A = np.linalg.inv(Z.T @ Phi)
+    except np.linalg.LinAlgError:
+        return 0.0
+    theta_iv = A @ Z.T @ Y
+    e = Y - Phi @ theta_ls
+    lam = e @ e / (len(Y) - Phi.shape[1])
+    V_diff = lam * (A @ (Z.T @ Z) @ A.T - np.linalg.inv(Phi.T @ Phi))
+    diff = theta_iv - theta_ls
+    return float(diff @ np.linalg.pinv(V_diff) @ diff)
+
+
 def noise_structure(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int,
-                    z: float = 3.0) -> str:
+                    z: float = 3.0, alpha: float = 1e-3) -> str:
     """Which noise model the record u, y (shape (n,)) shows.
 
     "output-error" (sensor noise) when the least-squares equation error has the negative
-    lag-1 autocorrelation that A(q) v(t) gives white sensor noise v (below -z / sqrt(n)),
-    or when the output error y - B/A u of the refined-IV model is whiter than that equation
-    error; otherwise "equation-error" (the ARX assumption, C = 1). Both tests use the second
-    half of the record (the first holds the filters' start-up)."""
+    lag-1 autocorrelation that A(q) v(t) gives white sensor noise v (below -z / sqrt(n)), when
+    least squares differs from instrumental variables with the input lags u(t-nk)..
+    u(t-nk-d+1) as instruments by more than chance (Hausman test at level ``alpha``: sensor
+    noise in the y lags biases least squares only), or when the output error y - B/A u of
+    the refined-IV model is whiter than that equation error; otherwise "equation-error"
+    (the ARX assumption, C = 1). The tests use the second half of the record (the first
+    holds the filters' start-up)."""
     Phi, Y, first = regressor_matrix(u, y, na, nb, nk)
     theta_ls = np.linalg.lstsq(Phi, Y, rcond=None)[0]
     half = len(Y) // 2
@@ -65,6 +89,10 @@ def noise_structure(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int,
     e = e - e.mean()
     rho = e[1:] @ e[:-1] / (e @ e) if e @ e > 0 else 0.0
     if rho < -z / np.sqrt(len(e)):
+        return "output-error"
+    d = na + nb
+    lags, _, _ = regressor_matrix(u, u, 0, d, nk)  # u(t-nk) .. u(t-nk-d+1), rows end at the last t
+    if hausman_statistic(Phi[half:], lags[half - len(Y):], Y[half:]) > chi2.isf(alpha, na):
         return "output-error"
     theta, _ = refine_iv(u, y, theta_ls, na, nb, nk, prefilter=True)
     x = lfilter(np.concatenate([np.zeros(nk), theta[na:]]), np.concatenate([[1.0], -theta[:na]]), u)
