@@ -180,7 +180,8 @@ def analyze(
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
-                     progress=log_callback(bar, len(logs)), jobs=jobs)
+                     progress=log_callback(bar, len(logs)), jobs=jobs,
+                     arrays=plot is not None or annotate is not None)
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:
             typer.echo(f"fdi-audit: warning: {w}", err=True)

@@ -248,10 +248,15 @@ def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None
 
 
 def check_length(y: np.ndarray, config: Config) -> None:
+    check_samples(len(y), config)
+
+
+def check_samples(n: int, config: Config) -> None:
+    """Raise unless ``n`` samples are enough for the detector (two windows)."""
     need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
-    if len(y) < need:
+    if n < need:
         raise LogDataError(
-            f"the log has {len(y)} samples but the detector needs at least {need} "
+            f"the log has {n} samples but the detector needs at least {need} "
             f"(two windows of N = {config.detection.window}); record longer or pass a smaller --window")
 
 

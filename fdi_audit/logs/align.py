@@ -76,6 +76,44 @@ def _mean_step(t: np.ndarray, limit: float) -> float | None:
     return float(f"{ok.mean():.9g}") if ok.size else None
 
 
+def grid_count(a: float, b: float, ts: float) -> int:
+    """Number of grid points of step ``ts`` from ``a`` that a run [a, b] [s] holds (the
+    last one may still fall a rounding error past b, see ``grid``)."""
+    return int(np.floor((b - a) / ts + 1e-9)) + 1
+
+
+def grid(a: float, ts: float, j0: int, j1: int, end: float | None = None) -> np.ndarray:
+    """Grid points j0..j1-1 of a run starting at ``a`` [s], without those past ``end``."""
+    g = a + ts * np.arange(j0, j1)
+    return g if end is None else g[g <= end + 1e-12 * max(abs(end), 1.0)]
+
+
+def sample_at(g: np.ndarray, ts: float, tu, u, ty, y) -> tuple[np.ndarray, np.ndarray]:
+    """u (held) and y (interpolated) at grid times ``g``; the samples ``tu``, ``ty`` must
+    reach past g (by 1e-6 ts for u)."""
+    iu = np.clip(np.searchsorted(tu, g + 1e-6 * ts, side="right") - 1, 0, len(tu) - 1)
+    return u[iu], np.interp(g, ty, y)
+
+
+def jitter_warning(max_dev: float, ts: float, source: str) -> list[str]:
+    rel = max_dev / ts
+    if rel > 0.05:
+        return [f"{source}: timestamps jitter by up to {100 * rel:.0f} % of the sample time "
+                f"{ts:.6g} s; samples used as recorded"]
+    return []
+
+
+def piece_warnings(pieces: int, dropped: int, gap_factor: float, source: str) -> list[str]:
+    out = []
+    if pieces > 1:
+        out.append(f"{source} has {pieces - 1} gap(s) longer than {gap_factor:g} sample times; "
+                   f"analysed as {pieces} separate pieces")
+    if dropped:
+        out.append(f"{source}: {dropped} stretch(es) of under two samples between gaps were "
+                   f"dropped")
+    return out
+
+
 def align(tu: np.ndarray, u: np.ndarray, ty: np.ndarray, y: np.ndarray,
           sample_time: float | None = None, gap_factor: float = GAP_FACTOR,
           source: str = "the log") -> Aligned:
@@ -91,10 +129,7 @@ def align(tu: np.ndarray, u: np.ndarray, ty: np.ndarray, y: np.ndarray,
     same = len(tu) == len(ty) and np.array_equal(tu, ty)
     d = np.diff(ty)
     if same and np.all(np.abs(d - ts) <= REGULAR * ts) and sample_time is None:
-        rel = jit["output"]["max_dev"] / ts
-        if rel > 0.05:
-            warnings.append(f"{source}: timestamps jitter by up to {100 * rel:.0f} % of the "
-                            f"sample time {ts:.6g} s; samples used as recorded")
+        warnings += jitter_warning(jit["output"]["max_dev"], ts, source)
         return Aligned(ty, u, y, ts, [(0, len(y))], jit, warnings, False)
     step_u = float(np.median(np.diff(tu))) if len(tu) > 1 else ts
     runs = _intersect(_runs(ty, gap_factor * ts), _runs(tu, gap_factor * max(ts, step_u)))
@@ -104,27 +139,21 @@ def align(tu: np.ndarray, u: np.ndarray, ty: np.ndarray, y: np.ndarray,
     ts_list, us, ys, pieces, n = [], [], [], [], 0
     dropped = 0
     for a, b in runs:
-        k = int(np.floor((b - a) / ts + 1e-9)) + 1
+        k = grid_count(a, b, ts)
         if k < 2:
             dropped += 1
             continue
-        g = a + ts * np.arange(k)
-        g = g[g <= b + 1e-12 * max(abs(b), 1.0)]
-        iu = np.clip(np.searchsorted(tu, g + 1e-6 * ts, side="right") - 1, 0, len(tu) - 1)
+        g = grid(a, ts, 0, k, end=b)
+        uk, yk = sample_at(g, ts, tu, u, ty, y)
         ts_list.append(g)
-        us.append(u[iu])
-        ys.append(np.interp(g, ty, y))
+        us.append(uk)
+        ys.append(yk)
         pieces.append((n, n + len(g)))
         n += len(g)
     if not pieces:
         raise LogDataError(f"input and output of {source} do not overlap in time (input "
                            f"{tu[0]:.6g}..{tu[-1]:.6g} s, output {ty[0]:.6g}..{ty[-1]:.6g} s); "
                            f"pick an input and output recorded together")
-    if len(pieces) > 1:
-        warnings.append(f"{source} has {len(pieces) - 1} gap(s) longer than {gap_factor:g} "
-                        f"sample times; analysed as {len(pieces)} separate pieces")
-    if dropped:
-        warnings.append(f"{source}: {dropped} stretch(es) of under two samples between gaps "
-                        f"were dropped")
+    warnings += piece_warnings(len(pieces), dropped, gap_factor, source)
     return Aligned(np.concatenate(ts_list), np.concatenate(us), np.concatenate(ys), ts, pieces,
                    jit, warnings, True)

@@ -64,6 +64,32 @@ def _column(header: list[str], name: str, flag: str, source: str, fix: str = "")
     return header.index(name)
 
 
+def columns_of(cells: list[str], first: str, source: str, time_col: str | None,
+               input_col: str, output_col: str, sample_time: float | None):
+    """(column names, headerless, time index or None, input index, output index) from the
+    first row's stripped ``cells`` (``first``: that row's text). A first row of numbers is
+    data: its columns are named 1, 2, ... and must be selected by number."""
+    headerless = all(_is_number(h) for h in cells)
+    header = cells
+    if headerless:
+        if not all(str(c).isdigit() for c in (input_col, output_col, time_col or "1")):
+            raise LogReadError(f"{source} has no header row (its first row is numbers: "
+                               f"{one_line(first, 60)}); add a header line naming the columns, "
+                               f"e.g. 't,u,y', or select columns by number: --time 1 "
+                               f"--input 2 --output 3")
+        header = [str(i + 1) for i in range(len(cells))]
+    ui = _column(header, input_col, "--input", source)
+    yi = _column(header, output_col, "--output", source)
+    ti = None  # a missing time column is fine when sample_time is given
+    if time_col is not None and (time_col in header or sample_time is None):
+        ti = _column(header, time_col, "--time", source,
+                     ", or --sample-time SECONDS if the log has no time column")
+    if ti is None and sample_time is None:
+        raise LogDataError(f"{source} has no time column, so its sample time is unknown; "
+                           f"pass --sample-time SECONDS or --time COL")
+    return header, headerless, ti, ui, yi
+
+
 def _floats(cells: list[str], column: str, lines: list[int], first: int, source: str,
             iso: bool = False) -> np.ndarray:
     """``cells`` as float64, shape (n,); raises naming the first bad cell. ``first``: the
@@ -95,11 +121,43 @@ def read_csv(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     path = Path(path)
+    from fdi_audit.logs.csv_fast import Unusual
+
+    columns = (time_col, input_col, output_col)
+    try:  # the fast path; on anything unusual or wrong the general parser reads it again
+        return _log_of(path, _parse_fast(path, *columns, sample_time), columns, divisor,
+                       sample_time)
+    except (Unusual, LogDataError):
+        pass
+    return _log_of(path, parse_general(path, *columns, sample_time), columns, divisor,
+                   sample_time)
+
+
+def _parse_fast(path: Path, time_col, input_col, output_col, sample_time):
+    """``parse_general``'s tuple from ``csv_fast`` (no line numbers); raises Unusual."""
+    from fdi_audit.logs import csv_fast
+
+    layout = csv_fast.sniff(path, time_col, input_col, output_col, sample_time)
+    parts = list(zip(*csv_fast.blocks(path, layout)))
+    raw = None if layout.time is None else np.concatenate(parts[0])
+    return raw, np.concatenate(parts[1]), np.concatenate(parts[2]), _NoLines(), time_col, False
+
+
+class _NoLines:
+    """Line numbers of the fast path: unknown (its errors are re-raised by the general parser)."""
+
+    def __getitem__(self, i):
+        return 0
+
+
+def parse_general(path: Path, time_col, input_col, output_col, sample_time):
+    """(time (n,) or None, u (n,), y (n,), line numbers, time column name, iso flag) by the
+    general parser (every dialect this module reads)."""
     source = path.name
     try:
         with open(path, encoding="utf-8-sig", newline="") as f:
-            parsed = _parse(f, path.suffix.lower(), source, time_col, input_col, output_col,
-                            sample_time)
+            return _parse(f, path.suffix.lower(), source, time_col, input_col, output_col,
+                          sample_time)
     except UnicodeDecodeError:
         raise LogReadError(f"{source} is not UTF-8 text; re-export it as a UTF-8 CSV") from None
     except csv.Error as e:
@@ -108,7 +166,14 @@ def read_csv(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     except OSError as e:
         raise LogReadError(f"cannot read {source}: {e.strerror or e}; check that the file "
                            f"exists and is readable") from None
+
+
+def _log_of(path: Path, parsed, columns, divisor: float, sample_time: float | None) -> LogData:
+    """Check the parsed columns (``parse_general``'s tuple; ``columns``: the time, input and
+    output selectors) and align them into a LogData."""
+    source = path.name
     raw, u, y, lines, tname, iso = parsed
+    _, input_col, output_col = columns
     locate = lambda i: f"data row {i + 1} (line {lines[i]})"  # noqa: E731
     check_finite(u, f"column {input_col!r}", source=source, locate=locate)
     check_finite(y, f"column {output_col!r}", source=source, locate=locate)
@@ -156,26 +221,12 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
                            f"and one row per sample")
     reader = csv.reader(itertools.chain([first], gen), delimiter=_delimiter(first, suffix))
     header = [h.strip() for h in next(reader)]
-    header_line = line_no[0]
     rows = reader
-    if all(_is_number(h) for h in header):
-        if not all(str(c).isdigit() for c in (input_col, output_col, time_col or "1")):
-            raise LogReadError(f"{source} has no header row (its first row is numbers: "
-                               f"{one_line(first, 60)}); add a header line naming the columns, "
-                               f"e.g. 't,u,y', or select columns by number: --time 1 "
-                               f"--input 2 --output 3")
+    names, headerless, ti, ui, yi = columns_of(header, first, source, time_col, input_col,
+                                               output_col, sample_time)
+    if headerless:
         rows = itertools.chain([header], reader)
-        header = [str(i + 1) for i in range(len(header))]
-        header_line -= 1
-    ui = _column(header, input_col, "--input", source)
-    yi = _column(header, output_col, "--output", source)
-    ti = None  # a missing time column is fine when sample_time is given
-    if time_col is not None and (time_col in header or sample_time is None):
-        ti = _column(header, time_col, "--time", source,
-                     ", or --sample-time SECONDS if the log has no time column")
-    if ti is None and sample_time is None:
-        raise LogDataError(f"{source} has no time column, so its sample time is unknown; "
-                           f"pass --sample-time SECONDS or --time COL")
+    header = names
     need = max(i for i in (ti, ui, yi) if i is not None)
     cols = {"t": [], "u": [], "y": []}
     nums = array("q")  # line number of each data row, for messages

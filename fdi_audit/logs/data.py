@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from fdi_audit.errors import LogReadError
+from fdi_audit.logs.timeline import Timeline, seconds_of
 
 #: divisor that turns a time value in this unit into seconds
 TIME_UNITS = {"s": 1.0, "ms": 1e3, "us": 1e6, "ns": 1e9}
@@ -22,39 +23,36 @@ class LogData:
     ``pieces``: contiguous [start, end) index ranges separated by gaps in the recording
     (stage 1 must run on each piece separately; default: one piece, the whole log).
     ``jitter``: {"input"|"output": {"median_step", "std", "max_dev"} [s]}, empty if unknown.
-    ``warnings``: lines for the user (salvaged damage, gaps, jitter)."""
+    ``warnings``: lines for the user (salvaged damage, gaps, jitter).
+    A streamed log (``timeline`` set) keeps no per-sample arrays: ``t``, ``u``, ``y`` are
+    None and ``timeline`` maps sample indices to the same seconds."""
 
     path: str
-    t: np.ndarray
-    u: np.ndarray
-    y: np.ndarray
+    t: np.ndarray | None
+    u: np.ndarray | None
+    y: np.ndarray | None
     sample_time: float
     t0: float
     sha256: str
     pieces: list[tuple[int, int]] = field(default_factory=list)
     jitter: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    timeline: Timeline | None = None
 
     def __post_init__(self):
         if not self.pieces:
-            self.pieces = [(0, len(self.t))]
+            self.pieces = [(0, len(self))]
 
     def __len__(self) -> int:
-        return len(self.t)
+        return self.timeline.samples if self.t is None else len(self.t)
 
     def seconds(self, k):
         """Seconds since the first sample of sample index ``k`` (int or int array); gaps in
         the recording are kept, and k = len(self) is one sample time past the last sample
         (where the last segment ends)."""
-        return seconds_of(self.t, self.sample_time, k)
-
-
-def seconds_of(t: np.ndarray, sample_time: float, k):
-    """``t[k]`` (t: (n,) seconds), extended past the end by whole sample times."""
-    k = np.asarray(k)
-    past = np.maximum(k - (len(t) - 1), 0)
-    out = t[np.minimum(k, len(t) - 1)] + past * sample_time
-    return float(out) if out.ndim == 0 else out
+        if self.t is None:
+            return self.timeline.seconds(k)
+        return seconds_of(self.t.__getitem__, len(self.t), self.sample_time, k)
 
 
 def time_divisor(time_unit: str) -> float:

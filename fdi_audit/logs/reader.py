@@ -6,13 +6,27 @@ from pathlib import Path
 
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv
-from fdi_audit.logs.data import LogData
+from fdi_audit.logs.data import LogData, sha256_file
 from fdi_audit.logs.mcap_reader import read_mcap
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
 _SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 2 CDR or "
               "protobuf channels)")
+
+
+def stream_log(path: str | Path, sink_factory, **selectors):
+    """(LogData, sink): the log's aligned samples fed piece by piece to a sink made by
+    ``sink_factory()`` (see ``stream_align``). CSV logs are streamed in blocks and the
+    LogData keeps no arrays; MCAP logs are read whole (``read_log``). ``selectors``: the
+    keyword arguments of ``read_log``."""
+    from fdi_audit.logs.csv_stream import feed_log, stream_csv
+
+    p = Path(path)
+    if log_format(p) == "csv":
+        return stream_csv(p, sink_factory, **selectors)
+    log = read_log(p, **selectors)
+    return log, feed_log(log, sink_factory())
 
 
 def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
@@ -31,6 +45,13 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     ``jitter`` and ``warnings``.
     """
     p = Path(path)
+    kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
+              time_unit=time_unit, sample_time=sample_time)
+    return read_mcap(p, **kw) if log_format(p) == "mcap" else read_csv(p, **kw)
+
+
+def log_format(p: Path) -> str:
+    """"mcap" (by its magic bytes) or "csv" (by suffix); raises for anything else."""
     try:
         if p.is_dir():
             raise LogReadError(f"{p} is a directory; pass a log file ({_SUPPORTED})")
@@ -41,14 +62,20 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     except OSError as e:
         raise LogReadError(f"cannot read {p}: {e.strerror or e}; check that the file is "
                            f"readable") from None
-    kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
-              time_unit=time_unit, sample_time=sample_time)
     if magic == MCAP_MAGIC:
-        return read_mcap(p, **kw)
+        return "mcap"
     suffix = p.suffix.lower()
     if suffix in CSV_SUFFIXES:
-        return read_csv(p, **kw)
+        return "csv"
     if suffix == ".mcap":
         raise LogReadError(f"{p.name} is not an MCAP file (it does not start with the MCAP magic "
                            f"bytes); re-export it, or rename it if it is a CSV")
     raise LogReadError(f"{p.name}: unknown log format {suffix or '(no suffix)'!r}; {_SUPPORTED}")
+
+
+def content_sha256(path: str | Path) -> str:
+    """sha256 of a log file's bytes (the registry's identity of a log); raises like
+    ``read_log`` for a missing file or an unknown format."""
+    p = Path(path)
+    log_format(p)
+    return sha256_file(p)

@@ -7,13 +7,13 @@ from typing import Callable
 import numpy as np
 from sqlalchemy import select
 
-from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, read_logs, stage1
+from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, scan_log, stage1_of
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
-from fdi_audit.logs import LogData
-from fdi_audit.pipeline import classify, map_stage1
+from fdi_audit.logs import content_sha256
+from fdi_audit.pipeline import classify
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, utcnow
 from fdi_audit.registry.stats import batch
@@ -23,39 +23,48 @@ from fdi_audit.report.json_report import finite
 def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
                           selectors: Selectors = Selectors(), force: bool = False,
                           progress: Callable[[str], None] | None = None,
-                          jobs: int = 1) -> AnalysisResult:
+                          jobs: int = 1, arrays: bool = False) -> AnalysisResult:
     """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
 
-    All logs are read and stage 1 runs on each before the registry is written; stage 2
-    (clustering) then runs inside ONE short write transaction that loads the system's clusters
-    and pending guard-zone patterns, classifies, and writes clusters, runs, segments and
-    pending patterns. Any failure before the commit leaves the registry as it was.
+    Stage 1 runs on every log (streamed unless ``arrays``, see ``analysis.stage1_of``) before
+    the registry is written; stage 2 (clustering) then runs inside ONE short write
+    transaction that loads the system's clusters and pending guard-zone patterns,
+    classifies, and writes clusters, runs, segments and pending patterns. Any failure before
+    the commit leaves the registry as it was.
 
     A log whose sha256 the system already has is not counted again: its stored run is
-    reported. With ``force`` the stored run is replaced: its patterns are first taken out of
-    their clusters (``repository.remove_run``: exact counts and means, covariance by the
-    pooled-statistics inverse, re-floored), then the log is clustered afresh."""
-    logs = read_logs(paths, selectors)
+    reported (its log is only read). With ``force`` the stored run is replaced: its patterns
+    are first taken out of their clusters (``repository.remove_run``: exact counts and
+    means, covariance by the pooled-statistics inverse, re-floored), then the log is
+    clustered afresh."""
+    shas = [content_sha256(p) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
-        ref_ts = stored_system.sample_time if stored_system else (logs[0].sample_time if logs else None)
-        for log in logs:
-            if stored_system is None and abs(log.sample_time - ref_ts) > repo.SAMPLE_TIME_RTOL * ref_ts:
-                raise RegistryError(f"{log.path}: sample time {log.sample_time:g} s differs from "
-                                    f"{logs[0].path} ({ref_ts:g} s); analyse logs of different rates "
-                                    f"under different --system NAMEs")
-            repo.check_system(stored_system, config.model, log.sample_time, log.path)
-        known = set(repo.runs_by_sha(session, stored_system.id, [g.sha256 for g in logs])) if stored_system else set()
-    todo: dict[str, LogData] = {}  # sha256 -> the log that analyses it (once per content)
-    for log in logs:
-        if log.sha256 not in todo and (log.sha256 not in known or force):
-            todo[log.sha256] = log
-    for log in todo.values():
+        stored_runs = repo.runs_by_sha(session, stored_system.id, shas) if stored_system else {}
+        boundaries = {sha: [k for seg in repo.segments_of_run(run)
+                            for k in (seg.start, seg.end, seg.detected_at) if k is not None]
+                      for sha, run in stored_runs.items()}
+    known = set(stored_runs)
+    todo: dict[str, str] = {}  # sha256 -> the path that analyses it (once per content)
+    for path, sha in zip(paths, shas):
+        if sha not in todo and (sha not in known or force):
+            todo[sha] = path
+    for path in todo.values():
         if progress:
-            progress(log.path)
-    fresh = {sha: LogResult(log, stretches) for (sha, log), stretches
-             in zip(todo.items(), map_stage1(stage1, list(todo.values()), config, jobs))}
-    results = [fresh.get(log.sha256) or LogResult(log, [], stored=True) for log in logs]
+            progress(path)
+    fresh = {sha: LogResult(log, stretches) for sha, (log, stretches)
+             in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays))}
+    results = [fresh.get(sha) or LogResult(scan_log(path, selectors, boundaries[sha]), [],
+                                           stored=True)
+               for path, sha in zip(paths, shas)]
+    logs = [r.log for r in results]
+    ref_ts = stored_system.sample_time if stored_system else (logs[0].sample_time if logs else None)
+    for log in logs:
+        if stored_system is None and abs(log.sample_time - ref_ts) > repo.SAMPLE_TIME_RTOL * ref_ts:
+            raise RegistryError(f"{log.path}: sample time {log.sample_time:g} s differs from "
+                                f"{logs[0].path} ({ref_ts:g} s); analyse logs of different rates "
+                                f"under different --system NAMEs")
+        repo.check_system(stored_system, config.model, log.sample_time, log.path)
 
     with registry.write() as session:
         sysrow = repo.get_system(session, system)
@@ -84,7 +93,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
         runs = []
         for result in order:
             run = Run(system_id=sysrow.id, path=result.log.path, sha256=result.log.sha256,
-                      samples=len(result.log.y), analysed_at=utcnow(), config=config.as_dict(),
+                      samples=len(result.log), analysed_at=utcnow(), config=config.as_dict(),
                       contribution=contribution(result))
             session.add(run)
             runs.append(run)

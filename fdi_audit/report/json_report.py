@@ -31,7 +31,7 @@ def analysis_to_json(result: AnalysisResult) -> dict:
             "t_detected": None if s.detected_at is None else seconds(s.detected_at),
             "test": s.test, "patterns": s.patterns,
         } for s in r.segments]
-        logs.append({"path": r.log.path, "sha256": r.log.sha256, "samples": len(r.log.y),
+        logs.append({"path": r.log.path, "sha256": r.log.sha256, "samples": len(r.log),
                      "sample_time": ts, "pieces": [list(p) for p in r.log.pieces],
                      "warnings": list(r.log.warnings), "segments": segments})
     clusters = [{"id": c.id, "label": c.label, "count": c.count,

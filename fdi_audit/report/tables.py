@@ -42,7 +42,7 @@ def segments_table(result: AnalysisResult, index: int, con):
     r = result.logs[index]
     ts = r.log.sample_time
     labels = {c.id: c.label for c in result.clusters}
-    title = f"{r.log.path}: {len(r.log.y)} samples, sample time {ts:g} s"
+    title = f"{r.log.path}: {len(r.log)} samples, sample time {ts:g} s"
     if r.stored:
         title += (f"\n  already analysed (same sha256): stored run {r.run_id}, not counted again "
                   f"(--force re-analyses it)")

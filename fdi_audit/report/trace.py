@@ -13,7 +13,7 @@ import numpy as np
 
 from fdi_audit.clustering import ClusterState
 from fdi_audit.config import Config
-from fdi_audit.logs.data import seconds_of
+from fdi_audit.logs.timeline import seconds_of
 from fdi_audit.pipeline import Segment, Stretch, ZoneTracker, traced_stage1
 
 #: at most this many trace points per log unless ``every`` is given
@@ -52,7 +52,7 @@ class LogView:
 
     def seconds(self, k):
         """Seconds since the first sample of sample index k (``LogData.seconds``)."""
-        return seconds_of(self.log_t, self.sample_time, k)
+        return seconds_of(self.log_t.__getitem__, len(self.log_t), self.sample_time, k)
 
     @property
     def labels(self) -> dict[int, str | None]:

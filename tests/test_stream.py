@@ -1,0 +1,236 @@
+"""Streaming CSV: the fast parser equals the general one, the block-wise aligner equals
+``align`` bit for bit (gaps, jitter, block boundaries anywhere), and streamed analyses
+equal the whole-array ones (segments, clusters, JSON)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fdi_audit.analysis import analyze
+from fdi_audit.config import load_config
+from fdi_audit.logs import read_log, write_csv
+from fdi_audit.logs import csv_fast
+from fdi_audit.logs.csv_reader import _parse_fast, parse_general
+from fdi_audit.logs.csv_stream import stream_csv
+from fdi_audit.logs.step_stats import ExactMedian, MedianLost
+from fdi_audit.report.json_report import analysis_to_json
+from fdi_audit.sim import get_plant, parse_schedule, simulate
+
+
+def rows(n=50, ts=0.02, fmt=repr, sep=","):
+    return "".join(f"{fmt(k * ts)}{sep}{k % 3}{sep}{k * 0.5}\n" for k in range(n))
+
+
+FAST = [
+    "t,u,y\n" + rows(),
+    "\ufefft,u,y\r\n" + rows().replace("\n", "\r\n"),
+    "t;u;y\n" + rows(sep=";"),
+    "t\tu\ty\n" + rows(sep="\t"),
+    "t|u|y\n" + rows(sep="|"),
+    "t,u,y\n" + rows()[:-1],  # no final newline
+    "t,u,y\n\n" + rows() + "\n  \n",  # blank lines
+    "t,u,y,note\n" + "".join(f"{k * 0.02!r},{k % 3},{k * 0.5},x{k}\n" for k in range(50)),
+    " t , u , y \n" + "".join(f" {k * 0.02!r} , {k % 3:+d} ,{k * 0.5:.3e}\n" for k in range(50)),
+    rows(),  # no header: columns by number
+    "t,u,y\n" + rows().replace("0.5\n", "0.5,7\n", 1),  # extra fields are ignored
+]
+GENERAL_ONLY = [
+    "# exported by bench 3\n\nt;u;y\n" + rows(sep=";"),
+    '"t","u","y"\n' + "".join(f'"{k * 0.02!r}","{k % 3}","{k * 0.5}"\n' for k in range(50)),
+    "time,u,y\n" + rows(fmt=lambda t: f"2026-03-01T12:00:{t:09.6f}Z"),
+    "t,u,y\n" + rows(10) + "# a comment\n" + rows(10),
+    "t,u,y\n" + rows().replace("1.0\n", "1_0.0\n"),
+    "t,u,y\n" + rows().replace("\n", "\r"),
+    "t,u,y\n" + rows() + "0.5,nan,1\n",
+]
+
+
+def selectors(text):
+    numbered = text[0].isdigit()
+    return ("1", "2", "3") if numbered else ("time" if text.startswith("time") else "t", "u", "y")
+
+
+def write(tmp_path, text, name="run.csv"):
+    p = tmp_path / name
+    p.write_bytes(text.encode("utf-8"))
+    return p
+
+
+@pytest.mark.parametrize("text", FAST)
+def test_fast_parser_equals_general_parser(tmp_path, text):
+    p = write(tmp_path, text)
+    fast, general = _parse_fast(p, *selectors(text), None), parse_general(p, *selectors(text), None)
+    for a, b in zip(fast[:3], general[:3]):
+        assert a.dtype == b.dtype == np.float64 and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("text", GENERAL_ONLY)
+def test_unusual_files_go_to_the_general_parser(tmp_path, text):
+    p = write(tmp_path, text)
+    with pytest.raises(csv_fast.Unusual):
+        _parse_fast(p, *selectors(text), None)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=2, max_size=40),
+       st.sampled_from(["{!r}", "{:.17g}", "{:.3e}", "{:.25f}", "{:.0f}", "{:.9g}"]))
+def test_fast_floats_are_pythons_floats(tmp_path, values, fmt):
+    text = "t,u,y\n" + "".join(f"{k},{fmt.format(v)},{fmt.format(-v / 3)}\n"
+                               for k, v in enumerate(values))
+    p = write(tmp_path, text)
+    expected = [[float(line.split(",")[i]) for line in text.splitlines()[1:]] for i in (1, 2)]
+    if not np.isfinite(expected).all():  # rounded up to inf: the general parser's error
+        with pytest.raises(csv_fast.Unusual):
+            _parse_fast(p, "t", "u", "y", None)
+        return
+    fast = _parse_fast(p, "t", "u", "y", None)
+    assert np.array_equal(fast[1], expected[0]) and np.array_equal(fast[2], expected[1])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(0.001, 1000.0), min_size=1, max_size=300), st.integers(4, 64))
+def test_exact_median_equals_numpy(values, capacity):
+    m = ExactMedian(capacity)
+    x = np.array(values)
+    for chunk in np.array_split(x, 7):
+        m.add(chunk)
+    try:
+        assert m.median() == np.median(x)
+    except MedianLost:  # allowed only when the kept window could not hold the median
+        assert capacity < len(np.unique(x))
+
+
+def test_exact_median_keeps_a_stationary_stream_in_bounded_memory():
+    rng = np.random.default_rng(0)
+    m, xs = ExactMedian(capacity=1024), []
+    for _ in range(50):
+        x = 0.02 + 1e-4 * rng.standard_normal(5000)
+        xs.append(x)
+        m.add(x)
+    assert m.median() == np.median(np.concatenate(xs)) and m.values.size <= 1024
+
+
+class Recorder:
+    """A sink that keeps what it was fed (and asks for the time of every sample)."""
+
+    lookback = 0
+
+    def __init__(self):
+        self.u, self.y, self.starts, self.ends = [], [], [], []
+
+    def referenced(self, lo, hi):
+        return range(lo, hi + 1)
+
+    def start_piece(self, start):
+        self.starts.append(start)
+
+    def feed(self, u, y):
+        self.u.append(u)
+        self.y.append(y)
+
+    def end_piece(self):
+        self.ends.append(sum(map(len, self.y)))
+
+
+def times(kind, n, rng):
+    """Timestamps [s] of n samples at 0.02 s: clean, with gaps (one of a single sample
+    between two gaps), jittered (regular or resampled), both."""
+    t = np.arange(n) * 0.02
+    if kind in ("gaps", "jitter+gaps"):
+        t[n // 3:] += 0.5
+        t[n // 3 + 1:] += 0.3  # sample n // 3 sits alone between two gaps
+        t[2 * n // 3:] += 1.0
+        t[2 * n // 3 + 7:] += 0.07  # a step of 4.5 sample times
+    if kind == "jitter":
+        t += 0.002 * rng.uniform(-1, 1, n)  # steps within 25 %: used as recorded
+    if kind in ("big-jitter", "jitter+gaps"):
+        t += 0.006 * rng.uniform(-1, 1, n)  # resampled
+    return t if kind == "from-zero" else 12.5 + t
+
+
+@pytest.mark.parametrize("kind", ["from-zero", "clean", "gaps", "jitter", "big-jitter", "jitter+gaps"])
+@pytest.mark.parametrize("block_bytes", [700, 4099, 1 << 20])
+def test_streamed_alignment_equals_align(tmp_path, kind, block_bytes):
+    rng = np.random.default_rng(len(kind))
+    n = 2000
+    t = times(kind, n, rng)
+    p = tmp_path / "log.csv"
+    write_csv(p, t, rng.standard_normal(n), np.cumsum(rng.standard_normal(n)))
+    whole = read_log(p)
+    passes = []
+    log, rec = stream_csv(p, lambda: passes.append(Recorder()) or passes[-1],
+                          block_bytes=block_bytes)
+    assert log.u is None and log.t is None  # streamed, not read whole
+    assert np.array_equal(np.concatenate(rec.u), whole.u)
+    assert np.array_equal(np.concatenate(rec.y), whole.y)
+    assert rec.starts == [a for a, _ in whole.pieces] and rec.ends == [b for _, b in whole.pieces]
+    assert (log.pieces, log.sample_time, log.t0, log.warnings, len(log)) == \
+        (whole.pieces, whole.sample_time, whole.t0, whole.warnings, len(whole))
+    k = np.arange(len(whole) + 3)
+    assert np.array_equal(log.seconds(k), whole.seconds(k))
+    assert log.seconds(5) == whole.seconds(5)
+    assert log.jitter["output"]["median_step"] == whole.jitter["output"]["median_step"]
+    assert log.jitter["output"]["max_dev"] == pytest.approx(whole.jitter["output"]["max_dev"], rel=1e-9)
+    # one pass if the first block tells the plan (a clean log's steps are 0.02 to 9 digits)
+    assert (len(passes) == 1) == (kind in ("from-zero", "clean") or block_bytes > 100_000)
+    # samples used as recorded keep the times asked for unless they lie on the grid
+    assert (log.timeline.kept is None) == (kind not in ("clean", "jitter"))
+
+
+def test_streamed_sample_time_and_short_logs(tmp_path):
+    p = write(tmp_path, "t,u,y\n" + rows(300, ts=0.013))
+    log, rec = stream_csv(p, Recorder, sample_time=0.02, block_bytes=512)
+    whole = read_log(p, sample_time=0.02)
+    assert np.array_equal(np.concatenate(rec.y), whole.y) and log.t0 == whole.t0
+    assert np.array_equal(log.seconds(np.arange(302)), whole.seconds(np.arange(302)))
+    one = write(tmp_path, "t,u,y\n0,1,2\n", "one.csv")
+    with pytest.raises(Exception, match="only 1 sample"):
+        stream_csv(one, Recorder)
+
+
+def servo_log(tmp_path, name, seed, schedule, gaps=False, jitter=0.0, offset=0.0):
+    plant = get_plant("servo")
+    r = simulate(parse_schedule(schedule, plant), seed=seed, sample_time=0.02, snr_db=40)
+    t = r.t + offset
+    if gaps:
+        t[len(t) // 2:] += 1.0
+    t += jitter * np.random.default_rng(seed).uniform(-1, 1, len(t))
+    p = tmp_path / name
+    write_csv(p, t, r.u, r.y)
+    return str(p)
+
+
+def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
+    paths = [servo_log(tmp_path, "a.csv", 5, "nominal:30,a:30,c:30", gaps=True),
+             servo_log(tmp_path, "b.csv", 6, "c:30,nominal:30,b:30", jitter=0.008),
+             # used as recorded, off the grid: the times of segment boundaries are kept
+             servo_log(tmp_path, "c.csv", 7, "b:30,a:30,nominal:30", jitter=0.002, offset=1.7e9),
+             servo_log(tmp_path, "d.csv", 8, "a:30,nominal:30", offset=321.5)]
+    cfg = load_config(None, "default")
+    whole = analysis_to_json(analyze(paths, cfg, arrays=True))
+    monkeypatch.setattr(csv_fast, "BLOCK_BYTES", 9973)  # many blocks, cut anywhere
+    streamed = analyze(paths, cfg)
+    assert all(r.log.u is None for r in streamed.logs)
+    assert analysis_to_json(streamed) == whole
+    assert len(whole["logs"][0]["pieces"]) == 2 and len(whole["clusters"]) >= 3
+    assert "jitter" in whole["logs"][2]["warnings"][0]
+    assert [r.log.timeline.kept is not None for r in streamed.logs] == [False, False, True, True]
+    assert analysis_to_json(analyze(paths, cfg, jobs=2)) == whole
+
+
+def test_stored_run_reports_the_same_seconds(tmp_path):
+    from fdi_audit.registry import Registry
+    from fdi_audit.registry.persist import analyze_with_registry
+
+    path = servo_log(tmp_path, "c.csv", 7, "b:30,a:30", jitter=0.002, offset=1.7e9)
+    cfg = load_config(None, "default")
+    with Registry(str(tmp_path / "reg.sqlite")) as reg:
+        first = analysis_to_json(analyze_with_registry([path], cfg, reg))
+        again = analyze_with_registry([path], cfg, reg)
+    assert again.logs[0].stored and again.logs[0].log.timeline.kept is not None
+    times = lambda doc: [(s["start"], s["end"], s["t_start"], s["t_end"], s["t_detected"])  # noqa: E731
+                         for s in doc["logs"][0]["segments"]]
+    assert times(analysis_to_json(again)) == times(first)
