@@ -9,7 +9,12 @@
   energy and trace tests per sample (the work of the paper preset, without zones);
 - filterpy (KalmanFilter stepped per sample), padasip and statsmodels RecursiveLS if
   installed (skipped otherwise);
-- peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log.
+- peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log;
+- with --end-to-end N: a CSV of N samples (the same tiled log, t = k 0.02 s, floats in
+  repr form), numpy.loadtxt on it, reading it alone (the streamed reader into a sink that
+  drops the samples), and `fdi-audit analyze FILE --json` as a subprocess with a fresh
+  --registry (default and paper preset; two logs with --jobs 1 and 2): wall time and peak
+  RSS of the child (/usr/bin/time -v: the largest process of the tree).
 
 The logs: the servo simulator's four conditions (nominal, a, b, c; 40 dB SNR), 80 000
 samples, tiled to the requested length (every tile boundary is another change)."""
@@ -208,11 +213,103 @@ def bench_jobs(samples: int) -> None:
               f"({os.cpu_count()} CPUs; includes process start and pickling)")
 
 
+def write_big_csv(path: str, samples: int) -> None:
+    """The tiled simulated log as a CSV with header t,u,y (``logs.write_csv``'s format)."""
+    u, y = make_log(samples)
+    step = 1_000_000
+    with open(path, "w") as f:
+        f.write("t,u,y\n")
+        for a in range(0, samples, step):
+            t = (np.arange(a, min(a + step, samples)) * 0.02).tolist()
+            f.writelines(f"{tk!r},{uk!r},{yk!r}\n" for tk, uk, yk in
+                         zip(t, u[a:a + step].tolist(), y[a:a + step].tolist()))
+
+
+def timed_child(argv: list[str]) -> tuple[float, float, str]:
+    """(wall seconds, peak RSS MB of the largest process, stdout) of ``argv``."""
+    t = time.perf_counter()
+    out = subprocess.run(["/usr/bin/time", "-v", *argv], capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    if out.returncode:
+        raise RuntimeError(f"{argv} failed: {out.stderr[-2000:]}")
+    rss = next(int(line.split()[-1]) for line in out.stderr.splitlines()
+               if "Maximum resident set size" in line)
+    return wall, rss / 1024, out.stdout
+
+
+def read_only(path: str) -> None:
+    """Stream ``path`` through the CSV reader into a sink that drops the samples."""
+    from fdi_audit.logs.csv_stream import stream_csv
+    from fdi_audit.logs.stream_align import NullSink
+
+    stream_csv(path, NullSink)
+
+
+def stages(path: str, preset: str) -> None:
+    """Print the seconds of streamed read + stage 1 and of stage 2 on ``path`` (JSON)."""
+    from fdi_audit.analysis import Selectors, stage1_of
+    from fdi_audit.clustering import DecisionDirectedClusterer
+    from fdi_audit.config import load_config
+    from fdi_audit.pipeline import classify
+
+    cfg = load_config(preset=preset)
+    t = time.perf_counter()
+    (log, stretches), = stage1_of([path], Selectors(), cfg)
+    t1 = time.perf_counter()
+    classify([stretches], DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
+    t2 = time.perf_counter()
+    print(json.dumps({"stage1": t1 - t, "stage2": t2 - t1}))
+
+
+def bench_end_to_end(samples: int) -> None:
+    """End-to-end analyze of a CSV of ``samples`` samples against numpy.loadtxt reading it."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    cli = [sys.executable, "-m", "fdi_audit"]
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = [os.path.join(tmp, f"log{i}.csv") for i in (1, 2)]
+        write_big_csv(paths[0], samples)
+        with open(paths[0], "rb") as src, open(paths[1], "wb") as dst:  # same samples,
+            src.readline()                                             # another sha256
+            dst.write(b"t,u,y \n")
+            shutil.copyfileobj(src, dst)
+        size = os.path.getsize(paths[0]) / 2**20
+        rows = []
+        loadtxt = [sys.executable, "-c", "import sys, numpy; numpy.loadtxt(sys.argv[1], "
+                   "delimiter=',', skiprows=1)", paths[0]]
+        rows.append(("numpy.loadtxt (read only)", *timed_child(loadtxt)[:2]))
+        reader = [sys.executable, "-c", f"import sys; sys.path.insert(0, {here!r}); "
+                  "import speed; speed.read_only(sys.argv[1])", paths[0]]
+        rows.append(("fdi-audit CSV reader (read only, streamed)", *timed_child(reader)[:2]))
+        for preset in ("default", "paper"):
+            info = json.loads(timed_child([sys.executable, "-c", f"import sys; sys.path.insert(0, "
+                                           f"{here!r}); import speed; speed.stages(sys.argv[1], "
+                                           f"{preset!r})", paths[0]])[2])
+            rows.append((f"  in-process: read + stage 1, {preset} preset", info["stage1"], None))
+            rows.append((f"  in-process: stage 2 (clustering), {preset} preset", info["stage2"], None))
+            reg = os.path.join(tmp, f"{preset}.sqlite")
+            wall, rss, out = timed_child([*cli, "analyze", paths[0], "--json", "--registry", reg,
+                                          "--preset", preset])
+            segments = len(json.loads(out)["logs"][0]["segments"])
+            rows.append((f"fdi-audit analyze --json, {preset} preset ({segments} segments)",
+                         wall, rss))
+        for jobs in (1, 2):
+            reg = os.path.join(tmp, f"jobs{jobs}.sqlite")
+            rows.append((f"fdi-audit analyze 2 logs --jobs {jobs}, paper preset",
+                         *timed_child([*cli, "analyze", *paths, "--json", "--registry", reg,
+                                       "--preset", "paper", "--jobs", str(jobs)])[:2]))
+    print(f"end to end, CSV of {samples} samples ({size:.0f} MB), {os.cpu_count()} CPUs")
+    print(f"{'what':62s} {'seconds':>8s} {'peak RSS MB':>12s}")
+    for name, wall, rss in rows:
+        print(f"{name:62s} {wall:8.2f} {'' if rss is None else f'{rss:12.0f}':>12s}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, nargs="+", default=[1_000_000, 10_000_000])
     ap.add_argument("--reference", type=int, default=20_000, help="samples for the slow reference")
     ap.add_argument("--jobs-only", action="store_true", help="only the --jobs scaling")
+    ap.add_argument("--end-to-end", type=int, metavar="SAMPLES",
+                    help="only the end-to-end CSV analyze against numpy.loadtxt, on SAMPLES")
     ap.add_argument("--child", nargs=2, metavar=("SAMPLES", "PRESET"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -223,6 +320,9 @@ def main() -> None:
 
     if args.jobs_only:
         bench_jobs(min(args.samples))
+        return
+    if args.end_to_end:
+        bench_end_to_end(args.end_to_end)
         return
     rows = []
     small_u, small_y = make_log(args.reference)

@@ -147,19 +147,22 @@ class PieceStage1:
 
 
 def stage1_of(paths: list[str], selectors: Selectors, config: Config, jobs: int = 1,
-              arrays: bool = False) -> list[tuple[LogData, list[Stretch]]]:
+              arrays: bool = False, shas: list[str] | None = None
+              ) -> list[tuple[LogData, list[Stretch]]]:
     """(LogData, stretches) of each path in order, stage 1 in ``jobs`` processes:
-    streamed (``stream_stage1``), or with ``arrays`` read whole first (plots, annotations)."""
+    streamed (``stream_stage1``), or with ``arrays`` read whole first (plots, annotations).
+    ``shas``: the files' sha256 if known."""
     if arrays:
         logs = read_logs(paths, selectors)
         return list(zip(logs, map_stage1(stage1, logs, config, jobs)))
-    return map_stage1(stream_stage1, [(p, selectors) for p in paths], config, jobs)
+    items = [(p, selectors, sha) for p, sha in zip(paths, shas or [None] * len(paths))]
+    return map_stage1(stream_stage1, items, config, jobs)
 
 
-def scan_log(path: str, selectors: Selectors, indices=()) -> LogData:
+def scan_log(path: str, selectors: Selectors, indices=(), sha256: str | None = None) -> LogData:
     """The LogData of ``path`` streamed without analysing it (e.g. a stored run's log);
     ``indices``: the sample indices whose seconds will be asked for (segment boundaries)."""
-    return stream_log(path, lambda: KeepTimes(indices), **_read_args(selectors))[0]
+    return stream_log(path, lambda: KeepTimes(indices), sha256, **_read_args(selectors))[0]
 
 
 class KeepTimes(NullSink):
@@ -174,11 +177,13 @@ class KeepTimes(NullSink):
         return self.indices[(self.indices >= lo) & (self.indices <= hi)]
 
 
-def stream_stage1(item: tuple[str, Selectors], config: Config) -> tuple[LogData, list[Stretch]]:
-    """Read the log ``item`` = (path, selectors) block by block into stage 1 (CSV: no
-    per-sample arrays kept): (LogData, stretches)."""
-    path, selectors = item
-    log, runner = stream_log(path, lambda: PieceStage1(config, str(path)), **_read_args(selectors))
+def stream_stage1(item: tuple[str, Selectors, str | None], config: Config
+                  ) -> tuple[LogData, list[Stretch]]:
+    """Read the log ``item`` = (path, selectors, sha256 or None) block by block into stage 1
+    (CSV: no per-sample arrays kept): (LogData, stretches)."""
+    path, selectors, sha = item
+    log, runner = stream_log(path, lambda: PieceStage1(config, str(path)), sha,
+                             **_read_args(selectors))
     return log, runner.finish()
 
 

@@ -11,7 +11,7 @@ import pytest
 from alembic import command
 from alembic.script import ScriptDirectory
 
-from fdi_audit.registry.db import Registry, alembic_config, head_revision
+from fdi_audit.registry.db import HEAD_REVISION, Registry, alembic_config, head_revision
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,6 +23,13 @@ def test_upgrade_from_empty(tmp_path):
     assert reg.current_revision() == head_revision()
     reg.ensure_current()  # idempotent
     reg.close()
+
+
+def test_head_constant_is_alembics_head(tmp_path):
+    """The constant that lets a current registry skip importing alembic."""
+    assert HEAD_REVISION == head_revision()
+    reg = Registry(str(tmp_path / "r.sqlite"))
+    assert reg.stamped_revision() == reg.current_revision() == HEAD_REVISION
 
 
 def test_upgrade_from_every_revision(tmp_path):

@@ -234,3 +234,33 @@ def test_stored_run_reports_the_same_seconds(tmp_path):
     times = lambda doc: [(s["start"], s["end"], s["t_start"], s["t_end"], s["t_detected"])  # noqa: E731
                          for s in doc["logs"][0]["segments"]]
     assert times(analysis_to_json(again)) == times(first)
+
+
+def test_quantiles_equal_scipy_stats_bit_for_bit():
+    from scipy.stats import chi2, f
+
+    from fdi_audit.quantiles import chi2_isf, f_isf
+
+    for q in (1e-15, 1e-5, 1e-3, 0.05, 0.5):
+        for d in (1, 2, 4, 7, 100, 150):
+            assert chi2_isf(q, d) == float(chi2.isf(q, d))
+            assert f_isf(q, d, 3 * d + 50) == float(f.isf(q, d, 3 * d + 50))
+
+
+def test_analyze_of_a_csv_imports_only_what_it_needs(tmp_path):
+    """scipy.stats, alembic (registry current), matplotlib and the MCAP libraries stay out."""
+    import subprocess
+    import sys
+
+    path = servo_log(tmp_path, "a.csv", 5, "nominal:20")
+    code = ("import sys; from fdi_audit.cli import main\n"
+            f"sys.argv = ['fdi-audit', 'analyze', {path!r}, '--json', '--preset', 'paper', "
+            f"'--registry', {str(tmp_path / 'r.sqlite')!r}]\n"
+            "for _ in range(2):\n"
+            "    try:\n        main()\n    except SystemExit:\n        pass\n"
+            "heavy = ['scipy.stats', 'scipy.signal', 'alembic', 'matplotlib', 'mcap', 'filterpy']\n"
+            "print([m for m in heavy if m in sys.modules])")
+    subprocess.run([sys.executable, "-m", "fdi_audit", "db", "upgrade", "--registry",
+                    str(tmp_path / "r.sqlite")], check=True, capture_output=True)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Hashable
 
 import numpy as np
-from scipy.stats import chi2
+from fdi_audit.quantiles import chi2_isf
 
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
@@ -46,8 +46,8 @@ class DecisionDirectedClusterer:
         self.dim = dim
         self.clusters = [c.copy() for c in clusters or []]
         self.next_id = next_id or max((c.id for c in self.clusters), default=0) + 1
-        self.accept = config.accept if config.accept is not None else float(chi2.isf(config.accept_alpha, dim))
-        self.new = config.new if config.new is not None else float(chi2.isf(config.new_alpha, dim))
+        self.accept = config.accept if config.accept is not None else chi2_isf(config.accept_alpha, dim)
+        self.new = config.new if config.new is not None else chi2_isf(config.new_alpha, dim)
         self.new = max(self.new, self.accept)
         self.pending: list[PendingPattern] = []
         self.resolved: dict[Hashable, Decision] = {}

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import chi2, f as f_dist
+from fdi_audit.quantiles import chi2_isf, f_isf
 
 from fdi_audit.config import DetectionConfig
 from fdi_audit.detection import tests
@@ -25,8 +25,8 @@ class ZoneDetector:
         self.dim = dim
         n = config.window
         alpha = config.parameter_alpha / len(config.parameter_scales)
-        self.f_thresholds = [float(f_dist.isf(alpha, dim, s * n - dim)) for s in config.parameter_scales]
-        self.energy_factor = float(chi2.isf(config.energy_alpha, n))
+        self.f_thresholds = [f_isf(alpha, dim, s * n - dim) for s in config.parameter_scales]
+        self.energy_factor = chi2_isf(config.energy_alpha, n)
         self.state = "transition"
         self.entered = self.converged = False
         self.failed: str | None = None

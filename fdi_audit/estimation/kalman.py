@@ -7,7 +7,6 @@ is RLS exactly; q > 0 lets it follow slow drift instead of resetting."""
 from __future__ import annotations
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 
 class KalmanTracker:
@@ -17,6 +16,8 @@ class KalmanTracker:
 
     def __init__(self, dim: int, p0: float = 1000.0, forgetting: float = 1.0,
                  process_noise: float = 0.0):
+        from filterpy.kalman import KalmanFilter  # filterpy imports scipy.stats: only when used
+
         self.dim = dim
         self.p0 = p0
         self.kf = KalmanFilter(dim_x=dim, dim_z=1)

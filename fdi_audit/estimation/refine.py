@@ -3,10 +3,17 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 from fdi_audit.estimation.kernels import is_stable
 from fdi_audit.estimation.regressor import regressor_matrix
+
+
+def lfilter(b, a, x):
+    """``scipy.signal.lfilter``, imported on first use: scipy.signal costs ~0.5 s and tens
+    of MB to import, and the paper preset never filters."""
+    from scipy.signal import lfilter as scipy_lfilter
+
+    return scipy_lfilter(b, a, x)
 
 
 def refine_iv(u: np.ndarray, y: np.ndarray, theta: np.ndarray, na: int, nb: int, nk: int,

@@ -1,5 +1,5 @@
 """Fast path for the common CSV: plain ASCII numbers, one header line or none, no quotes,
-comments or ISO times. Byte blocks are parsed by pandas' C parser (correctly rounded, the
+comments or ISO times. Byte blocks (2 MB: less memory than larger ones, no slower) are parsed by pandas' C parser (correctly rounded, the
 same float64 as Python's ``float``), ~5x faster than ``numpy.loadtxt``.
 
 Anything this path cannot vouch for raises ``Unusual``; the caller then reads the file with
@@ -9,6 +9,8 @@ error messages. pandas is imported only here, when a CSV is read."""
 from __future__ import annotations
 
 import io
+import queue
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -18,7 +20,7 @@ import numpy as np
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs.csv_reader import _delimiter, columns_of
 
-BLOCK_BYTES = 1 << 23
+BLOCK_BYTES = 1 << 21
 _BOM = b"\xef\xbb\xbf"
 
 
@@ -100,9 +102,49 @@ def blocks(path: Path, layout: Layout, block_bytes: int = BLOCK_BYTES
         raise Unusual
 
 
+def prefetched(items: Iterator, depth: int = 2) -> Iterator:
+    """``items`` made in a background thread, at most ``depth`` ahead: pandas releases the
+    GIL while it tokenizes, so parsing overlaps the consumer's work. Errors re-raise here;
+    closing the iterator stops the thread."""
+    q: queue.Queue = queue.Queue(depth)
+    stop = threading.Event()
+
+    def put(entry) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(entry, timeout=0.05)
+                return True
+            except queue.Full:
+                pass
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(("item", item)):
+                    return
+            put(("done", None))
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer
+            put(("error", e))
+        finally:
+            items.close()
+
+    threading.Thread(target=produce, daemon=True).start()
+    try:
+        while True:
+            kind, item = q.get()
+            if kind == "error":
+                raise item
+            if kind == "done":
+                return
+            yield item
+    finally:
+        stop.set()
+
+
 def _check(chunk: bytes) -> None:
     """Bytes the general parser treats specially: non-ASCII (UTF-8 check), quotes, comments,
     lone carriage returns."""
     if not chunk.isascii() or b'"' in chunk or b"#" in chunk \
-            or chunk.count(b"\r") != chunk.count(b"\r\n"):
+            or (b"\r" in chunk and chunk.count(b"\r") != chunk.count(b"\r\n")):
         raise Unusual

@@ -7,7 +7,6 @@ from pathlib import Path
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv
 from fdi_audit.logs.data import LogData, sha256_file
-from fdi_audit.logs.mcap_reader import read_mcap
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
@@ -15,16 +14,16 @@ _SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 
               "protobuf channels)")
 
 
-def stream_log(path: str | Path, sink_factory, **selectors):
+def stream_log(path: str | Path, sink_factory, sha256: str | None = None, **selectors):
     """(LogData, sink): the log's aligned samples fed piece by piece to a sink made by
     ``sink_factory()`` (see ``stream_align``). CSV logs are streamed in blocks and the
-    LogData keeps no arrays; MCAP logs are read whole (``read_log``). ``selectors``: the
-    keyword arguments of ``read_log``."""
+    LogData keeps no arrays; MCAP logs are read whole (``read_log``). ``sha256``: the
+    file's, if known; ``selectors``: the keyword arguments of ``read_log``."""
     from fdi_audit.logs.csv_stream import feed_log, stream_csv
 
     p = Path(path)
     if log_format(p) == "csv":
-        return stream_csv(p, sink_factory, **selectors)
+        return stream_csv(p, sink_factory, sha256=sha256, **selectors)
     log = read_log(p, **selectors)
     return log, feed_log(log, sink_factory())
 
@@ -47,7 +46,11 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     p = Path(path)
     kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
               time_unit=time_unit, sample_time=sample_time)
-    return read_mcap(p, **kw) if log_format(p) == "mcap" else read_csv(p, **kw)
+    if log_format(p) == "csv":
+        return read_csv(p, **kw)
+    from fdi_audit.logs.mcap_reader import read_mcap  # the MCAP libraries: only for MCAP
+
+    return read_mcap(p, **kw)
 
 
 def log_format(p: Path) -> str:

@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, inspect, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import ArgumentError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
@@ -87,6 +87,11 @@ def migrations_dir() -> Path:
                         "reinstall fdi-audit (pip install --force-reinstall fdi-audit)")
 
 
+#: the newest migration in migrations/versions (tests/test_registry_migrations.py checks it
+#: against alembic's head): a registry stamped with it needs no alembic at all
+HEAD_REVISION = "0001"
+
+
 def alembic_config(connection=None, stdout=None):
     """An Alembic Config for the registry's script directory; ``connection`` is handed to
     env.py; alembic's messages go to ``stdout`` (default: discarded)."""
@@ -147,8 +152,18 @@ class Registry:
                     raise RegistryError(f"cannot migrate registry {self.display}: {err}; "
                                         f"a newer fdi-audit may have written it, upgrade fdi-audit") from None
 
+    def stamped_revision(self) -> str | None:
+        """The revision stamped in the registry (alembic's version table), read without
+        importing alembic (~0.5 s, tens of MB); None for an empty registry."""
+        with self.translate(), self.engine.connect() as conn:
+            if not inspect(conn).has_table("alembic_version"):
+                return None
+            return conn.execute(text("SELECT version_num FROM alembic_version")).scalar()
+
     def ensure_current(self) -> None:
         """Create or upgrade the registry if it is not at the newest revision."""
+        if self.stamped_revision() == HEAD_REVISION:
+            return
         from alembic.script import ScriptDirectory
 
         script = ScriptDirectory.from_config(alembic_config())

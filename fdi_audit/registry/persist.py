@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from bisect import bisect_left, bisect_right
 from typing import Callable
 
 import numpy as np
@@ -53,8 +54,9 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
         if progress:
             progress(path)
     fresh = {sha: LogResult(log, stretches) for sha, (log, stretches)
-             in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays))}
-    results = [fresh.get(sha) or LogResult(scan_log(path, selectors, boundaries[sha]), [],
+             in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays,
+                                    list(todo)))}
+    results = [fresh.get(sha) or LogResult(scan_log(path, selectors, boundaries[sha], sha), [],
                                            stored=True)
                for path, sha in zip(paths, shas)]
     logs = [r.log for r in results]
@@ -148,12 +150,13 @@ def contribution(result: LogResult) -> dict:
     """{cluster id: {count, mean, covariance}} of the patterns this log's converged segments
     added to each cluster (a pattern belongs to the segment that spans it)."""
     members: dict[int, list] = {}
-    patterns = [p for s in result.stretches for p in s.patterns]
+    patterns = [p for s in result.stretches for p in s.patterns]  # in order of start
+    starts = [p.start for p in patterns]
     for seg in result.segments:
         if seg.kind != "converged" or seg.cluster is None:
             continue
-        members.setdefault(seg.cluster, []).extend(
-            p.theta for p in patterns if seg.start <= p.start and p.end <= seg.end)
+        inside = patterns[bisect_left(starts, seg.start):bisect_right(starts, seg.end)]
+        members.setdefault(seg.cluster, []).extend(p.theta for p in inside if p.end <= seg.end)
     out = {}
     for cluster, xs in members.items():
         if xs:

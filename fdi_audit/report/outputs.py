@@ -55,12 +55,12 @@ def write_outputs(result, *, plot: Path | None = None, annotate: Path | None = N
     """Write the requested outputs for every log of ``result`` (an AnalysisResult); returns
     the files written. ``progress(description)`` may return a (done, total) callback;
     ``views`` (one per log, e.g. from ``trace.analyze_traced``) skips the tracing."""
+    if not (plot or annotate or html):
+        return []
     from fdi_audit.report import plots
     from fdi_audit.report.annotate import annotate as write_annotated
     from fdi_audit.report.html import page
 
-    if not (plot or annotate or html):
-        return []
     several = len(result.logs) > 1
     written, done = [], []
     for i, r in enumerate(result.logs):

@@ -103,12 +103,28 @@ def progress_bar(quiet: bool = False):
     """A rich Progress on stderr (transient; disabled with ``quiet`` or when not a TTY).
     Use as a context manager; ``callback(progress, description)`` gives a
     ``(done, total)`` function for ``report.trace.traced``."""
+    if quiet or not sys.stderr.isatty():  # what rich would show: nothing, so skip importing it
+        return NoProgress()
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    con = console(stderr=True)
     return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                    TimeRemainingColumn(), console=con, transient=True,
-                    disable=quiet or not con.is_terminal)
+                    TimeRemainingColumn(), console=console(stderr=True), transient=True)
+
+
+class NoProgress:
+    """A disabled Progress (the part of its interface used here)."""
+
+    def __enter__(self) -> "NoProgress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def add_task(self, description: str, total=None) -> int:
+        return 0
+
+    def update(self, task: int, **fields) -> None:
+        pass
 
 
 def callback(progress, description: str):
