@@ -10,10 +10,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fdi_audit.analysis import analyze
+from fdi_audit.errors import FdiAuditError
 from fdi_audit.config import load_config
 from fdi_audit.logs import read_log, write_csv
 from fdi_audit.logs import csv_fast
-from fdi_audit.logs.csv_reader import _parse_fast, parse_general
+from fdi_audit.logs.csv_reader import parse_general
 from fdi_audit.logs.csv_stream import stream_csv
 from fdi_audit.logs.step_stats import ExactMedian, MedianLost
 from fdi_audit.report.json_report import analysis_to_json
@@ -62,7 +63,7 @@ def write(tmp_path, text, name="run.csv"):
 @pytest.mark.parametrize("text", FAST)
 def test_fast_parser_equals_general_parser(tmp_path, text):
     p = write(tmp_path, text)
-    fast, general = _parse_fast(p, *selectors(text), None), parse_general(p, *selectors(text), None)
+    fast, general = csv_fast.parse(p, *selectors(text), None), parse_general(p, *selectors(text), None)
     for a, b in zip(fast[:3], general[:3]):
         assert a.dtype == b.dtype == np.float64 and np.array_equal(a, b)
 
@@ -71,7 +72,7 @@ def test_fast_parser_equals_general_parser(tmp_path, text):
 def test_unusual_files_go_to_the_general_parser(tmp_path, text):
     p = write(tmp_path, text)
     with pytest.raises(csv_fast.Unusual):
-        _parse_fast(p, *selectors(text), None)
+        csv_fast.parse(p, *selectors(text), None)
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -84,9 +85,9 @@ def test_fast_floats_are_pythons_floats(tmp_path, values, fmt):
     expected = [[float(line.split(",")[i]) for line in text.splitlines()[1:]] for i in (1, 2)]
     if not np.isfinite(expected).all():  # rounded up to inf: the general parser's error
         with pytest.raises(csv_fast.Unusual):
-            _parse_fast(p, "t", "u", "y", None)
+            csv_fast.parse(p, "t", "u", "y", None)
         return
-    fast = _parse_fast(p, "t", "u", "y", None)
+    fast = csv_fast.parse(p, "t", "u", "y", None)
     assert np.array_equal(fast[1], expected[0]) and np.array_equal(fast[2], expected[1])
 
 
@@ -264,3 +265,23 @@ def test_analyze_of_a_csv_imports_only_what_it_needs(tmp_path):
                     str(tmp_path / "r.sqlite")], check=True, capture_output=True)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
+
+
+@pytest.mark.parametrize("bad", ["60.0,x,1\n", "59.0,1,1\n", "inf,1,1\n", "60.0,1\n"])
+def test_bad_rows_late_in_a_streamed_file_give_the_general_parsers_error(tmp_path, bad):
+    """Non-numeric, going back in time, infinite, a missing field: after 3000 good rows."""
+    p = write(tmp_path, "t,u,y\n" + rows(3000) + bad + rows(10, ts=1.0).replace("0.0,", "70.0,"))
+    with pytest.raises(FdiAuditError) as whole:
+        read_log(p)
+    with pytest.raises(FdiAuditError) as streamed:
+        stream_csv(p, Recorder, block_bytes=4096)
+    assert str(streamed.value) == str(whole.value) and "line 3002" in str(whole.value)
+
+
+def test_mcap_logs_stream_from_their_arrays(tmp_path):
+    from fdi_audit.logs import stream_log, write_mcap
+
+    p = tmp_path / "run.mcap"
+    write_mcap(p, np.arange(500) * 0.02, np.arange(500) % 3, np.arange(500) * 0.5)
+    log, rec = stream_log(p, Recorder)
+    assert np.array_equal(np.concatenate(rec.y), read_log(p).y) and log.u is not None

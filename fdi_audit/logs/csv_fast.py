@@ -65,6 +65,21 @@ def sniff(path: Path, time_col: str | None, input_col: str, output_col: str,
     return Layout(bom if headerless else len(line), delimiter, ti, ui, yi)
 
 
+def parse(path: Path, time_col: str | None, input_col: str, output_col: str,
+          sample_time: float | None):
+    """``csv_reader.parse_general``'s tuple for the whole file, without line numbers (the
+    general parser re-reads a file whose values turn out wrong); raises Unusual."""
+    layout = sniff(path, time_col, input_col, output_col, sample_time)
+    parts = list(zip(*blocks(path, layout)))
+    raw = None if layout.time is None else np.concatenate(parts[0])
+    return raw, np.concatenate(parts[1]), np.concatenate(parts[2]), _NoLines(), time_col, False
+
+
+class _NoLines:
+    def __getitem__(self, i: int) -> int:
+        return 0
+
+
 def blocks(path: Path, layout: Layout, block_bytes: int = BLOCK_BYTES
            ) -> Iterator[tuple[np.ndarray | None, np.ndarray, np.ndarray]]:
     """(time or None, u, y) float64 arrays, shape (m,) each, per block of whole rows, all

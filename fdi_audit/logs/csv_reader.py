@@ -118,36 +118,19 @@ def read_csv(path: str | Path, *, time_col: str | None = "t", input_col: str = "
              output_col: str = "y", time_unit: str = "s",
              sample_time: float | None = None) -> LogData:
     """Read a delimited text log; see the module docstring and ``read_log``."""
+    from fdi_audit.logs import csv_fast  # it builds on this module
+
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     path = Path(path)
-    from fdi_audit.logs.csv_fast import Unusual
-
     columns = (time_col, input_col, output_col)
     try:  # the fast path; on anything unusual or wrong the general parser reads it again
-        return _log_of(path, _parse_fast(path, *columns, sample_time), columns, divisor,
+        return _log_of(path, csv_fast.parse(path, *columns, sample_time), columns, divisor,
                        sample_time)
-    except (Unusual, LogDataError):
+    except (csv_fast.Unusual, LogDataError):
         pass
     return _log_of(path, parse_general(path, *columns, sample_time), columns, divisor,
                    sample_time)
-
-
-def _parse_fast(path: Path, time_col, input_col, output_col, sample_time):
-    """``parse_general``'s tuple from ``csv_fast`` (no line numbers); raises Unusual."""
-    from fdi_audit.logs import csv_fast
-
-    layout = csv_fast.sniff(path, time_col, input_col, output_col, sample_time)
-    parts = list(zip(*csv_fast.blocks(path, layout)))
-    raw = None if layout.time is None else np.concatenate(parts[0])
-    return raw, np.concatenate(parts[1]), np.concatenate(parts[2]), _NoLines(), time_col, False
-
-
-class _NoLines:
-    """Line numbers of the fast path: unknown (its errors are re-raised by the general parser)."""
-
-    def __getitem__(self, i):
-        return 0
 
 
 def parse_general(path: Path, time_col, input_col, output_col, sample_time):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv
+from fdi_audit.logs.csv_stream import feed_log, stream_csv
 from fdi_audit.logs.data import LogData, sha256_file
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -19,8 +20,6 @@ def stream_log(path: str | Path, sink_factory, sha256: str | None = None, **sele
     ``sink_factory()`` (see ``stream_align``). CSV logs are streamed in blocks and the
     LogData keeps no arrays; MCAP logs are read whole (``read_log``). ``sha256``: the
     file's, if known; ``selectors``: the keyword arguments of ``read_log``."""
-    from fdi_audit.logs.csv_stream import feed_log, stream_csv
-
     p = Path(path)
     if log_format(p) == "csv":
         return stream_csv(p, sink_factory, sha256=sha256, **selectors)

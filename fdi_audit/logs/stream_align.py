@@ -53,9 +53,11 @@ class SharedTimeAligner:
         self.dropped = 0
         self.run_start: float | None = None  # grid time a of the current run
         self.j = 0  # next grid index of the current run
-        self.off_grid = False  # regular samples not exactly on the grid
-        self.recent = _EMPTY  # their times since the first sample, the last ones
-        self.kept: dict[int, float] = {}
+        # regular samples: from sample kept_from on (None: none yet) they are off the grid
+        # and the times of the referenced ones are kept; recent: the last times
+        self.kept_from: int | None = None
+        self.kept: list[tuple[np.ndarray, np.ndarray]] = []  # (indices, times) per block
+        self.recent = _EMPTY
         self.pending = False  # keep the next block's first time
 
     def push(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
@@ -116,25 +118,31 @@ class SharedTimeAligner:
     def _push_regular(self, t, u, y) -> None:
         if not self.starts:
             self._start_piece(float(t[0]))
-            self.kept[0] = 0.0
         first = self.firsts[0]
         since = t - first
-        on_grid = (first + self.plan.ts * np.arange(self.n, self.n + len(t))) - first
-        self.off_grid = self.off_grid or not np.array_equal(on_grid, since)
+        if self.kept_from is None:
+            on_grid = (first + self.plan.ts * np.arange(self.n, self.n + len(t))) - first
+            if not np.array_equal(on_grid, since):
+                self.kept_from, self.pending = self.n, True
         if self.pending:
-            self.kept[self.n] = float(since[0])
+            self._keep_times([self.n], since[:1])
         self.sink.feed(u, y)
         lookback = getattr(self.sink, "lookback", 0)
         self.recent = np.concatenate([self.recent[max(len(self.recent) - lookback, 0):], since])
         self.n += len(t)
-        self._keep(self.n - len(self.recent))
+        if self.kept_from is not None:
+            self._keep_referenced(self.n - len(self.recent))
 
-    def _keep(self, lo: int) -> None:
+    def _keep_referenced(self, lo: int) -> None:
+        """Keep the times of the samples in [lo, n) the sink refers to; note sample n."""
         referenced = getattr(self.sink, "referenced", None)
         indices = np.asarray(referenced(lo, self.n) if referenced else [], dtype=np.int64)
-        inside = indices[(indices >= lo) & (indices < self.n)]
-        self.kept.update(zip(inside.tolist(), self.recent[inside - lo].tolist()))
+        inside = indices[(indices >= max(lo, self.kept_from)) & (indices < self.n)]
+        self._keep_times(inside, self.recent[inside - lo])
         self.pending = bool((indices == self.n).any())
+
+    def _keep_times(self, indices, times) -> None:
+        self.kept.append((np.asarray(indices, dtype=np.int64), np.asarray(times, dtype=float)))
 
     def finish(self) -> Timeline:
         """Close the last run / piece; the timeline of all output samples."""
@@ -142,12 +150,12 @@ class SharedTimeAligner:
         if self.plan.regular:
             if self.starts:
                 self._end_piece()
-                self.kept[self.n - 1] = float(self.recent[-1])  # seconds(n) extends it
-                kept = sorted(self.kept.items()) if self.off_grid else None
+            if self.kept_from is not None:
+                self._keep_times([self.n - 1], self.recent[-1:])  # seconds(n) extends it
+                k, i = np.unique(np.concatenate([k for k, _ in self.kept]), return_index=True)
+                kept = (self.kept_from, k, np.concatenate([t for _, t in self.kept])[i])
         elif self.run_start is not None:
             self._end_run(float(self.t[-1]), self.t, self.u, self.y)
         origin = self.firsts[0] if self.firsts else 0.0
         return Timeline(np.array(self.starts, dtype=np.int64), np.array(self.firsts),
-                        self.plan.ts, self.n, origin,
-                        None if kept is None else np.array([k for k, _ in kept], dtype=np.int64),
-                        None if kept is None else np.array([v for _, v in kept]))
+                        self.plan.ts, self.n, origin, *(kept or (0, None, None)))

@@ -25,26 +25,31 @@ class Timeline:
     sample's grid time). The arithmetic is the aligner's, so the seconds are bit-equal to
     the aligned time array.
 
-    Samples used as recorded that are not exactly on the grid keep their own times, but
-    only at the indices ``kept`` (sorted, shape (m,); times ``kept_t`` [s] since the first
-    sample): the ones a segment can start or end at. Other indices raise LookupError."""
+    Samples used as recorded that are not exactly on the grid (from sample ``kept_from``
+    on) keep their own times, but only at the indices ``kept`` (sorted, shape (m,); times
+    ``kept_t`` [s] since the first sample): the ones a segment can start or end at. Other
+    indices from ``kept_from`` on raise LookupError."""
 
     starts: np.ndarray
     firsts: np.ndarray
     sample_time: float
     samples: int
     origin: float = 0.0
+    kept_from: int = 0
     kept: np.ndarray | None = None
     kept_t: np.ndarray | None = None
 
     def at(self, k):
-        if self.kept is not None:
-            i = np.minimum(np.searchsorted(self.kept, k), len(self.kept) - 1)
-            if not np.all(self.kept[i] == k):
-                raise LookupError(f"the time of sample {k} was not kept while streaming")
-            return self.kept_t[i]
+        k = np.asarray(k)
         p = np.searchsorted(self.starts, k, side="right") - 1
-        return (self.firsts[p] + self.sample_time * (k - self.starts[p])) - self.origin
+        on_grid = (self.firsts[p] + self.sample_time * (k - self.starts[p])) - self.origin
+        if self.kept is None:
+            return on_grid
+        i = np.minimum(np.searchsorted(self.kept, k), len(self.kept) - 1)
+        off = k >= self.kept_from
+        if not np.all(~off | (self.kept[i] == k)):
+            raise LookupError(f"the time of sample {k} was not kept while streaming")
+        return np.where(off, self.kept_t[i], on_grid)
 
     def seconds(self, k):
         """Seconds since the first sample of sample index ``k`` (see ``LogData.seconds``)."""
