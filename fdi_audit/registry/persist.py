@@ -41,6 +41,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     shas = [content_sha256(p) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
+        if stored_system is not None and paths:  # the model now; sample times once read
+            repo.check_system(stored_system, config.model, stored_system.sample_time, paths[0])
         stored_runs = repo.runs_by_sha(session, stored_system.id, shas) if stored_system else {}
         boundaries = {sha: [k for seg in repo.segments_of_run(run)
                             for k in (seg.start, seg.end, seg.detected_at) if k is not None]
