@@ -3,11 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
-from scipy.stats import chi2
 
 from fdi_audit.estimation.kernels import is_stable
 from fdi_audit.estimation.regressor import regressor_matrix
+from fdi_audit.quantiles import chi2_isf
+
+
+def lfilter(b, a, x):
+    """``scipy.signal.lfilter``, imported on first use: scipy.signal costs ~0.5 s and tens
+    of MB to import, and the paper preset never filters."""
+    from scipy.signal import lfilter as scipy_lfilter
+
+    return scipy_lfilter(b, a, x)
 
 
 def refine_iv(u: np.ndarray, y: np.ndarray, theta: np.ndarray, na: int, nb: int, nk: int,
@@ -92,7 +99,7 @@ def noise_structure(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int,
         return "output-error"
     d = na + nb
     lags, _, _ = regressor_matrix(u, u, 0, d, nk)  # u(t-nk) .. u(t-nk-d+1), rows end at the last t
-    if hausman_statistic(Phi[half:], lags[half - len(Y):], Y[half:]) > chi2.isf(alpha, na):
+    if hausman_statistic(Phi[half:], lags[half - len(Y):], Y[half:]) > chi2_isf(alpha, na):
         return "output-error"
     theta, _ = refine_iv(u, y, theta_ls, na, nb, nk, prefilter=True)
     x = lfilter(np.concatenate([np.zeros(nk), theta[na:]]), np.concatenate([[1.0], -theta[:na]]), u)

@@ -57,7 +57,7 @@ def segments_table(result: AnalysisResult, index: int, con):
     r = result.logs[index]
     ts = r.log.sample_time
     labels = {c.id: c.label for c in result.clusters}
-    title = f"{r.log.path}: {len(r.log.y)} samples, sample time {ts:g} s"
+    title = f"{r.log.path}: {len(r.log)} samples, sample time {ts:g} s"
     if r.stored:
         title += (f"\n  already analysed (same sha256): stored run {r.run_id}, not counted again "
                   f"(--force re-analyses it)")
@@ -113,12 +113,28 @@ def progress_bar(quiet: bool = False):
     """A rich Progress on stderr (transient; disabled with ``quiet`` or when not a TTY).
     Use as a context manager; ``callback(progress, description)`` gives a
     ``(done, total)`` function for ``report.trace.traced``."""
+    if quiet or not sys.stderr.isatty():  # what rich would show: nothing, so skip importing it
+        return NoProgress()
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    con = console(stderr=True)
     return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                    TimeRemainingColumn(), console=con, transient=True,
-                    disable=quiet or not con.is_terminal)
+                    TimeRemainingColumn(), console=console(stderr=True), transient=True)
+
+
+class NoProgress:
+    """A disabled Progress (the part of its interface used here)."""
+
+    def __enter__(self) -> "NoProgress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+    def add_task(self, description: str, total=None) -> int:
+        return 0
+
+    def update(self, task: int, **fields) -> None:
+        pass
 
 
 def callback(progress, description: str):
