@@ -14,7 +14,8 @@ from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError
 from fdi_audit.logs import LogData, feed_log, read_log, stream_log
 from fdi_audit.logs.stream_align import NullSink
-from fdi_audit.pipeline import Segment, Stretch, check_samples, classify, make_tracker, map_stage1
+from fdi_audit.pipeline import (Segment, Stretch, check_samples, classify, excitation_monitor, finish_stage1,
+                                make_tracker, map_stage1)
 
 
 @dataclass(frozen=True)
@@ -113,11 +114,11 @@ class PieceStage1:
     def start_piece(self, start: int) -> None:
         self.start, self.samples = start, 0
         self.tracker = make_tracker(self.config)
-        self.consumers = [self.tracker]  # everything that sees every block of the piece
+        self.monitor = excitation_monitor(self.config)
 
     def feed(self, u, y) -> None:
-        for consumer in self.consumers:
-            consumer.feed(u, y)
+        self.tracker.feed(u, y)
+        self.monitor.feed(u)
         self.samples += len(y)
 
     def end_piece(self) -> None:
@@ -129,7 +130,7 @@ class PieceStage1:
             self.short = e
             self.stretches.append(Stretch("transition", a, b, None, "gap"))
             return
-        for s in self.tracker.finish():
+        for s in finish_stage1(self.tracker, self.monitor, self.config):
             s.start, s.end = s.start + a, s.end + a
             s.detected_at = None if s.detected_at is None else s.detected_at + a
             for p in s.patterns:

@@ -185,6 +185,8 @@ def test_a_held_input_is_reported_unexcited_and_changes_no_cluster(tmp_path, pla
     hold = seconds // 3
     schedule = f"nominal:{seconds},nominal@hold:{hold},nominal:{seconds},{fault}:{seconds}"
     doc, truth = analyze_json(tmp_path, schedule, plant, "held", "--annotate", tmp_path / "held.mcap")
+    streamed, _ = analyze_json(tmp_path, schedule, plant, "streamed")  # no --annotate: the streaming path
+    assert streamed["logs"][0]["segments"] == doc["logs"][0]["segments"]
     plain, _ = analyze_json(tmp_path, schedule.replace("@hold", ""), plant, "plain")
 
     segments = doc["logs"][0]["segments"]
