@@ -309,9 +309,9 @@ def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) ->
                           if decided[(li, si, pi)].action != "guard"}
                 clusterer.close_group((li, si), joined)
                 final = [clusterer.resolved.get((li, si, pi), decided[(li, si, pi)]) for pi in range(len(stretch.patterns))]
-                clusterer.absorb_strays((li, si), [((li, si, pi), p.theta, p.cov, d.cluster)
-                                                   for pi, (p, d) in enumerate(zip(stretch.patterns, final))
-                                                   if d.action != "guard"])
+                clusterer.unify_stretch((li, si), [((li, si, pi), p.theta, p.cov, d.cluster)
+                                                    for pi, (p, d) in enumerate(zip(stretch.patterns, final))
+                                                    if d.action != "guard"])
     decided.update(clusterer.resolved)
     founded_at: dict[int, tuple[int, int, int]] = {}
     for key in sorted(decided):

@@ -96,15 +96,24 @@ def test_a_one_pattern_cluster_founded_inside_a_stretch_of_another_joins_it():
     xs = [np.zeros(2), np.array([1.5, 0.0]), np.array([0.02, 0.0])]
     ds = [c.add(x, cov, key=("s", i), group="s") for i, x in enumerate(xs)]
     assert [d.cluster for d in ds] == [1, 2, 1]
-    c.absorb_strays("s", [(("s", i), x, cov, d.cluster) for i, (x, d) in enumerate(zip(xs, ds))])
+    c.unify_stretch("s", [(("s", i), x, cov, d.cluster) for i, (x, d) in enumerate(zip(xs, ds))])
     assert [cl.id for cl in c.clusters] == [1] and c.founded == {1}
     assert c.resolved[("s", 1)].cluster == 1 and c.clusters[0].count == 3
     assert c.add(np.array([5.0, 5.0]), cov).cluster == 2  # the freed id is used again
 
-    c = clusterer()  # one pattern each: no majority, both clusters stay
-    ds = [c.add(x, cov, key=i, group="t") for i, x in enumerate(xs[:2])]
-    c.absorb_strays("t", [(i, x, cov, d.cluster) for i, (x, d) in enumerate(zip(xs[:2], ds))])
-    assert len(c.clusters) == 2
+    c = clusterer()  # a cluster of an earlier stretch stays; the stretch's own joins it
+    d0 = c.add(xs[0], cov, key=0, group="t0")
+    ds = [c.add(x, cov, key=i, group="t") for i, x in enumerate([xs[1], xs[1] + 0.01, xs[2]], 1)]
+    assert [d.cluster for d in ds] == [2, 2, 1]
+    c.unify_stretch("t", [(i, x, cov, d.cluster) for i, (x, d) in enumerate(zip([xs[1], xs[1] + 0.01, xs[2]], ds), 1)])
+    assert [cl.id for cl in c.clusters] == [1] and c.clusters[0].count == 4 and d0.cluster == 1
+
+    c = clusterer()  # two existing clusters joined: ambiguous, nothing changes
+    c.add(xs[0], cov, group="a"), c.add(xs[1], cov, group="b")
+    ds = [c.add(x, cov, key=i, group="t") for i, x in enumerate([xs[0], xs[1], np.array([9.0, 9.0])])]
+    c.unify_stretch("t", [(i, x, cov, d.cluster) for i, (x, d) in
+                          enumerate(zip([xs[0], xs[1], np.array([9.0, 9.0])], ds))])
+    assert len(c.clusters) == 3
 
 
 def test_servo_stray_tile_no_longer_splits_a_condition():

@@ -55,8 +55,11 @@ class DecisionDirectedClusterer:
         self.founded: set[int] = set()
         self.sources: dict[int, set] = {}  # cluster id -> logs its members came from here
         self.source: Hashable = None  # the log of the pattern being decided
+        self.group: Hashable = None  # the stretch of the pattern being decided
+        self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
 
     def set_source(self, group: Hashable) -> None:
+        self.group = group
         self.source = group[0] if isinstance(group, tuple) else group
 
     def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
@@ -128,6 +131,7 @@ class DecisionDirectedClusterer:
         self.next_id += 1
         self.clusters.append(cluster)
         self.founded.add(cluster.id)
+        self.founded_by[cluster.id] = self.group
         self.sources[cluster.id] = {self.source}
         return cluster
 
@@ -167,33 +171,35 @@ class DecisionDirectedClusterer:
                 self.resolved[p.key] = Decision("join", first.id, self.distance(first, p.x, p.cov))
         self.resolve_pending()
 
-    def absorb_strays(self, group: Hashable, members: list[tuple[Hashable, np.ndarray, np.ndarray, int]]) -> None:
+    def unify_stretch(self, group: Hashable, members: list[tuple[Hashable, np.ndarray, np.ndarray, int]]) -> None:
         """One converged stretch is one condition (the detector found no change inside it).
-        A cluster this stretch founded that holds just one of its patterns, while at least
-        two other patterns of the stretch are in one cluster, is that pattern straying
-        (e.g. a tile estimate beyond B of a young cluster whose R is one tile's own
-        covariance): it joins the stretch's cluster and the founded one is dropped.
+        Clusters this stretch founded that hold only its own patterns (e.g. a tile beyond B
+        of a young cluster whose R is still about one tile's own covariance, or of a cluster
+        learned from a less noisy log) join the stretch's cluster: the one existing cluster
+        other patterns of the stretch joined, or else the first cluster the stretch founded.
+        With patterns in two existing clusters the stretch is ambiguous and nothing changes.
         members: (key, x (d,), cov (d, d), cluster id) of the stretch's decided patterns."""
-        votes = Counter(cluster for *_, cluster in members)
-        if len(votes) < 2:
+        counts = Counter(cluster for *_, cluster in members)
+        local = [c for c in dict.fromkeys(cluster for *_, cluster in members)
+                 if self.founded_by.get(c) == group and self.by_id(c).count == counts[c]]
+        existing = [c for c in counts if c not in local]
+        if len(existing) > 1 or len(counts) < 2:
             return
-        major, n_major = votes.most_common(1)[0]
-        if n_major < 2:
-            return
+        anchor = existing[0] if existing else local[0]
+        target = self.by_id(anchor)
         self.set_source(group)
         for key, x, cov, cluster_id in members:
-            stray = self.by_id(cluster_id)
-            if cluster_id == major or votes[cluster_id] != 1 or stray.count != 1 or cluster_id not in self.founded:
-                continue
-            self.clusters.remove(stray)
+            if cluster_id in local and cluster_id != anchor:
+                cov = cap_condition(cov, self.config.max_condition)
+                self.resolved[key] = Decision("join", anchor, self.distance(target, x, cov))
+                self.join(target, x, cov)
+        for cluster_id in sorted(set(local) - {anchor}, reverse=True):
+            self.clusters.remove(self.by_id(cluster_id))
             self.founded.discard(cluster_id)
             self.sources.pop(cluster_id, None)
+            del self.founded_by[cluster_id]
             if cluster_id == self.next_id - 1:
                 self.next_id -= 1
-            target = self.by_id(major)
-            self.resolved[key] = Decision("join", major, self.distance(target, x, cap_condition(cov, self.config.max_condition)))
-            self.join(target, x, cap_condition(cov, self.config.max_condition))
-
 
 def raise_in_metric(M: np.ndarray, r0: np.ndarray, low: float) -> tuple[np.ndarray, np.ndarray]:
     """The eigenvalues of the symmetric (d, d) M measured in the metric of r0 (symmetric

@@ -303,7 +303,7 @@ _ensure_fit_inline = njit(cache=True, inline="always", error_model="numpy")(_fit
 _ensure_fit = njit(cache=True, error_model="numpy")(_fit_stages)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)  # a reader thread may run meanwhile
 def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
             theta, P, u_hist, y_hist, aux, x_hist, xf_hist, yf_hist, uf_hist, raw,
             offsets, sizes, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
