@@ -131,3 +131,19 @@ def test_servo_stray_tile_no_longer_splits_a_condition():
     segments = classify([run_stage1(r.u, r.y, cfg)], DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[0]
     s = score(segments, r.condition, r.names, 0.02)
     assert s.one_cluster_per_condition and s.distinct_clusters, s.mapping
+
+
+def test_nearest_is_the_smallest_distance_bit_for_bit():
+    """The batched solve over clusters gives each cluster's Q exactly as ``distance``."""
+    rng = np.random.default_rng(5)
+    c = DecisionDirectedClusterer(ClusteringConfig(), 4)
+    for i in range(6):
+        A = rng.normal(size=(4, 4))
+        c.add(rng.normal(size=4) * 10, 0.01 * (A @ A.T + np.eye(4)), group=("log", i))
+    c.set_source(("other log", 0))  # clusters from another log: their metric adds the excess
+    for _ in range(20):
+        x, A = rng.normal(size=4) * 10, rng.normal(size=(4, 4))
+        cov = 0.02 * (A @ A.T + np.eye(4))
+        cluster, q = c.nearest(x, cov)
+        qs = [c.distance(k, x, cov) for k in c.clusters]
+        assert q == min(qs) and cluster is c.clusters[int(np.argmin(qs))]

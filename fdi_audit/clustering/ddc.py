@@ -62,24 +62,30 @@ class DecisionDirectedClusterer:
         self.group = group
         self.source = group[0] if isinstance(group, tuple) else group
 
+    def metric(self, cluster: ClusterState, cov: np.ndarray) -> np.ndarray:
+        """R of eq. 8 for a pattern with own covariance ``cov`` (d, d): the cluster's
+        covariance; for a pattern from a log the cluster has no member of yet, plus the part
+        of ``cov`` that exceeds the members' (another log may be noisier)."""
+        if self.source in self.sources.get(cluster.id, ()):
+            return cluster.covariance
+        return cluster.covariance + excess(cov, cluster.r0)
+
     def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
-        """Eq. 8: Q = (x - m)' R^-1 (x - m). R is the cluster's covariance; for a pattern from
-        a log the cluster has no member of yet, plus the part of the pattern's own
-        covariance ``cov`` (d, d) that exceeds the members' (another log may be noisier)."""
+        """Eq. 8: Q = (x - m)' R^-1 (x - m) with R = ``metric(cluster, cov)``."""
         diff = x - cluster.mean
-        R = cluster.covariance
-        if self.source not in self.sources.get(cluster.id, ()):
-            R = R + excess(cov, cluster.r0)
-        return float(diff @ np.linalg.solve(R, diff))
+        return float(diff @ np.linalg.solve(self.metric(cluster, cov), diff))
 
     def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
-        """Eq. 9: the cluster with the smallest Q, and that Q (inf with no clusters)."""
-        best, best_q = None, np.inf
-        for cluster in self.clusters:
-            q = self.distance(cluster, x, cov)
-            if q < best_q:
-                best, best_q = cluster, q
-        return best, best_q
+        """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
+        no finite Q). One batched solve over all clusters (the same LAPACK call per matrix
+        as ``distance``)."""
+        if not self.clusters:
+            return None, np.inf
+        diffs = x - np.array([c.mean for c in self.clusters])
+        sol = np.linalg.solve(np.array([self.metric(c, cov) for c in self.clusters]), diffs[..., None])
+        q = np.array([d @ s[:, 0] for d, s in zip(diffs, sol)])
+        j = int(np.argmin(np.where(np.isnan(q), np.inf, q)))
+        return (self.clusters[j], float(q[j])) if q[j] < np.inf else (None, np.inf)
 
     def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
