@@ -253,10 +253,6 @@ def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None
     return ZoneTracker(config, trace_every)
 
 
-def check_length(y: np.ndarray, config: Config) -> None:
-    check_samples(len(y), config)
-
-
 def check_samples(n: int, config: Config) -> None:
     """Raise unless ``n`` samples are enough for the detector (two windows)."""
     need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
@@ -283,7 +279,7 @@ def run_stage1(u: np.ndarray, y: np.ndarray, config: Config, kernel: str | None 
     """Stage 1 over whole arrays u, y (shape (n,)), unexcited input marked. Refuses logs
     shorter than two windows. ``kernel``: see ``make_tracker`` (compiled by default when
     available)."""
-    check_length(y, config)
+    check_samples(len(y), config)
     return finish_stage1(make_tracker(config, 0, kernel).feed(u, y), excitation_monitor(config).feed(u), config)
 
 
@@ -291,7 +287,7 @@ def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
                   trace_every: int) -> tuple[list[Stretch], Trace | None]:
     """Stage 1 that also keeps the per-sample ``Trace`` every ``trace_every`` samples
     (0 = none): (stretches, trace or None)."""
-    check_length(y, config)
+    check_samples(len(y), config)
     tracker = ZoneTracker(config, trace_every).feed(u, y)
     return finish_stage1(tracker, excitation_monitor(config).feed(u), config), tracker.trace
 
@@ -305,13 +301,8 @@ def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) ->
                 key = (li, si, pi)
                 decided[key] = clusterer.add(p.theta, p.cov, key=key, group=(li, si))
             if stretch.kind == "converged" and si < len(stretches) - 1:
-                joined = {decided[(li, si, pi)].cluster for pi in range(len(stretch.patterns))
-                          if decided[(li, si, pi)].action != "guard"}
-                clusterer.close_group((li, si), joined)
-                final = [clusterer.resolved.get((li, si, pi), decided[(li, si, pi)]) for pi in range(len(stretch.patterns))]
-                clusterer.unify_stretch((li, si), [((li, si, pi), p.theta, p.cov, d.cluster)
-                                                    for pi, (p, d) in enumerate(zip(stretch.patterns, final))
-                                                    if d.action != "guard"])
+                clusterer.close_stretch((li, si), [((li, si, pi), p.theta, p.cov, decided[(li, si, pi)])
+                                                   for pi, p in enumerate(stretch.patterns)])
     decided.update(clusterer.resolved)
     founded_at: dict[int, tuple[int, int, int]] = {}
     for key in sorted(decided):

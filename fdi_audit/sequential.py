@@ -25,6 +25,11 @@ def dot(a: np.ndarray, b: np.ndarray) -> float:
     return total(np.asarray(a) * np.asarray(b))
 
 
+def trace(M: np.ndarray) -> float:
+    """The sum of the diagonal of a square (d, d) matrix."""
+    return total(np.diag(M))
+
+
 def matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
     """A @ x: (m, n) @ (n,) -> (m,)."""
     return total(A * x, axis=1)

@@ -177,6 +177,15 @@ class DecisionDirectedClusterer:
                 self.resolved[p.key] = Decision("join", first.id, self.distance(first, p.x, p.cov))
         self.resolve_pending()
 
+    def close_stretch(self, group: Hashable,
+                      members: list[tuple[Hashable, np.ndarray, np.ndarray, Decision]]) -> None:
+        """The end of a converged stretch: its guard-zone patterns are decided
+        (``close_group``), then clusters it founded for its own patterns join its cluster
+        (``unify_stretch``). members: (key, x (d,), cov (d, d), decision) of its patterns."""
+        self.close_group(group, {d.cluster for *_, d in members if d.action != "guard"})
+        final = [(key, x, cov, self.resolved.get(key, d)) for key, x, cov, d in members]
+        self.unify_stretch(group, [(key, x, cov, d.cluster) for key, x, cov, d in final if d.action != "guard"])
+
     def unify_stretch(self, group: Hashable, members: list[tuple[Hashable, np.ndarray, np.ndarray, int]]) -> None:
         """One converged stretch is one condition (the detector found no change inside it).
         Clusters this stretch founded that hold only its own patterns (e.g. a tile beyond B

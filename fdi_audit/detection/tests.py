@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fdi_audit import sequential
 from fdi_audit.sequential import dot, matvec, solve, total
 
 
@@ -36,7 +37,7 @@ def energy(eps: np.ndarray, threshold: float) -> bool:
 
 def trace(P: np.ndarray, threshold: float) -> bool:
     """Eq. 7: trace(P) below aP."""
-    return bool(total(np.diag(P)) < threshold)
+    return bool(sequential.trace(P) < threshold)
 
 
 def parameter_statistic(theta: np.ndarray, theta_w: np.ndarray, noise_var: float,

@@ -8,7 +8,7 @@ from fdi_audit.quantiles import chi2_isf, f_isf
 from fdi_audit.config import DetectionConfig
 from fdi_audit.detection import tests
 from fdi_audit.detection.window import MovingWindow
-from fdi_audit.sequential import total
+from fdi_audit import sequential
 
 
 class ZoneDetector:
@@ -70,7 +70,7 @@ class ZoneDetector:
             elif name == "trace":
                 threshold = c.trace_threshold
                 if threshold is None:
-                    threshold = total(np.diag(fit.inv_info)) if fit is not None else -np.inf
+                    threshold = sequential.trace(fit.inv_info) if fit is not None else -np.inf
                 ok = tests.trace(P, threshold)
             else:
                 ok = self.parameter_ok(windows, theta)

@@ -27,9 +27,11 @@ def needs_compile() -> bool:
     install or upgrade: compiling takes about half a minute). Imports numba."""
     try:
         from fdi_audit.kernel import stage1
-    except ImportError:
+
+        index = stage1.advance._cache._cache_file._index_path  # numba internals: may change
+    except (ImportError, AttributeError):
         return False
-    return not os.path.exists(stage1.advance._cache._cache_file._index_path)
+    return not os.path.exists(index)
 
 
 def will_compile(config) -> bool:

@@ -74,7 +74,7 @@ def _matmul(A, B, out):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _trace(P):
-    """sequential.total of the diagonal."""
+    """sequential.trace."""
     acc = P[0, 0]
     for i in range(1, P.shape[0]):
         acc += P[i, i]
