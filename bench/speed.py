@@ -61,12 +61,15 @@ def c_tracker_class(tmp: str):
     src = os.path.join(os.path.dirname(os.path.abspath(__file__)), "stage1_advance.c")
     subprocess.run(["gcc", "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", lib, src, "-lm"], check=True)
     so = ctypes.CDLL(lib)
-    so.advance.restype = ctypes.c_int64
+    so.advance.restype = so.advance_least_squares.restype = ctypes.c_int64
     code = np.zeros(1, np.int64)
 
     class CTracker(CompiledZoneTracker):
         def advance(self, u, y, start):
             st = self.state_arrays()
+            ls = self.least_squares()
+            if ls:  # as CompiledZoneTracker.advance
+                st = st[:26] + (self.R, self.r, self.R) + st[29:]
             ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
             i64 = ctypes.c_int64
             args = [ptr(u), ptr(y), i64(len(u)), i64(start)] + [ptr(a) for a in st[:8]]
@@ -74,7 +77,10 @@ def c_tracker_class(tmp: str):
             args += [ptr(a) for a in (self.aux, self.x_hist, self.xf_hist, self.yf_hist, self.uf_hist)]
             args += [i64(len(self.uf_hist)), ptr(self.rawbuf), i64(len(self.rawbuf))]
             args += [ptr(a) for a in st[16:]] + [ctypes.c_int(len(self.theta)), ptr(code)]
-            return int(so.advance(*args)), int(code[0])
+            i = int((so.advance_least_squares if ls else so.advance)(*args))
+            if ls:
+                self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
+            return i, int(code[0])
 
     return CTracker
 

@@ -167,25 +167,44 @@ static double estimate(i64 size, const double *R, const double *r, double yy, co
     return fit_noise(size, R, r, yy, theta, d);
 }
 
-static void window_update(int s, i64 off, i64 size, i64 *wcount, double *wphi, double *wz, double *wy,
-                          double *weps, double *R, double *r, double *yy, double *Rzp, double *rz,
-                          double *Rzz, const double *phi, const double *z, double yv, double eps, int d) {
+/* MovingWindow.update of window s; zphi (a constant where this is inlined): z is phi in every
+   sample, so Rzp, rz, Rzz are R, r, R and only those are kept */
+static inline __attribute__((always_inline)) void window_update(
+        int s, i64 off, i64 size, i64 *wcount, double *wphi, double *wz, double *wy, double *weps,
+        double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz, const double *phi,
+        const double *z, double yv, double eps, int d, const int zphi) {
     i64 c = wcount[s], i = c % size, row = off + i;
     double *Rs = R + s * d * d, *Rzps = Rzp + s * d * d, *Rzzs = Rzz + s * d * d;
     double *rs = r + s * d, *rzs = rz + s * d;
-    if (c >= size) {
-        double py = wy[row];
-        for (int a = 0; a < d; a++) {
-            double pa = wphi[row * d + a], za = wz[row * d + a];
-            for (int b = 0; b < d; b++) {
-                Rs[a * d + b] += -1.0 * (pa * wphi[row * d + b]);
-                Rzps[a * d + b] += -1.0 * (za * wphi[row * d + b]);
-                Rzzs[a * d + b] += -1.0 * (za * wz[row * d + b]);
+    if (i != size - 1) {  /* else the sums are recomputed below, overwriting any update */
+        if (c >= size) {
+            double py = wy[row];
+            for (int a = 0; a < d; a++) {
+                double pa = wphi[row * d + a], za = wz[row * d + a];
+                for (int b = 0; b < d; b++) {
+                    Rs[a * d + b] += -1.0 * (pa * wphi[row * d + b]);
+                    if (!zphi) {
+                        Rzps[a * d + b] += -1.0 * (za * wphi[row * d + b]);
+                        Rzzs[a * d + b] += -1.0 * (za * wz[row * d + b]);
+                    }
+                }
+                rs[a] += (-1.0 * pa) * py;
+                if (!zphi) rzs[a] += (-1.0 * za) * py;
             }
-            rs[a] += (-1.0 * pa) * py;
-            rzs[a] += (-1.0 * za) * py;
+            yy[s] += (-1.0 * py) * py;
         }
-        yy[s] += (-1.0 * py) * py;
+        for (int a = 0; a < d; a++) {
+            for (int b = 0; b < d; b++) {
+                Rs[a * d + b] += 1.0 * (phi[a] * phi[b]);
+                if (!zphi) {
+                    Rzps[a * d + b] += 1.0 * (z[a] * phi[b]);
+                    Rzzs[a * d + b] += 1.0 * (z[a] * z[b]);
+                }
+            }
+            rs[a] += (1.0 * phi[a]) * yv;
+            if (!zphi) rzs[a] += (1.0 * z[a]) * yv;
+        }
+        yy[s] += (1.0 * yv) * yv;
     }
     for (int a = 0; a < d; a++) {
         wphi[row * d + a] = phi[a];
@@ -193,16 +212,6 @@ static void window_update(int s, i64 off, i64 size, i64 *wcount, double *wphi, d
     }
     wy[row] = yv;
     weps[row] = eps;
-    for (int a = 0; a < d; a++) {
-        for (int b = 0; b < d; b++) {
-            Rs[a * d + b] += 1.0 * (phi[a] * phi[b]);
-            Rzps[a * d + b] += 1.0 * (z[a] * phi[b]);
-            Rzzs[a * d + b] += 1.0 * (z[a] * z[b]);
-        }
-        rs[a] += (1.0 * phi[a]) * yv;
-        rzs[a] += (1.0 * z[a]) * yv;
-    }
-    yy[s] += (1.0 * yv) * yv;
     wcount[s] = c + 1;
     if (i == size - 1) {
         for (int a = 0; a < d; a++) {
@@ -212,23 +221,35 @@ static void window_update(int s, i64 off, i64 size, i64 *wcount, double *wphi, d
                 double acc_zz = wz[off * d + a] * wz[off * d + b];
                 for (i64 t = off + 1; t < off + size; t++) {
                     acc_r += wphi[t * d + a] * wphi[t * d + b];
-                    acc_zp += wz[t * d + a] * wphi[t * d + b];
-                    acc_zz += wz[t * d + a] * wz[t * d + b];
+                    if (!zphi) {
+                        acc_zp += wz[t * d + a] * wphi[t * d + b];
+                        acc_zz += wz[t * d + a] * wz[t * d + b];
+                    }
                 }
                 Rs[a * d + b] = acc_r;
-                Rzps[a * d + b] = acc_zp;
-                Rzzs[a * d + b] = acc_zz;
+                if (!zphi) {
+                    Rzps[a * d + b] = acc_zp;
+                    Rzzs[a * d + b] = acc_zz;
+                }
             }
             double acc_r = wphi[off * d + a] * wy[off], acc_z = wz[off * d + a] * wy[off];
             for (i64 t = off + 1; t < off + size; t++) {
                 acc_r += wphi[t * d + a] * wy[t];
-                acc_z += wz[t * d + a] * wy[t];
+                if (!zphi) acc_z += wz[t * d + a] * wy[t];
             }
             rs[a] = acc_r;
-            rzs[a] = acc_z;
+            if (!zphi) rzs[a] = acc_z;
         }
         yy[s] = dot(wy + off, wy + off, size);
     }
+}
+
+/* sequential dot(e, e) of the ring x[off .. off + n) read in time order from head */
+static double ring_sumsq(const double *x, i64 off, i64 head, i64 n) {
+    double acc = x[off + head] * x[off + head];
+    for (i64 t = off + head + 1; t < off + n; t++) acc += x[t] * x[t];
+    for (i64 t = off; t < off + head; t++) acc += x[t] * x[t];
+    return acc;
 }
 
 typedef struct {
@@ -255,15 +276,15 @@ static int ensure_fit(int level, Fit *f) {
     return 1;
 }
 
-/* returns the next index; *code_out the return code (as stage1.advance) */
-i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,
+/* returns the next index; *code_out the return code (as stage1.advance / advance_least_squares) */
+static inline __attribute__((always_inline)) i64 advance_impl(const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,
             const i64 *tests, const double *fthr, i64 *istate, double *fstate, double *theta, double *P,
             double *u_hist, i64 nu, double *y_hist, i64 ny, const double *aux, double *x_hist,
             double *xf_hist, double *yf_hist, double *uf_hist, i64 nuf, double *raw, i64 raw_size,
             const i64 *offsets, const i64 *sizes, i64 *wcount, double *wphi, double *wz, double *wy,
             double *weps, double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz,
             double *fit_theta, double *fit_cov, double *fit_inv, i64 *tile_end, double *tile_theta,
-            double *tile_cov, int d, i64 *code_out) {
+            double *tile_cov, int d, i64 *code_out, const int zphi) {
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], first = icfg[FIRST];
     i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
     i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
@@ -326,7 +347,7 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
             }
             for (int s = 0; s < nscales; s++)
                 window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
-                              phi_w, z, yw, eps, d);
+                              phi_w, z, yw, eps, d, zphi);
             if (wcount[0] >= size0) {
                 istate[FIT_OK] = -1;
                 int fit_ok = icfg[FIT_NEED] > 0 && ensure_fit((int)icfg[FIT_NEED], &fit);
@@ -335,7 +356,7 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
                 for (i64 ti = 0; ti < ntests; ti++) {
                     i64 test = tests[ti];
                     int ok = 1;
-                    if ((test == WHITENESS || test == MEAN || test == ENERGY) && !have_eps) {
+                    if ((test == WHITENESS || test == MEAN) && !have_eps) {
                         for (i64 t = 0; t < size0 - head; t++) eps_t[t] = weps[off0 + head + t];
                         for (i64 t = 0; t < head; t++) eps_t[size0 - head + t] = weps[off0 + t];
                         have_eps = 1;
@@ -359,7 +380,7 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
                         } else
                             ok = sqrt_n0 * fabs(mean) / sd <= fcfg[MEAN_Z];
                     } else if (test == ENERGY) {
-                        double en = dot(eps_t, eps_t, size0);
+                        double en = ring_sumsq(weps, off0, head, size0);
                         if (icfg[ENERGY_ABS] == 1) ok = en < fcfg[ENERGY_THR];
                         else ok = fit_ok && en < fstate[0] * fcfg[ENERGY_FACTOR];
                     } else if (test == TRACE) {
@@ -422,3 +443,23 @@ i64 advance(const double *u, const double *y, i64 n, i64 start, const i64 *icfg,
     *code_out = BLOCK_END;
     return n;
 }
+
+#define ADVANCE_PARAMS                                                                              \
+    const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,        \
+    const i64 *tests, const double *fthr, i64 *istate, double *fstate, double *theta, double *P,    \
+    double *u_hist, i64 nu, double *y_hist, i64 ny, const double *aux, double *x_hist,              \
+    double *xf_hist, double *yf_hist, double *uf_hist, i64 nuf, double *raw, i64 raw_size,          \
+    const i64 *offsets, const i64 *sizes, i64 *wcount, double *wphi, double *wz, double *wy,        \
+    double *weps, double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz,           \
+    double *fit_theta, double *fit_cov, double *fit_inv, i64 *tile_end, double *tile_theta,         \
+    double *tile_cov, int d, i64 *code_out
+#define ADVANCE_ARGS                                                                                \
+    u, y, n, start, icfg, fcfg, tests, fthr, istate, fstate, theta, P, u_hist, nu, y_hist, ny, aux, \
+    x_hist, xf_hist, yf_hist, uf_hist, nuf, raw, raw_size, offsets, sizes, wcount, wphi, wz, wy,    \
+    weps, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov, d,   \
+    code_out
+
+i64 advance(ADVANCE_PARAMS) { return advance_impl(ADVANCE_ARGS, 0); }
+
+/* the caller passes R, r, R for Rzp, rz, Rzz (stage1.advance_least_squares) */
+i64 advance_least_squares(ADVANCE_PARAMS) { return advance_impl(ADVANCE_ARGS, 1); }

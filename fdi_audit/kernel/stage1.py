@@ -225,58 +225,114 @@ def _estimate(s, size, R, r, yy, Rzp, rz, theta, W, v):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz, phi, z, yv, eps):
-    d = phi.shape[0]
-    c = wcount[s]
-    i = c % size
-    row = off + i
-    if c >= size:
-        py = wy[row]
+def _ring_sumsq(x, off, head, n):
+    """sequential.dot(e, e) of the ring x[off:off + n] read in time order from ``head``."""
+    acc = x[off + head] * x[off + head]
+    for t in range(off + head + 1, off + n):
+        acc += x[t] * x[t]
+    for t in range(off, off + head):
+        acc += x[t] * x[t]
+    return acc
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _same_bits(a, b):
+    """a and b hold the same doubles, bit for bit (no nan)."""
+    fa, fb = a.ravel(), b.ravel()
+    for i in range(fa.shape[0]):
+        if not (fa[i] == fb[i] and math.copysign(1.0, fa[i]) == math.copysign(1.0, fb[i])):
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def least_squares(icfg, istate, wz, wphi, R, r, Rzp, rz, Rzz):
+    """True when z is phi in every sample so far and to come (least squares, or IV before
+    its auxiliary model): then Rzp = Rzz = R and rz = r bit for bit, and ``advance`` may
+    keep one set of sums."""
+    return ((icfg[KIND] == 0 or istate[HAS_AUX] == 0) and _same_bits(wz, wphi) and _same_bits(Rzp, R)
+            and _same_bits(Rzz, R) and _same_bits(rz, r))
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _add_sample(s, row, sign, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi):
+    """MovingWindow.add of ring row ``row`` to window s's sums; ``zphi``: R and r only."""
+    d = R.shape[1]
+    yv = wy[row]
+    if zphi:
+        for a in range(d):
+            pa = wphi[row, a]
+            for b in range(d):
+                R[s, a, b] += sign * (pa * wphi[row, b])
+            r[s, a] += (sign * pa) * yv
+    else:
         for a in range(d):
             pa = wphi[row, a]
             za = wz[row, a]
             for b in range(d):
-                R[s, a, b] += -1.0 * (pa * wphi[row, b])
-                Rzp[s, a, b] += -1.0 * (za * wphi[row, b])
-                Rzz[s, a, b] += -1.0 * (za * wz[row, b])
-            r[s, a] += (-1.0 * pa) * py
-            rz[s, a] += (-1.0 * za) * py
-        yy[s] += (-1.0 * py) * py
+                R[s, a, b] += sign * (pa * wphi[row, b])
+                Rzp[s, a, b] += sign * (za * wphi[row, b])
+                Rzz[s, a, b] += sign * (za * wz[row, b])
+            r[s, a] += (sign * pa) * yv
+            rz[s, a] += (sign * za) * yv
+    yy[s] += (sign * yv) * yv
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi):
+    """MovingWindow.recompute of a full window s (sequential.gram); ``zphi``: R and r only."""
+    d = R.shape[1]
+    hi = off + size
+    for a in range(d):
+        for b in range(d):
+            acc_r = wphi[off, a] * wphi[off, b]
+            if zphi:
+                for t in range(off + 1, hi):
+                    acc_r += wphi[t, a] * wphi[t, b]
+            else:
+                acc_zp = wz[off, a] * wphi[off, b]
+                acc_zz = wz[off, a] * wz[off, b]
+                for t in range(off + 1, hi):
+                    acc_r += wphi[t, a] * wphi[t, b]
+                    acc_zp += wz[t, a] * wphi[t, b]
+                    acc_zz += wz[t, a] * wz[t, b]
+                Rzp[s, a, b] = acc_zp
+                Rzz[s, a, b] = acc_zz
+            R[s, a, b] = acc_r
+        acc_r = wphi[off, a] * wy[off]
+        if zphi:
+            for t in range(off + 1, hi):
+                acc_r += wphi[t, a] * wy[t]
+        else:
+            acc_z = wz[off, a] * wy[off]
+            for t in range(off + 1, hi):
+                acc_r += wphi[t, a] * wy[t]
+                acc_z += wz[t, a] * wy[t]
+            rz[s, a] = acc_z
+        r[s, a] = acc_r
+    yy[s] = _dot(wy[off:hi], wy[off:hi], size)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz, phi, z, yv, eps, zphi):
+    """MovingWindow.update of window s. ``zphi``: z is phi in every sample (least squares),
+    so Rzp = Rzz = R and rz = r: the caller passes R, r, R for them and only those are kept."""
+    d = phi.shape[0]
+    c = wcount[s]
+    i = c % size
+    row = off + i
+    if c >= size and i != size - 1:  # at i = size - 1 the sums are recomputed instead
+        _add_sample(s, row, -1.0, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi)
     for a in range(d):
         wphi[row, a] = phi[a]
         wz[row, a] = z[a]
     wy[row] = yv
     weps[row] = eps
-    for a in range(d):
-        for b in range(d):
-            R[s, a, b] += 1.0 * (phi[a] * phi[b])
-            Rzp[s, a, b] += 1.0 * (z[a] * phi[b])
-            Rzz[s, a, b] += 1.0 * (z[a] * z[b])
-        r[s, a] += (1.0 * phi[a]) * yv
-        rz[s, a] += (1.0 * z[a]) * yv
-    yy[s] += (1.0 * yv) * yv
     wcount[s] = c + 1
-    if i == size - 1:  # MovingWindow.recompute (the window is full here): sequential.gram
-        for a in range(d):
-            for b in range(d):
-                acc_r = wphi[off, a] * wphi[off, b]
-                acc_zp = wz[off, a] * wphi[off, b]
-                acc_zz = wz[off, a] * wz[off, b]
-                for t in range(off + 1, off + size):
-                    acc_r += wphi[t, a] * wphi[t, b]
-                    acc_zp += wz[t, a] * wphi[t, b]
-                    acc_zz += wz[t, a] * wz[t, b]
-                R[s, a, b] = acc_r
-                Rzp[s, a, b] = acc_zp
-                Rzz[s, a, b] = acc_zz
-            acc_r = wphi[off, a] * wy[off]
-            acc_z = wz[off, a] * wy[off]
-            for t in range(off + 1, off + size):
-                acc_r += wphi[t, a] * wy[t]
-                acc_z += wz[t, a] * wy[t]
-            r[s, a] = acc_r
-            rz[s, a] = acc_z
-        yy[s] = _dot(wy[off:off + size], wy[off:off + size], size)
+    if i == size - 1:
+        _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi)
+    else:
+        _add_sample(s, row, 1.0, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi)
 
 
 def _fit_stages(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work):
@@ -304,12 +360,14 @@ _ensure_fit = njit(cache=True, error_model="numpy")(_fit_stages)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)  # a reader thread may run meanwhile
-def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
-            theta, P, u_hist, y_hist, aux, x_hist, xf_hist, yf_hist, uf_hist, raw,
-            offsets, sizes, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
-            fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov):
+def advance(u, y, start, state, zphi):
     """Advance from sample index ``start`` of the block (u, y); returns (next index, code).
-    Mirrors ZoneTracker.update + ZoneDetector.update + the tile branch of step_zones."""
+    Mirrors ZoneTracker.update + ZoneDetector.update + the tile branch of step_zones.
+    ``state``: the tuple ``CompiledZoneTracker.state_arrays``; ``zphi`` (``least_squares``):
+    it holds R, r, R for Rzp, rz, Rzz, and the caller copies them back."""
+    (icfg, fcfg, tests, fthr, istate, fstate, theta, P, u_hist, y_hist, aux, x_hist, xf_hist,
+     yf_hist, uf_hist, raw, offsets, sizes, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz,
+     Rzz, fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov) = state
     na, nb, nk, first = icfg[NA], icfg[NB], icfg[NK], icfg[FIRST]
     kind, prefilter, n_win, lags = icfg[KIND], icfg[PREFILTER], icfg[WINDOW], icfg[LAGS]
     nscales, ntests, cap = icfg[NSCALES], icfg[NTESTS], icfg[TILE_CAP]
@@ -411,7 +469,7 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
             # ---- windows
             for s in range(nscales):
                 _window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps,
-                               R, r, yy, Rzp, rz, Rzz, phi_w, z, yw, eps)
+                               R, r, yy, Rzp, rz, Rzz, phi_w, z, yw, eps, zphi)
             # ---- detector
             if wcount[0] >= size0:
                 istate[FIT_OK] = -1
@@ -424,7 +482,7 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                 for ti in range(ntests):
                     test = tests[ti]
                     ok = True
-                    if (test == WHITENESS or test == MEAN or test == ENERGY) and not have_eps:
+                    if (test == WHITENESS or test == MEAN) and not have_eps:
                         for t in range(size0 - head):
                             eps_t[t] = weps[off0 + head + t]
                         for t in range(head):
@@ -456,7 +514,7 @@ def advance(u, y, start, icfg, fcfg, tests, fthr, istate, fstate,
                         else:
                             ok = sqrt_n0 * abs(mean) / sd <= fcfg[MEAN_Z]
                     elif test == ENERGY:
-                        en = _dot(eps_t, eps_t, size0)
+                        en = _ring_sumsq(weps, off0, head, size0)
                         if icfg[ENERGY_ABS] == 1:
                             ok = en < fcfg[ENERGY_THR]
                         else:

@@ -135,9 +135,19 @@ class CompiledZoneTracker(ZoneTracker):
                 self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end,
                 self.tile_theta, self.tile_cov)
 
+    def least_squares(self) -> bool:
+        """True when the windows' instrument is the regressor (``stage1.least_squares``)."""
+        return K.least_squares(self.icfg, self.istate, self.wz, self.wphi, self.R, self.r,
+                               self.Rzp, self.rz, self.Rzz)
+
     def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
         """Run the kernel from ``start`` to the next event: (next index, return code)."""
-        return K.advance(u, y, start, *self.state_arrays())
+        st = self.state_arrays()
+        if not self.least_squares():
+            return K.advance(u, y, start, st, False)
+        i, code = K.advance(u, y, start, st[:26] + (self.R, self.r, self.R) + st[29:], True)
+        self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
+        return i, code
 
     def feed(self, u: np.ndarray, y: np.ndarray) -> "CompiledZoneTracker":
         u = np.ascontiguousarray(u, dtype=float)
