@@ -294,22 +294,30 @@ def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
 
 def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
     """Stage 2: cluster the patterns of each log's stretches, in order; return segments."""
-    decided: dict[tuple[int, int, int], Decision] = {}
-    for li, stretches in enumerate(logs):
-        for si, stretch in enumerate(stretches):
-            for pi, p in enumerate(stretch.patterns):
-                key = (li, si, pi)
-                decided[key] = clusterer.add(p.theta, p.cov, key=key, group=(li, si))
-            if stretch.kind == "converged" and si < len(stretches) - 1:
-                clusterer.close_stretch((li, si), [((li, si, pi), p.theta, p.cov, decided[(li, si, pi)])
-                                                   for pi, p in enumerate(stretch.patterns)])
-    decided.update(clusterer.resolved)
+    decided = decide_patterns(logs, clusterer)
     founded_at: dict[int, tuple[int, int, int]] = {}
     for key in sorted(decided):
         d = decided[key]
         if d.action == "new":
             founded_at.setdefault(d.cluster, key)
     return [segments_of(li, stretches, decided, founded_at) for li, stretches in enumerate(logs)]
+
+
+def decide_patterns(logs: list[list[Stretch]],
+                    clusterer: DecisionDirectedClusterer) -> dict[tuple[int, int, int], Decision]:
+    """The clusterer's final decision on every pattern, keyed (log, stretch, pattern) index;
+    each converged stretch but a log's last is closed once its patterns are in."""
+    decided: dict[tuple[int, int, int], Decision] = {}
+    for li, stretches in enumerate(logs):
+        for si, stretch in enumerate(stretches):
+            keys = [(li, si, pi) for pi in range(len(stretch.patterns))]
+            decided.update(zip(keys, clusterer.add_all([p.theta for p in stretch.patterns],
+                                                       [p.cov for p in stretch.patterns], keys, (li, si))))
+            if stretch.kind == "converged" and si < len(stretches) - 1:
+                clusterer.close_stretch((li, si), [(key, p.theta, p.cov, decided[key])
+                                                   for key, p in zip(keys, stretch.patterns)])
+    decided.update(clusterer.resolved)
+    return decided
 
 
 def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[Segment]:

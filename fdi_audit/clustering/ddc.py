@@ -9,6 +9,7 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
+from fdi_audit.clustering import lapack
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
 
@@ -57,6 +58,7 @@ class DecisionDirectedClusterer:
         self.source: Hashable = None  # the log of the pattern being decided
         self.group: Hashable = None  # the stretch of the pattern being decided
         self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
+        self.factors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id -> (r0, L, L^-1)
 
     def set_source(self, group: Hashable) -> None:
         self.group = group
@@ -68,24 +70,33 @@ class DecisionDirectedClusterer:
         of ``cov`` that exceeds the members' (another log may be noisier)."""
         if self.source in self.sources.get(cluster.id, ()):
             return cluster.covariance
-        return cluster.covariance + excess(cov, cluster.r0)
+        return cluster.covariance + excess(cov, cluster.r0, self.factors_of(cluster))
+
+    def factors_of(self, cluster: ClusterState) -> tuple[np.ndarray, np.ndarray]:
+        """``factor(cluster.r0)``, kept until the cluster's r0 is replaced."""
+        kept = self.factors.get(cluster.id)
+        if kept is None or kept[0] is not cluster.r0:
+            kept = (cluster.r0, *factor(cluster.r0))
+            self.factors[cluster.id] = kept
+        return kept[1:]
 
     def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
         """Eq. 8: Q = (x - m)' R^-1 (x - m) with R = ``metric(cluster, cov)``."""
         diff = x - cluster.mean
-        return float(diff @ np.linalg.solve(self.metric(cluster, cov), diff))
+        return float(diff @ lapack.solve_vector(self.metric(cluster, cov), diff))
 
     def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
-        no finite Q). One batched solve over all clusters (the same LAPACK call per matrix
-        as ``distance``)."""
+        no finite Q). One batched solve and one batched dot over all clusters (the same
+        LAPACK and BLAS calls per cluster as ``distance``)."""
         if not self.clusters:
             return None, np.inf
         diffs = x - np.array([c.mean for c in self.clusters])
-        sol = np.linalg.solve(np.array([self.metric(c, cov) for c in self.clusters]), diffs[..., None])
-        q = np.array([d @ s[:, 0] for d, s in zip(diffs, sol)])
-        j = int(np.argmin(np.where(np.isnan(q), np.inf, q)))
-        return (self.clusters[j], float(q[j])) if q[j] < np.inf else (None, np.inf)
+        sol = lapack.solve(np.array([self.metric(c, cov) for c in self.clusters]), diffs[..., None])
+        q = (diffs[:, None, :] @ sol).ravel().tolist()
+        finite = [np.inf if v != v else v for v in q]  # NaN never wins
+        j = finite.index(min(finite))
+        return (self.clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
 
     def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
@@ -98,7 +109,19 @@ class DecisionDirectedClusterer:
 
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
-        cov = cap_condition(cov, self.config.max_condition)
+        return self.add_capped(x, cap_condition(cov, self.config.max_condition), key, group)
+
+    def add_all(self, xs: list[np.ndarray], covs: list[np.ndarray], keys: list[Hashable],
+                group: Hashable = None) -> list[Decision]:
+        """``add`` of each pattern in order (x (d,), cov (d, d)); the covariances are capped
+        together in one batched eigendecomposition."""
+        if not xs:
+            return []
+        capped = cap_conditions(np.array(covs), self.config.max_condition)
+        return [self.add_capped(x, cov, key, group) for x, cov, key in zip(xs, capped, keys)]
+
+    def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable) -> Decision:
+        """``add`` of a pattern whose covariance is already capped (``cap_condition``)."""
         self.set_source(group)
         decision = self.decide(x, cov)
         if decision.action == "guard":
@@ -122,12 +145,13 @@ class DecisionDirectedClusterer:
         """Eq. 11 with the old n and m, then the covariance floor."""
         n = cluster.count
         diff = x - cluster.mean
-        cluster.covariance = cluster.covariance + (n / (n + 1) * np.outer(diff, diff) - cluster.covariance) / (n + 1)
+        R = cluster.covariance
+        R = R + (n / (n + 1) * (diff[:, None] * diff) - R) / (n + 1)  # np.outer's multiply
         cluster.mean = cluster.mean + diff / (n + 1)
         cluster.count = n + 1
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
             cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
-        cluster.covariance = apply_floor(cluster.covariance, cluster.r0, self.config.floor)
+        cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
         self.sources.setdefault(cluster.id, set()).add(self.source)
 
     def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
@@ -212,40 +236,61 @@ class DecisionDirectedClusterer:
             self.clusters.remove(self.by_id(cluster_id))
             self.founded.discard(cluster_id)
             self.sources.pop(cluster_id, None)
+            self.factors.pop(cluster_id, None)
             del self.founded_by[cluster_id]
             if cluster_id == self.next_id - 1:
                 self.next_id -= 1
 
-def raise_in_metric(M: np.ndarray, r0: np.ndarray, low: float) -> tuple[np.ndarray, np.ndarray]:
-    """The eigenvalues of the symmetric (d, d) M measured in the metric of r0 (symmetric
-    positive definite), and M with those eigenvalues raised to at least ``low``."""
-    L = np.linalg.cholesky(r0)
-    Linv = np.linalg.inv(L)
+def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(L, L^-1) for the Cholesky factor L L' = r0 of a (d, d) symmetric positive definite r0."""
+    L = lapack.cholesky(r0)
+    return L, lapack.inv(L)
+
+
+def eig_in_metric(M: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues w (d,) and vectors V (d, d) of the symmetric (d, d) M measured in the
+    metric r0 = L L' (``Linv`` = L^-1)."""
     W = Linv @ M @ Linv.T
-    w, V = np.linalg.eigh((W + W.T) / 2)
-    return w, L @ ((V * np.maximum(w, low)) @ V.T) @ L.T
+    return lapack.eigh((W + W.T) / 2)
 
 
-def excess(cov: np.ndarray, r0: np.ndarray) -> np.ndarray:
+def raised(w: np.ndarray, V: np.ndarray, L: np.ndarray, low: float) -> np.ndarray:
+    """M with its eigenvalues ``eig_in_metric`` (w, V) raised to at least ``low``."""
+    return L @ ((V * np.maximum(w, low)) @ V.T) @ L.T
+
+
+def excess(cov: np.ndarray, r0: np.ndarray, factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The part of ``cov`` that exceeds ``r0`` (both (d, d) symmetric positive definite):
-    cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero."""
-    return raise_in_metric(cov - r0, r0, 0.0)[1]
+    cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero.
+    ``factors``: ``factor(r0)`` if known."""
+    L, Linv = factors or factor(r0)
+    return raised(*eig_in_metric(cov - r0, Linv), L, 0.0)
 
 
-def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
+def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float,
+                factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Raise the eigenvalues of R, measured in the metric of r0, to at least ``floor``.
 
-    R, r0: (d, d) symmetric positive definite. Returns a symmetric (d, d) matrix."""
-    w, raised = raise_in_metric(R, r0, floor)
-    return (R + R.T) / 2 if w.min() >= floor else raised
+    R, r0: (d, d) symmetric positive definite; ``factors``: ``factor(r0)`` if known.
+    Returns a symmetric (d, d) matrix."""
+    L, Linv = factors or factor(r0)
+    w, V = eig_in_metric(R, Linv)
+    return (R + R.T) / 2 if w.min() >= floor else raised(w, V, L, floor)
 
 
 def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
     """Raise the eigenvalues of the symmetric (d, d) ``cov`` to at least its largest over
     ``max_condition``: a direction claimed to be known far better than the others (such as
     the static gain under prefiltered IV) is not trusted beyond that ratio."""
-    w, V = np.linalg.eigh((cov + cov.T) / 2)
-    low = w.max() / max_condition
-    if w.min() >= low:
-        return cov
-    return (V * np.maximum(w, low)) @ V.T
+    return cap_conditions(cov[None], max_condition)[0]
+
+
+def cap_conditions(covs: np.ndarray, max_condition: float) -> list[np.ndarray]:
+    """``cap_condition`` of each of covs (n, d, d) by one stacked eigh (the same LAPACK
+    call per matrix): a list of n (d, d) matrices, views into covs where nothing changes."""
+    w, V = lapack.eigh((covs + covs.transpose(0, 2, 1)) / 2)
+    low = w.max(axis=1) / max_condition
+    capped = list(covs)
+    for i in np.flatnonzero(~(w.min(axis=1) >= low)):  # ~(>=): a NaN is capped, as before
+        capped[i] = (V[i] * np.maximum(w[i], low[i])) @ V[i].T
+    return capped

@@ -1,0 +1,169 @@
+"""The fast stage 2 equals the frozen reference (tests/ddc_reference.py) bit for bit."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify
+from fdi_audit.clustering import DecisionDirectedClusterer, lapack
+from fdi_audit.clustering.ddc import cap_condition, cap_conditions
+from fdi_audit.config import ClusteringConfig, load_config
+from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns, segments_of
+from fdi_audit.sim import get_plant, parse_schedule, simulate
+
+SERVO = "nominal:30,a:30,b:30,c:30,nominal:30,b:20,a:20"
+MSD = "nominal:75,spring-loss:75,added-damping:75,payload:75,nominal:75,spring-loss:50"
+# (plant, schedule, seed, snr) per log; cases with two logs go through one clusterer
+CASES = {
+    "servo-40": [("servo", SERVO, 1, 40)],
+    "servo-30": [("servo", SERVO, 2, 30)],
+    "msd-40": [("msd", MSD, 3, 40)],
+    "msd-30": [("msd", MSD, 4, 30)],
+    "servo-40-then-30": [("servo", SERVO, 5, 40), ("servo", "c:30,nominal:30,a:30,b:30", 6, 30)],
+    "msd-30-then-40": [("msd", MSD, 7, 30), ("msd", "payload:75,nominal:75,added-damping:75", 8, 40)],
+}
+
+
+@pytest.fixture(scope="module")
+def stage1():
+    """Stage-1 stretches of every log of every case, computed once."""
+    from fdi_audit.pipeline import run_stage1
+
+    cfg = load_config()
+    out = {}
+    for name, logs in CASES.items():
+        out[name] = []
+        for plant, schedule, seed, snr in logs:
+            p = get_plant(plant)
+            r = simulate(parse_schedule(schedule, p), seed=seed, snr_db=snr, sample_time=p.sample_time,
+                         base=p.params)
+            out[name].append(run_stage1(r.u, r.y, cfg))
+    out["synthetic"] = synthetic_logs(np.random.default_rng(15))  # a seed whose run has every path
+    return out
+
+
+def synthetic_logs(rng, n_logs=3, stretches=30, d=4):
+    """Logs of converged stretches (3-8 patterns) around a few centres, each stretch with
+    its own spread (0.5-4 times its covariance's): many patterns land in the guard zone,
+    found clusters that the stretch's others then unify, or meet clusters of other logs."""
+    centres = rng.normal(size=(5, d))
+    logs = []
+    for _ in range(n_logs):
+        log, k = [], 0
+        for _ in range(stretches):
+            log.append(Stretch("transition", k, k + 50))
+            k += 50
+            centre, scale = centres[rng.integers(len(centres))], 10.0 ** rng.uniform(-3, -1)
+            spread = rng.choice([0.5, 1.0, 2.0, 4.0])
+            patterns = []
+            for _ in range(rng.integers(3, 9)):
+                A = rng.normal(size=(d, d))
+                cov = scale ** 2 * (A @ A.T / d + 0.1 * np.eye(d))
+                x = centre + spread * np.linalg.cholesky(cov) @ rng.normal(size=d)
+                patterns.append(Pattern(k, k + 100, x, cov))
+                k += 100
+            log.append(Stretch("converged", patterns[0].start, k, patterns=patterns))
+        logs.append(log)
+    return logs
+
+
+def assert_same_clusterers(fast, ref):
+    assert [c.id for c in fast.clusters] == [c.id for c in ref.clusters]
+    for f, r in zip(fast.clusters, ref.clusters):
+        assert f.count == r.count
+        for attr in ("mean", "covariance", "r0"):
+            assert np.array_equal(getattr(f, attr), getattr(r, attr)), (f.id, attr)
+    assert fast.founded == ref.founded and fast.next_id == ref.next_id
+    assert fast.sources == ref.sources and fast.founded_by == ref.founded_by
+    assert [p.key for p in fast.pending] == [p.key for p in ref.pending]
+    for f, r in zip(fast.pending, ref.pending):
+        assert np.array_equal(f.x, r.x) and np.array_equal(f.cov, r.cov)
+
+
+def assert_same_decisions(fast, ref):
+    assert fast.keys() == ref.keys()
+    for key in ref:
+        f, r = fast[key], ref[key]
+        assert (f.action, f.cluster) == (r.action, r.cluster), key
+        assert np.array_equal(f.distance, r.distance), (key, f.distance, r.distance)
+
+
+@pytest.mark.parametrize("config", [ClusteringConfig(), ClusteringConfig(r0=1e-4, floor=0.5),
+                                    ClusteringConfig(max_condition=30.0)], ids=["default", "fixed-r0", "capped"])
+@pytest.mark.parametrize("case", [*CASES, "synthetic"])
+def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
+    logs = stage1[case]
+    fast, ref = DecisionDirectedClusterer(config, 4), ReferenceClusterer(config, 4)
+    decided, expected = decide_patterns(logs, fast), reference_classify(logs, ref)[1]
+    assert_same_decisions(decided, expected)
+    assert_same_clusterers(fast, ref)
+    assert sum(len(s.patterns) for log in logs for s in log) > 20
+
+
+def test_the_synthetic_logs_exercise_guards_unification_and_other_logs(stage1):
+    """The identity above means something only if the rare paths ran."""
+    ref = ReferenceClusterer(ClusteringConfig(), 4)
+    initial, final = reference_classify(stage1["synthetic"], ref)
+    changed = [(initial[k].action, final[k].action) for k in initial if initial[k] != final[k]]
+    assert ("guard", "join") in changed and ("guard", "new") in changed  # close_group / resolve
+    assert ref.pending  # still undecided at the end
+    assert ("new", "join") in changed  # unify_stretch
+    assert any(len(logs) > 1 for logs in ref.sources.values())  # excess() for other logs
+
+
+def test_classify_segments_are_the_reference_decisions_segments(stage1):
+    logs = stage1["servo-40-then-30"]
+    cfg = load_config()
+    segments = classify(logs, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
+    decided = reference_classify(logs, ReferenceClusterer(cfg.clustering, cfg.model.dim))[1]
+    founded_at = {}
+    for key in sorted(decided):
+        if decided[key].action == "new":
+            founded_at.setdefault(decided[key].cluster, key)
+    assert segments == [segments_of(li, log, decided, founded_at) for li, log in enumerate(logs)]
+
+
+def random_covariances(rng, n, d=4):
+    """n symmetric positive (semi)definite (d, d) matrices, condition numbers 1 .. 1e14."""
+    Q = np.linalg.qr(rng.normal(size=(n, d, d)))[0]
+    w = 10.0 ** rng.uniform(-14, 0, size=(n, d)) * 10.0 ** rng.uniform(-8, 2, size=(n, 1))
+    A = (Q * w[:, None, :]) @ Q.transpose(0, 2, 1)
+    return A + rng.normal(scale=1e-18, size=A.shape)  # not exactly symmetric, like P
+
+
+@pytest.mark.parametrize("max_condition", [1.0, 30.0, 1e4, 1e12])
+def test_stacked_cap_equals_the_reference_per_matrix(max_condition):
+    covs = random_covariances(np.random.default_rng(int(max_condition)), 3000)
+    capped = cap_conditions(covs, max_condition)
+    changed = 0
+    for cov, fast in zip(covs, capped):
+        expected = reference_cap(cov, max_condition)
+        assert np.array_equal(fast, expected)
+        assert np.array_equal(cap_condition(cov, max_condition), expected)
+        changed += expected is not cov
+    assert 0 < changed or max_condition == 1e12
+
+
+def test_lapack_wrappers_equal_numpy_linalg_and_raise_like_it():
+    rng = np.random.default_rng(11)
+    covs = random_covariances(rng, 500) + 1e-12 * np.eye(4)
+    b = rng.normal(size=(500, 4, 1))
+    for a, stacked in ((covs[0], False), (covs, True)):
+        w, V = lapack.eigh(a)
+        assert np.array_equal(w, np.linalg.eigh(a)[0]) and np.array_equal(V, np.linalg.eigh(a)[1])
+        assert np.array_equal(lapack.cholesky(a), np.linalg.cholesky(a))
+        assert np.array_equal(lapack.inv(a), np.linalg.inv(a))
+        rhs = b if stacked else b[0]
+        assert np.array_equal(lapack.solve(a, rhs), np.linalg.solve(a, rhs))
+    assert np.array_equal(lapack.solve_vector(covs[1], b[1, :, 0]), np.linalg.solve(covs[1], b[1, :, 0]))
+    singular = np.ones((4, 4))
+    bad = covs.copy()
+    bad[7] = -np.eye(4)  # one failing matrix in a stack
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for call in (lambda: lapack.inv(singular), lambda: lapack.solve(singular, b[0]),
+                     lambda: lapack.solve_vector(singular, b[0, :, 0]), lambda: lapack.cholesky(-np.eye(4)),
+                     lambda: lapack.cholesky(bad), lambda: lapack.solve(np.ones((500, 4, 4)), b)):
+            with pytest.raises(np.linalg.LinAlgError):
+                call()
