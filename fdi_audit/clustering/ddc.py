@@ -9,7 +9,7 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
-from fdi_audit.clustering import lapack
+from fdi_audit.clustering import fused, lapack
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
 
@@ -89,23 +89,30 @@ class DecisionDirectedClusterer:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
         no finite Q). One batched solve and one batched dot over all clusters (the same
         LAPACK and BLAS calls per cluster as ``distance``)."""
-        if not self.clusters:
+        clusters = self.clusters
+        if not clusters:
             return None, np.inf
-        diffs = x - np.array([c.mean for c in self.clusters])
-        sol = lapack.solve(np.array([self.metric(c, cov) for c in self.clusters]), diffs[..., None])
+        diffs = x - np.array([c.mean for c in clusters])
+        sources, source = self.sources, self.source  # ``metric`` inlined: this is the hot loop
+        metrics = [c.covariance if source in sources.get(c.id, ()) else self.metric(c, cov) for c in clusters]
+        sol = lapack.solve(np.array(metrics), diffs[..., None])
         q = (diffs[:, None, :] @ sol).ravel().tolist()
         finite = [np.inf if v != v else v for v in q]  # NaN never wins
         j = finite.index(min(finite))
-        return (self.clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
+        return (clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
 
     def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
+        return self.decide_nearest(x, cov)[0]
+
+    def decide_nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[Decision, ClusterState | None]:
+        """``decide`` and the nearest cluster (None if there is none)."""
         cluster, q = self.nearest(x, cov)
         if cluster is None or q >= self.new:
-            return Decision("new", None, q)
+            return Decision("new", None, q), cluster
         if q < self.accept:
-            return Decision("join", cluster.id, q)
-        return Decision("guard", cluster.id, q)
+            return Decision("join", cluster.id, q), cluster
+        return Decision("guard", cluster.id, q), cluster
 
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
@@ -123,17 +130,19 @@ class DecisionDirectedClusterer:
     def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable) -> Decision:
         """``add`` of a pattern whose covariance is already capped (``cap_condition``)."""
         self.set_source(group)
-        decision = self.decide(x, cov)
+        decision, nearest = self.decide_nearest(x, cov)
         if decision.action == "guard":
             self.pending.append(PendingPattern(key, x, cov, group))
             return decision
-        decision = self.apply(decision, x, cov)
+        decision = self.apply(decision, x, cov, nearest)
         self.resolve_pending()
         return decision
 
-    def apply(self, decision: Decision, x: np.ndarray, cov: np.ndarray) -> Decision:
+    def apply(self, decision: Decision, x: np.ndarray, cov: np.ndarray,
+              cluster: ClusterState | None = None) -> Decision:
+        """Carry out a "join" (into ``cluster`` if given, else the decision's) or a "new"."""
         if decision.action == "join":
-            self.join(self.by_id(decision.cluster), x, cov)
+            self.join(cluster or self.by_id(decision.cluster), x, cov)
             return decision
         cluster = self.found(x, cov)
         return Decision("new", cluster.id, decision.distance)
@@ -144,13 +153,10 @@ class DecisionDirectedClusterer:
     def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
         """Eq. 11 with the old n and m, then the covariance floor."""
         n = cluster.count
-        diff = x - cluster.mean
-        R = cluster.covariance
-        R = R + (n / (n + 1) * (diff[:, None] * diff) - R) / (n + 1)  # np.outer's multiply
-        cluster.mean = cluster.mean + diff / (n + 1)
+        R, cluster.mean, r0 = fused.joined(cluster.covariance, cluster.mean, cluster.r0, x, cov, n / (n + 1), float(n + 1))
         cluster.count = n + 1
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
-            cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
+            cluster.r0 = r0
         cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
         self.sources.setdefault(cluster.id, set()).add(self.source)
 
@@ -250,13 +256,13 @@ def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def eig_in_metric(M: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues w (d,) and vectors V (d, d) of the symmetric (d, d) M measured in the
     metric r0 = L L' (``Linv`` = L^-1)."""
-    W = Linv @ M @ Linv.T
-    return lapack.eigh((W + W.T) / 2)
+    return lapack.eigh(fused.symmetric(Linv @ M @ Linv.T))
 
 
 def raised(w: np.ndarray, V: np.ndarray, L: np.ndarray, low: float) -> np.ndarray:
     """M with its eigenvalues ``eig_in_metric`` (w, V) raised to at least ``low``."""
-    return L @ ((V * np.maximum(w, low)) @ V.T) @ L.T
+    scaled = fused.scaled_columns(V, w, low) if low > 0 else V * np.maximum(w, low)
+    return L @ (scaled @ V.T) @ L.T
 
 
 def excess(cov: np.ndarray, r0: np.ndarray, factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
@@ -275,7 +281,7 @@ def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float,
     Returns a symmetric (d, d) matrix."""
     L, Linv = factors or factor(r0)
     w, V = eig_in_metric(R, Linv)
-    return (R + R.T) / 2 if w.min() >= floor else raised(w, V, L, floor)
+    return fused.symmetric(R) if fused.all_at_least(w, floor) else raised(w, V, L, floor)
 
 
 def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
@@ -291,6 +297,14 @@ def cap_conditions(covs: np.ndarray, max_condition: float) -> list[np.ndarray]:
     w, V = lapack.eigh((covs + covs.transpose(0, 2, 1)) / 2)
     low = w.max(axis=1) / max_condition
     capped = list(covs)
-    for i in np.flatnonzero(~(w.min(axis=1) >= low)):  # ~(>=): a NaN is capped, as before
-        capped[i] = (V[i] * np.maximum(w[i], low[i])) @ V[i].T
+    todo = np.flatnonzero(~(w.min(axis=1) >= low))  # ~(>=): a NaN is capped, as before
+    if not len(todo):
+        return capped
+    Vs = V[todo]
+    if (low[todo] > 0).all():
+        scaled = fused.scaled_columns_each(Vs, w[todo], low[todo])
+    else:  # a zero bound: np.maximum's own choice between -0.0 and 0.0
+        scaled = np.array([V[i] * np.maximum(w[i], low[i]) for i in todo])
+    for i, row in zip(todo.tolist(), scaled @ Vs.transpose(0, 2, 1)):  # the same gemm per matrix
+        capped[i] = row
     return capped
