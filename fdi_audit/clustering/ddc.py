@@ -95,8 +95,11 @@ class DecisionDirectedClusterer:
         diffs = x - np.array([c.mean for c in clusters])
         sources, source = self.sources, self.source  # ``metric`` inlined: this is the hot loop
         metrics = [c.covariance if source in sources.get(c.id, ()) else self.metric(c, cov) for c in clusters]
-        sol = lapack.solve(np.array(metrics), diffs[..., None])
-        q = (diffs[:, None, :] @ sol).ravel().tolist()
+        metrics, rhs = np.array(metrics), diffs[..., None]
+        q = (diffs[:, None, :] @ lapack.solve(metrics, rhs, check=False)).ravel().tolist()
+        total = sum(q)
+        if total != total:  # a NaN: numpy.linalg raises if a solve failed, else gives the same
+            q = (diffs[:, None, :] @ np.linalg.solve(metrics, rhs)).ravel().tolist()
         finite = [np.inf if v != v else v for v in q]  # NaN never wins
         j = finite.index(min(finite))
         return (clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)

@@ -41,10 +41,11 @@ def inv(a: np.ndarray) -> np.ndarray:
     return np.linalg.inv(a) if _failed(out, 2) else out
 
 
-def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """np.linalg.solve(a, b) for a (..., d, d) and b (..., d, k)."""
+def solve(a: np.ndarray, b: np.ndarray, check: bool = True) -> np.ndarray:
+    """np.linalg.solve(a, b) for a (..., d, d) and b (..., d, k). ``check=False`` leaves
+    the NaN of a failure to the caller (who then calls numpy.linalg to raise)."""
     out = _umath_linalg.solve(a, b, signature="dd->d")
-    return np.linalg.solve(a, b) if _failed(out, 2) else out
+    return np.linalg.solve(a, b) if check and _failed(out, 2) else out
 
 
 def solve_vector(a: np.ndarray, b: np.ndarray) -> np.ndarray:
