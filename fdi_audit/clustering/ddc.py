@@ -40,7 +40,8 @@ class DecisionDirectedClusterer:
     ``clusters`` may start from a registry; ids of new clusters continue after ``next_id``.
     ``add(x, cov, key, group)`` decides one pattern (x: (d,) estimate, cov: (d, d) its own
     covariance). ``close_group(group)`` decides that group's guard-zone patterns. Decisions
-    of earlier patterns that later get decided are collected in ``resolved``."""
+    of earlier patterns that later get decided are collected in ``resolved``. The clusters
+    belong to the clusterer: change them only through its methods (it keeps them stacked)."""
 
     def __init__(self, config: ClusteringConfig, dim: int,
                  clusters: list[ClusterState] | None = None, next_id: int | None = None):
@@ -59,6 +60,7 @@ class DecisionDirectedClusterer:
         self.group: Hashable = None  # the stretch of the pattern being decided
         self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
         self.factors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id -> (r0, L, L^-1)
+        self.stack: StackedClusters | None = None  # built by ``nearest``, dropped when clusters come or go
 
     def set_source(self, group: Hashable) -> None:
         self.group = group
@@ -92,10 +94,19 @@ class DecisionDirectedClusterer:
         clusters = self.clusters
         if not clusters:
             return None, np.inf
-        diffs = x - np.array([c.mean for c in clusters])
-        sources, source = self.sources, self.source  # ``metric`` inlined: this is the hot loop
-        metrics = [c.covariance if source in sources.get(c.id, ()) else self.metric(c, cov) for c in clusters]
-        metrics, rhs = np.array(metrics), diffs[..., None]
+        if self.stack is None:
+            self.stack = StackedClusters(clusters)
+        diffs = x - self.stack.means
+        metrics = self.stack.covariances
+        missing = self.stack.missing.get(self.source)
+        if missing is None:  # the rows whose metric adds the excess (``metric``)
+            missing = [i for i, c in enumerate(clusters) if self.source not in self.sources.get(c.id, ())]
+            self.stack.missing[self.source] = missing
+        if missing:
+            metrics = metrics.copy()
+            for i in missing:
+                metrics[i] = self.metric(clusters[i], cov)
+        rhs = diffs[..., None]
         q = (diffs[:, None, :] @ lapack.solve(metrics, rhs, check=False)).ravel().tolist()
         total = sum(q)
         if total != total:  # a NaN: numpy.linalg raises if a solve failed, else gives the same
@@ -161,7 +172,12 @@ class DecisionDirectedClusterer:
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
             cluster.r0 = r0
         cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
-        self.sources.setdefault(cluster.id, set()).add(self.source)
+        members = self.sources.setdefault(cluster.id, set())
+        if self.stack is not None:
+            self.stack.update(cluster)
+            if self.source not in members:
+                self.stack.missing.clear()
+        members.add(self.source)
 
     def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
         """Eq. 12: a new cluster {m = x, R = R0, n = 1}."""
@@ -169,6 +185,7 @@ class DecisionDirectedClusterer:
         cluster = ClusterState(self.next_id, x.copy(), r0.copy(), r0, 1)
         self.next_id += 1
         self.clusters.append(cluster)
+        self.stack = None
         self.founded.add(cluster.id)
         self.founded_by[cluster.id] = self.group
         self.sources[cluster.id] = {self.source}
@@ -243,12 +260,31 @@ class DecisionDirectedClusterer:
                 self.join(target, x, cov)
         for cluster_id in sorted(set(local) - {anchor}, reverse=True):
             self.clusters.remove(self.by_id(cluster_id))
+            self.stack = None
             self.founded.discard(cluster_id)
             self.sources.pop(cluster_id, None)
             self.factors.pop(cluster_id, None)
             del self.founded_by[cluster_id]
             if cluster_id == self.next_id - 1:
                 self.next_id -= 1
+
+class StackedClusters:
+    """The clusters' means (K, d) and covariances (K, d, d) as rows of two arrays, for the
+    batched search of ``nearest``. ``missing``: per source, the rows of clusters that have no
+    member from it yet (kept by the clusterer)."""
+
+    def __init__(self, clusters: list[ClusterState]):
+        self.row = {c.id: i for i, c in enumerate(clusters)}
+        self.means = np.array([c.mean for c in clusters])
+        self.covariances = np.array([c.covariance for c in clusters])
+        self.missing: dict[Hashable, list[int]] = {}
+
+    def update(self, cluster: ClusterState) -> None:
+        """Copy a changed cluster's mean and covariance into its rows."""
+        i = self.row[cluster.id]
+        self.means[i] = cluster.mean
+        self.covariances[i] = cluster.covariance
+
 
 def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(L, L^-1) for the Cholesky factor L L' = r0 of a (d, d) symmetric positive definite r0."""
