@@ -108,25 +108,25 @@ class DecisionDirectedClusterer:
                 metrics[i] = self.metric(clusters[i], cov)
         rhs = diffs[..., None]
         q = (diffs[:, None, :] @ lapack.solve(metrics, rhs, check=False)).ravel().tolist()
+        finite = q
         total = sum(q)
         if total != total:  # a NaN: numpy.linalg raises if a solve failed, else gives the same
             q = (diffs[:, None, :] @ np.linalg.solve(metrics, rhs)).ravel().tolist()
-        finite = [np.inf if v != v else v for v in q]  # NaN never wins
+            finite = [np.inf if v != v else v for v in q]  # NaN never wins
         j = finite.index(min(finite))
         return (clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
 
     def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
-        return self.decide_nearest(x, cov)[0]
+        return self.judge(*self.nearest(x, cov))
 
-    def decide_nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[Decision, ClusterState | None]:
-        """``decide`` and the nearest cluster (None if there is none)."""
-        cluster, q = self.nearest(x, cov)
+    def judge(self, cluster: ClusterState | None, q: float) -> Decision:
+        """Eq. 10, 12, 13 for the nearest ``cluster`` (None if there is none) at distance q."""
         if cluster is None or q >= self.new:
-            return Decision("new", None, q), cluster
+            return Decision("new", None, q)
         if q < self.accept:
-            return Decision("join", cluster.id, q), cluster
-        return Decision("guard", cluster.id, q), cluster
+            return Decision("join", cluster.id, q)
+        return Decision("guard", cluster.id, q)
 
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
@@ -144,19 +144,22 @@ class DecisionDirectedClusterer:
     def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable) -> Decision:
         """``add`` of a pattern whose covariance is already capped (``cap_condition``)."""
         self.set_source(group)
-        decision, nearest = self.decide_nearest(x, cov)
+        nearest, q = self.nearest(x, cov)
+        decision = self.judge(nearest, q)
         if decision.action == "guard":
             self.pending.append(PendingPattern(key, x, cov, group))
             return decision
-        decision = self.apply(decision, x, cov, nearest)
-        self.resolve_pending()
+        if decision.action == "join":
+            self.join(nearest, x, cov)
+        else:
+            decision = self.apply(decision, x, cov)
+        if self.pending:
+            self.resolve_pending()
         return decision
 
-    def apply(self, decision: Decision, x: np.ndarray, cov: np.ndarray,
-              cluster: ClusterState | None = None) -> Decision:
-        """Carry out a "join" (into ``cluster`` if given, else the decision's) or a "new"."""
+    def apply(self, decision: Decision, x: np.ndarray, cov: np.ndarray) -> Decision:
         if decision.action == "join":
-            self.join(cluster or self.by_id(decision.cluster), x, cov)
+            self.join(self.by_id(decision.cluster), x, cov)
             return decision
         cluster = self.found(x, cov)
         return Decision("new", cluster.id, decision.distance)
@@ -167,7 +170,7 @@ class DecisionDirectedClusterer:
     def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
         """Eq. 11 with the old n and m, then the covariance floor."""
         n = cluster.count
-        R, cluster.mean, r0 = fused.joined(cluster.covariance, cluster.mean, cluster.r0, x, cov, n / (n + 1), float(n + 1))
+        R, cluster.mean, r0 = fused.joined(cluster.covariance, cluster.mean, cluster.r0, x, cov, n)
         cluster.count = n + 1
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
             cluster.r0 = r0
