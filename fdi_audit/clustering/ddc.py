@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from collections import Counter
 from dataclasses import dataclass
 from typing import Hashable
@@ -9,9 +11,26 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
-from fdi_audit.clustering import fused, lapack
+from fdi_audit.clustering import lapack
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
+
+
+def lazy_module(name: str):
+    """Module ``name``, executed on first attribute access (importlib.util.LazyLoader)."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.find_spec(name)
+    spec.loader = importlib.util.LazyLoader(spec.loader)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+# numba takes a third of a second to import: only clustering itself needs the loops, not the
+# registry commands that import this module for ClusterState and apply_floor
+fused = lazy_module("fdi_audit.clustering.fused")
 
 
 @dataclass(frozen=True)
