@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify
-from fdi_audit.clustering import DecisionDirectedClusterer, lapack
+from fdi_audit.clustering import DecisionDirectedClusterer, fused, lapack
 from fdi_audit.clustering.ddc import cap_condition, cap_conditions
 from fdi_audit.config import ClusteringConfig, load_config
 from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns, segments_of
@@ -68,17 +68,23 @@ def synthetic_logs(rng, n_logs=3, stretches=30, d=4):
     return logs
 
 
+def same_bits(a, b) -> bool:
+    """Equal bit for bit (stricter than np.array_equal: the sign of zero, NaN payloads)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
 def assert_same_clusterers(fast, ref):
     assert [c.id for c in fast.clusters] == [c.id for c in ref.clusters]
     for f, r in zip(fast.clusters, ref.clusters):
         assert f.count == r.count
         for attr in ("mean", "covariance", "r0"):
-            assert np.array_equal(getattr(f, attr), getattr(r, attr)), (f.id, attr)
+            assert same_bits(getattr(f, attr), getattr(r, attr)), (f.id, attr)
     assert fast.founded == ref.founded and fast.next_id == ref.next_id
     assert fast.sources == ref.sources and fast.founded_by == ref.founded_by
     assert [p.key for p in fast.pending] == [p.key for p in ref.pending]
     for f, r in zip(fast.pending, ref.pending):
-        assert np.array_equal(f.x, r.x) and np.array_equal(f.cov, r.cov)
+        assert same_bits(f.x, r.x) and same_bits(f.cov, r.cov)
 
 
 def assert_same_decisions(fast, ref):
@@ -86,7 +92,7 @@ def assert_same_decisions(fast, ref):
     for key in ref:
         f, r = fast[key], ref[key]
         assert (f.action, f.cluster) == (r.action, r.cluster), key
-        assert np.array_equal(f.distance, r.distance), (key, f.distance, r.distance)
+        assert same_bits(float(f.distance), float(r.distance)), (key, f.distance, r.distance)
 
 
 @pytest.mark.parametrize("config", [ClusteringConfig(), ClusteringConfig(r0=1e-4, floor=0.5),
@@ -139,8 +145,8 @@ def test_stacked_cap_equals_the_reference_per_matrix(max_condition):
     changed = 0
     for cov, fast in zip(covs, capped):
         expected = reference_cap(cov, max_condition)
-        assert np.array_equal(fast, expected)
-        assert np.array_equal(cap_condition(cov, max_condition), expected)
+        assert same_bits(fast, expected)
+        assert same_bits(cap_condition(cov, max_condition), expected)
         changed += expected is not cov
     assert 0 < changed or max_condition == 1e12
 
@@ -151,12 +157,12 @@ def test_lapack_wrappers_equal_numpy_linalg_and_raise_like_it():
     b = rng.normal(size=(500, 4, 1))
     for a, stacked in ((covs[0], False), (covs, True)):
         w, V = lapack.eigh(a)
-        assert np.array_equal(w, np.linalg.eigh(a)[0]) and np.array_equal(V, np.linalg.eigh(a)[1])
-        assert np.array_equal(lapack.cholesky(a), np.linalg.cholesky(a))
-        assert np.array_equal(lapack.inv(a), np.linalg.inv(a))
+        assert same_bits(w, np.linalg.eigh(a)[0]) and same_bits(V, np.linalg.eigh(a)[1])
+        assert same_bits(lapack.cholesky(a), np.linalg.cholesky(a))
+        assert same_bits(lapack.inv(a), np.linalg.inv(a))
         rhs = b if stacked else b[0]
-        assert np.array_equal(lapack.solve(a, rhs), np.linalg.solve(a, rhs))
-    assert np.array_equal(lapack.solve_vector(covs[1], b[1, :, 0]), np.linalg.solve(covs[1], b[1, :, 0]))
+        assert same_bits(lapack.solve(a, rhs), np.linalg.solve(a, rhs))
+    assert same_bits(lapack.solve_vector(covs[1], b[1, :, 0]), np.linalg.solve(covs[1], b[1, :, 0]))
     singular = np.ones((4, 4))
     bad = covs.copy()
     bad[7] = -np.eye(4)  # one failing matrix in a stack
@@ -167,3 +173,26 @@ def test_lapack_wrappers_equal_numpy_linalg_and_raise_like_it():
                      lambda: lapack.cholesky(bad), lambda: lapack.solve(np.ones((500, 4, 4)), b)):
             with pytest.raises(np.linalg.LinAlgError):
                 call()
+
+
+def test_fused_loops_equal_their_numpy_expressions():
+    rng = np.random.default_rng(3)
+    for _ in range(3000):
+        s = 10.0 ** rng.uniform(-150, 150)
+        R, r0, cov = (rng.normal(size=(4, 4)) * s for _ in range(3))
+        mean, x, w = (rng.normal(size=4) * s for _ in range(3))
+        n, low = int(rng.integers(1, 10 ** 9)), abs(rng.normal()) * s
+        diff = x - mean
+        expected = (R + (n / (n + 1) * np.outer(diff, diff) - R) / (n + 1), mean + diff / (n + 1),
+                    r0 + (cov - r0) / (n + 1))
+        assert all(same_bits(a, b) for a, b in zip(fused.joined(R, mean, r0, x, cov, n), expected))
+        assert same_bits(fused.symmetric(R), (R + R.T) / 2)
+        w[rng.integers(4)] = low if rng.random() < 0.2 else w[0]  # ties
+        assert same_bits(fused.scaled_columns(R, w, low), R * np.maximum(w, low))
+        assert fused.all_at_least(w, low) == (w.min() >= low)
+        ws, lows = np.array([w, -w]), np.array([low, 2 * low])
+        assert same_bits(fused.scaled_columns_each(np.array([R, r0]), ws, lows),
+                         np.array([R * np.maximum(ws[0], lows[0]), r0 * np.maximum(ws[1], lows[1])]))
+    w = np.array([1.0, np.nan, 3.0, 4.0])
+    assert same_bits(fused.scaled_columns(R, w, 2.0), R * np.maximum(w, 2.0))
+    assert fused.all_at_least(w, 0.0) == (w.min() >= 0.0)
