@@ -321,25 +321,28 @@ def decide_patterns(logs: list[list[Stretch]],
 
 
 def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[Segment]:
+    """Log ``li``'s segments: its stretches, the converged ones cut into runs of patterns
+    with the same decision kind and cluster. decided: (log, stretch, pattern) -> Decision;
+    founded_at: cluster id -> the key of the pattern that founded it."""
     segments: list[Segment] = []
     for si, s in enumerate(stretches):
         if s.kind != "converged":
             segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test))
             continue
+        founder_of = {key[2]: cluster for cluster, key in founded_at.items() if key[0] == li and key[1] == si}
+        prev = segments[-1] if segments else None
         for pi, p in enumerate(s.patterns):
             d = decided[(li, si, pi)]
-            kind = "guard" if d.action == "guard" else "converged"
-            cluster = None if kind == "guard" else d.cluster
-            new = cluster is not None and founded_at.get(cluster) == (li, si, pi)
-            start = s.start if pi == 0 else p.start
-            prev = segments[-1] if segments else None
+            kind, cluster = ("guard", None) if d.action == "guard" else ("converged", d.cluster)
+            new = cluster is not None and founder_of.get(pi) == cluster
             if prev and prev.kind == kind and prev.cluster == cluster and prev.start >= s.start:
                 prev.end = p.end
                 prev.patterns += 1
                 prev.distance = max(prev.distance, d.distance)
                 prev.new_cluster = prev.new_cluster or new
             else:
-                segments.append(Segment(kind, start, p.end, cluster, new, d.distance, patterns=1))
+                prev = Segment(kind, s.start if pi == 0 else p.start, p.end, cluster, new, d.distance, patterns=1)
+                segments.append(prev)
         segments[-1].end = s.end
     return segments
 

@@ -1,5 +1,5 @@
-"""Frozen copy of stage 2 as it was before the speed-up (fdi_audit/clustering/ddc.py and
-pipeline.classify at commit b204917): the oracle that tests/test_clustering_fast.py holds
+"""Frozen copy of stage 2 as it was before the speed-up (fdi_audit/clustering/ddc.py, and
+pipeline.classify and segments_of at commit b204917): the oracle that tests/test_clustering_fast.py holds
 the fast code to, bit for bit. Readable and slow on purpose; do not optimise."""
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
 from fdi_audit.clustering import ClusterState
+from fdi_audit.pipeline import Segment
 from fdi_audit.config import ClusteringConfig
 
 
@@ -266,3 +267,32 @@ def reference_classify(logs, clusterer):
                 clusterer.close_stretch((li, si), [((li, si, pi), p.theta, p.cov, decided[(li, si, pi)])
                                                    for pi, p in enumerate(stretch.patterns)])
     return dict(decided), {**decided, **clusterer.resolved}
+
+
+def reference_segments(li, stretches, decided):
+    """pipeline.segments_of as it was, with classify's founded_at, for one log."""
+    founded_at = {}
+    for key in sorted(decided):
+        if decided[key].action == "new":
+            founded_at.setdefault(decided[key].cluster, key)
+    segments = []
+    for si, s in enumerate(stretches):
+        if s.kind != "converged":
+            segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test))
+            continue
+        for pi, p in enumerate(s.patterns):
+            d = decided[(li, si, pi)]
+            kind = "guard" if d.action == "guard" else "converged"
+            cluster = None if kind == "guard" else d.cluster
+            new = cluster is not None and founded_at.get(cluster) == (li, si, pi)
+            start = s.start if pi == 0 else p.start
+            prev = segments[-1] if segments else None
+            if prev and prev.kind == kind and prev.cluster == cluster and prev.start >= s.start:
+                prev.end = p.end
+                prev.patterns += 1
+                prev.distance = max(prev.distance, d.distance)
+                prev.new_cluster = prev.new_cluster or new
+            else:
+                segments.append(Segment(kind, start, p.end, cluster, new, d.distance, patterns=1))
+        segments[-1].end = s.end
+    return segments

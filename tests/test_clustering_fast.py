@@ -5,11 +5,11 @@ import warnings
 import numpy as np
 import pytest
 
-from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify
+from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify, reference_segments
 from fdi_audit.clustering import DecisionDirectedClusterer, fused, lapack
 from fdi_audit.clustering.ddc import cap_condition, cap_conditions
 from fdi_audit.config import ClusteringConfig, load_config
-from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns, segments_of
+from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
 SERVO = "nominal:30,a:30,b:30,c:30,nominal:30,b:20,a:20"
@@ -118,16 +118,16 @@ def test_the_synthetic_logs_exercise_guards_unification_and_other_logs(stage1):
     assert any(len(logs) > 1 for logs in ref.sources.values())  # excess() for other logs
 
 
-def test_classify_segments_are_the_reference_decisions_segments(stage1):
-    logs = stage1["servo-40-then-30"]
+@pytest.mark.parametrize("case", ["servo-40-then-30", "msd-30", "synthetic"])
+def test_classify_gives_the_reference_segments(stage1, case):
+    logs = stage1[case]
     cfg = load_config()
     segments = classify(logs, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
     decided = reference_classify(logs, ReferenceClusterer(cfg.clustering, cfg.model.dim))[1]
-    founded_at = {}
-    for key in sorted(decided):
-        if decided[key].action == "new":
-            founded_at.setdefault(decided[key].cluster, key)
-    assert segments == [segments_of(li, log, decided, founded_at) for li, log in enumerate(logs)]
+    expected = [reference_segments(li, log, decided) for li, log in enumerate(logs)]
+    assert segments == expected
+    assert all(same_bits(float(a.distance or 0.0), float(b.distance or 0.0))
+               for got, want in zip(segments, expected) for a, b in zip(got, want))
 
 
 def random_covariances(rng, n, d=4):

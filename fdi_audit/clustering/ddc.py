@@ -113,14 +113,15 @@ class DecisionDirectedClusterer:
         clusters = self.clusters
         if not clusters:
             return None, np.inf
-        if self.stack is None:
-            self.stack = StackedClusters(clusters)
-        diffs = x - self.stack.means
-        metrics = self.stack.covariances
-        missing = self.stack.missing.get(self.source)
+        stack = self.stack
+        if stack is None:
+            stack = self.stack = StackedClusters(clusters)
+        diffs = x - stack.means
+        metrics = stack.covariances
+        missing = stack.missing.get(self.source)
         if missing is None:  # the rows whose metric adds the excess (``metric``)
             missing = [i for i, c in enumerate(clusters) if self.source not in self.sources.get(c.id, ())]
-            self.stack.missing[self.source] = missing
+            stack.missing[self.source] = missing
         if missing:
             metrics = metrics.copy()
             for i in missing:
@@ -352,20 +353,19 @@ def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
     return cap_conditions(cov[None], max_condition)[0]
 
 
-def cap_conditions(covs: np.ndarray, max_condition: float) -> list[np.ndarray]:
+def cap_conditions(covs: np.ndarray, max_condition: float) -> np.ndarray:
     """``cap_condition`` of each of covs (n, d, d) by one stacked eigh (the same LAPACK
-    call per matrix): a list of n (d, d) matrices, views into covs where nothing changes."""
+    call per matrix): (n, d, d)."""
     w, V = lapack.eigh((covs + covs.transpose(0, 2, 1)) / 2)
     low = w.max(axis=1) / max_condition
-    capped = list(covs)
     todo = np.flatnonzero(~(w.min(axis=1) >= low))  # ~(>=): a NaN is capped, as before
     if not len(todo):
-        return capped
+        return covs
     Vs = V[todo]
     if (low[todo] > 0).all():
         scaled = fused.scaled_columns_each(Vs, w[todo], low[todo])
     else:  # a zero bound: np.maximum's own choice between -0.0 and 0.0
         scaled = np.array([V[i] * np.maximum(w[i], low[i]) for i in todo])
-    for i, row in zip(todo.tolist(), scaled @ Vs.transpose(0, 2, 1)):  # the same gemm per matrix
-        capped[i] = row
+    capped = covs.copy()
+    capped[todo] = scaled @ Vs.transpose(0, 2, 1)  # the same gemm per matrix as one by one
     return capped
