@@ -196,3 +196,12 @@ def test_fused_loops_equal_their_numpy_expressions():
     w = np.array([1.0, np.nan, 3.0, 4.0])
     assert same_bits(fused.scaled_columns(R, w, 2.0), R * np.maximum(w, 2.0))
     assert fused.all_at_least(w, 0.0) == (w.min() >= 0.0)
+
+
+def test_dot_and_matmul_give_the_same_bits():
+    """ddc uses np.dot for A @ B (cheaper call, the same BLAS routine)."""
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        A, B = (rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-100, 100) for _ in range(2))
+        for b in (B, B.T, np.tril(B)):
+            assert same_bits(np.dot(A, b), A @ b)

@@ -82,8 +82,9 @@ class DecisionDirectedClusterer:
         self.stack: StackedClusters | None = None  # built by ``nearest``, dropped when clusters come or go
 
     def set_source(self, group: Hashable) -> None:
-        self.group = group
-        self.source = group[0] if isinstance(group, tuple) else group
+        if group is not self.group:
+            self.group = group
+            self.source = group[0] if isinstance(group, tuple) else group
 
     def metric(self, cluster: ClusterState, cov: np.ndarray) -> np.ndarray:
         """R of eq. 8 for a pattern with own covariance ``cov`` (d, d): the cluster's
@@ -318,13 +319,15 @@ def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def eig_in_metric(M: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues w (d,) and vectors V (d, d) of the symmetric (d, d) M measured in the
     metric r0 = L L' (``Linv`` = L^-1)."""
-    return lapack.eigh(fused.symmetric(Linv @ M @ Linv.T))
+    return lapack.eigh(fused.symmetric(np.dot(Linv, M) @ Linv.T))  # np.dot: see ``raised``
 
 
 def raised(w: np.ndarray, V: np.ndarray, L: np.ndarray, low: float) -> np.ndarray:
     """M with its eigenvalues ``eig_in_metric`` (w, V) raised to at least ``low``."""
     scaled = fused.scaled_columns(V, w, low) if low > 0 else V * np.maximum(w, low)
-    return L @ (scaled @ V.T) @ L.T
+    # np.dot(A, B) makes the same cblas_dgemm call as A @ B, with less overhead (but not
+    # for a transposed B)
+    return np.dot(L, scaled @ V.T) @ L.T
 
 
 def excess(cov: np.ndarray, r0: np.ndarray, factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
