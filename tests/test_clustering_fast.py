@@ -205,3 +205,14 @@ def test_dot_and_matmul_give_the_same_bits():
         A, B = (rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-100, 100) for _ in range(2))
         for b in (B, B.T, np.tril(B)):
             assert same_bits(np.dot(A, b), A @ b)
+
+
+@pytest.mark.parametrize("name,call", [("eigh", "eigh_lo"), ("cholesky", "cholesky_lo"), ("inv", "_umath_linalg.inv"),
+                                       ("solve", "_umath_linalg.solve1")])
+def test_numpy_linalg_still_calls_the_gufuncs_lapack_calls(name, call):
+    """clustering/lapack.py calls these gufuncs itself; if numpy ever routes np.linalg
+    differently this fails (the bit-identity above could then break on another machine)."""
+    import inspect
+
+    source = inspect.getsource(getattr(np.linalg, name))
+    assert call in source and ("'d->dd'" in source if name == "eigh" else "'d->d'" in source or "'dd->d'" in source)
