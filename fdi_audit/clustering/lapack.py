@@ -3,7 +3,8 @@
 Stage 2 calls eigh, cholesky, inv and solve on (d, d) float64 matrices several times per
 pattern; numpy.linalg spends most of that time in type checks and ``errstate``. These call
 the very gufunc with the very signature numpy.linalg calls for float64 input (numpy 2.x
-``_linalg.py``), so the bits are the same. Inputs must be float64 arrays. A LAPACK failure
+``_linalg.py``; a test checks numpy still does), so the bits are the same. Inputs must be
+float64 arrays (numpy.linalg would give float32 results for float32). A LAPACK failure
 fills the gufunc's output with NaN; then the call is repeated through numpy.linalg, which
 raises its usual LinAlgError (numpy may warn "invalid value" first); a false alarm (NaN
 in the input) only costs the repeat, which returns the same bits."""
