@@ -107,6 +107,25 @@ def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
     assert sum(len(s.patterns) for log in logs for s in log) > 20
 
 
+@pytest.mark.parametrize("first,then", [("servo-40", "servo-30"), ("synthetic", "msd-30")])
+def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, first, then):
+    """As registry.persist runs it: clusters (no sources here yet) and pending patterns of an
+    earlier analysis, then a new log."""
+    import ddc_reference
+    from fdi_audit.clustering.ddc import PendingPattern
+
+    config = ClusteringConfig()
+    earlier = ReferenceClusterer(config, 4)
+    reference_classify(stage1[first], earlier)
+    fast = DecisionDirectedClusterer(config, 4, earlier.clusters, earlier.next_id)
+    ref = ReferenceClusterer(config, 4, earlier.clusters, earlier.next_id)
+    for p in earlier.pending:
+        fast.pending.append(PendingPattern((-1, *p.key[1:]), p.x, p.cov, (-1, p.group[1])))
+        ref.pending.append(ddc_reference.PendingPattern((-1, *p.key[1:]), p.x, p.cov, (-1, p.group[1])))
+    assert_same_decisions(decide_patterns(stage1[then], fast), reference_classify(stage1[then], ref)[1])
+    assert_same_clusterers(fast, ref)
+
+
 def test_the_synthetic_logs_exercise_guards_unification_and_other_logs(stage1):
     """The identity above means something only if the rare paths ran."""
     ref = ReferenceClusterer(ClusteringConfig(), 4)
