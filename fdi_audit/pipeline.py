@@ -294,16 +294,7 @@ def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
 
 def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
     """Stage 2: cluster the patterns of each log's stretches, in order; return segments."""
-    decided: dict[tuple[int, int, int], Decision] = {}
-    for li, stretches in enumerate(logs):
-        for si, stretch in enumerate(stretches):
-            for pi, p in enumerate(stretch.patterns):
-                key = (li, si, pi)
-                decided[key] = clusterer.add(p.theta, p.cov, key=key, group=(li, si))
-            if stretch.kind == "converged" and si < len(stretches) - 1:
-                clusterer.close_stretch((li, si), [((li, si, pi), p.theta, p.cov, decided[(li, si, pi)])
-                                                   for pi, p in enumerate(stretch.patterns)])
-    decided.update(clusterer.resolved)
+    decided = decide_patterns(logs, clusterer)
     founded_at: dict[int, tuple[int, int, int]] = {}
     for key in sorted(decided):
         d = decided[key]
@@ -312,26 +303,46 @@ def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) ->
     return [segments_of(li, stretches, decided, founded_at) for li, stretches in enumerate(logs)]
 
 
+def decide_patterns(logs: list[list[Stretch]],
+                    clusterer: DecisionDirectedClusterer) -> dict[tuple[int, int, int], Decision]:
+    """The clusterer's final decision on every pattern, keyed (log, stretch, pattern) index;
+    each converged stretch but a log's last is closed once its patterns are in."""
+    decided: dict[tuple[int, int, int], Decision] = {}
+    for li, stretches in enumerate(logs):
+        for si, stretch in enumerate(stretches):
+            keys = [(li, si, pi) for pi in range(len(stretch.patterns))]
+            decided.update(zip(keys, clusterer.add_all([p.theta for p in stretch.patterns],
+                                                       [p.cov for p in stretch.patterns], keys, (li, si))))
+            if stretch.kind == "converged" and si < len(stretches) - 1:
+                clusterer.close_stretch((li, si), [(key, p.theta, p.cov, decided[key])
+                                                   for key, p in zip(keys, stretch.patterns)])
+    decided.update(clusterer.resolved)
+    return decided
+
+
 def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[Segment]:
+    """Log ``li``'s segments: its stretches, the converged ones cut into runs of patterns
+    with the same decision kind and cluster. decided: (log, stretch, pattern) -> Decision;
+    founded_at: cluster id -> the key of the pattern that founded it."""
     segments: list[Segment] = []
     for si, s in enumerate(stretches):
         if s.kind != "converged":
             segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test))
             continue
+        founder_of = {key[2]: cluster for cluster, key in founded_at.items() if key[0] == li and key[1] == si}
+        prev = segments[-1] if segments else None
         for pi, p in enumerate(s.patterns):
             d = decided[(li, si, pi)]
-            kind = "guard" if d.action == "guard" else "converged"
-            cluster = None if kind == "guard" else d.cluster
-            new = cluster is not None and founded_at.get(cluster) == (li, si, pi)
-            start = s.start if pi == 0 else p.start
-            prev = segments[-1] if segments else None
+            kind, cluster = ("guard", None) if d.action == "guard" else ("converged", d.cluster)
+            new = cluster is not None and founder_of.get(pi) == cluster
             if prev and prev.kind == kind and prev.cluster == cluster and prev.start >= s.start:
                 prev.end = p.end
                 prev.patterns += 1
                 prev.distance = max(prev.distance, d.distance)
                 prev.new_cluster = prev.new_cluster or new
             else:
-                segments.append(Segment(kind, start, p.end, cluster, new, d.distance, patterns=1))
+                prev = Segment(kind, s.start if pi == 0 else p.start, p.end, cluster, new, d.distance, patterns=1)
+                segments.append(prev)
         segments[-1].end = s.end
     return segments
 

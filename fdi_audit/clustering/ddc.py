@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from collections import Counter
 from dataclasses import dataclass
 from typing import Hashable
@@ -9,8 +11,26 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
+from fdi_audit.clustering import lapack
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
+
+
+def lazy_module(name: str):
+    """Module ``name``, executed on first attribute access (importlib.util.LazyLoader)."""
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.find_spec(name)
+    spec.loader = importlib.util.LazyLoader(spec.loader)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+# numba takes a third of a second to import: only clustering itself needs the loops, not the
+# registry commands that import this module for ClusterState and apply_floor
+fused = lazy_module("fdi_audit.clustering.fused")
 
 
 @dataclass(frozen=True)
@@ -39,7 +59,8 @@ class DecisionDirectedClusterer:
     ``clusters`` may start from a registry; ids of new clusters continue after ``next_id``.
     ``add(x, cov, key, group)`` decides one pattern (x: (d,) estimate, cov: (d, d) its own
     covariance). ``close_group(group)`` decides that group's guard-zone patterns. Decisions
-    of earlier patterns that later get decided are collected in ``resolved``."""
+    of earlier patterns that later get decided are collected in ``resolved``. The clusters
+    belong to the clusterer: change them only through its methods (it keeps them stacked)."""
 
     def __init__(self, config: ClusteringConfig, dim: int,
                  clusters: list[ClusterState] | None = None, next_id: int | None = None):
@@ -57,10 +78,13 @@ class DecisionDirectedClusterer:
         self.source: Hashable = None  # the log of the pattern being decided
         self.group: Hashable = None  # the stretch of the pattern being decided
         self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
+        self.factors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id -> (r0, L, L^-1)
+        self.stack: StackedClusters | None = None  # built by ``nearest``, dropped when clusters come or go
 
     def set_source(self, group: Hashable) -> None:
-        self.group = group
-        self.source = group[0] if isinstance(group, tuple) else group
+        if group is not self.group:
+            self.group = group
+            self.source = group[0] if isinstance(group, tuple) else group
 
     def metric(self, cluster: ClusterState, cov: np.ndarray) -> np.ndarray:
         """R of eq. 8 for a pattern with own covariance ``cov`` (d, d): the cluster's
@@ -68,28 +92,57 @@ class DecisionDirectedClusterer:
         of ``cov`` that exceeds the members' (another log may be noisier)."""
         if self.source in self.sources.get(cluster.id, ()):
             return cluster.covariance
-        return cluster.covariance + excess(cov, cluster.r0)
+        return cluster.covariance + excess(cov, cluster.r0, self.factors_of(cluster))
+
+    def factors_of(self, cluster: ClusterState) -> tuple[np.ndarray, np.ndarray]:
+        """``factor(cluster.r0)``, kept until the cluster's r0 is replaced."""
+        kept = self.factors.get(cluster.id)
+        if kept is None or kept[0] is not cluster.r0:
+            kept = (cluster.r0, *factor(cluster.r0))
+            self.factors[cluster.id] = kept
+        return kept[1:]
 
     def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
         """Eq. 8: Q = (x - m)' R^-1 (x - m) with R = ``metric(cluster, cov)``."""
         diff = x - cluster.mean
-        return float(diff @ np.linalg.solve(self.metric(cluster, cov), diff))
+        return float(diff @ lapack.solve_vector(self.metric(cluster, cov), diff))
 
     def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
-        no finite Q). One batched solve over all clusters (the same LAPACK call per matrix
-        as ``distance``)."""
-        if not self.clusters:
+        no finite Q). One batched solve and one batched dot over all clusters (the same
+        LAPACK and BLAS calls per cluster as ``distance``)."""
+        clusters = self.clusters
+        if not clusters:
             return None, np.inf
-        diffs = x - np.array([c.mean for c in self.clusters])
-        sol = np.linalg.solve(np.array([self.metric(c, cov) for c in self.clusters]), diffs[..., None])
-        q = np.array([d @ s[:, 0] for d, s in zip(diffs, sol)])
-        j = int(np.argmin(np.where(np.isnan(q), np.inf, q)))
-        return (self.clusters[j], float(q[j])) if q[j] < np.inf else (None, np.inf)
+        stack = self.stack
+        if stack is None:
+            stack = self.stack = StackedClusters(clusters)
+        diffs = x - stack.means
+        metrics = stack.covariances
+        missing = stack.missing.get(self.source)
+        if missing is None:  # the rows whose metric adds the excess (``metric``)
+            missing = [i for i, c in enumerate(clusters) if self.source not in self.sources.get(c.id, ())]
+            stack.missing[self.source] = missing
+        if missing:
+            metrics = metrics.copy()
+            for i in missing:
+                metrics[i] = self.metric(clusters[i], cov)
+        rhs = diffs[..., None]
+        q = (diffs[:, None, :] @ lapack.solve(metrics, rhs, check=False)).ravel().tolist()
+        finite = q
+        total = sum(q)
+        if total != total:  # a NaN: numpy.linalg raises if a solve failed, else gives the same
+            q = (diffs[:, None, :] @ np.linalg.solve(metrics, rhs)).ravel().tolist()
+            finite = [np.inf if v != v else v for v in q]  # NaN never wins
+        j = finite.index(min(finite))
+        return (clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
 
     def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
-        cluster, q = self.nearest(x, cov)
+        return self.judge(*self.nearest(x, cov))
+
+    def judge(self, cluster: ClusterState | None, q: float) -> Decision:
+        """Eq. 10, 12, 13 for the nearest ``cluster`` (None if there is none) at distance q."""
         if cluster is None or q >= self.new:
             return Decision("new", None, q)
         if q < self.accept:
@@ -98,14 +151,31 @@ class DecisionDirectedClusterer:
 
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
-        cov = cap_condition(cov, self.config.max_condition)
+        return self.add_capped(x, cap_condition(cov, self.config.max_condition), key, group)
+
+    def add_all(self, xs: list[np.ndarray], covs: list[np.ndarray], keys: list[Hashable],
+                group: Hashable = None) -> list[Decision]:
+        """``add`` of each pattern in order (x (d,), cov (d, d)); the covariances are capped
+        together in one batched eigendecomposition."""
+        if not xs:
+            return []
+        capped = cap_conditions(np.array(covs), self.config.max_condition)
+        return [self.add_capped(x, cov, key, group) for x, cov, key in zip(xs, capped, keys)]
+
+    def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable) -> Decision:
+        """``add`` of a pattern whose covariance is already capped (``cap_condition``)."""
         self.set_source(group)
-        decision = self.decide(x, cov)
+        nearest, q = self.nearest(x, cov)
+        decision = self.judge(nearest, q)
         if decision.action == "guard":
             self.pending.append(PendingPattern(key, x, cov, group))
             return decision
-        decision = self.apply(decision, x, cov)
-        self.resolve_pending()
+        if decision.action == "join":
+            self.join(nearest, x, cov)
+        else:
+            decision = self.apply(decision, x, cov)
+        if self.pending:
+            self.resolve_pending()
         return decision
 
     def apply(self, decision: Decision, x: np.ndarray, cov: np.ndarray) -> Decision:
@@ -121,14 +191,17 @@ class DecisionDirectedClusterer:
     def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
         """Eq. 11 with the old n and m, then the covariance floor."""
         n = cluster.count
-        diff = x - cluster.mean
-        cluster.covariance = cluster.covariance + (n / (n + 1) * np.outer(diff, diff) - cluster.covariance) / (n + 1)
-        cluster.mean = cluster.mean + diff / (n + 1)
+        R, cluster.mean, r0 = fused.joined(cluster.covariance, cluster.mean, cluster.r0, x, cov, n)
         cluster.count = n + 1
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
-            cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
-        cluster.covariance = apply_floor(cluster.covariance, cluster.r0, self.config.floor)
-        self.sources.setdefault(cluster.id, set()).add(self.source)
+            cluster.r0 = r0
+        cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
+        members = self.sources.setdefault(cluster.id, set())
+        if self.stack is not None:
+            self.stack.update(cluster)
+            if self.source not in members:
+                self.stack.missing.clear()
+        members.add(self.source)
 
     def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
         """Eq. 12: a new cluster {m = x, R = R0, n = 1}."""
@@ -136,6 +209,7 @@ class DecisionDirectedClusterer:
         cluster = ClusterState(self.next_id, x.copy(), r0.copy(), r0, 1)
         self.next_id += 1
         self.clusters.append(cluster)
+        self.stack = None
         self.founded.add(cluster.id)
         self.founded_by[cluster.id] = self.group
         self.sources[cluster.id] = {self.source}
@@ -210,42 +284,91 @@ class DecisionDirectedClusterer:
                 self.join(target, x, cov)
         for cluster_id in sorted(set(local) - {anchor}, reverse=True):
             self.clusters.remove(self.by_id(cluster_id))
+            self.stack = None
             self.founded.discard(cluster_id)
             self.sources.pop(cluster_id, None)
+            self.factors.pop(cluster_id, None)
             del self.founded_by[cluster_id]
             if cluster_id == self.next_id - 1:
                 self.next_id -= 1
 
-def raise_in_metric(M: np.ndarray, r0: np.ndarray, low: float) -> tuple[np.ndarray, np.ndarray]:
-    """The eigenvalues of the symmetric (d, d) M measured in the metric of r0 (symmetric
-    positive definite), and M with those eigenvalues raised to at least ``low``."""
-    L = np.linalg.cholesky(r0)
-    Linv = np.linalg.inv(L)
-    W = Linv @ M @ Linv.T
-    w, V = np.linalg.eigh((W + W.T) / 2)
-    return w, L @ ((V * np.maximum(w, low)) @ V.T) @ L.T
+class StackedClusters:
+    """The clusters' means (K, d) and covariances (K, d, d) as rows of two arrays, for the
+    batched search of ``nearest``. ``missing``: per source, the rows of clusters that have no
+    member from it yet (kept by the clusterer)."""
+
+    def __init__(self, clusters: list[ClusterState]):
+        self.row = {c.id: i for i, c in enumerate(clusters)}
+        self.means = np.array([c.mean for c in clusters])
+        self.covariances = np.array([c.covariance for c in clusters])
+        self.missing: dict[Hashable, list[int]] = {}
+
+    def update(self, cluster: ClusterState) -> None:
+        """Copy a changed cluster's mean and covariance into its rows."""
+        i = self.row[cluster.id]
+        self.means[i] = cluster.mean
+        self.covariances[i] = cluster.covariance
 
 
-def excess(cov: np.ndarray, r0: np.ndarray) -> np.ndarray:
+def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(L, L^-1) for the Cholesky factor L L' = r0 of a (d, d) symmetric positive definite r0."""
+    L = lapack.cholesky(r0)
+    return L, lapack.inv(L)
+
+
+def eig_in_metric(M: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues w (d,) and vectors V (d, d) of the symmetric (d, d) M measured in the
+    metric r0 = L L' (``Linv`` = L^-1)."""
+    return lapack.eigh(fused.symmetric(np.dot(Linv, M) @ Linv.T))  # np.dot: see ``raised``
+
+
+def raised(w: np.ndarray, V: np.ndarray, L: np.ndarray, low: float) -> np.ndarray:
+    """M with its eigenvalues ``eig_in_metric`` (w, V) raised to at least ``low``."""
+    scaled = fused.scaled_columns(V, w, low) if low > 0 else V * np.maximum(w, low)
+    # np.dot(A, B) makes the same cblas_dgemm call as A @ B, with less overhead (but not
+    # for a transposed B)
+    return np.dot(L, scaled @ V.T) @ L.T
+
+
+def excess(cov: np.ndarray, r0: np.ndarray, factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The part of ``cov`` that exceeds ``r0`` (both (d, d) symmetric positive definite):
-    cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero."""
-    return raise_in_metric(cov - r0, r0, 0.0)[1]
+    cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero.
+    ``factors``: ``factor(r0)`` if known."""
+    L, Linv = factors or factor(r0)
+    return raised(*eig_in_metric(cov - r0, Linv), L, 0.0)
 
 
-def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
+def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float,
+                factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Raise the eigenvalues of R, measured in the metric of r0, to at least ``floor``.
 
-    R, r0: (d, d) symmetric positive definite. Returns a symmetric (d, d) matrix."""
-    w, raised = raise_in_metric(R, r0, floor)
-    return (R + R.T) / 2 if w.min() >= floor else raised
+    R, r0: (d, d) symmetric positive definite; ``factors``: ``factor(r0)`` if known.
+    Returns a symmetric (d, d) matrix."""
+    L, Linv = factors or factor(r0)
+    w, V = eig_in_metric(R, Linv)
+    return fused.symmetric(R) if fused.all_at_least(w, floor) else raised(w, V, L, floor)
 
 
 def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
     """Raise the eigenvalues of the symmetric (d, d) ``cov`` to at least its largest over
     ``max_condition``: a direction claimed to be known far better than the others (such as
     the static gain under prefiltered IV) is not trusted beyond that ratio."""
-    w, V = np.linalg.eigh((cov + cov.T) / 2)
-    low = w.max() / max_condition
-    if w.min() >= low:
-        return cov
-    return (V * np.maximum(w, low)) @ V.T
+    return cap_conditions(cov[None], max_condition)[0]
+
+
+def cap_conditions(covs: np.ndarray, max_condition: float) -> np.ndarray:
+    """``cap_condition`` of each of covs (n, d, d) by one stacked eigh (the same LAPACK
+    call per matrix): (n, d, d)."""
+    w, V = lapack.eigh((covs + covs.transpose(0, 2, 1)) / 2)
+    low = w.max(axis=1) / max_condition
+    todo = np.flatnonzero(~(w.min(axis=1) >= low))  # ~(>=): a NaN is capped, as before
+    if not len(todo):
+        return covs
+    Vs = V[todo]
+    if (low[todo] > 0).all():
+        scaled = fused.scaled_columns_each(Vs, w[todo], low[todo])
+    else:  # a zero bound: np.maximum's own choice between -0.0 and 0.0
+        scaled = np.array([V[i] * np.maximum(w[i], low[i]) for i in todo])
+    capped = covs.copy()
+    capped[todo] = scaled @ Vs.transpose(0, 2, 1)  # the same gemm per matrix as one by one
+    return capped

@@ -1,0 +1,237 @@
+"""The fast stage 2 equals the frozen reference (tests/ddc_reference.py) bit for bit."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify, reference_segments
+from fdi_audit.clustering import DecisionDirectedClusterer, fused, lapack
+from fdi_audit.clustering.ddc import cap_condition, cap_conditions
+from fdi_audit.config import ClusteringConfig, load_config
+from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns
+from fdi_audit.sim import get_plant, parse_schedule, simulate
+
+SERVO = "nominal:30,a:30,b:30,c:30,nominal:30,b:20,a:20"
+MSD = "nominal:75,spring-loss:75,added-damping:75,payload:75,nominal:75,spring-loss:50"
+# (plant, schedule, seed, snr) per log; cases with two logs go through one clusterer
+CASES = {
+    "servo-40": [("servo", SERVO, 1, 40)],
+    "servo-30": [("servo", SERVO, 2, 30)],
+    "msd-40": [("msd", MSD, 3, 40)],
+    "msd-30": [("msd", MSD, 4, 30)],
+    "servo-40-then-30": [("servo", SERVO, 5, 40), ("servo", "c:30,nominal:30,a:30,b:30", 6, 30)],
+    "msd-30-then-40": [("msd", MSD, 7, 30), ("msd", "payload:75,nominal:75,added-damping:75", 8, 40)],
+}
+
+
+@pytest.fixture(scope="module")
+def stage1():
+    """Stage-1 stretches of every log of every case, computed once."""
+    from fdi_audit.pipeline import run_stage1
+
+    cfg = load_config()
+    out = {}
+    for name, logs in CASES.items():
+        out[name] = []
+        for plant, schedule, seed, snr in logs:
+            p = get_plant(plant)
+            r = simulate(parse_schedule(schedule, p), seed=seed, snr_db=snr, sample_time=p.sample_time,
+                         base=p.params)
+            out[name].append(run_stage1(r.u, r.y, cfg))
+    out["synthetic"] = synthetic_logs(np.random.default_rng(15))  # a seed whose run has every path
+    return out
+
+
+def synthetic_logs(rng, n_logs=3, stretches=30, d=4):
+    """Logs of converged stretches (3-8 patterns) around a few centres, each stretch with
+    its own spread (0.5-4 times its covariance's): many patterns land in the guard zone,
+    found clusters that the stretch's others then unify, or meet clusters of other logs."""
+    centres = rng.normal(size=(5, d))
+    logs = []
+    for _ in range(n_logs):
+        log, k = [], 0
+        for _ in range(stretches):
+            log.append(Stretch("transition", k, k + 50))
+            k += 50
+            centre, scale = centres[rng.integers(len(centres))], 10.0 ** rng.uniform(-3, -1)
+            spread = rng.choice([0.5, 1.0, 2.0, 4.0])
+            patterns = []
+            for _ in range(rng.integers(3, 9)):
+                A = rng.normal(size=(d, d))
+                cov = scale ** 2 * (A @ A.T / d + 0.1 * np.eye(d))
+                x = centre + spread * np.linalg.cholesky(cov) @ rng.normal(size=d)
+                patterns.append(Pattern(k, k + 100, x, cov))
+                k += 100
+            log.append(Stretch("converged", patterns[0].start, k, patterns=patterns))
+        logs.append(log)
+    return logs
+
+
+def same_bits(a, b) -> bool:
+    """Equal bit for bit (stricter than np.array_equal: the sign of zero, NaN payloads)."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def assert_same_clusterers(fast, ref):
+    assert [c.id for c in fast.clusters] == [c.id for c in ref.clusters]
+    for f, r in zip(fast.clusters, ref.clusters):
+        assert f.count == r.count
+        for attr in ("mean", "covariance", "r0"):
+            assert same_bits(getattr(f, attr), getattr(r, attr)), (f.id, attr)
+    assert fast.founded == ref.founded and fast.next_id == ref.next_id
+    assert fast.sources == ref.sources and fast.founded_by == ref.founded_by
+    assert [p.key for p in fast.pending] == [p.key for p in ref.pending]
+    for f, r in zip(fast.pending, ref.pending):
+        assert same_bits(f.x, r.x) and same_bits(f.cov, r.cov)
+
+
+def assert_same_decisions(fast, ref):
+    assert fast.keys() == ref.keys()
+    for key in ref:
+        f, r = fast[key], ref[key]
+        assert (f.action, f.cluster) == (r.action, r.cluster), key
+        assert same_bits(float(f.distance), float(r.distance)), (key, f.distance, r.distance)
+
+
+@pytest.mark.parametrize("config", [ClusteringConfig(), ClusteringConfig(r0=1e-4, floor=0.5),
+                                    ClusteringConfig(max_condition=30.0)], ids=["default", "fixed-r0", "capped"])
+@pytest.mark.parametrize("case", [*CASES, "synthetic"])
+def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
+    logs = stage1[case]
+    fast, ref = DecisionDirectedClusterer(config, 4), ReferenceClusterer(config, 4)
+    decided, expected = decide_patterns(logs, fast), reference_classify(logs, ref)[1]
+    assert_same_decisions(decided, expected)
+    assert_same_clusterers(fast, ref)
+    assert sum(len(s.patterns) for log in logs for s in log) > 20
+
+
+@pytest.mark.parametrize("first,then", [("servo-40", "servo-30"), ("synthetic", "msd-30")])
+def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, first, then):
+    """As registry.persist runs it: clusters (no sources here yet) and pending patterns of an
+    earlier analysis, then a new log."""
+    import ddc_reference
+    from fdi_audit.clustering.ddc import PendingPattern
+
+    config = ClusteringConfig()
+    earlier = ReferenceClusterer(config, 4)
+    reference_classify(stage1[first], earlier)
+    fast = DecisionDirectedClusterer(config, 4, earlier.clusters, earlier.next_id)
+    ref = ReferenceClusterer(config, 4, earlier.clusters, earlier.next_id)
+    for p in earlier.pending:
+        fast.pending.append(PendingPattern((-1, *p.key[1:]), p.x, p.cov, (-1, p.group[1])))
+        ref.pending.append(ddc_reference.PendingPattern((-1, *p.key[1:]), p.x, p.cov, (-1, p.group[1])))
+    assert_same_decisions(decide_patterns(stage1[then], fast), reference_classify(stage1[then], ref)[1])
+    assert_same_clusterers(fast, ref)
+
+
+def test_the_synthetic_logs_exercise_guards_unification_and_other_logs(stage1):
+    """The identity above means something only if the rare paths ran."""
+    ref = ReferenceClusterer(ClusteringConfig(), 4)
+    initial, final = reference_classify(stage1["synthetic"], ref)
+    changed = [(initial[k].action, final[k].action) for k in initial if initial[k] != final[k]]
+    assert ("guard", "join") in changed and ("guard", "new") in changed  # close_group / resolve
+    assert ref.pending  # still undecided at the end
+    assert ("new", "join") in changed  # unify_stretch
+    assert any(len(logs) > 1 for logs in ref.sources.values())  # excess() for other logs
+
+
+@pytest.mark.parametrize("case", ["servo-40-then-30", "msd-30", "synthetic"])
+def test_classify_gives_the_reference_segments(stage1, case):
+    logs = stage1[case]
+    cfg = load_config()
+    segments = classify(logs, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
+    decided = reference_classify(logs, ReferenceClusterer(cfg.clustering, cfg.model.dim))[1]
+    expected = [reference_segments(li, log, decided) for li, log in enumerate(logs)]
+    assert segments == expected
+    assert all(same_bits(float(a.distance or 0.0), float(b.distance or 0.0))
+               for got, want in zip(segments, expected) for a, b in zip(got, want))
+
+
+def random_covariances(rng, n, d=4):
+    """n symmetric positive (semi)definite (d, d) matrices, condition numbers 1 .. 1e14."""
+    Q = np.linalg.qr(rng.normal(size=(n, d, d)))[0]
+    w = 10.0 ** rng.uniform(-14, 0, size=(n, d)) * 10.0 ** rng.uniform(-8, 2, size=(n, 1))
+    A = (Q * w[:, None, :]) @ Q.transpose(0, 2, 1)
+    return A + rng.normal(scale=1e-18, size=A.shape)  # not exactly symmetric, like P
+
+
+@pytest.mark.parametrize("max_condition", [1.0, 30.0, 1e4, 1e12])
+def test_stacked_cap_equals_the_reference_per_matrix(max_condition):
+    covs = random_covariances(np.random.default_rng(int(max_condition)), 3000)
+    capped = cap_conditions(covs, max_condition)
+    changed = 0
+    for cov, fast in zip(covs, capped):
+        expected = reference_cap(cov, max_condition)
+        assert same_bits(fast, expected)
+        assert same_bits(cap_condition(cov, max_condition), expected)
+        changed += expected is not cov
+    assert 0 < changed or max_condition == 1e12
+
+
+def test_lapack_wrappers_equal_numpy_linalg_and_raise_like_it():
+    rng = np.random.default_rng(11)
+    covs = random_covariances(rng, 500) + 1e-12 * np.eye(4)
+    b = rng.normal(size=(500, 4, 1))
+    for a, stacked in ((covs[0], False), (covs, True)):
+        w, V = lapack.eigh(a)
+        assert same_bits(w, np.linalg.eigh(a)[0]) and same_bits(V, np.linalg.eigh(a)[1])
+        assert same_bits(lapack.cholesky(a), np.linalg.cholesky(a))
+        assert same_bits(lapack.inv(a), np.linalg.inv(a))
+        rhs = b if stacked else b[0]
+        assert same_bits(lapack.solve(a, rhs), np.linalg.solve(a, rhs))
+    assert same_bits(lapack.solve_vector(covs[1], b[1, :, 0]), np.linalg.solve(covs[1], b[1, :, 0]))
+    singular = np.ones((4, 4))
+    bad = covs.copy()
+    bad[7] = -np.eye(4)  # one failing matrix in a stack
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for call in (lambda: lapack.inv(singular), lambda: lapack.solve(singular, b[0]),
+                     lambda: lapack.solve_vector(singular, b[0, :, 0]), lambda: lapack.cholesky(-np.eye(4)),
+                     lambda: lapack.cholesky(bad), lambda: lapack.solve(np.ones((500, 4, 4)), b)):
+            with pytest.raises(np.linalg.LinAlgError):
+                call()
+
+
+def test_fused_loops_equal_their_numpy_expressions():
+    rng = np.random.default_rng(3)
+    for _ in range(3000):
+        s = 10.0 ** rng.uniform(-150, 150)
+        R, r0, cov = (rng.normal(size=(4, 4)) * s for _ in range(3))
+        mean, x, w = (rng.normal(size=4) * s for _ in range(3))
+        n, low = int(rng.integers(1, 10 ** 9)), abs(rng.normal()) * s
+        diff = x - mean
+        expected = (R + (n / (n + 1) * np.outer(diff, diff) - R) / (n + 1), mean + diff / (n + 1),
+                    r0 + (cov - r0) / (n + 1))
+        assert all(same_bits(a, b) for a, b in zip(fused.joined(R, mean, r0, x, cov, n), expected))
+        assert same_bits(fused.symmetric(R), (R + R.T) / 2)
+        w[rng.integers(4)] = low if rng.random() < 0.2 else w[0]  # ties
+        assert same_bits(fused.scaled_columns(R, w, low), R * np.maximum(w, low))
+        assert fused.all_at_least(w, low) == (w.min() >= low)
+        ws, lows = np.array([w, -w]), np.array([low, 2 * low])
+        assert same_bits(fused.scaled_columns_each(np.array([R, r0]), ws, lows),
+                         np.array([R * np.maximum(ws[0], lows[0]), r0 * np.maximum(ws[1], lows[1])]))
+    w = np.array([1.0, np.nan, 3.0, 4.0])
+    assert same_bits(fused.scaled_columns(R, w, 2.0), R * np.maximum(w, 2.0))
+    assert fused.all_at_least(w, 0.0) == (w.min() >= 0.0)
+
+
+def test_dot_and_matmul_give_the_same_bits():
+    """ddc uses np.dot for A @ B (cheaper call, the same BLAS routine)."""
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        A, B = (rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-100, 100) for _ in range(2))
+        for b in (B, B.T, np.tril(B)):
+            assert same_bits(np.dot(A, b), A @ b)
+
+
+@pytest.mark.parametrize("name,call", [("eigh", "eigh_lo"), ("cholesky", "cholesky_lo"), ("inv", "_umath_linalg.inv"),
+                                       ("solve", "_umath_linalg.solve1")])
+def test_numpy_linalg_still_calls_the_gufuncs_lapack_calls(name, call):
+    """clustering/lapack.py calls these gufuncs itself; if numpy ever routes np.linalg
+    differently this fails (the bit-identity above could then break on another machine)."""
+    import inspect
+
+    source = inspect.getsource(getattr(np.linalg, name))
+    assert call in source and ("'d->dd'" in source if name == "eigh" else "'d->d'" in source or "'dd->d'" in source)
