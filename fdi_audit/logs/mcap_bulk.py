@@ -40,16 +40,29 @@ class _Unusual(Exception):
     """The file needs the salvage scan."""
 
 
+#: what ``walk_steps`` raises for a file that needs the salvage scan
+FAILURES = (Truncated, _Unusual, *CORRUPT)
+
+
 def collect_bulk(f, size: int, collector) -> dict | None:
     """Feed every message of MCAP file ``f`` (``size`` bytes, at offset 0) to ``collector``.
     Returns {"bulk": messages extracted in bulk, "single": decoded one by one}, or None if
     the file needs the salvage scan (``collector`` is then half filled: discard it)."""
-    walk = _Walk(collector)
     try:
-        walk.run(f, size)
-    except (Truncated, _Unusual, *CORRUPT):
+        stats = None
+        for stats in walk_steps(f, size, collector):
+            pass
+    except FAILURES:
         return None
-    return walk.stats if collector.state.complete else None
+    return stats if collector.state.complete else None
+
+
+def walk_steps(f, size: int, collector):
+    """``collect_bulk`` one batch of messages at a time: yields the running stats after each
+    chunk (or batch of top-level messages), so the caller can take the values collected so
+    far; raises one of ``FAILURES`` where ``collect_bulk`` returns None, and ends with
+    ``collector.state.complete`` False if the file has no footer."""
+    return _Walk(collector).steps(f, size)
 
 
 class _Walk:
@@ -60,7 +73,7 @@ class _Walk:
         self.stats = {"bulk": 0, "single": 0}
         self.out = np.empty((6, 0), dtype=np.int64)  # walk_records' outputs, reused
 
-    def run(self, f, size: int) -> None:
+    def steps(self, f, size: int):
         pending: list[bytes] = []
         for op, body in records(f, size):
             if op == Opcode.MESSAGE:
@@ -68,14 +81,18 @@ class _Walk:
                 if len(pending) >= _BATCH:
                     self.chunk(b"".join(pending))
                     pending.clear()
+                    yield self.stats
                 continue
             if pending:
                 self.chunk(b"".join(pending))
                 pending.clear()
+                yield self.stats
             if op == Opcode.CHUNK:
                 self.chunk(decompress(Chunk.read(ReadDataStream(io.BytesIO(body)))))
+                yield self.stats
             elif op == Opcode.FOOTER:
                 self.c.state.complete = True
+                yield self.stats
                 return
             else:
                 route(small(op, body), self.c.state)

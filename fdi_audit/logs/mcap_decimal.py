@@ -52,7 +52,7 @@ def _mul128(a, b):
     return p3 + (p1 >> _U(32)) + (p2 >> _U(32)) + (mid >> _U(32)), (p0 & _M32) | (mid << _U(32))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def eisel_lemire(w, q, negative, hi_table, lo_table):
     """The double nearest to (-1)**negative * w * 10**q; ``w``: uint64 with <= 19 decimal
     digits, ``q``: int64 decimal exponent. Round half to even, like ``float(text)``."""

@@ -26,7 +26,7 @@ def _u64(buf, p, n):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def walk_records(buf, op, cid, log_time, pub_time, start, end):
     """Fill the records of chunk ``buf`` into the output arrays (each (>= nbytes // 9,)):
     opcode and body [start, end); for messages also the channel id, log_time and
@@ -55,7 +55,7 @@ def walk_records(buf, op, cid, log_time, pub_time, start, end):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def first_mismatch(buf, start, end, size, positions, expected):
     """Index of the first payload whose length is not ``size`` or whose bytes at
     ``positions`` (offsets into the payload) differ from ``expected``; -1 if none."""
@@ -69,7 +69,7 @@ def first_mismatch(buf, start, end, size, positions, expected):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def gather(buf, start, offset, width):
     """Bytes [offset, offset + width) of every payload, shape (n, width)."""
     out = np.empty((len(start), width), dtype=np.uint8)
@@ -80,7 +80,7 @@ def gather(buf, start, offset, width):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _number(buf, p, end):
     """JSON number token at ``p`` (the regex of the json module, longest match):
     (stop, kind, int value, float bits); stop = -1 if no number starts at ``p``."""
@@ -144,7 +144,7 @@ def _string_state(c, in_str, esc):
     return c != 34, c == 92
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def json_template(buf, start, end, template, slots):
     """Split one JSON message into its bytes outside number tokens (``template``) and the
     template position of each number token (``slots``); both outputs (>= end - start,).
@@ -169,7 +169,7 @@ def json_template(buf, start, end, template, slots):
     return j, k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def json_match(buf, start, end, template, slots, want, ival, fbits, kind):
     """For every message [start[i], end[i]): check it has the ``template`` with number tokens
     at ``slots``, and write token ``want[c]`` into column c of ``ival`` / ``fbits`` /

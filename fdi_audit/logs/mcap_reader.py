@@ -66,6 +66,7 @@ class _Signal:
         self.topic: str | None = self.sel.topic
         self.values = array("d")
         self.times = array("q")  # becomes "d" when a time is not an int64
+        self.drained = self.lost = False  # see ``drain``
 
     def add(self, v, t) -> None:
         """Append value ``v`` at time ``t`` (int ns or a number in the time unit)."""
@@ -85,7 +86,18 @@ class _Signal:
         self.times.frombytes(np.ascontiguousarray(times, dtype=self.times.typecode).tobytes())
 
     def reset(self, topic: str) -> None:
+        self.lost |= self.drained  # values already handed out belonged to another topic
         self.topic, self.values, self.times = topic, array("d"), array("q")
+
+    def drain(self) -> tuple[np.ndarray, np.ndarray]:
+        """(times, values) appended since the last drain, shape (m,) each (times int64 ns or
+        float64 in the time unit); the signal keeps none of them (for streaming)."""
+        times = np.frombuffer(self.times, dtype=np.int64 if self.times.typecode == "q"
+                              else np.float64)
+        values = np.frombuffer(self.values, dtype=np.float64)
+        self.drained |= len(values) > 0
+        self.values, self.times = array("d"), array(self.times.typecode)
+        return times, values
 
 
 def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
@@ -100,23 +112,10 @@ def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = 
 def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     """(LogData, {"bulk": messages decoded in bulk, "single": one by one} or None when the
     file was read message by message only)."""
-    divisor = time_divisor(time_unit)
-    sample_time = check_sample_time(sample_time)
     path = Path(path)
     source = path.name
-    for selector, flag in ((input_col, "--input"), (output_col, "--output")):
-        parse_selector(selector, flag)  # selector errors before any I/O
-    _time_mode(time_col)
-    try:
-        f = open(path, "rb")
-        size = os.fstat(f.fileno()).st_size
-    except OSError as e:
-        raise LogReadError(f"cannot read {source}: {e.strerror or e}; check that the file "
-                           f"exists and is readable") from None
-
-    def collector():
-        return _Collector(source, ScanState(size), [], input_col, output_col, time_col, divisor)
-
+    f, size, collector, sample_time = open_log(path, time_col, input_col, output_col, time_unit,
+                                               sample_time)
     stats = None
     with f:
         try:
@@ -143,6 +142,28 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     name = {"field": f"time field {tsel.text if tsel else ''!r}", "header": "header.stamp"
             }.get(mode, mode) if tdiv != 1e9 or mode != "field" else "log_time"
     return _finish(path, c.sig_u, c.sig_y, tdiv, sample_time, c.warnings, source, name), stats
+
+
+def open_log(path: Path, time_col, input_col, output_col, time_unit, sample_time):
+    """(open binary file, its size [bytes], a factory of fresh ``_Collector``s, the checked
+    sample time) for the MCAP at ``path``; argument errors are raised before any I/O."""
+    divisor = time_divisor(time_unit)
+    sample_time = check_sample_time(sample_time)
+    for selector, flag in ((input_col, "--input"), (output_col, "--output")):
+        parse_selector(selector, flag)
+    _time_mode(time_col)
+    try:
+        f = open(path, "rb")
+        size = os.fstat(f.fileno()).st_size
+    except OSError as e:
+        raise LogReadError(f"cannot read {path.name}: {e.strerror or e}; check that the file "
+                           f"exists and is readable") from None
+
+    def collector():
+        return _Collector(path.name, ScanState(size), [], input_col, output_col, time_col,
+                          divisor)
+
+    return f, size, collector, sample_time
 
 
 def _time_mode(time_col):
@@ -201,6 +222,12 @@ class _Collector:
             if sig.topic == ch.topic:
                 _take(sig, d, t, ch.topic, self.fields[ch.topic], self.source)
 
+    def time_divisor(self) -> float:
+        """Divisor of the collected times to seconds (given the messages seen so far)."""
+        if self.mode != "field" or not any(self.tfield_ok.values()):
+            return 1e9  # a time field that no topic has: the default "t" fell back to log_time
+        return self.divisor
+
     def finish(self) -> tuple[dict[str, list[str]], float]:
         """Checks after the last message. Returns ({topic: numeric paths}, divisor of the
         collected times to seconds)."""
@@ -222,10 +249,8 @@ class _Collector:
             if bare:
                 self.warnings.append(f"{source}: {listing(bare)} has no header.stamp; its "
                                      f"log_time is used with --time header")
-        tdiv = {"field": self.divisor}.get(mode, 1e9)
-        if mode == "field" and not any(ok.values()):
-            tdiv = 1e9  # default "t" fell back to log_time everywhere
-        elif mode == "field" and not all(ok.get(s.topic, True) for s in sigs):
+        tdiv = self.time_divisor()
+        if mode == "field" and any(ok.values()) and not all(ok.get(s.topic, True) for s in sigs):
             raise SelectorError(f"time field {self.tsel.text!r} is on some but not all of the "
                                 f"selected topics of {source}; pass --time log_time or --time "
                                 f"header")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv
-from fdi_audit.logs.csv_stream import feed_log, stream_csv
+from fdi_audit.logs.csv_stream import stream_csv
 from fdi_audit.logs.data import LogData, sha256_file
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -17,14 +17,16 @@ _SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 
 
 def stream_log(path: str | Path, sink_factory, sha256: str | None = None, **selectors):
     """(LogData, sink): the log's aligned samples fed piece by piece to a sink made by
-    ``sink_factory()`` (see ``stream_align``). CSV logs are streamed in blocks and the
-    LogData keeps no arrays; MCAP logs are read whole (``read_log``). ``sha256``: the
-    file's, if known; ``selectors``: the keyword arguments of ``read_log``."""
+    ``sink_factory()`` (see ``stream_align``). CSV logs and the large MCAP logs the bulk
+    path can prove (``mcap_stream``) are streamed in blocks and the LogData keeps no arrays;
+    other MCAP logs are read whole (``read_log``). ``sha256``: the file's, if known;
+    ``selectors``: the keyword arguments of ``read_log``."""
     p = Path(path)
     if log_format(p) == "csv":
         return stream_csv(p, sink_factory, sha256=sha256, **selectors)
-    log = read_log(p, **selectors)
-    return log, feed_log(log, sink_factory())
+    from fdi_audit.logs.mcap_stream import stream_mcap  # the MCAP libraries: only for MCAP
+
+    return stream_mcap(p, sink_factory, sha256=sha256, **selectors)
 
 
 def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",

@@ -1,0 +1,233 @@
+"""Stream an MCAP log into a sink while it is read, in memory bounded by a few chunks.
+
+A background thread walks the file with the bulk path (``mcap_bulk.walk_steps``: numba
+kernels without the GIL, zstd/lz4 release it too) and, after every chunk, takes the values
+the two signals collected (``_Signal.drain``). Each signal is put in time order with a lag
+of one chunk (``_Order``), the two are matched sample by sample (``_Pairs``), and blocks of
+(t [s], u, y) go to ``shared_stream``, i.e. the grid, gaps and pieces ``align`` gives, fed
+to the sink on the calling thread (stage 1) while the next chunks are decoded.
+
+What this path proves, it streams; anything else raises ``Unusual`` and the log is read whole
+by ``read_mcap`` (its samples, warnings and errors exactly): a damaged or unusual file (the
+bulk path's salvage cases), a sample older than one already handed on (chunks out of time
+order by more than a chunk), input and output not at the same times (other rates, an offset),
+more than ``LOOKAHEAD`` samples waiting, a signal whose topic changes after its first values,
+times that switch from int to float, non-finite values, any error (the whole read raises it),
+a given ``sample_time``."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from fdi_audit.errors import FdiAuditError
+from fdi_audit.logs.csv_fast import prefetched
+from fdi_audit.logs.csv_stream import _log, feed_log
+from fdi_audit.logs.data import LogData, sha256_file
+from fdi_audit.logs import mcap_reader
+from fdi_audit.logs.mcap_reader import open_log, read_mcap
+from fdi_audit.logs.shared_stream import Unusual, stream_shared
+
+BLOCK = 1 << 16        #: samples per block handed to the aligner (at least; the last fewer)
+LOOKAHEAD = 1 << 20    #: samples a signal may hold back for ordering or for the other signal
+_NONE = (np.empty(0), np.empty(0))
+
+
+def stream_mcap(path: str | Path, sink_factory: Callable, *, time_col: str | None = "t",
+                input_col: str = "u", output_col: str = "y", time_unit: str = "s",
+                sample_time: float | None = None, sha256: str | None = None,
+                bulk: bool | None = None):
+    """(LogData, the sink that saw the samples) of the MCAP at ``path``: streamed (no arrays
+    kept, see ``LogData.timeline``) if ``bulk`` (None: from ``BULK_MIN_BYTES`` on) and the
+    path above can prove it, else read whole by ``read_mcap`` and fed from its arrays.
+    Arguments as ``read_mcap``; ``sha256``: the file's, if known."""
+    path = Path(path)
+    kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
+              time_unit=time_unit, sample_time=sample_time)
+    f, size, collector, sample_time = open_log(path, *kw.values())
+    f.close()  # each pass opens its own: a stopped pass's thread may still be reading
+    if sample_time is None and (bulk or (bulk is None and size >= mcap_reader.BULK_MIN_BYTES)):
+        got = _try_stream(path, size, collector, sink_factory, sha256)
+        if got is not None:
+            return got
+    log = read_mcap(path, **kw, bulk=bulk)
+    return log, feed_log(log, sink_factory())
+
+
+def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
+    """(LogData, sink) streamed, or None if this path cannot prove the result."""
+    with ThreadPoolExecutor(1) as pool:
+        sha = pool.submit(sha256_file, path) if sha256 is None else None
+        got = _Got()
+        try:
+            plan, stats, aligner, timeline, sink = stream_shared(
+                lambda: prefetched(_blocks(path, size, collector(), got)), sink_factory)
+        except Unusual:
+            if sha is not None:
+                sha.cancel()
+            return None
+        log: LogData = _log(path, plan, stats, aligner, timeline, got.t0)
+        log.warnings = got.warnings + log.warnings
+        log.sha256 = sha256 or sha.result()
+        return log, sink
+
+
+class _Got:
+    """What a pass learnt besides the samples: ``t0`` (absolute time of the first sample
+    [s]) and the collector's ``warnings``."""
+
+    def __init__(self):
+        self.t0 = 0.0
+        self.warnings: list[str] = []
+
+
+def _blocks(path: Path, size: int, c, got: _Got):
+    """(t [s since the first sample], u, y) blocks of the MCAP file at ``path`` (``size``
+    bytes) read by collector ``c``; raises Unusual where the whole read is needed. Runs in
+    the prefetch thread."""
+    with open(path, "rb") as f:
+        yield from _walk(f, size, c, got)
+
+
+def _walk(f, size: int, c, got: _Got):
+    from fdi_audit.logs.mcap_bulk import FAILURES, walk_steps
+
+    orders, pairs, out = (_Order(), _Order()), _Pairs(), _Blocks(c, got)
+    steps = walk_steps(f, size, c)
+    while _advance(steps, FAILURES):
+        if c.sig_u.lost or c.sig_y.lost:
+            raise Unusual  # a selector moved to another topic after values were handed on
+        done = out.add(*pairs.add(*(o.add(*s.drain()) for o, s in zip(orders, c.sigs))))
+        if done is not None:
+            yield done
+    last = out.add(*pairs.add(*(o.flush() for o in orders)))
+    pairs.finish()
+    try:
+        fields, tdiv = c.finish()
+    except FdiAuditError:
+        raise Unusual from None
+    if not c.state.complete or tdiv != out.tdiv or any(
+            s.topic is None or s.topic not in fields or s.lost for s in c.sigs):
+        raise Unusual
+    got.warnings = list(c.warnings)
+    for block in (last, out.rest()):
+        if block is not None:
+            yield block
+
+
+def _advance(steps, failures) -> bool:
+    """Walk one more chunk; False at the end; Unusual for what the whole read must handle."""
+    try:
+        return next(steps, None) is not None
+    except (*failures, FdiAuditError):
+        raise Unusual from None
+
+
+class _Order:
+    """One signal's samples, handed on in time order (a stable sort of all of them, as the
+    whole read does), one batch later than they arrive: a batch's samples older than the
+    oldest sample of the next batch are final. A sample older than one handed on, or more
+    than LOOKAHEAD held back, raises Unusual."""
+
+    def __init__(self):
+        self.t, self.v = _NONE
+        self.last = None  # newest time handed on
+
+    def add(self, t: np.ndarray, v: np.ndarray):
+        """Take a batch (times, values), shape (m,) each; returns the samples now final."""
+        if not len(t):
+            return _NONE
+        oldest = t.min()
+        if self.last is not None and not oldest > self.last:
+            raise Unusual
+        if len(self.t) and t.dtype != self.t.dtype:
+            raise Unusual  # int times turned float: the whole read converts all of them
+        self._hold(t, v)
+        k = int(np.searchsorted(self.t, oldest, side="left"))
+        if len(self.t) - k > LOOKAHEAD:
+            raise Unusual
+        return self._release(k)
+
+    def flush(self):
+        """All samples held back (at the end of the file)."""
+        return self._release(len(self.t))
+
+    def _hold(self, t, v) -> None:
+        t, v = _cat(self.t, t), _cat(self.v, v)
+        if not (t[1:] >= t[:-1]).all():  # NaN too: it ends up last, then fails the checks
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[order]
+        self.t, self.v = t, v
+
+    def _release(self, k: int):
+        t, v = self.t[:k], self.v[:k]
+        self.t, self.v = self.t[k:], self.v[k:]
+        if k:
+            self.last = t[-1]
+        return t, v
+
+
+class _Pairs:
+    """Matches the ordered input and output samples one to one: equal times (input and
+    output share their timestamps, e.g. on one topic), else Unusual."""
+
+    def __init__(self):
+        self.u, self.y = (_NONE, _NONE)
+
+    def add(self, u: tuple, y: tuple):
+        """Take (times, values) of each; returns (times, u values, y values) now matched."""
+        (tu, vu), (ty, vy) = (tuple(map(_cat, old, new)) for old, new in ((self.u, u),
+                                                                            (self.y, y)))
+        m = min(len(tu), len(ty))
+        if m and (tu.dtype != ty.dtype or not np.array_equal(tu[:m], ty[:m])):
+            raise Unusual
+        self.u, self.y = (tu[m:], vu[m:]), (ty[m:], vy[m:])
+        if max(len(tu), len(ty)) - m > LOOKAHEAD:
+            raise Unusual
+        return tu[:m], vu[:m], vy[:m]
+
+    def finish(self) -> None:
+        if len(self.u[0]) or len(self.y[0]):
+            raise Unusual  # more samples of one signal than of the other
+
+
+class _Blocks:
+    """Gathers matched samples into blocks of at least BLOCK and turns their times into
+    seconds since the first sample, as the whole read does: (raw - first raw) / divisor."""
+
+    def __init__(self, c, got: _Got):
+        self.c, self.got = c, got
+        self.parts: list[tuple] = []
+        self.count = 0
+        self.base = self.tdiv = None
+
+    def add(self, r, u, y):
+        """Take matched samples; returns a full block or None."""
+        if not len(r):
+            return None
+        if not (np.isfinite(u).all() and np.isfinite(y).all()):
+            raise Unusual
+        if self.base is None:
+            self.base, self.tdiv = r[0], self.c.time_divisor()
+            self.got.t0 = float(self.base) / self.tdiv
+        self.parts.append((r, u, y))
+        self.count += len(r)
+        return self.rest() if self.count >= BLOCK else None
+
+    def rest(self):
+        """The block of the samples gathered so far (None if none)."""
+        if not self.parts:
+            return None
+        r, u, y = (np.concatenate(p) for p in zip(*self.parts))
+        self.parts, self.count = [], 0
+        with np.errstate(over="ignore", invalid="ignore"):
+            t = np.asarray(r - self.base, dtype=np.float64) / self.tdiv
+        return t, u, y
+
+
+def _cat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a then b (b's dtype if a is empty: no int64 times turned float by an empty start)."""
+    return b if not len(a) else a if not len(b) else np.concatenate([a, b])

@@ -1,0 +1,69 @@
+"""Stream blocks of samples whose input and output share their timestamps into a sink, on
+the grid ``align`` would choose from the whole log (for readers other than the CSV's).
+
+``stream_shared(blocks, sink_factory)`` calls ``blocks()`` for each pass; it yields
+(t, u, y) blocks, shape (m,) each, t in seconds since the first sample. As ``csv_stream``
+does, a pass runs with the plan guessed from the first block and accumulates the exact step
+statistics; if they give another plan, the log is streamed again with it (at most
+``MAX_PASSES``). Anything the passes cannot vouch for (times not finite or not strictly
+increasing, an exact median lost, no piece) raises ``Unusual``: read the log whole."""
+
+from __future__ import annotations
+
+from contextlib import closing
+from typing import Callable, Iterator
+
+import numpy as np
+
+from fdi_audit.logs.csv_stream import MAX_PASSES, Replan, _guess
+from fdi_audit.logs.step_stats import MedianLost, Plan, StepStats
+from fdi_audit.logs.stream_align import SharedTimeAligner
+from fdi_audit.logs.timeline import Timeline
+
+
+class Unusual(Exception):
+    """The blocks cannot be streamed with the whole-log path's exact results."""
+
+
+def stream_shared(blocks: Callable[[], Iterator], sink_factory: Callable):
+    """(plan, StepStats, aligner, timeline, sink) of the pass whose plan held; a fresh sink
+    (``sink_factory()``) per pass, see ``stream_align``."""
+    plan = None
+    for _ in range(MAX_PASSES):
+        sink = sink_factory()
+        try:
+            with closing(blocks()) as items:
+                used, stats, aligner, timeline = _pass(items, plan, sink)
+            plan = stats.plan()
+            if stats.exact() and plan.same_grid(used):
+                return plan, stats, aligner, timeline, sink
+        except Replan as replan:
+            plan = replan.plan
+        except MedianLost:
+            raise Unusual from None
+    raise Unusual  # the plan did not settle
+
+
+def _pass(items: Iterator, plan: Plan | None, sink):
+    """One pass: (plan used, StepStats, aligner, timeline)."""
+    stats = aligner = last = None
+    for t, u, y in items:
+        d = np.diff(t if last is None else np.concatenate([[last], t]))
+        if not (np.isfinite(t).all() and (d > 0).all()):
+            raise Unusual  # the whole-log path says what is wrong, and where
+        if stats is None:
+            if d.size == 0:
+                raise Unusual
+            plan = plan or _guess(d)
+            stats, aligner = StepStats(plan.limits), SharedTimeAligner(plan, sink)
+        stats.add(d)
+        if plan.regular and not stats.regular(plan.ts):
+            raise Replan(stats.plan())  # a gap or jitter: this pass cannot be right
+        aligner.push(t, u, y)
+        last = t[-1]
+    if aligner is None:
+        raise Unusual
+    timeline: Timeline = aligner.finish()
+    if not aligner.pieces:
+        raise Unusual
+    return plan, stats, aligner, timeline
