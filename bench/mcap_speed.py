@@ -1,7 +1,7 @@
 """MCAP reading speed and analyze end to end on a large two-topic log (by hand, never in the tests):
 
     PYTHONPATH=$PWD python bench/mcap_speed.py [--pairs 10000000] [--dir DIR] [--formats ros2 json]
-                                               [--no-analyze]
+                        [--no-analyze] [--no-read] [--presets default paper] [--reference]
 
 The logs: u on /u and y on /y, one message each per sample (--pairs message pairs), 20 ms
 apart, written by the mcap writer (chunked, zstd, 1 MiB chunks, summary and indexes), as ROS 2
@@ -14,7 +14,10 @@ Measured, per format:
 - on a --compare-pairs prefix log: the message-by-message path and the stock mcap reader
   (``iter_decoded_messages``, the same fields);
 - ``fdi-audit analyze FILE --input /u:data --output /y:data --json`` in a fresh process
-  (default and --preset paper; --registry in a temp dir): wall time and peak RSS."""
+  (--presets, default and paper; --registry in a temp dir; the MCAP is streamed into stage 1
+  while it is read): wall time, CPU time (all threads) and peak RSS (ru_maxrss);
+- with --reference, the same analyze with the log read whole and then fed to stage 1 (the
+  path before streaming)."""
 
 from __future__ import annotations
 
@@ -36,10 +39,21 @@ sys.path.insert(0, str(Path(__file__).parent))
 from speed import make_log  # noqa: E402
 
 CDR_HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
-#: runs the CLI (argv after -c) and prints its own peak RSS on stderr at exit
-_RSS_WRAPPER = ("import atexit, resource, runpy, sys; atexit.register(lambda: print('peak-rss-kb',"
-                " resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)); "
-                "sys.argv[0] = 'fdi-audit'; runpy.run_module('fdi_audit', run_name='__main__')")
+#: prints the process's peak RSS (VmHWM: ru_maxrss of a child started by fork + exec can be
+#: its parent's) and CPU time (user + system, all threads) on stderr at exit
+_USAGE = ("import atexit, resource, sys\n"
+          "def _usage():\n"
+          "    r = resource.getrusage(resource.RUSAGE_SELF)\n"
+          "    hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+          "    print('peak-rss-kb', (hwm or [r.ru_maxrss])[0], 'cpu-s', r.ru_utime + r.ru_stime,\n"
+          "          file=sys.stderr)\n"
+          "atexit.register(_usage)\n")
+_CLI = "import runpy; sys.argv[0] = 'fdi-audit'; runpy.run_module('fdi_audit', run_name='__main__')"
+#: runs the CLI (argv after -c)
+_RSS_WRAPPER = _USAGE + _CLI
+#: the same with the MCAP read whole, then fed to stage 1 (the path before mcap_stream)
+_WHOLE_WRAPPER = _USAGE + ("import fdi_audit.logs.mcap_stream as m\n"
+                           "m._try_stream = lambda *args: None\n") + _CLI
 
 
 def payloads(kind: str, values: np.ndarray) -> list[bytes]:
@@ -136,19 +150,31 @@ def compare_rates(path: Path, pairs: int) -> dict:
     return {"one_by_one_msgs_per_s": 2 * pairs / one, "stock_reader_msgs_per_s": 2 * pairs / stock}
 
 
-def analyze(path: Path, pairs: int, preset: str | None) -> dict:
-    with tempfile.TemporaryDirectory() as reg:
-        cmd = [sys.executable, "-c", _RSS_WRAPPER, "analyze", str(path), "--input", "/u:data",
-               "--output", "/y:data", "--json", "--registry", str(Path(reg) / "r.sqlite")]
-        cmd += ["--preset", preset] if preset else []
-        t = time.perf_counter()
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        wall = time.perf_counter() - t
+def child(cmd: list[str]) -> tuple[str, dict]:
+    """Run ``cmd`` (a python -c with _USAGE); (stdout, wall_s, cpu_s, peak_rss_mb)."""
+    t = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t
     if p.returncode != 0:
-        raise SystemExit(f"analyze failed ({p.returncode}): {p.stderr.strip()[-300:]}")
-    n = json.loads(p.stdout)["logs"][0]["samples"]
-    rss = int(p.stderr.rsplit("peak-rss-kb ", 1)[1].split()[0]) / 1024
-    return {"wall_s": wall, "msgs_per_s": 2 * pairs / wall, "samples": n, "peak_rss_mb": rss}
+        raise SystemExit(f"{cmd[3:5]} failed ({p.returncode}): {p.stderr.strip()[-300:]}")
+    usage = p.stderr.rsplit("peak-rss-kb ", 1)[1].split()
+    return p.stdout, {"wall_s": wall, "cpu_s": float(usage[2]),
+                      "peak_rss_mb": int(usage[0]) / 1024}
+
+
+def analyze(path: Path, pairs: int, preset: str | None, whole: bool = False) -> dict:
+    """``fdi-audit analyze`` end to end: streamed (mcap_stream), or with ``whole`` the log
+    read whole first and then fed to stage 1."""
+    with tempfile.TemporaryDirectory() as reg:
+        cmd = [sys.executable, "-c", _WHOLE_WRAPPER if whole else _RSS_WRAPPER, "analyze",
+               str(path), "--input", "/u:data", "--output", "/y:data", "--json", "--registry",
+               str(Path(reg) / "r.sqlite")]
+        out, usage = child(cmd + (["--preset", preset] if preset else []))
+    n = json.loads(out)["logs"][0]["samples"]
+    # kept to compare the two paths' reports (e.g. with diff)
+    (path.parent / f"{path.stem}-{preset or 'default'}-{'whole' if whole else 'streamed'}"
+     ".json").write_text(out)
+    return {**usage, "msgs_per_s": 2 * pairs / usage["wall_s"], "samples": n}
 
 
 def warm_up(directory: Path) -> None:
@@ -166,6 +192,10 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()) / "fdi-mcap-bench")
     ap.add_argument("--formats", nargs="+", default=["ros2", "json"], choices=["ros2", "json"])
     ap.add_argument("--no-analyze", action="store_true")
+    ap.add_argument("--no-read", action="store_true", help="skip the reading rates")
+    ap.add_argument("--presets", nargs="+", default=["default", "paper"])
+    ap.add_argument("--reference", action="store_true",
+                    help="also time analyze with the log read whole, then fed to stage 1")
     args = ap.parse_args()
     args.dir.mkdir(parents=True, exist_ok=True)
     check_cdr_encoding()
@@ -173,14 +203,19 @@ def main() -> None:
     for kind in args.formats:
         print(f"{kind}: {args.pairs} message pairs", flush=True)
         big = log_file(args.dir, kind, args.pairs)
-        res = {"file_mib": big.stat().st_size / 2**20, **read_rates(big, args.pairs)}
-        small = log_file(args.dir, kind, args.compare_pairs)
-        res.update(compare_rates(small, args.compare_pairs))
-        print(json.dumps({kind: res}, indent=1), flush=True)
-        if not args.no_analyze:
-            for preset in (None, "paper"):
-                got = analyze(big, args.pairs, preset)
-                print(json.dumps({f"{kind} analyze {preset or 'default'}": got}), flush=True)
+        if not args.no_read:
+            res = {"file_mib": big.stat().st_size / 2**20, **read_rates(big, args.pairs)}
+            small = log_file(args.dir, kind, args.compare_pairs)
+            res.update(compare_rates(small, args.compare_pairs))
+            print(json.dumps({kind: res}, indent=1), flush=True)
+        for preset in [] if args.no_analyze else args.presets:
+            preset = None if preset == "default" else preset
+            got = analyze(big, args.pairs, preset)
+            print(json.dumps({f"{kind} analyze {preset or 'default'}": got}), flush=True)
+            if args.reference:
+                got = analyze(big, args.pairs, preset, whole=True)
+                print(json.dumps({f"{kind} analyze {preset or 'default'}, read whole": got}),
+                      flush=True)
     print(f"rss of this process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB"
           f"; cpu count {os.cpu_count()}")
 
