@@ -79,14 +79,14 @@ def test_streamed_equals_whole_on_every_layout(sources, tmp_path, monkeypatch, k
 
 
 @pytest.mark.parametrize("time", ["t", "log_time", "publish_time", "header"])
-def test_time_bases_and_what_cannot_be_streamed(tmp_path, time):
-    """ROS 2 with u and y at other times (y 3 ms late; header.stamp / publish_time differ
-    between the topics), chunks out of time order, JSON with a time field: the stream reads
-    whole where it cannot prove the order or the pairing; same result either way."""
+def test_time_bases_and_chunks_out_of_order(tmp_path, time):
+    """ROS 2 with y 3 ms late (log times differ, the header stamps not; publish_time differs
+    by 4 ns), metadata between chunks; JSON with a time field: streamed, as the whole read;
+    chunks out of time order: read whole."""
     late = tmp_path / "late.mcap"
     late.write_bytes(relayout(ros2_source(late_ns=3_000_000), junk=True))
     log, _ = same_as_whole(late, ROS2_SEL, time)
-    assert (log.u is None) == (time == "header")  # the stamps are shared, the log times not
+    assert log.u is None
     rev = tmp_path / "rev.mcap"
     rev.write_bytes(relayout(ros2_source(), reverse_halves=True))
     assert same_as_whole(rev, ROS2_SEL, time)[0].u is not None
@@ -102,12 +102,14 @@ def test_time_bases_and_what_cannot_be_streamed(tmp_path, time):
     assert str(stream.value) == str(whole.value)
 
 
-def two_topic_log(path, t, u, y, *, shuffle=0, grouped=1, chunk_size=8192, seed=0, cdr=True):
+def two_topic_log(path, t, u, y, *, shuffle=0, grouped=1, chunk_size=8192, seed=0, cdr=True,
+                  ty=None):
     """u on /u and y on /y as std_msgs/msg/Float64 (or JSON {"data": x} if not ``cdr``) at
-    times ``t`` [s] (both topics), zstd;
-    ``shuffle``: messages written in an order shuffled within windows of that many samples
-    (out of order within and across chunks); ``grouped``: in windows of that many samples,
-    all u messages before the y messages (u ahead of y)."""
+    times ``t`` [s] (y at ``ty`` if given, same length), zstd; ``shuffle``: messages written
+    in an order shuffled within windows of that many samples (out of order within and
+    across chunks); ``grouped``: in windows of that many samples, all u messages before the
+    y messages (u ahead of y)."""
+    ty = t if ty is None else ty
     order = np.arange(len(t))
     if shuffle:
         rng = np.random.default_rng(seed)
@@ -120,9 +122,9 @@ def two_topic_log(path, t, u, y, *, shuffle=0, grouped=1, chunk_size=8192, seed=
                             b"float64 data" if cdr else b"{}")
     cu, cy = w.register_channel("/u", enc, sid), w.register_channel("/y", enc, sid)
     for a in range(0, len(t), grouped):
-        for cid, v in ((cu, u), (cy, y)):
+        for cid, v, tv in ((cu, u, t), (cy, y, ty)):
             for k in order[a:a + grouped].tolist():
-                ns = round(t[k] * 1e9)
+                ns = round(tv[k] * 1e9)
                 data = F64 + np.float64(v[k]).tobytes() if cdr else \
                     json.dumps({"data": float(v[k])}).encode()
                 w.add_message(cid, log_time=ns, publish_time=ns, data=data)
@@ -145,10 +147,26 @@ def test_two_topics_jitter_gaps_and_local_disorder(tmp_path, monkeypatch, kind):
     assert log.u is None and len(passes) <= 2
 
 
-def test_lookahead_and_rate_mismatch_read_whole(tmp_path, monkeypatch):
-    """A signal held back longer than LOOKAHEAD (u written 400 samples ahead of y), samples
-    out of order by more than a chunk, or input and output at other rates: read whole, with
-    the whole read's result."""
+@pytest.mark.parametrize("kind", ["clean", "gaps", "jitter", "big-jitter", "jitter+gaps"])
+@pytest.mark.parametrize("lag", [0.0031, -0.0117])
+def test_two_topics_at_their_own_times(tmp_path, monkeypatch, kind, lag):
+    """y ``lag`` s after (or before) u, each with its own jitter, gaps in y only or in both,
+    local disorder: resampled onto align's grid (ZOH u, interpolated y) block by block."""
+    monkeypatch.setattr(mcap_stream, "BLOCK", 211)
+    rng = np.random.default_rng(len(kind) + 7)
+    n = 3000
+    tu = times(kind, n, rng)
+    ty = times(kind if lag > 0 else "jitter", n, rng) + lag + 0.02  # no gaps in y if lag < 0
+    u, y = rng.standard_normal(n), np.cumsum(rng.standard_normal(n))
+    p = two_topic_log(tmp_path / "own.mcap", tu, u, y, ty=ty, shuffle=5)
+    log, passes = same_as_whole(p, ("/u:data", "/y:data"))
+    assert log.u is None and len(passes) == 2  # the pass that found u, y apart, then aligned
+
+
+def test_lookahead_disorder_and_other_rates(tmp_path, monkeypatch):
+    """A signal held back longer than LOOKAHEAD (u written 400 samples ahead of y) or samples
+    out of order by more than a chunk: read whole; input and output at other rates:
+    streamed; the whole read's result in each case."""
     n = 2000
     t = np.arange(n) * 0.02
     u, y = signal(n)
@@ -172,7 +190,7 @@ def test_lookahead_and_rate_mismatch_read_whole(tmp_path, monkeypatch):
     w.finish()
     (tmp_path / "rates.mcap").write_bytes(f.getvalue())
     log, _ = same_as_whole(tmp_path / "rates.mcap", ("/u:data", "/y:data"))
-    assert log.u is not None and len(log) == n - 1  # the last u is at sample n - 2
+    assert log.u is None and len(log) == n - 1  # the last u is at sample n - 2
 
 
 @pytest.mark.parametrize("cut", [0.4, 0.999])
@@ -203,23 +221,25 @@ def test_small_files_are_read_whole_unless_asked(tmp_path):
     assert log.u is None
 
 
-def servo_mcap(tmp_path, name, seed, schedule, *, cdr=True, gaps=False, jitter=0.0):
+def servo_mcap(tmp_path, name, seed, schedule, *, cdr=True, gaps=False, jitter=0.0, lag=None):
     plant = get_plant("servo")
     r = simulate(parse_schedule(schedule, plant), seed=seed, sample_time=0.02, snr_db=40)
     t = r.t + 3.0
     if gaps:
         t[len(t) // 2:] += 1.0
     t = t + jitter * np.random.default_rng(seed).uniform(-1, 1, len(t))
-    return str(two_topic_log(tmp_path / name, t, r.u, r.y, shuffle=3, cdr=cdr))
+    ty = None if lag is None else t + lag
+    return str(two_topic_log(tmp_path / name, t, r.u, r.y, shuffle=3, cdr=cdr, ty=ty))
 
 
 def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
     """Simulated servo logs with faults on two topics (JSON or ROS 2), a gap, jitter used as
-    recorded and resampled: the same segments, decisions and clusters streamed as from the
-    whole arrays."""
+    recorded and resampled, y 7 ms after u: the same segments, decisions and clusters
+    streamed as from the whole arrays."""
     paths = [servo_mcap(tmp_path, "a.mcap", 5, "nominal:30,a:30,c:30", gaps=True, cdr=False),
              servo_mcap(tmp_path, "b.mcap", 6, "c:30,nominal:30,b:30", jitter=0.008),
-             servo_mcap(tmp_path, "c.mcap", 7, "b:30,a:30,nominal:30", jitter=0.002)]
+             servo_mcap(tmp_path, "c.mcap", 7, "b:30,a:30,nominal:30", jitter=0.002),
+             servo_mcap(tmp_path, "d.mcap", 8, "a:30,nominal:30", lag=0.007)]
     cfg = load_config(None, "default")
     sel = Selectors(input="/u:data", output="/y:data")
     whole = analysis_to_json(analyze(paths, cfg, sel, arrays=True))

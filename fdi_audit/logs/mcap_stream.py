@@ -18,6 +18,7 @@ a given ``sample_time``."""
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import closing
 from pathlib import Path
 from typing import Callable
 
@@ -25,11 +26,13 @@ import numpy as np
 
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs.csv_fast import prefetched
-from fdi_audit.logs.csv_stream import _log, feed_log
+from fdi_audit.logs.csv_stream import MAX_PASSES, _log, feed_log
 from fdi_audit.logs.data import LogData, sha256_file
 from fdi_audit.logs import mcap_reader
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
+from fdi_audit.logs.pair_align import PairAligner, PairStats
 from fdi_audit.logs.shared_stream import Unusual, stream_shared
+from fdi_audit.logs.step_stats import MedianLost, Plan
 
 BLOCK = 1 << 16        #: samples per block handed to the aligner (at least; the last fewer)
 LOOKAHEAD = 1 << 20    #: samples a signal may hold back for ordering or for the other signal
@@ -62,17 +65,89 @@ def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
     with ThreadPoolExecutor(1) as pool:
         sha = pool.submit(sha256_file, path) if sha256 is None else None
         got = _Got()
+
+        def blocks():
+            return prefetched(_blocks(path, size, collector(), got))
+
         try:
-            plan, stats, aligner, timeline, sink = stream_shared(
-                lambda: prefetched(_blocks(path, size, collector(), got)), sink_factory)
+            try:
+                plan, stats, aligner, timeline, sink = stream_shared(lambda: _paired(blocks()),
+                                                                     sink_factory)
+                jitter = None
+            except NotShared:
+                ts, stats, aligner, timeline, sink = stream_pair(blocks, sink_factory)
+                plan, jitter = Plan(False, ts, None), stats.jitter()
         except Unusual:
             if sha is not None:
                 sha.cancel()
             return None
         log: LogData = _log(path, plan, stats, aligner, timeline, got.t0)
+        log.jitter = jitter or log.jitter
         log.warnings = got.warnings + log.warnings
         log.sha256 = sha256 or sha.result()
         return log, sink
+
+
+class NotShared(Exception):
+    """Input and output are not at the same times: align them as two signals."""
+
+
+def _paired(items):
+    """(t, u, y) blocks of input and output at the same times (``align``'s "same"), from
+    (tu, u, ty, y) blocks; raises NotShared at the first difference."""
+    pairs = _Pairs()
+    with closing(items):
+        for tu, u, ty, y in items:
+            t, u, y = pairs.add((tu, u), (ty, y))
+            if len(t):
+                yield t, u, y
+        pairs.finish()
+
+
+def stream_pair(blocks, sink_factory):
+    """(grid step, PairStats, PairAligner, timeline, sink) of input and output at their own
+    times: passes that only read until the statistics are exact (limits guessed from the
+    first block, then the ones found), then the pass that aligns into a fresh sink."""
+    plan = None
+    for _ in range(MAX_PASSES):
+        stats = PairStats(plan)
+        _pair_pass(blocks(), stats, None)
+        plan = _checked(stats.plan)
+        if _checked(stats.exact):
+            break
+    else:
+        raise Unusual  # the limits did not settle
+    stats, sink = PairStats(plan), sink_factory()
+    aligner = PairAligner(plan, sink)
+    timeline = _pair_pass(blocks(), stats, aligner)
+    if not aligner.pieces or _checked(stats.plan) != plan:
+        raise Unusual
+    return plan.ts, stats, aligner, timeline, sink
+
+
+def _pair_pass(items, stats: PairStats, aligner: PairAligner | None):
+    """Feed (tu, u, ty, y) blocks to ``stats`` (and ``aligner``); its timeline or None."""
+    last = [None, None]
+    with closing(items):
+        for tu, u, ty, y in items:
+            steps = []
+            for i, t in enumerate((tu, ty)):
+                d = np.diff(t if last[i] is None or not len(t) else np.r_[last[i], t])
+                if not (np.isfinite(t).all() and (d > 0).all()):
+                    raise Unusual  # the whole read says what is wrong, and where
+                steps.append(d)
+                last[i] = t[-1] if len(t) else last[i]
+            stats.add(*steps)
+            if aligner is not None:
+                aligner.push(tu, u, ty, y)
+    return None if aligner is None else aligner.finish()
+
+
+def _checked(f):
+    try:
+        return f()
+    except MedianLost:
+        raise Unusual from None
 
 
 class _Got:
@@ -85,9 +160,9 @@ class _Got:
 
 
 def _blocks(path: Path, size: int, c, got: _Got):
-    """(t [s since the first sample], u, y) blocks of the MCAP file at ``path`` (``size``
-    bytes) read by collector ``c``; raises Unusual where the whole read is needed. Runs in
-    the prefetch thread."""
+    """(tu, u, ty, y) blocks (times in seconds since the first sample, each signal in time
+    order) of the MCAP file at ``path`` (``size`` bytes) read by collector ``c``; raises
+    Unusual where the whole read is needed. Runs in the prefetch thread."""
     with open(path, "rb") as f:
         yield from _walk(f, size, c, got)
 
@@ -95,16 +170,15 @@ def _blocks(path: Path, size: int, c, got: _Got):
 def _walk(f, size: int, c, got: _Got):
     from fdi_audit.logs.mcap_bulk import FAILURES, walk_steps
 
-    orders, pairs, out = (_Order(), _Order()), _Pairs(), _Blocks(c, got)
+    orders, out = (_Order(), _Order()), _Blocks(c, got)
     steps = walk_steps(f, size, c)
     while _advance(steps, FAILURES):
         if c.sig_u.lost or c.sig_y.lost:
             raise Unusual  # a selector moved to another topic after values were handed on
-        done = out.add(*pairs.add(*(o.add(*s.drain()) for o, s in zip(orders, c.sigs))))
+        done = out.add(*(o.add(*s.drain()) for o, s in zip(orders, c.sigs)))
         if done is not None:
             yield done
-    last = out.add(*pairs.add(*(o.flush() for o in orders)))
-    pairs.finish()
+    last = out.add(*(o.flush() for o in orders))
     try:
         fields, tdiv = c.finish()
     except FdiAuditError:
@@ -172,7 +246,7 @@ class _Order:
 
 class _Pairs:
     """Matches the ordered input and output samples one to one: equal times (input and
-    output share their timestamps, e.g. on one topic), else Unusual."""
+    output share their timestamps, e.g. on one topic), else NotShared."""
 
     def __init__(self):
         self.u, self.y = (_NONE, _NONE)
@@ -182,8 +256,8 @@ class _Pairs:
         (tu, vu), (ty, vy) = (tuple(map(_cat, old, new)) for old, new in ((self.u, u),
                                                                             (self.y, y)))
         m = min(len(tu), len(ty))
-        if m and (tu.dtype != ty.dtype or not np.array_equal(tu[:m], ty[:m])):
-            raise Unusual
+        if not np.array_equal(tu[:m], ty[:m]):
+            raise NotShared
         self.u, self.y = (tu[m:], vu[m:]), (ty[m:], vy[m:])
         if max(len(tu), len(ty)) - m > LOOKAHEAD:
             raise Unusual
@@ -191,41 +265,56 @@ class _Pairs:
 
     def finish(self) -> None:
         if len(self.u[0]) or len(self.y[0]):
-            raise Unusual  # more samples of one signal than of the other
+            raise NotShared  # more samples of one signal than of the other
 
 
 class _Blocks:
-    """Gathers matched samples into blocks of at least BLOCK and turns their times into
-    seconds since the first sample, as the whole read does: (raw - first raw) / divisor."""
+    """Gathers the ordered samples of both signals into blocks of at least BLOCK and turns
+    their times into seconds since the first sample, as the whole read does:
+    (raw - first raw of either) / divisor."""
 
     def __init__(self, c, got: _Got):
         self.c, self.got = c, got
         self.parts: list[tuple] = []
         self.count = 0
         self.base = self.tdiv = None
+        self.seen = [False, False]
 
-    def add(self, r, u, y):
-        """Take matched samples; returns a full block or None."""
-        if not len(r):
-            return None
-        if not (np.isfinite(u).all() and np.isfinite(y).all()):
-            raise Unusual
+    def add(self, u: tuple, y: tuple):
+        """Take (raw times, values) of each signal; returns a full block or None."""
+        for i, (t, v) in enumerate((u, y)):
+            if not np.isfinite(v).all():
+                raise Unusual
+            self.seen[i] |= len(t) > 0
+        self.parts.append((*u, *y))
+        self.count += len(u[0]) + len(y[0])
         if self.base is None:
-            self.base, self.tdiv = r[0], self.c.time_divisor()
+            if not all(self.seen):
+                if self.count > 2 * LOOKAHEAD:
+                    raise Unusual  # one signal has not begun
+                return None
+            ru, ry = (np.concatenate([p[i] for p in self.parts if len(p[i])]) for i in (0, 2))
+            if ru.dtype != ry.dtype:
+                raise Unusual  # int and float times: the whole read mixes them
+            self.base, self.tdiv = min(ru[0], ry[0]), self.c.time_divisor()
             self.got.t0 = float(self.base) / self.tdiv
-        self.parts.append((r, u, y))
-        self.count += len(r)
         return self.rest() if self.count >= BLOCK else None
 
     def rest(self):
-        """The block of the samples gathered so far (None if none)."""
-        if not self.parts:
+        """The block of the samples gathered so far (None if none, or no base yet)."""
+        if not self.parts or self.base is None:
             return None
-        r, u, y = (np.concatenate(p) for p in zip(*self.parts))
+        ru, u, ry, y = (_join([p[i] for p in self.parts]) for i in range(4))
         self.parts, self.count = [], 0
         with np.errstate(over="ignore", invalid="ignore"):
-            t = np.asarray(r - self.base, dtype=np.float64) / self.tdiv
-        return t, u, y
+            tu, ty = (np.asarray(r - self.base, dtype=np.float64) / self.tdiv for r in (ru, ry))
+        return tu, u, ty, y
+
+
+def _join(arrays: list) -> np.ndarray:
+    """The non-empty ``arrays`` one after the other (float64 if none)."""
+    arrays = [a for a in arrays if len(a)]
+    return np.concatenate(arrays) if arrays else np.empty(0)
 
 
 def _cat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
