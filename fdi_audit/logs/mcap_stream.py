@@ -3,22 +3,24 @@
 A background thread walks the file with the bulk path (``mcap_bulk.walk_steps``: numba
 kernels without the GIL, zstd/lz4 release it too) and, after every chunk, takes the values
 the two signals collected (``_Signal.drain``). Each signal is put in time order with a lag
-of one chunk (``_Order``), the two are matched sample by sample (``_Pairs``), and blocks of
-(t [s], u, y) go to ``shared_stream``, i.e. the grid, gaps and pieces ``align`` gives, fed
-to the sink on the calling thread (stage 1) while the next chunks are decoded.
+of one chunk (``_Order``); blocks of (tu, u, ty, y), times in seconds since the first
+sample, go to the calling thread, which aligns them as ``align`` does and feeds the sink
+(stage 1) while the next chunks are decoded: input and output at the same times (one
+topic, or two stamped alike) through ``shared_stream`` in one pass (two if the first
+block's plan does not hold); at their own times through ``pair_align``: one pass until
+they differ, one that only reads (the exact plan), one that aligns.
 
 What this path proves, it streams; anything else raises ``Unusual`` and the log is read whole
 by ``read_mcap`` (its samples, warnings and errors exactly): a damaged or unusual file (the
 bulk path's salvage cases), a sample older than one already handed on (chunks out of time
-order by more than a chunk), input and output not at the same times (other rates, an offset),
-more than ``LOOKAHEAD`` samples waiting, a signal whose topic changes after its first values,
-times that switch from int to float, non-finite values, any error (the whole read raises it),
+order, disorder beyond a chunk), more than ``LOOKAHEAD`` samples of one signal waiting for
+order or for the other signal, a signal whose topic changes after its first values, times
+that switch from int to float, non-finite values, any error (the whole read raises it),
 a given ``sample_time``."""
 
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import closing
 from pathlib import Path
 from typing import Callable
 
@@ -26,13 +28,13 @@ import numpy as np
 
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs.csv_fast import prefetched
-from fdi_audit.logs.csv_stream import MAX_PASSES, _log, feed_log
+from fdi_audit.logs.csv_stream import _log, feed_log
 from fdi_audit.logs.data import LogData, sha256_file
 from fdi_audit.logs import mcap_reader
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
-from fdi_audit.logs.pair_align import PairAligner, PairStats
-from fdi_audit.logs.shared_stream import Unusual, stream_shared
-from fdi_audit.logs.step_stats import MedianLost, Plan
+from fdi_audit.logs.pair_align import stream_pair
+from fdi_audit.logs.shared_stream import NotShared, Unusual, paired, stream_shared
+from fdi_audit.logs.step_stats import Plan
 
 BLOCK = 1 << 16        #: samples per block handed to the aligner (at least; the last fewer)
 LOOKAHEAD = 1 << 20    #: samples a signal may hold back for ordering or for the other signal
@@ -71,8 +73,8 @@ def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
 
         try:
             try:
-                plan, stats, aligner, timeline, sink = stream_shared(lambda: _paired(blocks()),
-                                                                     sink_factory)
+                plan, stats, aligner, timeline, sink = stream_shared(
+                    lambda: paired(blocks(), LOOKAHEAD), sink_factory)
                 jitter = None
             except NotShared:
                 ts, stats, aligner, timeline, sink = stream_pair(blocks, sink_factory)
@@ -86,68 +88,6 @@ def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
         log.warnings = got.warnings + log.warnings
         log.sha256 = sha256 or sha.result()
         return log, sink
-
-
-class NotShared(Exception):
-    """Input and output are not at the same times: align them as two signals."""
-
-
-def _paired(items):
-    """(t, u, y) blocks of input and output at the same times (``align``'s "same"), from
-    (tu, u, ty, y) blocks; raises NotShared at the first difference."""
-    pairs = _Pairs()
-    with closing(items):
-        for tu, u, ty, y in items:
-            t, u, y = pairs.add((tu, u), (ty, y))
-            if len(t):
-                yield t, u, y
-        pairs.finish()
-
-
-def stream_pair(blocks, sink_factory):
-    """(grid step, PairStats, PairAligner, timeline, sink) of input and output at their own
-    times: passes that only read until the statistics are exact (limits guessed from the
-    first block, then the ones found), then the pass that aligns into a fresh sink."""
-    plan = None
-    for _ in range(MAX_PASSES):
-        stats = PairStats(plan)
-        _pair_pass(blocks(), stats, None)
-        plan = _checked(stats.plan)
-        if _checked(stats.exact):
-            break
-    else:
-        raise Unusual  # the limits did not settle
-    stats, sink = PairStats(plan), sink_factory()
-    aligner = PairAligner(plan, sink)
-    timeline = _pair_pass(blocks(), stats, aligner)
-    if not aligner.pieces or _checked(stats.plan) != plan:
-        raise Unusual
-    return plan.ts, stats, aligner, timeline, sink
-
-
-def _pair_pass(items, stats: PairStats, aligner: PairAligner | None):
-    """Feed (tu, u, ty, y) blocks to ``stats`` (and ``aligner``); its timeline or None."""
-    last = [None, None]
-    with closing(items):
-        for tu, u, ty, y in items:
-            steps = []
-            for i, t in enumerate((tu, ty)):
-                d = np.diff(t if last[i] is None or not len(t) else np.r_[last[i], t])
-                if not (np.isfinite(t).all() and (d > 0).all()):
-                    raise Unusual  # the whole read says what is wrong, and where
-                steps.append(d)
-                last[i] = t[-1] if len(t) else last[i]
-            stats.add(*steps)
-            if aligner is not None:
-                aligner.push(tu, u, ty, y)
-    return None if aligner is None else aligner.finish()
-
-
-def _checked(f):
-    try:
-        return f()
-    except MedianLost:
-        raise Unusual from None
 
 
 class _Got:
@@ -242,30 +182,6 @@ class _Order:
         if k:
             self.last = t[-1]
         return t, v
-
-
-class _Pairs:
-    """Matches the ordered input and output samples one to one: equal times (input and
-    output share their timestamps, e.g. on one topic), else NotShared."""
-
-    def __init__(self):
-        self.u, self.y = (_NONE, _NONE)
-
-    def add(self, u: tuple, y: tuple):
-        """Take (times, values) of each; returns (times, u values, y values) now matched."""
-        (tu, vu), (ty, vy) = (tuple(map(_cat, old, new)) for old, new in ((self.u, u),
-                                                                            (self.y, y)))
-        m = min(len(tu), len(ty))
-        if not np.array_equal(tu[:m], ty[:m]):
-            raise NotShared
-        self.u, self.y = (tu[m:], vu[m:]), (ty[m:], vy[m:])
-        if max(len(tu), len(ty)) - m > LOOKAHEAD:
-            raise Unusual
-        return tu[:m], vu[:m], vy[:m]
-
-    def finish(self) -> None:
-        if len(self.u[0]) or len(self.y[0]):
-            raise NotShared  # more samples of one signal than of the other
 
 
 class _Blocks:

@@ -5,7 +5,8 @@ where either signal has a gap: output steps above ``limit_y``, input steps above
 (``PairPlan``). The plan needs statistics of the whole log (``PairStats``: exact medians,
 sums within the limits), so a caller streams once to learn it and once to align with it.
 
-``PairAligner(plan, sink).push(tu, u, ty, y)`` takes blocks of each signal (seconds since the
+``stream_pair(blocks, sink_factory)`` runs those passes. ``PairAligner(plan, sink).push(tu,
+u, ty, y)`` takes blocks of each signal (seconds since the
 first sample, strictly increasing across blocks; either may be empty) and feeds the sink
 (``stream_align``) the grid samples ``align`` makes: a run's grid point is emitted once
 both signals have samples past it, and a run of the intersection ends once both sides know
@@ -14,11 +15,14 @@ on (plus what has not yet been aligned, bounded by the caller's lookahead)."""
 
 from __future__ import annotations
 
+from contextlib import closing
 from dataclasses import dataclass
 
 import numpy as np
 
 from fdi_audit.logs.align import GAP_FACTOR, grid, grid_count, sample_at
+from fdi_audit.logs.csv_stream import MAX_PASSES
+from fdi_audit.logs.shared_stream import Unusual
 from fdi_audit.logs.step_stats import Limits, MedianLost, StepStats, limits_of
 from fdi_audit.logs.timeline import Timeline
 
@@ -84,6 +88,53 @@ def _plan(median_y: float, median_u: float, mean_y: float) -> PairPlan:
     limits = limits_of(median_y)
     ts0 = float(f"{median_y:.9g}")
     return PairPlan(float(f"{mean_y:.9g}") or ts0, limits, GAP_FACTOR * max(ts0, median_u))
+
+
+def stream_pair(blocks, sink_factory):
+    """(grid step, PairStats, PairAligner, timeline, sink) of input and output at their own
+    times: passes that only read until the statistics are exact (limits guessed from the
+    first block, then the ones found), then the pass that aligns into a fresh sink."""
+    plan = None
+    for _ in range(MAX_PASSES):
+        stats = PairStats(plan)
+        _pair_pass(blocks(), stats, None)
+        plan = _checked(stats.plan)
+        if _checked(stats.exact):
+            break
+    else:
+        raise Unusual  # the limits did not settle
+    stats, sink = PairStats(plan), sink_factory()
+    aligner = PairAligner(plan, sink)
+    timeline = _pair_pass(blocks(), stats, aligner)
+    if not aligner.pieces or _checked(stats.plan) != plan:
+        raise Unusual
+    return plan.ts, stats, aligner, timeline, sink
+
+
+def _pair_pass(items, stats: PairStats, aligner: PairAligner | None):
+    """Feed (tu, u, ty, y) blocks to ``stats`` (and ``aligner``); its timeline or None."""
+    last = [None, None]
+    with closing(items):
+        for tu, u, ty, y in items:
+            steps = []
+            for i, t in enumerate((tu, ty)):
+                d = np.diff(t if last[i] is None or not len(t) else np.r_[last[i], t])
+                if not (np.isfinite(t).all() and (d > 0).all()):
+                    raise Unusual  # the whole read says what is wrong, and where
+                steps.append(d)
+                last[i] = t[-1] if len(t) else last[i]
+            stats.add(*steps)
+            if aligner is not None:
+                aligner.push(tu, u, ty, y)
+    return None if aligner is None else aligner.finish()
+
+
+def _checked(f):
+    """f(), with a lost median as Unusual."""
+    try:
+        return f()
+    except MedianLost:
+        raise Unusual from None
 
 
 class _Side:

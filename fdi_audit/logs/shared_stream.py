@@ -6,7 +6,8 @@ the grid ``align`` would choose from the whole log (for readers other than the C
 does, a pass runs with the plan guessed from the first block and accumulates the exact step
 statistics; if they give another plan, the log is streamed again with it (at most
 ``MAX_PASSES``). Anything the passes cannot vouch for (times not finite or not strictly
-increasing, an exact median lost, no piece) raises ``Unusual``: read the log whole."""
+increasing, an exact median lost, no piece) raises ``Unusual``: read the log whole.
+``paired`` makes such blocks from the two signals of a log when their times are equal."""
 
 from __future__ import annotations
 
@@ -19,6 +20,9 @@ from fdi_audit.logs.csv_stream import MAX_PASSES, Replan, _guess
 from fdi_audit.logs.step_stats import MedianLost, Plan, StepStats
 from fdi_audit.logs.stream_align import SharedTimeAligner
 from fdi_audit.logs.timeline import Timeline
+
+
+_NONE = np.empty(0)
 
 
 class Unusual(Exception):
@@ -67,3 +71,28 @@ def _pass(items: Iterator, plan: Plan | None, sink):
     if not aligner.pieces:
         raise Unusual
     return plan, stats, aligner, timeline
+
+
+class NotShared(Exception):
+    """Input and output are not at the same times: align them as two signals."""
+
+
+def paired(items: Iterator, lookahead: int) -> Iterator:
+    """(t, u, y) blocks of input and output at the same times (``align``'s "same") from
+    (tu, u, ty, y) blocks (each signal in time order); raises NotShared at the first
+    difference, Unusual if one signal runs more than ``lookahead`` samples ahead."""
+    pending = [(_NONE, _NONE), (_NONE, _NONE)]  # unmatched (times, values) of u and y
+    with closing(items):
+        for tu, u, ty, y in items:
+            (tu, u), (ty, y) = ((np.concatenate([t0, t]), np.concatenate([v0, v]))
+                                for (t0, v0), (t, v) in zip(pending, ((tu, u), (ty, y))))
+            m = min(len(tu), len(ty))
+            if not np.array_equal(tu[:m], ty[:m]):
+                raise NotShared
+            if max(len(tu), len(ty)) - m > lookahead:
+                raise Unusual
+            pending = [(tu[m:], u[m:]), (ty[m:], y[m:])]
+            if m:
+                yield tu[:m], u[:m], y[:m]
+    if len(pending[0][0]) or len(pending[1][0]):
+        raise NotShared  # more samples of one signal than of the other
