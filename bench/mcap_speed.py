@@ -2,9 +2,11 @@
 
     PYTHONPATH=$PWD python bench/mcap_speed.py [--pairs 10000000] [--dir DIR] [--formats ros2 json]
                         [--no-analyze] [--no-read] [--presets default paper] [--reference]
+                        [--y-lag-ns NS]
 
 The logs: u on /u and y on /y, one message each per sample (--pairs message pairs), 20 ms
-apart, written by the mcap writer (chunked, zstd, 1 MiB chunks, summary and indexes), as ROS 2
+apart (y --y-lag-ns after u, default 0: the same stamps; the reading rates assume 0), written
+by the mcap writer (chunked, zstd, 1 MiB chunks, summary and indexes), as ROS 2
 std_msgs/msg/Float64 (CDR, checked to equal mcap_ros2's encoding) or JSON {"data": x}. The
 samples are bench/speed.py's tiled servo log. Files are kept in --dir and reused.
 
@@ -76,7 +78,7 @@ def check_cdr_encoding() -> None:
     assert m.data == payloads("ros2", np.array([-1.25e-3]))[0], m.data
 
 
-def write_log(path: Path, kind: str, pairs: int) -> None:
+def write_log(path: Path, kind: str, pairs: int, y_lag_ns: int = 0) -> None:
     from mcap.writer import CompressionType, Writer
     u, y = make_log(pairs)
     tmp = path.with_suffix(".part")
@@ -96,16 +98,17 @@ def write_log(path: Path, kind: str, pairs: int) -> None:
             for k in range(len(pu)):
                 ns = (a + k) * 20_000_000
                 add(cu, log_time=ns, publish_time=ns, data=pu[k], sequence=a + k)
-                add(cy, log_time=ns, publish_time=ns, data=py[k], sequence=a + k)
+                add(cy, log_time=ns + y_lag_ns, publish_time=ns + y_lag_ns, data=py[k],
+                    sequence=a + k)
         w.finish()
     tmp.rename(path)
 
 
-def log_file(directory: Path, kind: str, pairs: int) -> Path:
-    p = directory / f"pairs-{kind}-{pairs}.mcap"
+def log_file(directory: Path, kind: str, pairs: int, y_lag_ns: int = 0) -> Path:
+    p = directory / f"pairs-{kind}-{pairs}{f'-lag{y_lag_ns}' if y_lag_ns else ''}.mcap"
     if not p.exists():
         t = time.perf_counter()
-        write_log(p, kind, pairs)
+        write_log(p, kind, pairs, y_lag_ns)
         print(f"  wrote {p} ({p.stat().st_size / 2**20:.0f} MiB) in "
               f"{time.perf_counter() - t:.0f} s", flush=True)
     return p
@@ -194,6 +197,8 @@ def main() -> None:
     ap.add_argument("--no-analyze", action="store_true")
     ap.add_argument("--no-read", action="store_true", help="skip the reading rates")
     ap.add_argument("--presets", nargs="+", default=["default", "paper"])
+    ap.add_argument("--y-lag-ns", type=int, default=0,
+                    help="y stamped this many ns after u (u and y at their own times)")
     ap.add_argument("--reference", action="store_true",
                     help="also time analyze with the log read whole, then fed to stage 1")
     args = ap.parse_args()
@@ -202,7 +207,7 @@ def main() -> None:
     warm_up(args.dir)
     for kind in args.formats:
         print(f"{kind}: {args.pairs} message pairs", flush=True)
-        big = log_file(args.dir, kind, args.pairs)
+        big = log_file(args.dir, kind, args.pairs, args.y_lag_ns)
         if not args.no_read:
             res = {"file_mib": big.stat().st_size / 2**20, **read_rates(big, args.pairs)}
             small = log_file(args.dir, kind, args.compare_pairs)

@@ -10,12 +10,16 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mcap.writer import CompressionType, Writer
 
 from fdi_audit.analysis import Selectors, analyze
 from fdi_audit.config import load_config
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs import mcap_reader, mcap_stream, read_log, stream_log, write_mcap
+from fdi_audit.logs.align import GAP_FACTOR, align, piece_warnings
+from fdi_audit.logs.pair_align import stream_pair
 from fdi_audit.logs.mcap_stream import stream_mcap
 from fdi_audit.report.json_report import analysis_to_json
 from fdi_audit.sim import get_plant, parse_schedule, simulate
@@ -161,6 +165,45 @@ def test_two_topics_at_their_own_times(tmp_path, monkeypatch, kind, lag):
     p = two_topic_log(tmp_path / "own.mcap", tu, u, y, ty=ty, shuffle=5)
     log, passes = same_as_whole(p, ("/u:data", "/y:data"))
     assert log.u is None and len(passes) == 2  # the pass that found u, y apart, then aligned
+
+
+def own_times(rng, n, offset):
+    """n timestamps [s], 20 ms apart with jitter of up to 30 %, a few gaps of 2-6 steps."""
+    d = 0.02 * (1 + rng.uniform(-0.3, 0.3, n))
+    d[rng.integers(0, n, 3)] *= rng.uniform(2, 6, 3)
+    return offset + np.cumsum(d)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40))
+def test_pair_aligner_equals_align_for_any_blocks(seed, splits):
+    """Random own times of u and y (jitter, gaps in either), cut into blocks anywhere
+    (either side of a block may be empty): the samples, pieces and warnings of ``align``."""
+    rng = np.random.default_rng(seed)
+    nu, ny = rng.integers(20, 400, 2)
+    tu, ty = own_times(rng, nu, 0.0), own_times(rng, ny, rng.uniform(-0.05, 0.05))
+    base = min(tu[0], ty[0])
+    tu, ty = tu - base, ty - base  # seconds since the first sample, as the readers give
+    u, y = rng.standard_normal(nu), rng.standard_normal(ny)
+    try:
+        whole = align(tu, u, ty, y)
+    except FdiAuditError:
+        return  # no overlap: the whole read's error
+
+    def blocks():
+        cu, cy = (np.sort(rng.integers(0, n + 1, splits)) for n in (nu, ny))
+        for a, b, c, d in zip(np.r_[0, cu], np.r_[cu, nu], np.r_[0, cy], np.r_[cy, ny]):
+            yield tu[a:b], u[a:b], ty[c:d], y[c:d]
+
+    ts, stats, aligner, timeline, rec = stream_pair(blocks, Recorder)
+    assert ts == whole.sample_time and aligner.pieces == whole.pieces
+    assert np.concatenate(rec.u).tobytes() == whole.u.tobytes()
+    assert np.concatenate(rec.y).tobytes() == whole.y.tobytes()
+    k = np.arange(len(whole.t))
+    assert np.array_equal(timeline.at(k), whole.t - whole.t[0])  # as LogData.t, bitwise
+    assert piece_warnings(len(aligner.pieces), aligner.dropped, GAP_FACTOR, "the log") == \
+        whole.warnings
+    assert stats.jitter()["input"]["median_step"] == whole.jitter["input"]["median_step"]
 
 
 def test_lookahead_disorder_and_other_rates(tmp_path, monkeypatch):

@@ -1,13 +1,13 @@
 """``align`` block by block for input and output recorded at their own times (two topics).
 
 ``align`` puts such logs on a grid of step ``ts`` (the mean output step within runs), split
-where either signal has a gap: output steps above ``limit_y``, input steps above ``limit_u``
-(``PairPlan``). The plan needs statistics of the whole log (``PairStats``: exact medians,
+where either signal has a gap: output steps above ``limits_y.output``, input steps above
+``limit_u`` (``PairPlan``). The plan needs statistics of the whole log (``PairStats``: exact medians,
 sums within the limits), so a caller streams once to learn it and once to align with it.
 
-``stream_pair(blocks, sink_factory)`` runs those passes. ``PairAligner(plan, sink).push(tu,
-u, ty, y)`` takes blocks of each signal (seconds since the
-first sample, strictly increasing across blocks; either may be empty) and feeds the sink
+``stream_pair(blocks, sink_factory)`` runs those passes. ``PairAligner(plan, sink)``'s
+``push(tu, u, ty, y)`` takes blocks of each signal (seconds since the first sample,
+strictly increasing across blocks; either may be empty) and feeds the sink
 (``stream_align``) the grid samples ``align`` makes: a run's grid point is emitted once
 both signals have samples past it, and a run of the intersection ends once both sides know
 where it ends. Each signal keeps only its samples from the one before the next grid point
