@@ -292,3 +292,21 @@ def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
     assert all(r.log.u is None for r in got.logs)
     assert analysis_to_json(got) == whole
     assert len(whole["logs"][0]["pieces"]) == 2 and len(whole["clusters"]) >= 3
+
+
+def test_stored_run_reports_the_same_seconds(tmp_path, monkeypatch):
+    """A log analysed before is streamed again only for the times of its stored segments
+    (``scan_log``): off-grid samples used as recorded keep their own seconds."""
+    from fdi_audit.registry import Registry
+    from fdi_audit.registry.persist import analyze_with_registry
+
+    monkeypatch.setattr(mcap_reader, "BULK_MIN_BYTES", 0)
+    path = servo_mcap(tmp_path, "c.mcap", 7, "b:30,a:30", jitter=0.002)
+    cfg, sel = load_config(None, "default"), Selectors(input="/u:data", output="/y:data")
+    with Registry(str(tmp_path / "reg.sqlite")) as reg:
+        first = analysis_to_json(analyze_with_registry([path], cfg, reg, selectors=sel))
+        again = analyze_with_registry([path], cfg, reg, selectors=sel)
+    assert again.logs[0].stored and again.logs[0].log.timeline.kept is not None
+    times = lambda doc: [(s["start"], s["end"], s["t_start"], s["t_end"], s["t_detected"])  # noqa: E731
+                         for s in doc["logs"][0]["segments"]]
+    assert times(analysis_to_json(again)) == times(first) and len(times(first)) > 2
