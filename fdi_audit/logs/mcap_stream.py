@@ -170,7 +170,7 @@ class _Order:
         return self._release(len(self.t))
 
     def _hold(self, t, v) -> None:
-        t, v = _cat(self.t, t), _cat(self.v, v)
+        t, v = _join([self.t, t]), _join([self.v, v])
         if not (t[1:] >= t[:-1]).all():  # NaN too: it ends up last, then fails the checks
             order = np.argsort(t, kind="stable")
             t, v = t[order], v[order]
@@ -228,11 +228,7 @@ class _Blocks:
 
 
 def _join(arrays: list) -> np.ndarray:
-    """The non-empty ``arrays`` one after the other (float64 if none)."""
+    """The non-empty ``arrays`` one after the other: their dtype, not one an empty start
+    (float64) would force on int64 times; float64 if all are empty."""
     arrays = [a for a in arrays if len(a)]
     return np.concatenate(arrays) if arrays else np.empty(0)
-
-
-def _cat(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a then b (b's dtype if a is empty: no int64 times turned float by an empty start)."""
-    return b if not len(a) else a if not len(b) else np.concatenate([a, b])
