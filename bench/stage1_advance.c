@@ -13,15 +13,17 @@ enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_O
 enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED };
 enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR };
 #define DMAX 16
+/* every helper inlined, so the d = 4 copy of the loop has them unrolled (as numba's) */
+#define INLINE static inline __attribute__((always_inline))
 
-static double dot(const double *a, const double *b, i64 n) {
+INLINE double dot(const double *a, const double *b, i64 n) {
     if (n == 0) return 0.0;
     double acc = a[0] * b[0];
     for (i64 i = 1; i < n; i++) acc += a[i] * b[i];
     return acc;
 }
 
-static void matvec(const double *A, const double *x, double *out, int d) {
+INLINE void matvec(const double *A, const double *x, double *out, int d) {
     for (int i = 0; i < d; i++) {
         double acc = A[i * d] * x[0];
         for (int j = 1; j < d; j++) acc += A[i * d + j] * x[j];
@@ -29,7 +31,7 @@ static void matvec(const double *A, const double *x, double *out, int d) {
     }
 }
 
-static void vecmat(const double *x, const double *A, double *out, int d) {
+INLINE void vecmat(const double *x, const double *A, double *out, int d) {
     for (int j = 0; j < d; j++) {
         double acc = x[0] * A[j];
         for (int i = 1; i < d; i++) acc += x[i] * A[i * d + j];
@@ -38,7 +40,7 @@ static void vecmat(const double *x, const double *A, double *out, int d) {
 }
 
 /* out = A B, or A B' when bt */
-static void matmul(const double *A, const double *B, double *out, int d, int bt) {
+INLINE void matmul(const double *A, const double *B, double *out, int d, int bt) {
     for (int i = 0; i < d; i++)
         for (int j = 0; j < d; j++) {
             double acc = A[i * d] * (bt ? B[j * d] : B[j]);
@@ -47,13 +49,13 @@ static void matmul(const double *A, const double *B, double *out, int d, int bt)
         }
 }
 
-static double trace(const double *P, int d) {
+INLINE double trace(const double *P, int d) {
     double acc = P[0];
     for (int i = 1; i < d; i++) acc += P[i * d + i];
     return acc;
 }
 
-static int pivot(double *W, int c, int d, int cols) {
+INLINE int pivot(double *W, int c, int d, int cols) {
     int p = c;
     double best = fabs(W[c * cols + c]);
     if (!isnan(best))
@@ -73,7 +75,7 @@ static int pivot(double *W, int c, int d, int cols) {
     return 1;
 }
 
-static int inverse(const double *M, double *out, int d) {
+INLINE int inverse(const double *M, double *out, int d) {
     double W[DMAX * 2 * DMAX];
     int cols = 2 * d;
     for (int i = 0; i < d; i++)
@@ -96,7 +98,7 @@ static int inverse(const double *M, double *out, int d) {
     return 1;
 }
 
-static int solve(const double *M, const double *b, double *x, int d) {
+INLINE int solve(const double *M, const double *b, double *x, int d) {
     double W[DMAX * (DMAX + 1)];
     int cols = d + 1;
     for (int i = 0; i < d; i++) {
@@ -121,7 +123,7 @@ static int solve(const double *M, const double *b, double *x, int d) {
     return 1;
 }
 
-static int fit_inverse(const double *Rzp, const double *rz, double *theta, double *A, int d) {
+INLINE int fit_inverse(const double *Rzp, const double *rz, double *theta, double *A, int d) {
     if (!inverse(Rzp, A, d)) return 0;
     matvec(A, rz, theta, d);
     for (int i = 0; i < d; i++)
@@ -129,7 +131,7 @@ static int fit_inverse(const double *Rzp, const double *rz, double *theta, doubl
     return 1;
 }
 
-static double fit_noise(i64 size, const double *R, const double *r, double yy, const double *theta, int d) {
+INLINE double fit_noise(i64 size, const double *R, const double *r, double yy, const double *theta, int d) {
     double v[DMAX];
     double two_r = (2 * theta[0]) * r[0];
     for (int i = 1; i < d; i++) two_r += (2 * theta[i]) * r[i];
@@ -139,7 +141,7 @@ static double fit_noise(i64 size, const double *R, const double *r, double yy, c
     return rss / (double)(size - d);
 }
 
-static void window_cov(double nv, const double *Rzz, const double *A, double *cov, int d) {
+INLINE void window_cov(double nv, const double *Rzz, const double *A, double *cov, int d) {
     double T[DMAX * DMAX], C[DMAX * DMAX];
     matmul(A, Rzz, T, d, 0);
     matmul(T, A, C, d, 1);
@@ -148,7 +150,7 @@ static void window_cov(double nv, const double *Rzz, const double *A, double *co
         for (int j = 0; j < d; j++) cov[i * d + j] = (C[i * d + j] + C[j * d + i]) / 2;
 }
 
-static double statistic(const double *theta, const double *theta_w, double nv, const double *Rzp,
+INLINE double statistic(const double *theta, const double *theta_w, double nv, const double *Rzp,
                         const double *Rzz, int d) {
     double diff[DMAX], w[DMAX], x[DMAX];
     if (!(nv > 0.0)) return INFINITY;
@@ -159,7 +161,7 @@ static double statistic(const double *theta, const double *theta_w, double nv, c
 }
 
 /* MovingWindow.estimate: theta by one solve; its noise variance, or -1 for None */
-static double estimate(i64 size, const double *R, const double *r, double yy, const double *Rzp,
+INLINE double estimate(i64 size, const double *R, const double *r, double yy, const double *Rzp,
                        const double *rz, double *theta, int d) {
     if (!solve(Rzp, rz, theta, d)) return -1.0;
     for (int i = 0; i < d; i++)
@@ -169,7 +171,7 @@ static double estimate(i64 size, const double *R, const double *r, double yy, co
 
 /* MovingWindow.update of window s; zphi (a constant where this is inlined): z is phi in every
    sample, so Rzp, rz, Rzz are R, r, R and only those are kept */
-static inline __attribute__((always_inline)) void window_update(
+INLINE void window_update(
         int s, i64 off, i64 size, i64 *wcount, double *wphi, double *wz, double *wy, double *weps,
         double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz, const double *phi,
         const double *z, double yv, double eps, int d, const int zphi) {
@@ -245,7 +247,7 @@ static inline __attribute__((always_inline)) void window_update(
 }
 
 /* sequential dot(e, e) of the ring x[off .. off + n) read in time order from head */
-static double ring_sumsq(const double *x, i64 off, i64 head, i64 n) {
+INLINE double ring_sumsq(const double *x, i64 off, i64 head, i64 n) {
     double acc = x[off + head] * x[off + head];
     for (i64 t = off + head + 1; t < off + n; t++) acc += x[t] * x[t];
     for (i64 t = off; t < off + head; t++) acc += x[t] * x[t];
@@ -257,7 +259,7 @@ typedef struct {
     double *fit_theta, *fit_cov, *fit_inv; int d;
 } Fit;
 
-static int ensure_fit(int level, Fit *f) {
+INLINE int ensure_fit(int level, Fit *f) {
     i64 *st = f->istate;
     int d = f->d;
     if (st[FIT_OK] < 0) {
@@ -277,7 +279,7 @@ static int ensure_fit(int level, Fit *f) {
 }
 
 /* returns the next index; *code_out the return code (as stage1.advance / advance_least_squares) */
-static inline __attribute__((always_inline)) i64 advance_impl(const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,
+INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,
             const i64 *tests, const double *fthr, i64 *istate, double *fstate, double *theta, double *P,
             double *u_hist, i64 nu, double *y_hist, i64 ny, const double *aux, double *x_hist,
             double *xf_hist, double *yf_hist, double *uf_hist, i64 nuf, double *raw, i64 raw_size,
@@ -453,13 +455,18 @@ static inline __attribute__((always_inline)) i64 advance_impl(const double *u, c
     double *weps, double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz,           \
     double *fit_theta, double *fit_cov, double *fit_inv, i64 *tile_end, double *tile_theta,         \
     double *tile_cov, int d, i64 *code_out
-#define ADVANCE_ARGS                                                                                \
+#define ADVANCE_ARGS(dd)                                                                            \
     u, y, n, start, icfg, fcfg, tests, fthr, istate, fstate, theta, P, u_hist, nu, y_hist, ny, aux, \
     x_hist, xf_hist, yf_hist, uf_hist, nuf, raw, raw_size, offsets, sizes, wcount, wphi, wz, wy,    \
-    weps, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov, d,   \
+    weps, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov, dd,  \
     code_out
 
-i64 advance(ADVANCE_PARAMS) { return advance_impl(ADVANCE_ARGS, 0); }
+/* as stage1.advance / advance4: a copy compiled for d = 4 (the presets' na = nb = 2) */
+i64 advance(ADVANCE_PARAMS) {
+    return d == 4 ? advance_impl(ADVANCE_ARGS(4), 0) : advance_impl(ADVANCE_ARGS(d), 0);
+}
 
-/* the caller passes R, r, R for Rzp, rz, Rzz (stage1.advance_least_squares) */
-i64 advance_least_squares(ADVANCE_PARAMS) { return advance_impl(ADVANCE_ARGS, 1); }
+/* the caller passes R, r, R for Rzp, rz, Rzz (stage1.advance with zphi) */
+i64 advance_least_squares(ADVANCE_PARAMS) {
+    return d == 4 ? advance_impl(ADVANCE_ARGS(4), 1) : advance_impl(ADVANCE_ARGS(d), 1);
+}

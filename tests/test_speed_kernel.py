@@ -69,9 +69,10 @@ def test_every_residual_test_identical(tests):
     assert_identical(r.u, r.y, cfg)
 
 
-def test_model_orders_and_forgetting_identical():
+@pytest.mark.parametrize("na, nb, nk", [(1, 3, 2), (2, 1, 1)])  # the kernel for 4 parameters, the general one
+def test_model_orders_and_forgetting_identical(na, nb, nk):
     r = simulate(parse_schedule("nominal:30,b:30"), seed=7, snr_db=40)
-    cfg = (load_config().with_overrides("model", na=1, nb=3, nk=2)
+    cfg = (load_config().with_overrides("model", na=na, nb=nb, nk=nk)
            .with_overrides("estimator", name="sriv", forgetting=0.999)
            .with_overrides("detection", window=60, commit_lag=0))
     assert_identical(r.u, r.y, cfg)

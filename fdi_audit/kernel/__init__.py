@@ -22,13 +22,14 @@ def covers(config) -> bool:
     return config.estimator.name in COMPILED_ESTIMATORS
 
 
-def needs_compile() -> bool:
-    """True if the compiled stage 1 is not in numba's on-disk cache yet (first run after an
-    install or upgrade: compiling takes about half a minute). Imports numba."""
+def needs_compile(dim: int = 4) -> bool:
+    """True if the compiled stage 1 for models of ``dim`` parameters is not in numba's
+    on-disk cache yet (first run after an install or upgrade: compiling takes about half a
+    minute). Imports numba."""
     try:
         from fdi_audit.kernel import stage1
 
-        index = stage1.advance._cache._cache_file._index_path  # numba internals: may change
+        index = stage1.kernel_for(dim)._cache._cache_file._index_path  # numba internals: may change
     except (ImportError, AttributeError):
         return False
     return not os.path.exists(index)
@@ -37,7 +38,7 @@ def needs_compile() -> bool:
 def will_compile(config) -> bool:
     """True if analysing with ``config`` will first compile the stage-1 kernel."""
     return (os.environ.get("FDI_AUDIT_KERNEL", "auto") != "reference" and covers(config)
-            and available() and needs_compile())
+            and available() and needs_compile(config.model.dim))
 
 
 def compiled_tracker(config):

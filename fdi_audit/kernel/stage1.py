@@ -42,49 +42,48 @@ def _dot(a, b, n):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _matvec(A, x, out):
+def _matvec(A, x, out, d):
     """out = sequential.matvec(A, x)."""
-    for i in range(A.shape[0]):
+    for i in range(d):
         acc = A[i, 0] * x[0]
-        for j in range(1, A.shape[1]):
+        for j in range(1, d):
             acc += A[i, j] * x[j]
         out[i] = acc
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _vecmat(x, A, out):
+def _vecmat(x, A, out, d):
     """out = sequential.vecmat(x, A)."""
-    for j in range(A.shape[1]):
+    for j in range(d):
         acc = x[0] * A[0, j]
-        for i in range(1, A.shape[0]):
+        for i in range(1, d):
             acc += x[i] * A[i, j]
         out[j] = acc
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _matmul(A, B, out):
+def _matmul(A, B, out, d):
     """out = sequential.matmul(A, B)."""
-    for i in range(A.shape[0]):
-        for j in range(B.shape[1]):
+    for i in range(d):
+        for j in range(d):
             acc = A[i, 0] * B[0, j]
-            for k in range(1, A.shape[1]):
+            for k in range(1, d):
                 acc += A[i, k] * B[k, j]
             out[i, j] = acc
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _trace(P):
+def _trace(P, d):
     """sequential.trace."""
     acc = P[0, 0]
-    for i in range(1, P.shape[0]):
+    for i in range(1, d):
         acc += P[i, i]
     return acc
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _pivot(W, c):
+def _pivot(W, c, d, cols):
     """sequential._pivot: False when the pivot is zero or not finite."""
-    d = W.shape[0]
     p = c
     best = abs(W[c, c])
     if not math.isnan(best):  # np.argmax: the first maximum, a nan counts as the maximum
@@ -100,7 +99,7 @@ def _pivot(W, c):
     if piv == 0.0 or not math.isfinite(piv):
         return False
     if p != c:
-        for j in range(W.shape[1]):
+        for j in range(cols):
             t = W[c, j]
             W[c, j] = W[p, j]
             W[p, j] = t
@@ -108,15 +107,14 @@ def _pivot(W, c):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _inverse(M, out, W):
+def _inverse(M, out, W, d):
     """out = sequential.inverse(M); W: (d, 2 d) work. False when M is singular."""
-    d = M.shape[0]
     for i in range(d):
         for j in range(d):
             W[i, j] = M[i, j]
             W[i, d + j] = 1.0 if i == j else 0.0
     for c in range(d):
-        if not _pivot(W, c):
+        if not _pivot(W, c, d, 2 * d):
             return False
         piv = W[c, c]
         for j in range(2 * d):
@@ -133,15 +131,14 @@ def _inverse(M, out, W):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _solve(M, b, x, W):
+def _solve(M, b, x, W, d):
     """x = sequential.solve(M, b); W: (d, d + 1) work. False when M is singular."""
-    d = M.shape[0]
     for i in range(d):
         for j in range(d):
             W[i, j] = M[i, j]
         W[i, d] = b[i]
     for c in range(d):
-        if not _pivot(W, c):
+        if not _pivot(W, c, d, d + 1):
             return False
         for i in range(c + 1, d):
             f = W[i, c] / W[c, c]
@@ -158,26 +155,25 @@ def _solve(M, b, x, W):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _fit_inverse(s, rz, Rzp, theta, A, W):
+def _fit_inverse(s, rz, Rzp, theta, A, W, d):
     """First stage of MovingWindow.fit: A = inverse(Rzp), theta = A rz; False when the
     reference returns None (singular, or theta not finite)."""
-    if not _inverse(Rzp[s], A, W):
+    if not _inverse(Rzp[s], A, W, d):
         return False
-    _matvec(A, rz[s], theta)
-    for i in range(theta.shape[0]):
+    _matvec(A, rz[s], theta, d)
+    for i in range(d):
         if not math.isfinite(theta[i]):
             return False
     return True
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _fit_noise(s, size, R, r, yy, theta, v):
+def _fit_noise(s, size, R, r, yy, theta, v, d):
     """Second stage: the residual variance of the fit; v: (d,) work."""
-    d = theta.shape[0]
     two_r = (2 * theta[0]) * r[s, 0]
     for i in range(1, d):
         two_r += (2 * theta[i]) * r[s, i]
-    _vecmat(theta, R[s], v)
+    _vecmat(theta, R[s], v, d)
     rss = yy[s] - two_r + _dot(v, theta, d)
     if rss < 0.0:  # max(rss, 0.0), nan kept
         rss = 0.0
@@ -185,11 +181,10 @@ def _fit_noise(s, size, R, r, yy, theta, v):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _fit_cov(s, nv, Rzz, A, cov, T, C):
+def _fit_cov(s, nv, Rzz, A, cov, T, C, d):
     """Third stage: cov = nv A Rzz A', symmetrised; T, C: (d, d) work."""
-    d = A.shape[0]
-    _matmul(A, Rzz[s], T)
-    _matmul(T, A.T, C)
+    _matmul(A, Rzz[s], T, d)
+    _matmul(T, A.T, C, d)
     for i in range(d):
         for j in range(d):
             C[i, j] = nv * C[i, j]
@@ -199,29 +194,28 @@ def _fit_cov(s, nv, Rzz, A, cov, T, C):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _statistic(theta, theta_w, nv, Rzp, Rzz, diff, w, x, W):
+def _statistic(theta, theta_w, nv, Rzp, Rzz, diff, w, x, W, d):
     """tests.parameter_statistic; diff, w, x: (d,), W: (d, d + 1) work."""
-    d = theta.shape[0]
     if not nv > 0.0:
         return np.inf
     for i in range(d):
         diff[i] = theta[i] - theta_w[i]
-    _matvec(Rzp, diff, w)
-    if not _solve(Rzz, w, x, W):
+    _matvec(Rzp, diff, w, d)
+    if not _solve(Rzz, w, x, W, d):
         return np.inf
     return _dot(w, x, d) / (nv * d)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _estimate(s, size, R, r, yy, Rzp, rz, theta, W, v):
+def _estimate(s, size, R, r, yy, Rzp, rz, theta, W, v, d):
     """MovingWindow.estimate of window s: theta by one solve; its noise variance, or -1.0
     when the reference returns None (singular, or theta not finite)."""
-    if not _solve(Rzp[s], rz[s], theta, W):
+    if not _solve(Rzp[s], rz[s], theta, W, d):
         return -1.0
-    for i in range(theta.shape[0]):
+    for i in range(d):
         if not math.isfinite(theta[i]):
             return -1.0
-    return _fit_noise(s, size, R, r, yy, theta, v)
+    return _fit_noise(s, size, R, r, yy, theta, v, d)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -255,9 +249,8 @@ def least_squares(icfg, istate, wz, wphi, R, r, Rzp, rz, Rzz):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _add_sample(s, row, sign, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi):
+def _add_sample(s, row, sign, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi, d):
     """MovingWindow.add of ring row ``row`` to window s's sums; ``zphi``: R and r only."""
-    d = R.shape[1]
     yv = wy[row]
     if zphi:
         for a in range(d):
@@ -279,9 +272,8 @@ def _add_sample(s, row, sign, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi):
+def _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi, d):
     """MovingWindow.recompute of a full window s (sequential.gram); ``zphi``: R and r only."""
-    d = R.shape[1]
     hi = off + size
     for a in range(d):
         for b in range(d):
@@ -314,15 +306,14 @@ def _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz, phi, z, yv, eps, zphi):
+def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz, phi, z, yv, eps, zphi, d):
     """MovingWindow.update of window s. ``zphi``: z is phi in every sample (least squares),
     so Rzp = Rzz = R and rz = r: the caller passes R, r, R for them and only those are kept."""
-    d = phi.shape[0]
     c = wcount[s]
     i = c % size
     row = off + i
     if c >= size and i != size - 1:  # at i = size - 1 the sums are recomputed instead
-        _add_sample(s, row, -1.0, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi)
+        _add_sample(s, row, -1.0, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi, d)
     for a in range(d):
         wphi[row, a] = phi[a]
         wz[row, a] = z[a]
@@ -330,26 +321,26 @@ def _window_update(s, off, size, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, 
     weps[row] = eps
     wcount[s] = c + 1
     if i == size - 1:
-        _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi)
+        _recompute(s, off, size, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi, d)
     else:
-        _add_sample(s, row, 1.0, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi)
+        _add_sample(s, row, 1.0, wphi, wz, wy, R, r, yy, Rzp, rz, Rzz, zphi, d)
 
 
-def _fit_stages(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work):
+def _fit_stages(level, istate, fstate, s0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work, d):
     """The shortest window's fit, each stage computed at most once per sample: level 1
     inverse and theta, 2 noise variance, 3 covariance. FIT_OK: -1 not yet, 0 none, 1 ok."""
     W, v, T, C = work
     if istate[FIT_OK] < 0:
-        ok = _fit_inverse(s0, rz, Rzp, fit_theta, fit_inv, W)
+        ok = _fit_inverse(s0, rz, Rzp, fit_theta, fit_inv, W, d)
         istate[FIT_OK] = 1 if ok else 0
         istate[FIT_LEVEL] = 1
     if istate[FIT_OK] != 1:
         return False
     if level >= 2 and istate[FIT_LEVEL] < 2:
-        fstate[0] = _fit_noise(s0, size0, R, r, yy, fit_theta, v)
+        fstate[0] = _fit_noise(s0, size0, R, r, yy, fit_theta, v, d)
         istate[FIT_LEVEL] = 2
     if level >= 3 and istate[FIT_LEVEL] < 3:
-        _fit_cov(s0, fstate[0], Rzz, fit_inv, fit_cov, T, C)
+        _fit_cov(s0, fstate[0], Rzz, fit_inv, fit_cov, T, C, d)
         istate[FIT_LEVEL] = 3
     return True
 
@@ -365,6 +356,24 @@ def advance(u, y, start, state, zphi):
     Mirrors ZoneTracker.update + ZoneDetector.update + the tile branch of step_zones.
     ``state``: the tuple ``CompiledZoneTracker.state_arrays``; ``zphi`` (``least_squares``):
     it holds R, r, R for Rzp, rz, Rzz, and the caller copies them back."""
+    return _advance(u, y, start, state, zphi, state[6].shape[0])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def advance4(u, y, start, state, zphi):
+    """``advance`` for models of 4 parameters (the presets' na = nb = 2), compiled for that
+    size: the small loops unrolled. Compiled on first use, like ``advance``."""
+    return _advance(u, y, start, state, zphi, 4)
+
+
+def kernel_for(dim: int):
+    """``advance4`` for 4 parameters, else ``advance``."""
+    return advance4 if dim == 4 else advance
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _advance(u, y, start, state, zphi, d):
+    """The loop of ``advance`` for d parameters (a constant in ``advance4``)."""
     (icfg, fcfg, tests, fthr, istate, fstate, theta, P, u_hist, y_hist, aux, x_hist, xf_hist,
      yf_hist, uf_hist, raw, offsets, sizes, wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz,
      Rzz, fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov) = state
@@ -372,7 +381,6 @@ def advance(u, y, start, state, zphi):
     kind, prefilter, n_win, lags = icfg[KIND], icfg[PREFILTER], icfg[WINDOW], icfg[LAGS]
     nscales, ntests, cap = icfg[NSCALES], icfg[NTESTS], icfg[TILE_CAP]
     forget = fcfg[FORGET]
-    d = theta.shape[0]
     phi = np.zeros(d)
     z = np.zeros(d)
     phi_w = np.zeros(d)
@@ -451,7 +459,7 @@ def advance(u, y, start, state, zphi):
                     phi_w[j] = phi[j]
                     z[j] = phi[j]
             # ---- rls_step (kind 0) / iv_step (kind 1)
-            _matvec(P, z, g)
+            _matvec(P, z, g, d)
             den = forget + _dot(phi_w, g, d)
             eps = yw - _dot(phi_w, theta, d)
             q = eps / den
@@ -462,20 +470,20 @@ def advance(u, y, start, state, zphi):
                     for b in range(d):
                         P[a, b] = (P[a, b] - (g[a] * g[b]) / den) / forget
             else:
-                _vecmat(phi_w, P, h)
+                _vecmat(phi_w, P, h, d)
                 for a in range(d):
                     for b in range(d):
                         P[a, b] = (P[a, b] - (g[a] * h[b]) / den) / forget
             # ---- windows
             for s in range(nscales):
                 _window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps,
-                               R, r, yy, Rzp, rz, Rzz, phi_w, z, yw, eps, zphi)
+                               R, r, yy, Rzp, rz, Rzz, phi_w, z, yw, eps, zphi, d)
             # ---- detector
             if wcount[0] >= size0:
                 istate[FIT_OK] = -1
                 # the fit stages the enabled tests use, once (the rare events add the covariance)
                 fit_ok = icfg[FIT_NEED] > 0 and _ensure_fit_inline(
-                    icfg[FIT_NEED], istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work)
+                    icfg[FIT_NEED], istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, work, d)
                 failed = -1
                 head = wcount[0] % size0  # ring index of the oldest sample of window 0
                 have_eps = False
@@ -523,22 +531,22 @@ def advance(u, y, start, state, zphi):
                         if icfg[TRACE_ABS] == 1:
                             thr = fcfg[TRACE_THR]
                         elif fit_ok:
-                            thr = _trace(fit_inv)
+                            thr = _trace(fit_inv, d)
                         else:
                             thr = -np.inf
-                        ok = _trace(P) < thr
+                        ok = _trace(P, d) < thr
                     else:  # parameter
                         if not fit_ok:
                             ok = False
                         elif _statistic(theta, fit_theta, fstate[0], Rzp[0], Rzz[0], diff, xw, xs,
-                                        solve_work) > fthr[0]:
+                                        solve_work, d) > fthr[0]:
                             ok = False
                         elif istate[STATE] == 1:
                             for s in range(1, nscales):
                                 if wcount[s] >= sizes[s]:
-                                    nv = _estimate(s, sizes[s], R, r, yy, Rzp, rz, wtheta, solve_work, xv_work)
+                                    nv = _estimate(s, sizes[s], R, r, yy, Rzp, rz, wtheta, solve_work, xv_work, d)
                                     if (nv == -1.0 or _statistic(theta, wtheta, nv, Rzp[s], Rzz[s], diff, xw, xs,
-                                                                 solve_work) > fthr[s]):
+                                                                 solve_work, d) > fthr[s]):
                                         ok = False
                                         break
                     if not ok:
@@ -554,14 +562,14 @@ def advance(u, y, start, state, zphi):
                 elif (istate[STATE] == 0 and k + 1 > istate[RESET_AT] + n_win
                       and (k + 1 - istate[RESET_AT]) % (4 * n_win) == 0
                       and _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
-                                      fit_theta, fit_cov, fit_inv, work)):
+                                      fit_theta, fit_cov, fit_inv, work, d)):
                     code = STUCK  # ZoneTracker.stuck: the reference refreshes the estimator
                 if code != BLOCK_END:
                     _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
-                                fit_theta, fit_cov, fit_inv, work)
+                                fit_theta, fit_cov, fit_inv, work, d)
                 elif istate[STATE] == 1 and (k + 1 - istate[TILE_ORIGIN]) % n_win == 0:
                     if _ensure_fit(3, istate, fstate, 0, size0, R, r, yy, Rzp, rz, Rzz,
-                                   fit_theta, fit_cov, fit_inv, work):
+                                   fit_theta, fit_cov, fit_inv, work, d):
                         nt = istate[NTILES]
                         tile_end[nt] = k + 1
                         for a in range(d):

@@ -143,9 +143,10 @@ class CompiledZoneTracker(ZoneTracker):
     def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
         """Run the kernel from ``start`` to the next event: (next index, return code)."""
         st = self.state_arrays()
+        kernel = K.kernel_for(len(self.theta))
         if not self.least_squares():
-            return K.advance(u, y, start, st, False)
-        i, code = K.advance(u, y, start, st[:26] + (self.R, self.r, self.R) + st[29:], True)
+            return kernel(u, y, start, st, False)
+        i, code = kernel(u, y, start, st[:26] + (self.R, self.r, self.R) + st[29:], True)
         self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
         return i, code
 
