@@ -26,7 +26,7 @@ from fdi_audit.errors import LogDataError
 from fdi_audit.unexcited import mark_unexcited
 
 
-@dataclass
+@dataclass(slots=True)  # a 10 M-sample log has ~100 000
 class Pattern:
     """Window estimate of tile [start, end) (sample indices): theta (d,), cov (d, d)."""
 

@@ -120,10 +120,11 @@ class CompiledZoneTracker(ZoneTracker):
 
     def flush_tiles(self) -> None:
         n, lag = self.config.detection.window, self.config.detection.lag
-        for j in range(int(self.istate[K.NTILES])):
-            end = int(self.tile_end[j])
-            self.uncommitted.append((end + lag, Pattern(end - n, end, self.tile_theta[j].copy(),
-                                                        self.tile_cov[j].copy())))
+        count = int(self.istate[K.NTILES])
+        # one copy of the buffer, the patterns' arrays rows of it (~200 B less per pattern)
+        thetas, covs = self.tile_theta[:count].copy(), self.tile_cov[:count].copy()
+        for j, end in enumerate(self.tile_end[:count].tolist()):
+            self.uncommitted.append((end + lag, Pattern(end - n, end, thetas[j], covs[j])))
         self.istate[K.NTILES] = 0
 
     def state_arrays(self) -> tuple:
