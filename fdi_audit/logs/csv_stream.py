@@ -20,18 +20,9 @@ from fdi_audit.logs import csv_fast
 from fdi_audit.logs.align import GAP_FACTOR, jitter_warning, piece_warnings
 from fdi_audit.logs.csv_reader import read_csv
 from fdi_audit.logs.data import LogData, check_sample_time, sha256_file, time_divisor
-from fdi_audit.logs.step_stats import MedianLost, Plan, StepStats, limits_of
-from fdi_audit.logs.stream_align import SharedTimeAligner
+from fdi_audit.logs.shared_stream import Unusual, stream_shared
+from fdi_audit.logs.step_stats import MedianLost, Plan, StepStats
 from fdi_audit.logs.timeline import Timeline
-
-MAX_PASSES = 3
-
-
-class Replan(Exception):
-    """A pass stopped early: its plan cannot hold; ``plan`` is the better guess."""
-
-    def __init__(self, plan: Plan):
-        self.plan = plan
 
 
 def stream_csv(path: str | Path, sink_factory: Callable, *, time_col: str | None = "t",
@@ -51,7 +42,7 @@ def stream_csv(path: str | Path, sink_factory: Callable, *, time_col: str | None
         try:
             log, sink = _stream(path, sink_factory, divisor, sample_time, block_bytes,
                                 (time_col, input_col, output_col))
-        except (csv_fast.Unusual, MedianLost):
+        except (csv_fast.Unusual, Unusual, MedianLost):
             log = read_csv(path, time_col=time_col, input_col=input_col, output_col=output_col,
                            time_unit=time_unit, sample_time=sample_time)
             return log, feed_log(log, sink_factory())
@@ -60,23 +51,24 @@ def stream_csv(path: str | Path, sink_factory: Callable, *, time_col: str | None
 
 
 def _stream(path, sink_factory, divisor, sample_time, block_bytes, columns):
-    """``stream_csv`` on the fast path; raises Unusual or MedianLost for the fallback."""
+    """``stream_csv`` on the fast path (``shared_stream.stream_shared`` over the parsed
+    blocks); raises Unusual or MedianLost for the fallback."""
     layout = csv_fast.sniff(path, *columns, sample_time)
     if sample_time is not None:
         return _uniform(path, layout, sample_time, divisor, sink_factory(), block_bytes)
-    plan = None
-    for _ in range(MAX_PASSES):
-        sink = sink_factory()
-        try:
-            used, stats, aligner, timeline, raw0 = _pass(path, layout, divisor, plan, sink,
-                                                         block_bytes)
-        except Replan as replan:
-            plan = replan.plan
-            continue
-        plan = stats.plan()
-        if stats.exact() and plan.same_grid(used):
-            return _log(path, plan, stats, aligner, timeline, raw0 / divisor), sink
-    raise csv_fast.Unusual  # the plan did not settle
+    first = []  # the first raw time
+
+    def blocks():
+        for raw, u, y in csv_fast.prefetched(csv_fast.blocks(path, layout, block_bytes)):
+            if not first:
+                first.append(float(raw[0]))
+            with np.errstate(over="ignore", invalid="ignore"):
+                t = (raw - first[0]) / divisor
+            yield t, u, y
+
+    plan, stats, aligner, timeline, sink = stream_shared(blocks, sink_factory)
+    return _log(path, plan, stats, aligner, timeline, first[0] / divisor), sink
+
 
 def feed_log(log: LogData, sink):
     """Feed the arrays of ``log``, piece by piece, to ``sink``; returns the sink."""
@@ -85,40 +77,6 @@ def feed_log(log: LogData, sink):
         sink.feed(log.u[a:b], log.y[a:b])
         sink.end_piece()
     return sink
-
-
-def _pass(path, layout, divisor, plan: Plan | None, sink, block_bytes):
-    """One read of the file: (plan used, StepStats, aligner, timeline, first raw time)."""
-    stats = aligner = raw0 = last = None
-    for raw, u, y in csv_fast.prefetched(csv_fast.blocks(path, layout, block_bytes)):
-        if raw0 is None:
-            raw0 = raw[0]
-        with np.errstate(over="ignore", invalid="ignore"):
-            t = (raw - raw0) / divisor
-        d = np.diff(t if last is None else np.concatenate([[last], t]))
-        if not (np.isfinite(t).all() and (d > 0).all()):
-            raise csv_fast.Unusual  # read_csv says what is wrong, and where
-        if stats is None:
-            if d.size == 0:
-                raise csv_fast.Unusual
-            plan = plan or _guess(d)
-            stats, aligner = StepStats(plan.limits), SharedTimeAligner(plan, sink)
-        stats.add(d)
-        if plan.regular and not stats.regular(plan.ts):
-            raise Replan(stats.plan())  # a gap or jitter: this pass cannot be right
-        aligner.push(t, u, y)
-        last = t[-1]
-    timeline = aligner.finish()
-    if not aligner.pieces:
-        raise csv_fast.Unusual
-    return plan, stats, aligner, timeline, float(raw0)
-
-
-def _guess(d: np.ndarray) -> Plan:
-    """The plan of a log whose steps were the first block's ``d``."""
-    stats = StepStats(limits_of(float(np.median(d))))
-    stats.add(d)
-    return stats.plan()
 
 
 def _log(path: Path, plan: Plan, stats: StepStats, aligner, timeline: Timeline,

@@ -21,8 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_audit.logs.align import GAP_FACTOR, grid, grid_count, sample_at
-from fdi_audit.logs.csv_stream import MAX_PASSES
-from fdi_audit.logs.shared_stream import Unusual
+from fdi_audit.logs.shared_stream import MAX_PASSES, Unusual
 from fdi_audit.logs.step_stats import Limits, MedianLost, StepStats, limits_of
 from fdi_audit.logs.timeline import Timeline
 

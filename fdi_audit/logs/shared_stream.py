@@ -1,5 +1,5 @@
 """Stream blocks of samples whose input and output share their timestamps into a sink, on
-the grid ``align`` would choose from the whole log (for readers other than the CSV's).
+the grid ``align`` would choose from the whole log (the CSV and the MCAP streams).
 
 ``stream_shared(blocks, sink_factory)`` calls ``blocks()`` for each pass; it yields
 (t, u, y) blocks, shape (m,) each, t in seconds since the first sample. As ``csv_stream``
@@ -16,13 +16,26 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from fdi_audit.logs.csv_stream import MAX_PASSES, Replan, _guess
-from fdi_audit.logs.step_stats import MedianLost, Plan, StepStats
+from fdi_audit.logs.step_stats import MedianLost, Plan, StepStats, limits_of
 from fdi_audit.logs.stream_align import SharedTimeAligner
 from fdi_audit.logs.timeline import Timeline
 
-
+MAX_PASSES = 3
 _NONE = np.empty(0)
+
+
+class Replan(Exception):
+    """A pass stopped early: its plan cannot hold; ``plan`` is the better guess."""
+
+    def __init__(self, plan: Plan):
+        self.plan = plan
+
+
+def _guess(d: np.ndarray) -> Plan:
+    """The plan of a log whose steps were the first block's ``d``."""
+    stats = StepStats(limits_of(float(np.median(d))))
+    stats.add(d)
+    return stats.plan()
 
 
 class Unusual(Exception):
