@@ -121,7 +121,7 @@ class CompiledZoneTracker(ZoneTracker):
     def flush_tiles(self) -> None:
         n, lag = self.config.detection.window, self.config.detection.lag
         count = int(self.istate[K.NTILES])
-        # one copy of the buffer, the patterns' arrays rows of it (~200 B less per pattern)
+        # one copy of the buffer, the patterns' arrays rows of it (less memory than a copy each)
         thetas, covs = self.tile_theta[:count].copy(), self.tile_cov[:count].copy()
         for j, end in enumerate(self.tile_end[:count].tolist()):
             self.uncommitted.append((end + lag, Pattern(end - n, end, thetas[j], covs[j])))
