@@ -4,9 +4,9 @@
 
 - the reference Python ZoneTracker (on --reference samples, it is slow) and the compiled
   numba stage 1 (default and paper presets) on simulated logs of --samples samples;
-- a plain C build (gcc -O2, via a temporary file and ctypes) of a comparable loop: RLS
-  (symmetric update) + one moving window's regression sums and residual ring + the paper's
-  energy and trace tests per sample (the work of the paper preset, without zones);
+- a plain C build (gcc -O2, via a temporary file and ctypes) of the same loop
+  (bench/stage1_advance.c, a line-by-line port of stage1.advance) driving the same
+  CompiledZoneTracker, with its results checked bit-identical to numba's;
 - filterpy (KalmanFilter stepped per sample), padasip and statsmodels RecursiveLS if
   installed (skipped otherwise);
 - peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log;
