@@ -7,7 +7,8 @@ rare happens (the zone state changes, a zone is stuck for another 4 N samples, o
 tile buffer is full) or at the end of the block. Every operation follows the order of the
 reference (``ZoneTracker`` with ``MovingWindow``, ``ZoneDetector`` and the estimators'
 ``*_step`` kernels), whose sums are those of ``fdi_audit.sequential``: the results are the
-same to the last bit. Nothing here allocates per sample or calls BLAS/LAPACK.
+same to the last bit. Nothing here allocates per sample or calls BLAS/LAPACK. The loop is
+compiled for 4 parameters (``advance4``, the presets') and for any other size (``advance``).
 
 Importing this module imports numba; do it lazily."""
 
@@ -241,9 +242,9 @@ def _same_bits(a, b):
 
 @njit(cache=True, error_model="numpy")
 def least_squares(icfg, istate, wz, wphi, R, r, Rzp, rz, Rzz):
-    """True when z is phi in every sample so far and to come (least squares, or IV before
-    its auxiliary model): then Rzp = Rzz = R and rz = r bit for bit, and ``advance`` may
-    keep one set of sums."""
+    """True when z is phi in every sample of the windows and will be in the next ``advance``
+    call (least squares, or IV before its auxiliary model, which only Python sets between
+    calls): then Rzp = Rzz = R and rz = r bit for bit, and ``advance`` may keep one set."""
     return ((icfg[KIND] == 0 or istate[HAS_AUX] == 0) and _same_bits(wz, wphi) and _same_bits(Rzp, R)
             and _same_bits(Rzz, R) and _same_bits(rz, r))
 
