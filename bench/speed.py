@@ -65,11 +65,7 @@ def c_tracker_class(tmp: str):
     code = np.zeros(1, np.int64)
 
     class CTracker(CompiledZoneTracker):
-        def advance(self, u, y, start):
-            st = self.state_arrays()
-            ls = self.least_squares()
-            if ls:  # as CompiledZoneTracker.advance
-                st = st[:26] + (self.R, self.r, self.R) + st[29:]
+        def run_loop(self, u, y, start, st, shared):
             ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
             i64 = ctypes.c_int64
             args = [ptr(u), ptr(y), i64(len(u)), i64(start)] + [ptr(a) for a in st[:8]]
@@ -77,10 +73,7 @@ def c_tracker_class(tmp: str):
             args += [ptr(a) for a in (self.aux, self.x_hist, self.xf_hist, self.yf_hist, self.uf_hist)]
             args += [i64(len(self.uf_hist)), ptr(self.rawbuf), i64(len(self.rawbuf))]
             args += [ptr(a) for a in st[16:]] + [ctypes.c_int(len(self.theta)), ptr(code)]
-            i = int((so.advance_least_squares if ls else so.advance)(*args))
-            if ls:
-                self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
-            return i, int(code[0])
+            return int((so.advance_least_squares if shared else so.advance)(*args)), int(code[0])
 
     return CTracker
 

@@ -127,14 +127,16 @@ class CompiledZoneTracker(ZoneTracker):
             self.uncommitted.append((end + lag, Pattern(end - n, end, thetas[j], covs[j])))
         self.istate[K.NTILES] = 0
 
-    def state_arrays(self) -> tuple:
-        """The packed state in the argument order of ``stage1.advance`` after (u, y, start)."""
+    def state_arrays(self, shared: bool = False) -> tuple:
+        """The packed state in the argument order of ``stage1.advance`` after (u, y, start);
+        ``shared``: R, r, R in place of Rzp, rz, Rzz (see ``least_squares``)."""
+        Rzp, rz, Rzz = (self.R, self.r, self.R) if shared else (self.Rzp, self.rz, self.Rzz)
         return (self.icfg, self.fcfg, self.tests, self.fthr, self.istate, self.fstate,
                 self.theta, self.P, self.u_hist, self.y_hist, self.aux, self.x_hist, self.xf_hist,
                 self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
-                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
-                self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end,
-                self.tile_theta, self.tile_cov)
+                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, Rzp, rz, Rzz,
+                self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end, self.tile_theta,
+                self.tile_cov)
 
     def least_squares(self) -> bool:
         """True when the windows' instrument is the regressor (``stage1.least_squares``)."""
@@ -142,14 +144,18 @@ class CompiledZoneTracker(ZoneTracker):
                                self.Rzp, self.rz, self.Rzz)
 
     def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
-        """Run the kernel from ``start`` to the next event: (next index, return code)."""
-        st = self.state_arrays()
-        kernel = K.kernel_for(len(self.theta))
-        if not self.least_squares():
-            return kernel(u, y, start, st, False)
-        i, code = kernel(u, y, start, st[:26] + (self.R, self.r, self.R) + st[29:], True)
-        self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
-        return i, code
+        """Run the loop from ``start`` to the next event: (next index, return code). Least
+        squares runs on one set of window sums, copied back into Rzp, rz, Rzz after."""
+        shared = self.least_squares()
+        out = self.run_loop(u, y, start, self.state_arrays(shared), shared)
+        if shared:
+            self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
+        return out
+
+    def run_loop(self, u: np.ndarray, y: np.ndarray, start: int, state: tuple,
+                 shared: bool) -> tuple[int, int]:
+        """The per-sample loop on ``state`` (``state_arrays(shared)``): the numba kernel."""
+        return K.kernel_for(len(self.theta))(u, y, start, state, shared)
 
     def feed(self, u: np.ndarray, y: np.ndarray) -> "CompiledZoneTracker":
         u = np.ascontiguousarray(u, dtype=float)
