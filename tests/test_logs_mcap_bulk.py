@@ -28,6 +28,7 @@ from test_logs_mcap import COMPRESSIONS, JOINT_STATE, write_proto
 
 N = 1500
 ROS2_SEL = ("/cmd:data", "/joint_states:position[name=servo]")
+JSON_SEL = ("/servo:u", "/servo:y")
 LAYOUTS = [dict(compression=c, chunked=True, summary=s, chunk_size=k)
            for c in COMPRESSIONS for s in (True, False) for k in (4096, 64 * 1024)] + \
           [dict(compression="none", chunked=False, summary=s, chunk_size=4096)
@@ -176,7 +177,7 @@ def sources():
 @pytest.mark.parametrize("layout", LAYOUTS, ids=LAYOUT_IDS)
 @pytest.mark.parametrize("kind", ["ros2", "json"])
 def test_bulk_equals_stock_reader_and_one_by_one(sources, tmp_path, kind, layout):
-    sel = ROS2_SEL if kind == "ros2" else ("/servo:u", "/servo:y")
+    sel = ROS2_SEL if kind == "ros2" else JSON_SEL
     p = tmp_path / "a.mcap"
     p.write_bytes(relayout(sources[kind], **layout))
     c, stats = bulk_collect(p, sel)
@@ -200,7 +201,7 @@ def test_time_bases_out_of_order_chunks_and_skipped_records(tmp_path, time):
     pj.write_bytes(relayout(json_source(), reverse_halves=True, junk=True))
     for t in (time, "/servo:t"):
         if t != "header":
-            log, stats = read_both(pj, ("/servo:u", "/servo:y"), t)
+            log, stats = read_both(pj, JSON_SEL, t)
             assert len(log) == N and stats["bulk"] > 0.9 * N
 
 
@@ -219,7 +220,7 @@ def test_variable_layouts_fall_back_per_chunk(tmp_path):
     for name, src in cases.items():
         p = tmp_path / f"{name}.mcap"
         p.write_bytes(relayout(src, chunk_size=2048))
-        sel = ROS2_SEL if not name.startswith("json") else ("/servo:u", "/servo:y")
+        sel = ROS2_SEL if not name.startswith("json") else JSON_SEL
         log, stats = read_both(p, sel, "log_time")
         assert stats["single"] > 10 and stats["bulk"] > N // 2, name
 
@@ -227,7 +228,7 @@ def test_variable_layouts_fall_back_per_chunk(tmp_path):
 def test_protobuf_and_undecodable_channels_one_by_one(tmp_path):
     u, y = signal()
     p = write_proto(tmp_path / "p.mcap", np.arange(N) * 0.02, u, y, compression="lz4")
-    log, stats = read_both(p, ("/servo:u", "/servo:y"))
+    log, stats = read_both(p, JSON_SEL)
     assert stats["bulk"] == 0 and np.array_equal(log.u, u)
 
 
@@ -256,14 +257,14 @@ def test_damaged_files_take_the_salvage_path(tmp_path, cut):
     data = relayout(json_source(), chunk_size=2048)
     p = tmp_path / "cut.mcap"
     p.write_bytes(data[: int(cut * len(data))])
-    assert bulk_collect(p, ("/servo:u", "/servo:y"))[1] is None
-    log, stats = read_both(p, ("/servo:u", "/servo:y"))
+    assert bulk_collect(p, JSON_SEL)[1] is None
+    log, stats = read_both(p, JSON_SEL)
     assert stats is None and any("truncated" in w or "footer" in w for w in log.warnings)
     bad = bytearray(relayout(json_source(), chunk_size=2048, compression="none"))
     i = bad.index(b'"u": ', len(bad) // 2)
     bad[i + 7] ^= 0x10  # a digit changes: that chunk's CRC fails
     p.write_bytes(bytes(bad))
-    log, stats = read_both(p, ("/servo:u", "/servo:y"))
+    log, stats = read_both(p, JSON_SEL)
     assert stats is None and any("corrupt" in w for w in log.warnings)
 
 

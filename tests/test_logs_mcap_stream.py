@@ -24,11 +24,10 @@ from fdi_audit.logs.mcap_stream import stream_mcap
 from fdi_audit.report.json_report import analysis_to_json
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
-from test_logs_mcap_bulk import (LAYOUT_IDS, LAYOUTS, N, ROS2_SEL, json_source, relayout,
-                                 ros2_source, signal)
+from test_logs_mcap_bulk import (JSON_SEL, LAYOUT_IDS, LAYOUTS, N, ROS2_SEL, json_source, relayout,
+                                 ros2_source, signal, sources)  # noqa: F401 (sources: a fixture)
 from test_stream import Recorder, times
 
-JSON_SEL = ("/servo:u", "/servo:y")
 F64 = b"\x00\x01\x00\x00"  # CDR little endian header of a std_msgs/msg/Float64
 
 
@@ -62,11 +61,6 @@ def same_as_whole(path, sel, time="t", **kw):
     else:
         assert log.jitter == whole.jitter
     return log, passes
-
-
-@pytest.fixture(scope="module")
-def sources():
-    return {"ros2": ros2_source(), "json": json_source()}
 
 
 @pytest.mark.parametrize("layout", LAYOUTS, ids=LAYOUT_IDS)
