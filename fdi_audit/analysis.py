@@ -4,6 +4,7 @@ This is the application layer the CLI calls; the numeric work is in ``pipeline``
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -14,8 +15,11 @@ from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError
 from fdi_audit.logs import LogData, feed_log, read_log, stream_log
 from fdi_audit.logs.stream_align import NullSink
-from fdi_audit.pipeline import (Segment, Stretch, check_samples, classify, excitation_monitor, finish_stage1,
-                                make_tracker, map_stage1)
+from fdi_audit.pipeline import (Segment, Stretch, check_samples, classify, excitation_monitor, make_tracker,
+                                map_stage1, min_samples, unexcited_reach)
+from fdi_audit.settling import Collector, Settler
+from fdi_audit.stage2 import Classifier
+from fdi_audit.stage2_thread import Stage2Thread, quick_handover
 
 
 @dataclass(frozen=True)
@@ -61,34 +65,84 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
             clusters: list[ClusterState] | None = None,
             progress: Callable[[str], None] | None = None, jobs: int = 1,
             arrays: bool = False) -> AnalysisResult:
-    """Read every log and run stage 1 on it (in ``jobs`` processes), then cluster all
-    patterns in the order the logs were given (so bad input fails before anything is
-    learned). Streamed, the logs keep no per-sample arrays unless ``arrays`` (``stage1_of``)."""
+    """Read every log, run stage 1 on it and cluster all patterns in the order the logs were
+    given: with one job streamed, stage 2 beside stage 1 (``stages_together``); with ``jobs``
+    > 1 or ``arrays`` (the logs' arrays kept, ``stage1_of``) stage 1 in ``jobs`` processes
+    first. Both give the same results."""
     for path in paths:
         if progress:
             progress(path)
-    results = [LogResult(log, s) for log, s in stage1_of(paths, selectors, config, jobs, arrays)]
     clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim, clusters)
+    if jobs <= 1 and not arrays:
+        logs, classifier = stages_together(paths, selectors, config, clusterer)
+        results = [LogResult(log, [], segments) for log, segments in zip(logs, classifier.finish())]
+        return AnalysisResult(results, classifier.clusterer.clusters, classifier.clusterer.founded, config)
+    results = [LogResult(log, s) for log, s in stage1_of(paths, selectors, config, jobs, arrays)]
     for result, segments in zip(results, classify([r.stretches for r in results], clusterer)):
         result.segments = segments
     return AnalysisResult(results, clusterer.clusters, clusterer.founded, config)
 
 
+def stages_together(paths: list[str], selectors: Selectors, config: Config,
+                    clusterer: DecisionDirectedClusterer, shas: list[str] | None = None,
+                    keep_thetas: bool = False) -> tuple[list[LogData], Classifier]:
+    """Stream each log (in order) into stage 1, with stage 2 (``clusterer``) in a thread
+    beside it fed the stretches as they settle: (LogData of each log, the Classifier, to
+    ``finish()``). The same results as ``stage1_of`` then ``classify``, with neither the
+    patterns of a whole log in memory nor stage 2 after stage 1. A stream pass that does not
+    hold (``logs.stream_log`` may read a log twice) is clustered again from the state before
+    that log. ``shas``: the files' sha256 if known; ``keep_thetas``: see ``Classifier``."""
+    state = Classifier(clusterer, keep_thetas=keep_thetas)
+    logs = []
+    with quick_handover():
+        for path, sha in zip(paths, shas or [None] * len(paths)):
+            log, state = log_together(path, sha, selectors, config, state)
+            logs.append(log)
+    return logs, state
+
+
+def log_together(path: str, sha: str | None, selectors: Selectors, config: Config,
+                 before: Classifier) -> tuple[LogData, Classifier]:
+    """One log of ``stages_together``: (its LogData, the Classifier after it). Each stream
+    pass clusters in its own thread from a copy of ``before``; the pass that held wins."""
+    passes: list[Stage2Thread] = []
+
+    def sink() -> PieceStage1:
+        if passes:
+            passes[-1].cancel()
+        classifier = copy.deepcopy(before)
+        classifier.begin_log()
+        passes.append(Stage2Thread(classifier))
+        return PieceStage1(config, str(path), passes[-1])
+
+    try:
+        log, runner = stream_log(path, sink, sha, **_read_args(selectors))
+        runner.finish()
+    except BaseException:
+        if passes:
+            passes[-1].cancel()
+        raise
+    after = passes[-1].join()
+    after.end_log()
+    return log, after
+
+
 def stage1(log: LogData, config: Config) -> list[Stretch]:
     """Stage 1 on each gap-free piece of ``log`` (``LogData.pieces``), see ``PieceStage1``."""
-    return feed_log(log, PieceStage1(config, log.path)).finish()
+    return feed_log(log, PieceStage1(config, log.path)).finish().stretches
 
 
 class PieceStage1:
     """Stage 1 on each gap-free piece of a log, fed block by block (a sink of
     ``logs.stream_align``): the estimator and the detector start afresh in every piece, so
-    nothing is estimated across a gap and no stretch spans one. Stretch and pattern indices
-    are shifted to log indices. A piece too short for the detector is one transition
-    stretch (test "gap"); a log with no piece long enough fails like a short log."""
+    nothing is estimated across a gap and no stretch spans one. The stretches, in log
+    indices, go to ``target`` as they settle (``settling.Settler``; default a
+    ``settling.Collector`` that keeps them). A piece too short for the detector is one
+    transition stretch (test "gap"); a log with no piece long enough fails like a short log."""
 
-    def __init__(self, config: Config, path: str):
+    def __init__(self, config: Config, path: str, target=None):
         self.config, self.path = config, path
-        self.stretches: list[Stretch] = []
+        self.target = Collector() if target is None else target
         self.short: LogDataError | None = None
         self.pieces = self.analysed = 0
         self.lookback = 2 * config.detection.window  # see ``referenced``
@@ -115,36 +169,34 @@ class PieceStage1:
         self.start, self.samples = start, 0
         self.tracker = make_tracker(self.config)
         self.monitor = excitation_monitor(self.config)
+        self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
 
     def feed(self, u, y) -> None:
         self.tracker.feed(u, y)
         self.monitor.feed(u)
         self.samples += len(y)
+        if self.samples >= min_samples(self.config):  # a shorter piece is one "gap" stretch
+            self.settler.advance()
 
     def end_piece(self) -> None:
-        a, b = self.start, self.start + self.samples
         self.pieces += 1
         try:
             check_samples(self.samples, self.config)
         except LogDataError as e:  # too short for two windows
             self.short = e
-            self.stretches.append(Stretch("transition", a, b, None, "gap"))
+            self.target.stretch(Stretch("transition", self.start, self.start + self.samples, None, "gap"))
             return
-        for s in finish_stage1(self.tracker, self.monitor, self.config):
-            s.start, s.end = s.start + a, s.end + a
-            s.detected_at = None if s.detected_at is None else s.detected_at + a
-            for p in s.patterns:
-                p.start, p.end = p.start + a, p.end + a
-            self.stretches.append(s)
+        self.settler.finish(self.tracker.finish())
         self.analysed += 1
 
-    def finish(self) -> list[Stretch]:
+    def finish(self):
+        """The target, once every piece is in; raises for a log with no piece long enough."""
         if self.short is not None and self.pieces == 1:
             raise self.short
         if not self.analysed:
             raise LogDataError(f"{self.path}: every piece between its gaps is too short: "
                                f"{self.short}")
-        return self.stretches
+        return self.target
 
 
 def stage1_of(paths: list[str], selectors: Selectors, config: Config, jobs: int = 1,
@@ -185,7 +237,7 @@ def stream_stage1(item: tuple[str, Selectors, str | None], config: Config
     path, selectors, sha = item
     log, runner = stream_log(path, lambda: PieceStage1(config, str(path)), sha,
                              **_read_args(selectors))
-    return log, runner.finish()
+    return log, runner.finish().stretches
 
 
 def read_logs(paths: list[str], selectors: Selectors) -> list[LogData]:

@@ -23,6 +23,7 @@ from fdi_audit.detection.tests import parameter_statistic
 from fdi_audit.estimation import make_estimator
 from fdi_audit.estimation.regressor import push
 from fdi_audit.errors import LogDataError
+from fdi_audit.stage2 import Classifier, Segment
 from fdi_audit.unexcited import mark_unexcited
 
 
@@ -105,6 +106,10 @@ class ZoneTracker:
         self.k = 0
         self.stretches: list[Stretch] = [Stretch("transition", 0, 0)]
         self.uncommitted: list[tuple[int, Pattern]] = []  # (commit sample, pattern)
+        # sum of the current stretch's committed thetas, left to right (its mean is the
+        # reference of ``commit_consistent``): a ``settling.Settler`` may hand the patterns
+        # themselves to stage 2 before the stretch ends
+        self.theta_sum, self.committed = np.zeros(m.dim), 0
 
     def regressor(self) -> np.ndarray:
         m = self.config.model
@@ -142,17 +147,26 @@ class ZoneTracker:
             end = current.patterns[-1].end if current.patterns else current.start
             if current.patterns:
                 current.end = end
-                self.stretches.append(Stretch("transition", end, end, k, det.failed))
+                self.begin(Stretch("transition", end, end, k, det.failed))
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
         elif det.converged or self.stuck(k):
             if self.refresh(k) == "same" and det.converged:
                 current.end = k + 1
-                self.stretches.append(Stretch("converged", k + 1, k + 1))
+                self.begin(Stretch("converged", k + 1, k + 1))
         elif det.state == "converged" and (k + 1 - current.start) % n == 0 and det.fit is not None:
             pattern = Pattern(k + 1 - n, k + 1, det.fit.theta.copy(), det.fit.cov)
             self.uncommitted.append((k + 1 + self.config.detection.lag, pattern))
         self.commit(k + 1)
+
+    def begin(self, stretch: Stretch) -> None:
+        self.stretches.append(stretch)
+        self.theta_sum, self.committed = np.zeros(self.config.model.dim), 0
+
+    def keep(self, stretch: Stretch, pattern: Pattern) -> None:
+        """Commit ``pattern`` to the current ``stretch``."""
+        stretch.patterns.append(pattern)
+        self.theta_sum, self.committed = self.theta_sum + pattern.theta, self.committed + 1
 
     def stuck(self, k: int) -> bool:
         """A zone that has not converged for another 4 N samples since the last reset: the
@@ -182,7 +196,8 @@ class ZoneTracker:
         parameter test's level); drop the rest, they may straddle the change."""
         threshold = self.detector.f_thresholds[0] * self.config.model.dim
         if stretch.patterns and self.detector.fit is not None:
-            reference = np.mean([p.theta for p in stretch.patterns], axis=0)
+            # np.mean of the committed thetas, bit for bit (numpy sums axis 0 row by row)
+            reference = self.theta_sum / self.committed
             # the window that fired may straddle the change, which biases the estimate late
             change = min(self.change_point(reference, self.detector.fit.theta),
                          self.k + 1 - self.config.detection.window)
@@ -190,7 +205,7 @@ class ZoneTracker:
                 diff = p.theta - reference
                 if p.end > change or diff @ np.linalg.solve(p.cov, diff) > threshold:
                     break
-                stretch.patterns.append(p)
+                self.keep(stretch, p)
         self.uncommitted.clear()
 
     def change_point(self, before: np.ndarray, after: np.ndarray) -> int:
@@ -204,7 +219,7 @@ class ZoneTracker:
 
     def commit(self, now: int) -> None:
         while self.uncommitted and self.uncommitted[0][0] <= now:
-            self.stretches[-1].patterns.append(self.uncommitted.pop(0)[1])
+            self.keep(self.stretches[-1], self.uncommitted.pop(0)[1])
 
     def finish(self) -> list[Stretch]:
         """Commit what is left and close the last stretch at the last sample."""
@@ -214,22 +229,6 @@ class ZoneTracker:
             self.stretches.pop()
         self.stretches[-1].end = self.k
         return self.stretches
-
-
-@dataclass
-class Segment:
-    """One row of the analysis: kind "transition" | "converged" | "guard" | "unexcited",
-    [start, end)."""
-
-    kind: str
-    start: int
-    end: int
-    cluster: int | None = None
-    new_cluster: bool = False
-    distance: float | None = None
-    detected_at: int | None = None
-    test: str | None = None
-    patterns: int = 0
 
 
 KERNELS = ("auto", "compiled", "reference")
@@ -253,9 +252,14 @@ def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None
     return ZoneTracker(config, trace_every)
 
 
+def min_samples(config: Config) -> int:
+    """The fewest samples the detector works on: two windows and the regressor's lags."""
+    return 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
+
+
 def check_samples(n: int, config: Config) -> None:
-    """Raise unless ``n`` samples are enough for the detector (two windows)."""
-    need = 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb)
+    """Raise unless ``n`` samples are enough for the detector (``min_samples``)."""
+    need = min_samples(config)
     if n < need:
         raise LogDataError(
             f"the log has {n} samples but the detector needs at least {need} "
@@ -271,8 +275,12 @@ def finish_stage1(tracker, monitor: ExcitationMonitor, config: Config) -> list[S
     """Close the tracker's stretches and mark the monitor's unexcited spans in them. Stage 1
     of one gap-free piece, streaming: feed both the same blocks (``tracker.feed(u, y)``,
     ``monitor.feed(u)``), then call this."""
-    reach = max(config.detection.parameter_scales) * config.detection.window
-    return mark_unexcited(tracker.finish(), monitor.spans(), reach)
+    return mark_unexcited(tracker.finish(), monitor.spans(), unexcited_reach(config))
+
+
+def unexcited_reach(config: Config) -> int:
+    """The longest detector window [samples]: how far back a test looks (``mark_unexcited``)."""
+    return max(config.detection.parameter_scales) * config.detection.window
 
 
 def run_stage1(u: np.ndarray, y: np.ndarray, config: Config, kernel: str | None = None) -> list[Stretch]:
@@ -294,57 +302,26 @@ def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
 
 def classify(logs: list[list[Stretch]], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
     """Stage 2: cluster the patterns of each log's stretches, in order; return segments."""
-    decided = decide_patterns(logs, clusterer)
-    founded_at: dict[int, tuple[int, int, int]] = {}
-    for key in sorted(decided):
-        d = decided[key]
-        if d.action == "new":
-            founded_at.setdefault(d.cluster, key)
-    return [segments_of(li, stretches, decided, founded_at) for li, stretches in enumerate(logs)]
+    return feed_stage2(logs, Classifier(clusterer)).finish()
 
 
 def decide_patterns(logs: list[list[Stretch]],
                     clusterer: DecisionDirectedClusterer) -> dict[tuple[int, int, int], Decision]:
-    """The clusterer's final decision on every pattern, keyed (log, stretch, pattern) index;
-    each converged stretch but a log's last is closed once its patterns are in."""
+    """The clusterer's final decision on every pattern, keyed (log, stretch, pattern) index."""
     decided: dict[tuple[int, int, int], Decision] = {}
-    for li, stretches in enumerate(logs):
-        for si, stretch in enumerate(stretches):
-            keys = [(li, si, pi) for pi in range(len(stretch.patterns))]
-            decided.update(zip(keys, clusterer.add_all([p.theta for p in stretch.patterns],
-                                                       [p.cov for p in stretch.patterns], keys, (li, si))))
-            if stretch.kind == "converged" and si < len(stretches) - 1:
-                clusterer.close_stretch((li, si), [(key, p.theta, p.cov, decided[key])
-                                                   for key, p in zip(keys, stretch.patterns)])
-    decided.update(clusterer.resolved)
+    feed_stage2(logs, Classifier(clusterer, decided)).finish()
     return decided
 
 
-def segments_of(li: int, stretches: list[Stretch], decided, founded_at) -> list[Segment]:
-    """Log ``li``'s segments: its stretches, the converged ones cut into runs of patterns
-    with the same decision kind and cluster. decided: (log, stretch, pattern) -> Decision;
-    founded_at: cluster id -> the key of the pattern that founded it."""
-    segments: list[Segment] = []
-    for si, s in enumerate(stretches):
-        if s.kind != "converged":
-            segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test))
-            continue
-        founder_of = {key[2]: cluster for cluster, key in founded_at.items() if key[0] == li and key[1] == si}
-        prev = segments[-1] if segments else None
-        for pi, p in enumerate(s.patterns):
-            d = decided[(li, si, pi)]
-            kind, cluster = ("guard", None) if d.action == "guard" else ("converged", d.cluster)
-            new = cluster is not None and founder_of.get(pi) == cluster
-            if prev and prev.kind == kind and prev.cluster == cluster and prev.start >= s.start:
-                prev.end = p.end
-                prev.patterns += 1
-                prev.distance = max(prev.distance, d.distance)
-                prev.new_cluster = prev.new_cluster or new
-            else:
-                prev = Segment(kind, s.start if pi == 0 else p.start, p.end, cluster, new, d.distance, patterns=1)
-                segments.append(prev)
-        segments[-1].end = s.end
-    return segments
+def feed_stage2(logs: list[list[Stretch]], classifier: Classifier) -> Classifier:
+    """Feed whole stretches of each log, in order, to ``classifier``; returns it."""
+    for stretches in logs:
+        classifier.begin_log()
+        for stretch in stretches:
+            classifier.patterns(stretch.patterns)
+            classifier.stretch(stretch)
+        classifier.end_log()
+    return classifier
 
 
 def _map_job(args):

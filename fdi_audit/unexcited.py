@@ -56,7 +56,16 @@ def mark_unexcited(stretches: list, spans: list[tuple[int, int]], reach: int) ->
     ranges, sorted, disjoint) marked; ``reach``: the longest detector window [samples]."""
     if not spans:
         return stretches
-    out: list = []
+    return mark_into([], stretches, spans, reach)
+
+
+def mark_into(out: list, stretches: list, spans: list[tuple[int, int]], reach: int) -> list:
+    """``mark_unexcited`` of ``stretches`` appended to ``out`` (the marked stretches before
+    them: an unexcited last one is extended rather than followed by another); returns out.
+    Marking is local: a stretch needs only the spans up to its end to be marked."""
+    if not spans:
+        out.extend(stretches)
+        return out
     for stretch in stretches:
         if (stretch.kind == "transition" and stretch.detected_at is not None
                 and fired_on_unexcited(stretch.detected_at, spans, reach)):

@@ -79,6 +79,7 @@ class ExcitationMonitor:
         self.filled = 0
         self.samples = 0
         self.information: list[float] = []
+        self.runs: list[tuple[int, int]] = []  # flagged windows' [start, end), merged
 
     def feed(self, u: np.ndarray) -> "ExcitationMonitor":
         u = np.asarray(u, float).ravel()
@@ -111,7 +112,14 @@ class ExcitationMonitor:
         """Append the information of complete windows (k, samples) and keep the last
         order - 1 samples as the next window's history."""
         lags = sliding_window_view(windows, self.order, axis=1)
+        first, n = len(self.information), self.window
         self.information.extend(information_of_lags(lags).tolist())
+        for j in range(first, len(self.information)):
+            if self.information[j] < self.min_information:
+                if self.runs and self.runs[-1][1] == j * n:
+                    self.runs[-1] = (self.runs[-1][0], (j + 1) * n)
+                else:
+                    self.runs.append((j * n, (j + 1) * n))
         keep = self.order - 1
         self.buffer[:keep] = windows[-1, windows.shape[1] - keep:]
         self.filled = keep
@@ -124,17 +132,15 @@ class ExcitationMonitor:
     def spans(self) -> list[tuple[int, int]]:
         """Unexcited [start, end) sample ranges (runs of flagged windows, merged), over all
         samples fed; the last partial window takes the flag of the window before it."""
-        out: list[tuple[int, int]] = []
-        for j, flagged in enumerate(self.flags):
-            if not flagged:
-                continue
-            start, end = j * self.window, (j + 1) * self.window
-            if j == len(self.information) - 1:
-                end = self.samples
-            if out and out[-1][1] == start:
-                start = out.pop()[0]
-            out.append((start, end))
+        out = list(self.runs)
+        if out and out[-1][1] == len(self.information) * self.window:
+            out[-1] = (out[-1][0], self.samples)
         return out
+
+    def settled(self) -> tuple[int, list[tuple[int, int]]]:
+        """(frontier, spans): up to the end of the last complete window the spans are final,
+        whatever is fed next (``spans`` may only extend the last one beyond the frontier)."""
+        return len(self.information) * self.window, self.runs
 
 
 def unexcited_spans(u: np.ndarray, order: int, window: int) -> list[tuple[int, int]]:

@@ -2,22 +2,22 @@
 
 from __future__ import annotations
 
-from bisect import bisect_left, bisect_right
 from typing import Callable
 
 import numpy as np
 from sqlalchemy import select
 
-from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, scan_log, stage1_of
+from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, scan_log, stage1_of, stages_together
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
 from fdi_audit.logs import content_sha256
-from fdi_audit.pipeline import classify
+from fdi_audit.pipeline import feed_stage2
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, utcnow
 from fdi_audit.registry.stats import batch
+from fdi_audit.stage2 import Classifier, LogOutput
 from fdi_audit.report.json_report import finite
 
 
@@ -27,11 +27,14 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                           jobs: int = 1, arrays: bool = False) -> AnalysisResult:
     """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
 
-    Stage 1 runs on every log (streamed unless ``arrays``, see ``analysis.stage1_of``) before
-    the registry is written; stage 2 (clustering) then runs inside ONE short write
-    transaction that loads the system's clusters and pending guard-zone patterns,
-    classifies, and writes clusters, runs, segments and pending patterns. Any failure before
-    the commit leaves the registry as it was.
+    Stage 1 runs on every log before the registry is written. With one job, streamed
+    (``analysis.stages_together``), stage 2 (clustering) runs beside it, from the system's
+    clusters and pending guard-zone patterns as read before; ONE short write transaction
+    then checks the registry still holds those (else another process wrote meanwhile: stage 1
+    runs again and stage 2 in the transaction) and writes clusters, runs, segments and
+    pending patterns. Otherwise (``jobs`` > 1, ``arrays``, or runs --force replaces) stage 2
+    runs inside that transaction, on the stretches of ``analysis.stage1_of``. Any failure
+    before the commit leaves the registry as it was.
 
     A log whose sha256 the system already has is not counted again: its stored run is
     reported (its log is only read). With ``force`` the stored run is replaced: its patterns
@@ -47,17 +50,26 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
         boundaries = {sha: [k for seg in repo.segments_of_run(run)
                             for k in (seg.start, seg.end, seg.detected_at) if k is not None]
                       for sha, run in stored_runs.items()}
-    known = set(stored_runs)
-    todo: dict[str, str] = {}  # sha256 -> the path that analyses it (once per content)
-    for path, sha in zip(paths, shas):
-        if sha not in todo and (sha not in known or force):
-            todo[sha] = path
+        known = set(stored_runs)
+        todo: dict[str, str] = {}  # sha256 -> the path that analyses it (once per content)
+        for path, sha in zip(paths, shas):
+            if sha not in todo and (sha not in known or force):
+                todo[sha] = path
+        # stage 2 beside stage 1 needs the clusters now; a run --force replaces changes them first
+        together = jobs <= 1 and not arrays and not (known & set(todo))
+        before = registry_clusterer(session, stored_system, config) if together else None
     for path in todo.values():
         if progress:
             progress(path)
-    fresh = {sha: LogResult(log, stretches) for sha, (log, stretches)
-             in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays,
-                                    list(todo)))}
+    if together:
+        logs, classifier = stages_together(list(todo.values()), selectors, config, before[0], list(todo),
+                                           keep_thetas=True)
+        fresh = {sha: LogResult(log, []) for sha, log in zip(todo, logs)}
+    else:
+        classifier = None
+        fresh = {sha: LogResult(log, stretches) for sha, (log, stretches)
+                 in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays,
+                                        list(todo)))}
     results = [fresh.get(sha) or LogResult(scan_log(path, selectors, boundaries[sha], sha), [],
                                            stored=True)
                for path, sha in zip(paths, shas)]
@@ -83,22 +95,22 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                 del fresh[sha]
             elif sha in stored:
                 repo.remove_run(session, stored.pop(sha), config.clustering.floor)
-        rows = repo.clusters_of(session, sysrow.id)
-        pending_rows = list(session.scalars(select(PendingPatternRow)
-                                            .where(PendingPatternRow.system_id == sysrow.id)))
-        clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim,
-                                              [repo.to_state(r) for r in rows], repo.next_cluster_id(session))
-        for p in pending_rows:
-            clusterer.pending.append(PendingPattern((-1, p.id, 0), np.array(p.x, float),
-                                                    np.array(p.cov, float), (-1, p.id)))
+        clusterer, rows, pending_rows, now_state = registry_clusterer(session, sysrow, config)
         order = list(fresh.values())
-        for result, segments in zip(order, classify([r.stretches for r in order], clusterer)):
+        if classifier is None or now_state != before[3] or len(order) != len(todo):
+            if classifier is not None:  # another process changed the registry meanwhile
+                for result, (log, stretches) in zip(order, stage1_of([r.log.path for r in order], selectors,
+                                                                     config, shas=[r.log.sha256 for r in order])):
+                    result.log, result.stretches = log, stretches
+            classifier = feed_stage2([r.stretches for r in order], Classifier(clusterer, keep_thetas=True))
+        clusterer = classifier.clusterer
+        for result, segments in zip(order, classifier.finish()):
             result.segments = segments
         runs = []
         for result in order:
             run = Run(system_id=sysrow.id, path=result.log.path, sha256=result.log.sha256,
                       samples=len(result.log), analysed_at=utcnow(), config=config.as_dict(),
-                      contribution=contribution(result))
+                      contribution=contribution(classifier.logs[len(runs)]))
             session.add(run)
             runs.append(run)
         session.flush()
@@ -148,20 +160,29 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                           registry=registry.display, system=system)
 
 
-def contribution(result: LogResult) -> dict:
+def registry_clusterer(session, sysrow, config: Config):
+    """(clusterer, cluster rows, pending-pattern rows, state) of ``sysrow`` (None: a system
+    not created yet) as the registry holds them now: the clusterer starts from the rows,
+    and ``state`` compares equal while the registry still holds the same."""
+    rows = repo.clusters_of(session, sysrow.id) if sysrow else []
+    pending_rows = list(session.scalars(select(PendingPatternRow)
+                                        .where(PendingPatternRow.system_id == sysrow.id))) if sysrow else []
+    next_id = repo.next_cluster_id(session)
+    clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim,
+                                          [repo.to_state(r) for r in rows], next_id)
+    for p in pending_rows:
+        clusterer.pending.append(PendingPattern((-1, p.id, 0), np.array(p.x, float),
+                                                np.array(p.cov, float), (-1, p.id)))
+    state = (next_id, [(r.id, r.count, r.mean, r.covariance, r.r0) for r in rows],
+             [(p.id, p.x, p.cov) for p in pending_rows])
+    return clusterer, rows, pending_rows, state
+
+
+def contribution(log: LogOutput) -> dict:
     """{cluster id: {count, mean, covariance}} of the patterns this log's converged segments
-    added to each cluster (a pattern belongs to the segment that spans it)."""
-    members: dict[int, list] = {}
-    patterns = [p for s in result.stretches for p in s.patterns]  # in order of start
-    starts = [p.start for p in patterns]
-    for seg in result.segments:
-        if seg.kind != "converged" or seg.cluster is None:
-            continue
-        inside = patterns[bisect_left(starts, seg.start):bisect_right(starts, seg.end)]
-        members.setdefault(seg.cluster, []).extend(p.theta for p in inside if p.end <= seg.end)
+    added to each cluster (``stage2.LogOutput``, thetas kept)."""
     out = {}
-    for cluster, xs in members.items():
-        if xs:
-            k, m, R = batch(xs)
-            out[str(cluster)] = {"count": k, "mean": m.tolist(), "covariance": R.tolist()}
+    for cluster in log.thetas:
+        k, m, R = batch(log.contribution(cluster))
+        out[str(cluster)] = {"count": k, "mean": m.tolist(), "covariance": R.tolist()}
     return out
