@@ -32,11 +32,17 @@ FAST = [
     "t\tu\ty\n" + rows(sep="\t"),
     "t|u|y\n" + rows(sep="|"),
     "t,u,y\n" + rows()[:-1],  # no final newline
-    "t,u,y\n\n" + rows() + "\n  \n",  # blank lines
+    "t,u,y\r\n" + rows().replace("\n", "\r\n")[:-2],
     "t,u,y,note\n" + "".join(f"{k * 0.02!r},{k % 3},{k * 0.5},x{k}\n" for k in range(50)),
     " t , u , y \n" + "".join(f" {k * 0.02!r} , {k % 3:+d} ,{k * 0.5:.3e}\n" for k in range(50)),
+    "u\tnote\tt\ty\n" + "".join(f"{k % 3}\t\t {k * 0.02:.25f}\t{k * 0.5:.40e}\n" for k in range(50)),
     rows(),  # no header: columns by number
-    "t,u,y\n" + rows().replace("0.5\n", "0.5,7\n", 1),  # extra fields are ignored
+    "t,u,y\n" + rows(fmt=lambda t: f"{t:.0f}.") + rows(fmt=lambda t: f".{t * 100:.0f}"),
+]
+# valid logs the fast path leaves to the general parser: a blank line, a row with more fields
+LEFT_TO_GENERAL = [
+    "t,u,y\n\n" + rows() + "\n  \n",
+    "t,u,y\n" + rows().replace("0.5\n", "0.5,7\n", 1),
 ]
 GENERAL_ONLY = [
     "# exported by bench 3\n\nt;u;y\n" + rows(sep=";"),
@@ -46,6 +52,10 @@ GENERAL_ONLY = [
     "t,u,y\n" + rows().replace("1.0\n", "1_0.0\n"),
     "t,u,y\n" + rows().replace("\n", "\r"),
     "t,u,y\n" + rows() + "0.5,nan,1\n",
+    "t,u,y\n" + rows() + "1.5,1,\n",
+    "t,u,y\n" + rows() + "1.5,1,1e999\n",
+    "t,u,y\n" + rows() + "1.5,1\n",
+    "t,u,y\n" + rows() + "1.5,0x1p3,1\n",
 ]
 
 
@@ -75,9 +85,18 @@ def test_unusual_files_go_to_the_general_parser(tmp_path, text):
         csv_fast.parse(p, *selectors(text), None)
 
 
+@pytest.mark.parametrize("text", LEFT_TO_GENERAL)
+def test_valid_files_the_fast_path_leaves_are_read_by_the_general_parser(tmp_path, text):
+    p = write(tmp_path, text)
+    with pytest.raises(csv_fast.Unusual):
+        csv_fast.parse(p, "t", "u", "y", None)
+    log = read_log(p)
+    assert np.array_equal(log.y, np.arange(50) * 0.5) and np.array_equal(log.u, np.arange(50) % 3)
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=2, max_size=40),
-       st.sampled_from(["{!r}", "{:.17g}", "{:.3e}", "{:.25f}", "{:.0f}", "{:.9g}"]))
+       st.sampled_from(["{!r}", "{:.17g}", "{:.3e}", "{:.25f}", "{:.0f}", "{:.9g}", "{:.40e}"]))
 def test_fast_floats_are_pythons_floats(tmp_path, values, fmt):
     text = "t,u,y\n" + "".join(f"{k},{fmt.format(v)},{fmt.format(-v / 3)}\n"
                                for k, v in enumerate(values))

@@ -1,14 +1,17 @@
 """Fast path for the common CSV: plain ASCII numbers, one header line or none, no quotes,
-comments or ISO times. Byte blocks (2 MB: less memory than larger ones, no slower) are parsed by pandas' C parser (correctly rounded, the
-same float64 as Python's ``float``), ~5x faster than ``numpy.loadtxt``.
+comments or ISO times, every row with the header's number of fields. Byte blocks (2 MB: less
+memory than larger ones, no slower) of whole rows are parsed by a numba kernel
+(``csv_kernels.parse_rows``) that holds no GIL, into the same float64 as Python's ``float``
+of each cell (correctly rounded; cells with more than 19 significant digits that their first
+19 do not decide are converted by ``float`` itself).
 
 Anything this path cannot vouch for raises ``Unusual``; the caller then reads the file with
 the general parser of ``csv_reader``, which gives the same arrays (tested) and the precise
-error messages. pandas is imported only here, when a CSV is read."""
+error messages. numba is imported only here, when a CSV is read."""
 
 from __future__ import annotations
 
-import io
+import math
 import queue
 import threading
 from dataclasses import dataclass
@@ -21,6 +24,7 @@ from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs.csv_reader import _delimiter, columns_of
 
 BLOCK_BYTES = 1 << 21
+_SLOW_CELLS = 64  #: room for cells Python converts, per block (more: the block is parsed again)
 _BOM = b"\xef\xbb\xbf"
 
 
@@ -30,14 +34,16 @@ class Unusual(Exception):
 
 @dataclass(frozen=True)
 class Layout:
-    """Where the data rows start (``offset`` bytes), the ``delimiter`` and the 0-based
-    columns of time (None: not read), input and output."""
+    """Where the data rows start (``offset`` bytes), the ``delimiter``, the 0-based
+    columns of time (None: not read), input and output, and the number of ``fields`` of the
+    first line (every row must have as many)."""
 
     offset: int
     delimiter: str
     time: int | None
     input: int
     output: int
+    fields: int
 
 
 def sniff(path: Path, time_col: str | None, input_col: str, output_col: str,
@@ -62,7 +68,7 @@ def sniff(path: Path, time_col: str | None, input_col: str, output_col: str,
                                                output_col, sample_time)
     except FdiAuditError:
         raise Unusual from None
-    return Layout(bom if headerless else len(line), delimiter, ti, ui, yi)
+    return Layout(bom if headerless else len(line), delimiter, ti, ui, yi, len(cells))
 
 
 def parse(path: Path, time_col: str | None, input_col: str, output_col: str,
@@ -84,43 +90,65 @@ def blocks(path: Path, layout: Layout, block_bytes: int = BLOCK_BYTES
            ) -> Iterator[tuple[np.ndarray | None, np.ndarray, np.ndarray]]:
     """(time or None, u, y) float64 arrays, shape (m,) each, per block of whole rows, all
     finite; raises Unusual on any row the general parser might read differently."""
-    try:
-        import pandas as pd
-    except ImportError:
-        raise Unusual from None
+    from fdi_audit.logs import csv_kernels  # numba: only when a CSV is read
 
     cols = sorted({c for c in (layout.time, layout.input, layout.output) if c is not None})
+    want = np.array(cols, dtype=np.int64)
     rows = 0
     with open(path, "rb") as f:
         f.seek(layout.offset)
-        rest = b""
-        while True:
-            data = f.read(block_bytes)
-            chunk = rest + data
-            cut = chunk.rfind(b"\n") + 1 if data else len(chunk)
-            chunk, rest = chunk[:cut], chunk[cut:]
-            if not chunk:
-                break
+        for chunk in _whole_rows(f, block_bytes):
             _check(chunk)
-            try:
-                frame = pd.read_csv(io.BytesIO(chunk), sep=layout.delimiter, header=None,
-                                    usecols=cols, dtype=np.float64, engine="c")
-            except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
-                raise Unusual from None
-            arrays = {c: frame[c].to_numpy() for c in cols}
-            if any(not np.isfinite(a).all() for a in arrays.values()):
-                raise Unusual
-            rows += len(frame)
+            if not chunk.endswith(b"\n"):  # the last row
+                chunk += b"\n"
+            values = _parse(csv_kernels, chunk, layout, want)
+            arrays = dict(zip(cols, values))
+            rows += values.shape[1]
             yield (None if layout.time is None else arrays[layout.time],
                    arrays[layout.input], arrays[layout.output])
     if rows == 0:
         raise Unusual
 
 
+def _whole_rows(f, block_bytes: int) -> Iterator[bytes]:
+    """The bytes of ``f`` from its position in blocks of about ``block_bytes`` that end in
+    LF, but for the last one if the file does not."""
+    rest = b""
+    while True:
+        data = f.read(block_bytes)
+        chunk = rest + data
+        cut = chunk.rfind(b"\n") + 1 if data else len(chunk)
+        chunk, rest = chunk[:cut], chunk[cut:]
+        if chunk:
+            yield chunk
+        elif not data:
+            return
+
+
+def _parse(kernels, chunk: bytes, layout: Layout, want: np.ndarray) -> np.ndarray:
+    """The wanted columns of the rows in ``chunk``, float64 of shape (len(want), rows)."""
+    buf = np.frombuffer(chunk, dtype=np.uint8)
+    out = np.empty((len(want), chunk.count(b"\n")), dtype=np.float64)
+    args = buf, ord(layout.delimiter), layout.fields, want, out.view(np.uint64)
+    slow = np.empty((_SLOW_CELLS, 4), dtype=np.int64)
+    n = kernels.parse_rows(*args, slow)
+    if n > len(slow):
+        slow = np.empty((n, 4), dtype=np.int64)
+        n = kernels.parse_rows(*args, slow)
+    if n == kernels.UNUSUAL:
+        raise Unusual
+    for c, row, start, stop in slow[:n].tolist():
+        value = float(chunk[start:stop])
+        if not math.isfinite(value):
+            raise Unusual
+        out[c, row] = value
+    return out
+
+
 def prefetched(items: Iterator, depth: int = 2) -> Iterator:
-    """``items`` made in a background thread, at most ``depth`` ahead: pandas releases the
-    GIL while it tokenizes, so parsing overlaps the consumer's work. Errors re-raise here;
-    closing the iterator stops the thread."""
+    """``items`` made in a background thread, at most ``depth`` ahead: the CSV and MCAP
+    kernels release the GIL while they parse, so parsing overlaps the consumer's work.
+    Errors re-raise here; closing the iterator stops the thread."""
     q: queue.Queue = queue.Queue(depth)
     stop = threading.Event()
 

@@ -1,9 +1,11 @@
 """Decimal text -> float64, correctly rounded (the same double as Python's ``float(text)``),
-for the bulk JSON path: the Eisel-Lemire algorithm (Lemire, "Number parsing at a gigabyte per
-second", 2021; without fallback: Mushtak & Lemire 2023) on a <= 19-digit significand.
+for the bulk JSON path and the CSV fast path: the Eisel-Lemire algorithm (Lemire, "Number
+parsing at a gigabyte per second", 2021; without fallback: Mushtak & Lemire 2023) on a
+<= 19-digit significand, and the digit scanners both tokenizers share.
 
 ``POW5_HI`` / ``POW5_LO``: the 128-bit truncated powers of five 5**q, q = Q_MIN..Q_MAX, as
-two uint64 arrays; ``eisel_lemire`` is a numba kernel body (see ``mcap_kernels``)."""
+two uint64 arrays; ``eisel_lemire``, ``significant_digits`` and ``exponent_digits`` are numba
+kernel bodies (see ``mcap_kernels``, ``csv_kernels``); buffers are uint8 arrays."""
 
 from __future__ import annotations
 
@@ -11,6 +13,10 @@ import numpy as np
 from numba import njit
 
 Q_MIN, Q_MAX = -342, 308
+MAX_DIGITS = 19  #: significant digits a uint64 significand holds (10**19 < 2**64)
+#: decimal exponents saturate here: far beyond Q_MIN..Q_MAX plus any buffer's digit count, so
+#: a saturated exponent still gives 0 or inf exactly as the true one does
+EXP_LIMIT = 1 << 50
 
 
 def _pow5_table() -> tuple[np.ndarray, np.ndarray]:
@@ -101,3 +107,34 @@ def eisel_lemire(w, q, negative, hi_table, lo_table):
     if negative:
         bits = bits | (_U(1) << _U(63))
     return bits
+
+
+@njit(cache=True, inline="always")
+def significant_digits(buf, i, end, w, digits, dropped):
+    """Read the digits buf[i:stop) (up to the first non-digit or ``end``) into a significand
+    that already holds ``digits`` significant digits in ``w`` (uint64): zeros before the first
+    significant digit do not count, the first MAX_DIGITS go into ``w``, later ones only set
+    ``dropped`` if non-zero. Returns (stop, w, digits, dropped, digits read)."""
+    start = i
+    while i < end and 48 <= buf[i] <= 57:
+        d = buf[i] - 48
+        if digits > 0 or d != 0:
+            digits += 1
+            if digits <= MAX_DIGITS:
+                w = w * _U(10) + _U(d)
+            elif d != 0:
+                dropped = True
+        i += 1
+    return i, w, digits, dropped, i - start
+
+
+@njit(cache=True, inline="always")
+def exponent_digits(buf, i, end):
+    """The unsigned decimal exponent at buf[i:stop): (stop, value saturated at EXP_LIMIT,
+    digits read)."""
+    start, e = i, 0
+    while i < end and 48 <= buf[i] <= 57:
+        if e < EXP_LIMIT:
+            e = e * 10 + (buf[i] - 48)
+        i += 1
+    return i, e, i - start

@@ -9,13 +9,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from fdi_audit.logs.mcap_decimal import POW5_HI, POW5_LO, eisel_lemire
+from fdi_audit.logs.mcap_decimal import (MAX_DIGITS, POW5_HI, POW5_LO, eisel_lemire,
+                                         exponent_digits, significant_digits)
 
 OP_SCHEMA, OP_CHANNEL, OP_MESSAGE = 0x03, 0x04, 0x05
 MALFORMED = -1
 #: kind of a JSON number token
 INT, FLOAT, UNSUPPORTED = 0, 1, 2
-_MAX_INT_DIGITS, _MAX_DIGITS, _MAX_EXP_DIGITS = 18, 19, 4
+_MAX_INT_DIGITS, _MAX_EXP_DIGITS = 18, 4
 
 
 @njit(cache=True, inline="always")
@@ -92,21 +93,10 @@ def _number(buf, p, end):
     if buf[i] == 48:
         i += 1
     else:
-        while i < end and 48 <= buf[i] <= 57:
-            digits += 1
-            if digits <= _MAX_DIGITS:
-                w = w * np.uint64(10) + np.uint64(buf[i] - 48)
-            i += 1
+        i, w, digits, _, _ = significant_digits(buf, i, end, w, digits, False)
     if i + 1 < end and buf[i] == 46 and 48 <= buf[i + 1] <= 57:  # '.' digit
         kind = FLOAT
-        i += 1
-        while i < end and 48 <= buf[i] <= 57:
-            if digits > 0 or buf[i] != 48:
-                digits += 1
-                if digits <= _MAX_DIGITS:
-                    w = w * np.uint64(10) + np.uint64(buf[i] - 48)
-            frac += 1
-            i += 1
+        i, w, digits, _, frac = significant_digits(buf, i + 1, end, w, digits, False)
     if i < end and (buf[i] == 101 or buf[i] == 69):  # 'e' 'E'
         j = i + 1
         eneg = j < end and buf[j] == 45
@@ -114,13 +104,9 @@ def _number(buf, p, end):
             j += 1
         if j < end and 48 <= buf[j] <= 57:
             kind = FLOAT
-            ed = 0
-            while j < end and 48 <= buf[j] <= 57:
-                exp = exp * 10 + (buf[j] - 48) if ed < _MAX_EXP_DIGITS else exp
-                ed += 1
-                j += 1
+            j, exp, ed = exponent_digits(buf, j, end)
             if ed > _MAX_EXP_DIGITS:
-                digits = _MAX_DIGITS + 1
+                digits = MAX_DIGITS + 1
             if eneg:
                 exp = -exp
             i = j
@@ -129,7 +115,7 @@ def _number(buf, p, end):
             return i, UNSUPPORTED, 0, np.uint64(0)
         v = np.int64(w)
         return i, INT, -v if neg else v, np.uint64(0)
-    if digits > _MAX_DIGITS:
+    if digits > MAX_DIGITS:
         return i, UNSUPPORTED, 0, np.uint64(0)
     return i, FLOAT, 0, eisel_lemire(w, np.int64(exp - frac), neg, POW5_HI, POW5_LO)
 

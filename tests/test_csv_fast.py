@@ -1,0 +1,168 @@
+"""The CSV fast path's numba parser: every cell it accepts is bit for bit Python's
+``float(cell)`` (any format, any column order, text columns, LF or CRLF, block boundaries
+anywhere, more than 19 digits, huge exponents), and everything else raises Unusual."""
+
+from __future__ import annotations
+
+import sys
+from decimal import Decimal, localcontext
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from fdi_audit.logs import csv_fast
+
+FORMATS = ["{!r}", "{:.17g}", "{:.3e}", "{:.25f}", "{:.0f}", "{:.9g}", "{:.40e}", "{:+.17g}",
+           "{:+.6E}", "{:.0f}.", "{:.1e}"]
+DELIMITERS = [",", ";", "\t", "|"]
+
+
+def _leading_dot(text: str) -> str:
+    """'0.25' -> '.25', '-0.25' -> '-.25' (Python's float reads both)."""
+    body = text.lstrip("+-")
+    return text.replace("0.", ".", 1) if body[:2] == "0." and body[2:3].isdigit() else text
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+formatted = st.builds(lambda v, fmt, dot: _leading_dot(fmt.format(v)) if dot else fmt.format(v),
+                      finite, st.sampled_from(FORMATS), st.booleans())
+digits = st.text("0123456789", max_size=30)
+exponent = st.one_of(st.just(""), st.builds(
+    lambda e, sign, n: f"{e}{sign}{n}", st.sampled_from("eE"), st.sampled_from(["", "+", "-"]),
+    st.one_of(st.integers(0, 450).map(str), st.sampled_from(["0000000000000000000000308", "400",
+                                                             "99999999999999999999999"]))))
+decimal_text = st.builds(lambda sign, i, dot, f, e: f"{sign}{i}{'.' if dot else ''}{f}{e}",
+                         st.sampled_from(["", "+", "-"]), digits, st.booleans(), digits,
+                         exponent).filter(lambda s: _is_float(s))
+number = st.one_of(formatted, decimal_text, st.sampled_from(
+    ["1e-400", "-1e-400", "1e+308", "4.9e-324", "2.4703282292062328e-324", "5e-324", "-0",
+     "0e999999999999999999", "2.2250738585072011e-308", "9007199254740993", "5.", ".5",
+     "-.5e-3", "+5.E+2", "000123.4500"]))
+
+
+def _cell(number: str, pad: tuple[str, str], delimiter: str) -> str:
+    blanks = " " if delimiter == "\t" else " \t"
+    return "".join(blanks[ord(c) % len(blanks)] for c in pad[0]) + number + \
+        "".join(blanks[ord(c) % len(blanks)] for c in pad[1])
+
+
+def _write(tmp_path, text: str):
+    p = tmp_path / "run.csv"
+    p.write_bytes(text.encode("ascii"))
+    return p
+
+
+def _read(p, block_bytes: int = csv_fast.BLOCK_BYTES):
+    layout = csv_fast.sniff(p, "t", "u", "y", None)
+    parts = list(zip(*csv_fast.blocks(p, layout, block_bytes)))
+    return [np.concatenate(x) for x in parts]
+
+
+def _same_bits(a, b) -> bool:
+    return np.array_equal(np.asarray(a, np.float64).view(np.uint64),
+                          np.asarray(b, np.float64).view(np.uint64))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), n_rows=st.integers(1, 25), extra=st.integers(0, 3),
+       delimiter=st.sampled_from(DELIMITERS), crlf=st.booleans())
+def test_accepted_cells_are_pythons_floats_bit_for_bit(tmp_path, data, n_rows, extra, delimiter,
+                                                       crlf):
+    names = data.draw(st.permutations(["t", "u", "y"] + [f"note{k}" for k in range(extra)]))
+    pad = st.tuples(st.text("ab", max_size=2), st.text("ab", max_size=2))
+    table = [[_cell(data.draw(number), data.draw(pad), delimiter) if name in "tuy"
+              else data.draw(st.sampled_from(["x", "", "a b", "1e5", "nan", "-", "--"]))
+              for name in names] for _ in range(n_rows)]
+    newline = "\r\n" if crlf else "\n"
+    text = delimiter.join(names) + newline + "".join(delimiter.join(r) + newline for r in table)
+    p = _write(tmp_path, text)
+    expected = [[float(r[names.index(c)]) for r in table] for c in "tuy"]
+    if not np.isfinite(expected).all():  # overflowed to inf: the general parser's error
+        with pytest.raises(csv_fast.Unusual):
+            _read(p)
+        return
+    fast = _read(p)
+    assert all(_same_bits(a, b) for a, b in zip(fast, expected))
+    assert all(_same_bits(a, b) for a, b in zip(_read(p, 7), expected))
+
+
+def _halfway_texts(rng, count: int) -> list[str]:
+    """Decimal texts at, 1e-40 (relative) below and above the midpoint of two adjacent
+    doubles, all digits and rounded to 25-40: their first 19 digits cannot decide the double."""
+    out = []
+    with localcontext() as ctx:
+        ctx.prec = 1200  # the midpoints' exact expansions have up to ~770 digits here
+        for v in np.exp(rng.uniform(-700, 700, count)) * rng.choice([-1, 1], count):
+            mid = (Decimal(float(v)) + Decimal(float(np.nextafter(v, np.inf)))) / 2
+            tiny = abs(mid).scaleb(-40)
+            out += [f"{mid:e}", f"{mid - tiny:e}", f"{mid + tiny:e}",
+                    f"{mid:.{int(rng.integers(25, 41))}e}"]
+    return out
+
+
+def test_undecided_long_cells_are_converted_by_python(tmp_path):
+    """More such cells in one block than the kernel has room for (the block is parsed again)."""
+    from fdi_audit.logs import csv_kernels
+
+    texts = _halfway_texts(np.random.default_rng(3), 100)
+    body = "".join(f"{k},{a},x,{b}\n" for k, (a, b) in enumerate(zip(texts, texts[::-1])))
+    p = _write(tmp_path, "t,u,note,y\n" + body)
+    t, u, y = _read(p)
+    assert _same_bits(u, [float(s) for s in texts]) and _same_bits(y, [float(s) for s in texts[::-1]])
+    buf = np.frombuffer(body.encode(), np.uint8)
+    out = np.empty((3, len(texts)), np.uint64)
+    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out, np.empty((0, 4), np.int64))
+    assert n > 64  # most are undecided by their first 19 digits
+
+
+TOO_BIG = "1.7976931348623158079372897140530341507994e308"  # just above max + ulp / 2
+
+
+@pytest.mark.parametrize("row", [
+    "1,,3", "1, ,3", "1,2", "1,2,3,4", "1,2,3,", ",1,2", "1,nan,3", "1,inf,3", "1,-Infinity,3",
+    "1,1_0,3", "1,0x10,3", "1,1e,3", "1,1e+,3", "1,.,3", "1,+,3", "1,-,3", "1,--1,3",
+    "1,+-1,3", "1,1.2.3,3", "1,1e5.5,3", "1,1 2,3", "1,\v1,3", "1,1\f,3", "1,1e309,3",
+    "1,-1.8e308,3", f"1,{TOO_BIG},3", "1,2,3\r\r", "1,2,x", "x,2,3", "1,2,3 #", "1,2,3e-",
+    "1,2,3d0", "1,2,0.5f",
+])
+def test_cells_and_rows_the_general_parser_must_judge_are_unusual(tmp_path, row):
+    p = _write(tmp_path, "t,u,y\n0,1,2\n" + row + "\n1.5,2,3\n")
+    with pytest.raises(csv_fast.Unusual):
+        _read(p)
+
+
+@pytest.mark.parametrize("text", ["t,u,y\n0,1,2\n\n1,2,3\n", "t,u,y\n0,1,2\n  \n1,2,3\n",
+                                  "t,u,y\n0,1,2\n1,2,3\n\n", "t\tu\ty\n0\t 1\t2\n1\t\t2\n"])
+def test_blank_lines_and_empty_cells_are_unusual(tmp_path, text):
+    with pytest.raises(csv_fast.Unusual):
+        _read(_write(tmp_path, text))
+
+
+def test_tiny_blocks_give_the_default_blocks_arrays(tmp_path):
+    rng = np.random.default_rng(1)
+    v = (rng.standard_normal((3, 400)) * 10.0 ** rng.integers(-30, 30, (3, 400))).tolist()
+    body = "".join(f"{a!r} ;x y;{b:.25e};{c:+.3f}\r\n" for a, b, c in zip(*v))
+    p = _write(tmp_path, "t;note;u;y\r\n" + body)
+    whole = _read(p)
+    assert whole[0].shape == (400,) and len(list(csv_fast.blocks(p, csv_fast.sniff(
+        p, "t", "u", "y", None), 7))) > 100
+    assert all(_same_bits(a, b) for a, b in zip(_read(p, 7), whole))
+    assert _same_bits(whole[1], [float(f"{b:.25e}") for b in v[1]])
+
+
+def test_numbers_float_reads_with_the_sign_of_zero_and_subnormals(tmp_path):
+    cells = ["-0", "-0.0e-5", "+0", "5e-324", "-4.9406564584124654e-324", "2.5e-324",
+             "1e-400", f"{sys.float_info.min:.30e}", "2.2250738585072009e-308"]
+    p = _write(tmp_path, "t,u,y\n" + "".join(f"{k},{c},{c}\n" for k, c in enumerate(cells)))
+    _, u, y = _read(p)
+    assert _same_bits(u, [float(c) for c in cells]) and _same_bits(y, u)
