@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fdi_audit.logs import csv_fast
+from fdi_audit.logs.csv_reader import _is_number
 
 FORMATS = ["{!r}", "{:.17g}", "{:.3e}", "{:.25f}", "{:.0f}", "{:.9g}", "{:.40e}", "{:+.17g}",
            "{:+.6E}", "{:.0f}.", "{:.1e}"]
@@ -25,14 +26,6 @@ def _leading_dot(text: str) -> str:
     return text.replace("0.", ".", 1) if body[:2] == "0." and body[2:3].isdigit() else text
 
 
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-        return True
-    except ValueError:
-        return False
-
-
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 formatted = st.builds(lambda v, fmt, dot: _leading_dot(fmt.format(v)) if dot else fmt.format(v),
                       finite, st.sampled_from(FORMATS), st.booleans())
@@ -43,7 +36,7 @@ exponent = st.one_of(st.just(""), st.builds(
                                                              "99999999999999999999999"]))))
 decimal_text = st.builds(lambda sign, i, dot, f, e: f"{sign}{i}{'.' if dot else ''}{f}{e}",
                          st.sampled_from(["", "+", "-"]), digits, st.booleans(), digits,
-                         exponent).filter(lambda s: _is_float(s))
+                         exponent).filter(_is_number)
 number = st.one_of(formatted, decimal_text, st.sampled_from(
     ["1e-400", "-1e-400", "1e+308", "4.9e-324", "2.4703282292062328e-324", "5e-324", "-0",
      "0e999999999999999999", "2.2250738585072011e-308", "9007199254740993", "5.", ".5",
@@ -160,7 +153,7 @@ def test_tiny_blocks_give_the_default_blocks_arrays(tmp_path):
     assert _same_bits(whole[1], [float(f"{b:.25e}") for b in v[1]])
 
 
-def test_numbers_float_reads_with_the_sign_of_zero_and_subnormals(tmp_path):
+def test_signed_zeros_and_subnormals_are_pythons_floats(tmp_path):
     cells = ["-0", "-0.0e-5", "+0", "5e-324", "-4.9406564584124654e-324", "2.5e-324",
              "1e-400", f"{sys.float_info.min:.30e}", "2.2250738585072009e-308"]
     p = _write(tmp_path, "t,u,y\n" + "".join(f"{k},{c},{c}\n" for k, c in enumerate(cells)))

@@ -90,18 +90,16 @@ def blocks(path: Path, layout: Layout, block_bytes: int = BLOCK_BYTES
            ) -> Iterator[tuple[np.ndarray | None, np.ndarray, np.ndarray]]:
     """(time or None, u, y) float64 arrays, shape (m,) each, per block of whole rows, all
     finite; raises Unusual on any row the general parser might read differently."""
-    from fdi_audit.logs import csv_kernels  # numba: only when a CSV is read
-
     cols = sorted({c for c in (layout.time, layout.input, layout.output) if c is not None})
     want = np.array(cols, dtype=np.int64)
     rows = 0
-    with open(path, "rb") as f:
+    with open(path, "rb", buffering=0) as f:  # one read call (one GIL release) per block
         f.seek(layout.offset)
         for chunk in _whole_rows(f, block_bytes):
             _check(chunk)
             if not chunk.endswith(b"\n"):  # the last row
                 chunk += b"\n"
-            values = _parse(csv_kernels, chunk, layout, want)
+            values = _parse(chunk, layout, want)
             arrays = dict(zip(cols, values))
             rows += values.shape[1]
             yield (None if layout.time is None else arrays[layout.time],
@@ -125,8 +123,10 @@ def _whole_rows(f, block_bytes: int) -> Iterator[bytes]:
             return
 
 
-def _parse(kernels, chunk: bytes, layout: Layout, want: np.ndarray) -> np.ndarray:
+def _parse(chunk: bytes, layout: Layout, want: np.ndarray) -> np.ndarray:
     """The wanted columns of the rows in ``chunk``, float64 of shape (len(want), rows)."""
+    from fdi_audit.logs import csv_kernels as kernels  # numba: only when a CSV is read
+
     buf = np.frombuffer(chunk, dtype=np.uint8)
     out = np.empty((len(want), chunk.count(b"\n")), dtype=np.float64)
     args = buf, ord(layout.delimiter), layout.fields, want, out.view(np.uint64)
