@@ -159,3 +159,16 @@ def test_signed_zeros_and_subnormals_are_pythons_floats(tmp_path):
     p = _write(tmp_path, "t,u,y\n" + "".join(f"{k},{c},{c}\n" for k, c in enumerate(cells)))
     _, u, y = _read(p)
     assert _same_bits(u, [float(c) for c in cells]) and _same_bits(y, u)
+
+
+def test_ties_are_decided_by_the_digits_beyond_the_19th(tmp_path):
+    """2**53 + 1 lies halfway between two doubles: rounds to even unless any later digit,
+    however far out, is non-zero."""
+    cells = ["9007199254740993", "9007199254740993.000000000000000000000000",
+             "9007199254740993.0000000000001", "9007199254740993.00000000000000000000000001",
+             "9.007199254740993000000000001e15", "9007199254740992.9999999999999999999",
+             "-9007199254740993.0000000000000000000000000000000000000001", "90071992547409930e-1"]
+    p = _write(tmp_path, "t,u,y\n" + "".join(f"{k},{c},{c}\n" for k, c in enumerate(cells)))
+    _, u, _ = _read(p)
+    assert _same_bits(u, [float(c) for c in cells])
+    assert len({abs(float(c)) for c in cells}) == 2  # both neighbours occur

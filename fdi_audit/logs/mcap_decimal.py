@@ -5,7 +5,8 @@ parsing at a gigabyte per second", 2021; without fallback: Mushtak & Lemire 2023
 
 ``POW5_HI`` / ``POW5_LO``: the 128-bit truncated powers of five 5**q, q = Q_MIN..Q_MAX, as
 two uint64 arrays; ``eisel_lemire``, ``significant_digits`` and ``exponent_digits`` are numba
-kernel bodies (see ``mcap_kernels``, ``csv_kernels``); buffers are uint8 arrays."""
+kernel bodies (see ``mcap_kernels``, ``csv_kernels``); buffers are uint8 arrays. numba's
+cache does not see edits here: after one, delete the callers' ``__pycache__/*.nb?`` entries."""
 
 from __future__ import annotations
 
@@ -116,14 +117,16 @@ def significant_digits(buf, i, end, w, digits, dropped):
     significant digit do not count, the first MAX_DIGITS go into ``w``, later ones only set
     ``dropped`` if non-zero. Returns (stop, w, digits, dropped, digits read)."""
     start = i
+    if digits == 0:
+        while i < end and buf[i] == 48:
+            i += 1
+    while i < end and digits < MAX_DIGITS and 48 <= buf[i] <= 57:  # three loops: ~10 % faster
+        w = w * _U(10) + _U(buf[i] - 48)
+        digits += 1
+        i += 1
     while i < end and 48 <= buf[i] <= 57:
-        d = buf[i] - 48
-        if digits > 0 or d != 0:
-            digits += 1
-            if digits <= MAX_DIGITS:
-                w = w * _U(10) + _U(d)
-            elif d != 0:
-                dropped = True
+        digits += 1
+        dropped = dropped or buf[i] != 48
         i += 1
     return i, w, digits, dropped, i - start
 
