@@ -223,8 +223,9 @@ def read_only(path: str) -> None:
 
 
 def stages(path: str, preset: str) -> None:
-    """Print the seconds of streamed read + stage 1 and of stage 2 on ``path`` (JSON)."""
-    from fdi_audit.analysis import Selectors, stage1_of
+    """Print the seconds of: streamed read + stage 1 alone, stage 2 alone on its stretches,
+    and both together as ``analyze`` runs them (stage 2 in a thread beside stage 1), JSON."""
+    from fdi_audit.analysis import Selectors, stage1_of, stages_together
     from fdi_audit.clustering import DecisionDirectedClusterer
     from fdi_audit.config import load_config
     from fdi_audit.pipeline import classify
@@ -235,11 +236,15 @@ def stages(path: str, preset: str) -> None:
     t1 = time.perf_counter()
     classify([stretches], DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
     t2 = time.perf_counter()
-    print(json.dumps({"stage1": t1 - t, "stage2": t2 - t1}))
+    del stretches
+    stages_together([path], Selectors(), cfg, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[1].finish()
+    t3 = time.perf_counter()
+    print(json.dumps({"stage1": t1 - t, "stage2": t2 - t1, "together": t3 - t2}))
 
 
-def bench_end_to_end(samples: int) -> None:
-    """End-to-end analyze of a CSV of ``samples`` samples against numpy.loadtxt reading it."""
+def bench_end_to_end(samples: int, repeat: int = 3) -> None:
+    """End-to-end analyze of a CSV of ``samples`` samples against numpy.loadtxt reading it,
+    alternating the two ``repeat`` times (this machine's speed drifts by 10-20 %)."""
     here = os.path.dirname(os.path.abspath(__file__))
     cli = [sys.executable, "-m", "fdi_audit"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -250,34 +255,42 @@ def bench_end_to_end(samples: int) -> None:
             dst.write(b"t,u,y \n")
             shutil.copyfileobj(src, dst)
         size = os.path.getsize(paths[0]) / 2**20
-        rows = []
         loadtxt = [sys.executable, "-c", "import sys, numpy; numpy.loadtxt(sys.argv[1], "
                    "delimiter=',', skiprows=1)", paths[0]]
-        rows.append(("numpy.loadtxt (read only)", *timed_child(loadtxt)[:2]))
+        runs: dict[str, list[tuple[float, float]]] = {}
+        for i in range(repeat):
+            runs.setdefault("numpy.loadtxt (read only)", []).append(timed_child(loadtxt)[:2])
+            for preset in ("paper", "default"):
+                reg = os.path.join(tmp, f"{preset}{i}.sqlite")  # a new registry each time
+                wall, rss, out = timed_child([*cli, "analyze", paths[0], "--json", "--registry", reg,
+                                              "--preset", preset])
+                segments = len(json.loads(out)["logs"][0]["segments"])
+                runs.setdefault(f"fdi-audit analyze --json, {preset} preset ({segments} segments)",
+                                []).append((wall, rss))
         reader = [sys.executable, "-c", f"import sys; sys.path.insert(0, {here!r}); "
                   "import speed; speed.read_only(sys.argv[1])", paths[0]]
-        rows.append(("fdi-audit CSV reader (read only, streamed)", *timed_child(reader)[:2]))
-        for preset in ("default", "paper"):
+        runs["fdi-audit CSV reader (read only, streamed)"] = [timed_child(reader)[:2]]
+        for preset in ("paper", "default"):
             info = json.loads(timed_child([sys.executable, "-c", f"import sys; sys.path.insert(0, "
                                            f"{here!r}); import speed; speed.stages(sys.argv[1], "
                                            f"{preset!r})", paths[0]])[2])
-            rows.append((f"  in-process: read + stage 1, {preset} preset", info["stage1"], None))
-            rows.append((f"  in-process: stage 2 (clustering), {preset} preset", info["stage2"], None))
-            reg = os.path.join(tmp, f"{preset}.sqlite")
-            wall, rss, out = timed_child([*cli, "analyze", paths[0], "--json", "--registry", reg,
-                                          "--preset", preset])
-            segments = len(json.loads(out)["logs"][0]["segments"])
-            rows.append((f"fdi-audit analyze --json, {preset} preset ({segments} segments)",
-                         wall, rss))
+            runs[f"  in-process, {preset}: read + stage 1 alone"] = [(info["stage1"], None)]
+            runs[f"  in-process, {preset}: stage 2 alone"] = [(info["stage2"], None)]
+            runs[f"  in-process, {preset}: both, stage 2 beside stage 1"] = [(info["together"], None)]
         for jobs in (1, 2):
             reg = os.path.join(tmp, f"jobs{jobs}.sqlite")
-            rows.append((f"fdi-audit analyze 2 logs --jobs {jobs}, paper preset",
-                         *timed_child([*cli, "analyze", *paths, "--json", "--registry", reg,
-                                       "--preset", "paper", "--jobs", str(jobs)])[:2]))
-    print(f"end to end, CSV of {samples} samples ({size:.0f} MB), {os.cpu_count()} CPUs")
-    print(f"{'what':62s} {'seconds':>8s} {'peak RSS MB':>12s}")
-    for name, wall, rss in rows:
-        print(f"{name:62s} {wall:8.2f} {'' if rss is None else f'{rss:12.0f}':>12s}")
+            runs[f"fdi-audit analyze 2 logs --jobs {jobs}, paper preset"] = [
+                timed_child([*cli, "analyze", *paths, "--json", "--registry", reg,
+                             "--preset", "paper", "--jobs", str(jobs)])[:2]]
+    print(f"end to end, CSV of {samples} samples ({size:.0f} MB), {os.cpu_count()} CPUs; "
+          f"median (min-max) of {repeat} alternating runs where there are several")
+    print(f"{'what':62s} {'seconds':>18s} {'peak RSS MB':>12s}")
+    for name, results in runs.items():
+        walls = sorted(w for w, _ in results)
+        rss = max((r for _, r in results if r is not None), default=None)
+        spread = f" ({walls[0]:.2f}-{walls[-1]:.2f})" if len(walls) > 1 else ""
+        print(f"{name:62s} {float(np.median(walls)):6.2f}{spread:>12s} "
+              f"{'' if rss is None else f'{rss:12.0f}':>12s}")
 
 
 def main() -> None:

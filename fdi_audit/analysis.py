@@ -5,6 +5,7 @@ This is the application layer the CLI calls; the numeric work is in ``pipeline``
 from __future__ import annotations
 
 import copy
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -143,6 +144,7 @@ class PieceStage1:
     def __init__(self, config: Config, path: str, target=None):
         self.config, self.path = config, path
         self.target = Collector() if target is None else target
+        self.beside = getattr(self.target, "beside", nullcontext)  # see ``stage2_thread``
         self.short: LogDataError | None = None
         self.pieces = self.analysed = 0
         self.lookback = 2 * config.detection.window  # see ``referenced``
@@ -172,7 +174,8 @@ class PieceStage1:
         self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
 
     def feed(self, u, y) -> None:
-        self.tracker.feed(u, y)
+        with self.beside():
+            self.tracker.feed(u, y)
         self.monitor.feed(u)
         self.samples += len(y)
         if self.samples >= min_samples(self.config):  # a shorter piece is one "gap" stretch

@@ -163,6 +163,9 @@ def analyze(
 
     Example: fdi-audit analyze run.mcap --plot run.png --annotate run-annotated.mcap
     """
+    from fdi_audit.hash_ahead import HashAhead
+
+    hashes = HashAhead(logs)  # first: it overlaps the imports and the registry's opening
     from fdi_audit.kernel import will_compile
     from fdi_audit.registry.persist import analyze_with_registry as run
     from fdi_audit.registry import Registry
@@ -186,7 +189,7 @@ def analyze(
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
                      progress=log_callback(bar, len(logs)), jobs=jobs,
-                     arrays=plot is not None or annotate is not None)
+                     arrays=plot is not None or annotate is not None, hashes=hashes)
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:
             typer.echo(f"fdi-audit: warning: {w}", err=True)

@@ -1,9 +1,17 @@
 """Stage 2 in a thread beside stage 1: the settled stretches of a log go to a
 ``stage2.Classifier`` through a queue, so clustering runs while the log is still read and
-tracked (stage 1's kernels and the CSV/MCAP parsers release the GIL)."""
+tracked.
+
+Stage 2 holds the GIL nearly all the time, and stage 1's Python parts (alignment, step
+statistics, the excitation check) release and retake it at every larger numpy call, waiting
+up to a switch interval each time: measured, stage 1 and 2 in two free-running threads took
+as long as one after the other. So stage 2 runs only while stage 1 is inside its kernel
+(``beside``), which releases the GIL and takes longer than stage 2 needs; it stops at the
+next few patterns when the kernel returns, and runs freely once stage 1 is done."""
 
 from __future__ import annotations
 
+import os
 import queue
 import sys
 import threading
@@ -12,28 +20,46 @@ from contextlib import contextmanager
 from fdi_audit.stage2 import Classifier
 
 
+#: patterns per step of stage 2: how long stage 1 may wait for it when its kernel returns
+STEP = 64
+
+
 class Stage2Thread:
     """A target for ``settling.Settler`` (``patterns``, ``stretch``) that applies the calls
-    to ``classifier`` in its own thread, in order. ``join()`` waits for them and returns
-    the classifier (or re-raises what it raised); ``cancel()`` drops the rest (a stream
-    pass that did not hold)."""
+    to ``classifier`` in its own thread, in order, while inside ``beside()``. ``join()``
+    lets it run to the end and returns the classifier (or re-raises what it raised);
+    ``cancel()`` drops the rest (a stream pass that did not hold)."""
 
     def __init__(self, classifier: Classifier):
         self.classifier = classifier
         self.calls: queue.SimpleQueue = queue.SimpleQueue()
         self.error: BaseException | None = None
-        self.cancelled = False
+        self.cancelled = self.finished = False
+        self.go = threading.Event()
         self.thread = threading.Thread(target=self.run, name="fdi-audit stage 2", daemon=True)
         self.thread.start()
 
-    def patterns(self, patterns: list) -> None:
-        self.calls.put((self.classifier.patterns, patterns))
+    @contextmanager
+    def beside(self):
+        """Let stage 2 run while inside (stage 1 in its GIL-free kernel)."""
+        self.go.set()
+        try:
+            yield
+        finally:
+            if not self.finished:
+                self.go.clear()
+
+    def patterns(self, patterns: list) -> None:  # equal to one call (``Classifier.patterns``)
+        for i in range(0, len(patterns), STEP):
+            self.calls.put((self.classifier.patterns, patterns[i:i + STEP]))
 
     def stretch(self, stretch) -> None:
         self.calls.put((self.classifier.stretch, stretch))
 
     def run(self) -> None:
+        yield_cores()
         while (call := self.calls.get()) is not None:
+            self.go.wait()
             if self.error is None and not self.cancelled:
                 try:
                     call[0](call[1])
@@ -42,14 +68,30 @@ class Stage2Thread:
 
     def cancel(self) -> None:
         self.cancelled = True
+        self.finish()
+
+    def finish(self) -> None:
+        """No more calls: run the queued ones freely."""
+        self.finished = True
+        self.go.set()
         self.calls.put(None)
 
     def join(self) -> Classifier:
-        self.calls.put(None)
+        self.finish()
         self.thread.join()
         if self.error is not None:
             raise self.error
         return self.classifier
+
+
+def yield_cores() -> None:
+    """Lower this thread's scheduling priority (Linux: nice is per thread): when stage 1's
+    kernel, the log reader and stage 2 all want one of two cores, stage 1 is the one that
+    sets the pace (measured: 7.0 s instead of 7.1-7.5 s for a 10 M-sample CSV)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+    except (AttributeError, OSError):  # not Linux, or not allowed: the same results, a bit slower
+        pass
 
 
 @contextmanager

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from fdi_audit.errors import LogReadError
+from fdi_audit.hash_ahead import file_sha256 as sha256_file  # noqa: F401 - the logs' own name for it
 from fdi_audit.logs.timeline import Timeline, seconds_of
 
 #: divisor that turns a time value in this unit into seconds
@@ -76,12 +76,6 @@ def check_sample_time(sample_time: float | None) -> float | None:
         raise LogReadError(f"sample time {sample_time!r} is not a positive number of seconds; "
                            f"pass --sample-time SECONDS, e.g. --sample-time 0.02")
     return ts
-
-
-def sha256_file(path: str | Path) -> str:
-    """Hex sha256 of the file's bytes, read in blocks."""
-    with open(path, "rb") as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def one_line(text: object, limit: int = 200) -> str:

@@ -77,9 +77,10 @@ def log_format(p: Path) -> str:
     raise LogReadError(f"{p.name}: unknown log format {suffix or '(no suffix)'!r}; {_SUPPORTED}")
 
 
-def content_sha256(path: str | Path) -> str:
-    """sha256 of a log file's bytes (the registry's identity of a log); raises like
-    ``read_log`` for a missing file or an unknown format."""
+def content_sha256(path: str | Path, known: str | None = None) -> str:
+    """sha256 of a log file's bytes (the registry's identity of a log), ``known`` if it was
+    computed already (``hash_ahead``); raises like ``read_log`` for a missing file or an
+    unknown format."""
     p = Path(path)
     log_format(p)
-    return sha256_file(p)
+    return known or sha256_file(p)

@@ -12,6 +12,7 @@ from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
+from fdi_audit.hash_ahead import HashAhead
 from fdi_audit.logs import content_sha256
 from fdi_audit.pipeline import feed_stage2
 from fdi_audit.registry import repository as repo
@@ -24,7 +25,8 @@ from fdi_audit.report.json_report import finite
 def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
                           selectors: Selectors = Selectors(), force: bool = False,
                           progress: Callable[[str], None] | None = None,
-                          jobs: int = 1, arrays: bool = False) -> AnalysisResult:
+                          jobs: int = 1, arrays: bool = False,
+                          hashes: HashAhead | None = None) -> AnalysisResult:
     """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
 
     Stage 1 runs on every log before the registry is written. With one job, streamed
@@ -40,8 +42,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     reported (its log is only read). With ``force`` the stored run is replaced: its patterns
     are first taken out of their clusters (``repository.remove_run``: exact counts and
     means, covariance by the pooled-statistics inverse, re-floored), then the log is
-    clustered afresh."""
-    shas = [content_sha256(p) for p in paths]
+    clustered afresh. ``hashes``: the logs' sha256 being computed ahead, if started."""
+    shas = [content_sha256(p, hashes.sha256(p) if hashes else None) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
         if stored_system is not None and paths:  # the model now; sample times once read
