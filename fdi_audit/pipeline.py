@@ -5,8 +5,10 @@ it cuts each converged stretch into disjoint tiles of N samples whose window est
 the patterns (decorrelated, so cluster statistics learn the real spread). Beside it an
 ``ExcitationMonitor`` checks the input window by window (fed the same blocks);
 ``finish_stage1`` marks its unexcited spans in the stretches (``fdi_audit.unexcited``), so
-they are never classified. Stage 2 (``classify``) runs the decision-directed clusterer over
-the patterns of one or more logs in order and turns stretches into segments."""
+they are never classified. Stage 2 (``classify``, i.e. ``stage2.Classifier`` fed whole
+stretches) runs the decision-directed clusterer over the patterns of one or more logs in
+order and turns stretches into segments; ``settling`` hands stage 1's stretches over as
+they settle, so stage 2 can run beside a streaming stage 1."""
 
 from __future__ import annotations
 

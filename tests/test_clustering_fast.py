@@ -40,10 +40,13 @@ def stage1():
                          base=p.params)
             out[name].append(run_stage1(r.u, r.y, cfg))
     out["synthetic"] = synthetic_logs(np.random.default_rng(15))  # a seed whose run has every path
+    # long stretches with a wide spread: dozens of guard-zone patterns pending at once
+    out["long"] = synthetic_logs(np.random.default_rng(1), n_logs=2, stretches=4, sizes=(150, 300),
+                                 spreads=(1.2, 1.5))
     return out
 
 
-def synthetic_logs(rng, n_logs=3, stretches=30, d=4):
+def synthetic_logs(rng, n_logs=3, stretches=30, d=4, sizes=(3, 9), spreads=(0.5, 1.0, 2.0, 4.0)):
     """Logs of converged stretches (3-8 patterns) around a few centres, each stretch with
     its own spread (0.5-4 times its covariance's): many patterns land in the guard zone,
     found clusters that the stretch's others then unify, or meet clusters of other logs."""
@@ -55,9 +58,9 @@ def synthetic_logs(rng, n_logs=3, stretches=30, d=4):
             log.append(Stretch("transition", k, k + 50))
             k += 50
             centre, scale = centres[rng.integers(len(centres))], 10.0 ** rng.uniform(-3, -1)
-            spread = rng.choice([0.5, 1.0, 2.0, 4.0])
+            spread = rng.choice(spreads)
             patterns = []
-            for _ in range(rng.integers(3, 9)):
+            for _ in range(rng.integers(*sizes)):
                 A = rng.normal(size=(d, d))
                 cov = scale ** 2 * (A @ A.T / d + 0.1 * np.eye(d))
                 x = centre + spread * np.linalg.cholesky(cov) @ rng.normal(size=d)
@@ -97,7 +100,7 @@ def assert_same_decisions(fast, ref):
 
 @pytest.mark.parametrize("config", [ClusteringConfig(), ClusteringConfig(r0=1e-4, floor=0.5),
                                     ClusteringConfig(max_condition=30.0)], ids=["default", "fixed-r0", "capped"])
-@pytest.mark.parametrize("case", [*CASES, "synthetic"])
+@pytest.mark.parametrize("case", [*CASES, "synthetic", "long"])
 def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
     logs = stage1[case]
     fast, ref = DecisionDirectedClusterer(config, 4), ReferenceClusterer(config, 4)
@@ -107,7 +110,7 @@ def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
     assert sum(len(s.patterns) for log in logs for s in log) > 20
 
 
-@pytest.mark.parametrize("first,then", [("servo-40", "servo-30"), ("synthetic", "msd-30")])
+@pytest.mark.parametrize("first,then", [("servo-40", "servo-30"), ("synthetic", "msd-30"), ("long", "synthetic")])
 def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, first, then):
     """As registry.persist runs it: clusters (no sources here yet) and pending patterns of an
     earlier analysis, then a new log."""
@@ -124,6 +127,35 @@ def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, fi
         ref.pending.append(ddc_reference.PendingPattern((-1, *p.key[1:]), p.x, p.cov, (-1, p.group[1])))
     assert_same_decisions(decide_patterns(stage1[then], fast), reference_classify(stage1[then], ref)[1])
     assert_same_clusterers(fast, ref)
+
+
+def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
+    """The identities above cover the batched re-decision only if it ran, with patterns
+    leaving the guard zone inside a batch and rows that add the excess (patterns of a log
+    the cluster has no member from: the registry case)."""
+    from fdi_audit.clustering.ddc import PendingPattern
+
+    batches = []
+    original = DecisionDirectedClusterer.distances_each
+
+    def counted(self, xs, covs, groups):
+        q, again = original(self, xs, covs, groups)
+        smallest = q.min(axis=1)
+        excess = any(self.set_source(g) or self.missing_rows() for g in dict.fromkeys(groups))
+        batches.append((len(xs), int(((smallest < self.accept) | (smallest >= self.new)).sum()), excess))
+        return q, again
+
+    monkeypatch.setattr(DecisionDirectedClusterer, "distances_each", counted)
+    decide_patterns(stage1["long"], DecisionDirectedClusterer(ClusteringConfig(), 4))
+    assert len(batches) > 100 and max(n for n, _, _ in batches) >= 20
+    assert any(left for _, left, _ in batches)
+    earlier = ReferenceClusterer(ClusteringConfig(), 4)
+    reference_classify(stage1["long"], earlier)
+    fast = DecisionDirectedClusterer(ClusteringConfig(), 4, earlier.clusters, earlier.next_id)
+    fast.pending = [PendingPattern((-1, *p.key[1:]), p.x, p.cov, (-1, p.group[1])) for p in earlier.pending]
+    batches.clear()
+    decide_patterns(stage1["synthetic"], fast)
+    assert any(excess for *_, excess in batches)
 
 
 def test_the_synthetic_logs_exercise_guards_unification_and_other_logs(stage1):

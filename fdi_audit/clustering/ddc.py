@@ -33,6 +33,10 @@ def lazy_module(name: str):
 fused = lazy_module("fdi_audit.clustering.fused")
 
 
+#: pending patterns from which ``first_to_leave`` decides them in one batch
+BATCH = 8
+
+
 @dataclass(frozen=True)
 class Decision:
     """What happened to one pattern: "join" cluster, "new" (founded cluster) or "guard"
@@ -80,6 +84,7 @@ class DecisionDirectedClusterer:
         self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
         self.factors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id -> (r0, L, L^-1)
         self.stack: StackedClusters | None = None  # built by ``nearest``, dropped when clusters come or go
+        self.pending_stack: tuple | None = None  # see ``stacked_pending``
 
     def set_source(self, group: Hashable) -> None:
         if group is not self.group:
@@ -111,31 +116,73 @@ class DecisionDirectedClusterer:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
         no finite Q). One batched solve and one batched dot over all clusters (the same
         LAPACK and BLAS calls per cluster as ``distance``)."""
-        clusters = self.clusters
-        if not clusters:
+        if not self.clusters:
             return None, np.inf
-        stack = self.stack
-        if stack is None:
-            stack = self.stack = StackedClusters(clusters)
+        stack = self.stacked()
         diffs = x - stack.means
-        metrics = stack.covariances
-        missing = stack.missing.get(self.source)
-        if missing is None:  # the rows whose metric adds the excess (``metric``)
-            missing = [i for i, c in enumerate(clusters) if self.source not in self.sources.get(c.id, ())]
-            stack.missing[self.source] = missing
-        if missing:
-            metrics = metrics.copy()
-            for i in missing:
-                metrics[i] = self.metric(clusters[i], cov)
+        metrics = self.with_excess(stack.covariances, cov, copy=True)
         rhs = diffs[..., None]
         q = (diffs[:, None, :] @ lapack.solve(metrics, rhs, check=False)).ravel().tolist()
+        return self.smallest(q, lambda: (diffs[:, None, :] @ np.linalg.solve(metrics, rhs)).ravel().tolist())
+
+    def stacked_pending(self, rest: list[PendingPattern]) -> tuple[np.ndarray, np.ndarray]:
+        """xs (P, d) and covs (P, d, d) of ``rest``, kept while the same patterns wait (the
+        pending list mostly stays as it was from one re-decision to the next)."""
+        kept = self.pending_stack  # (the patterns themselves, so that none is freed and replaced)
+        if kept is None or len(kept[0]) != len(rest) or any(a is not b for a, b in zip(kept[0], rest)):
+            kept = self.pending_stack = (rest, np.array([p.x for p in rest]), np.array([p.cov for p in rest]))
+        return kept[1], kept[2]
+
+    def distances_each(self, xs: np.ndarray, covs: np.ndarray, groups: list):
+        """Q of each pattern xs[i] (d,), covs[i] (d, d) of group groups[i] to every cluster,
+        the clusters as they are: (q (P, K), again) in one batched solve and dot (per pattern
+        and cluster the same LAPACK and BLAS calls as ``nearest``); ``again(i)`` gives row i
+        as a list through numpy.linalg (see ``smallest``)."""
+        stack = self.stacked()
+        diffs = xs[:, None, :] - stack.means  # (P, K, d)
+        metrics = np.repeat(stack.covariances[None], len(xs), axis=0)
+        for group in dict.fromkeys(groups):
+            self.set_source(group)
+            if self.missing_rows():
+                for i in (i for i, g in enumerate(groups) if g == group):
+                    self.with_excess(metrics[i], covs[i], copy=False)
+        rhs = diffs[..., None]
+        q = (diffs[..., None, :] @ lapack.solve(metrics, rhs, check=False)).reshape(len(xs), -1)
+        return q, lambda i: (diffs[i][:, None, :] @ np.linalg.solve(metrics[i], rhs[i])).ravel().tolist()
+
+    def stacked(self) -> StackedClusters:
+        if self.stack is None:
+            self.stack = StackedClusters(self.clusters)
+        return self.stack
+
+    def missing_rows(self) -> list[int]:
+        """The stacked rows of the clusters without a member from the current source."""
+        missing = self.stack.missing.get(self.source)
+        if missing is None:
+            missing = [i for i, c in enumerate(self.clusters) if self.source not in self.sources.get(c.id, ())]
+            self.stack.missing[self.source] = missing
+        return missing
+
+    def with_excess(self, metrics: np.ndarray, cov: np.ndarray, copy: bool) -> np.ndarray:
+        """The clusters' covariances ``metrics`` (K, d, d) with ``metric``'s excess of
+        ``cov`` added in the ``missing_rows`` (in a copy if ``copy`` and there are any)."""
+        missing = self.missing_rows()
+        if missing and copy:
+            metrics = metrics.copy()
+        for i in missing:
+            metrics[i] = self.metric(self.clusters[i], cov)
+        return metrics
+
+    def smallest(self, q: list[float], again) -> tuple[ClusterState | None, float]:
+        """The cluster with the smallest of the distances ``q`` (one per cluster) and that
+        distance; ``again()`` gives q through numpy.linalg, which raises if a solve failed."""
         finite = q
         total = sum(q)
         if total != total:  # a NaN: numpy.linalg raises if a solve failed, else gives the same
-            q = (diffs[:, None, :] @ np.linalg.solve(metrics, rhs)).ravel().tolist()
+            q = again()
             finite = [np.inf if v != v else v for v in q]  # NaN never wins
         j = finite.index(min(finite))
-        return (clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
+        return (self.clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
 
     def decide(self, x: np.ndarray, cov: np.ndarray) -> Decision:
         """Eq. 10, 12, 13 without changing any cluster."""
@@ -216,17 +263,42 @@ class DecisionDirectedClusterer:
         return cluster
 
     def resolve_pending(self) -> None:
-        """Re-decide guard-zone patterns after the clusters changed; keep the undecided."""
+        """Re-decide guard-zone patterns after the clusters changed; keep the undecided.
+        A pass decides the pending patterns in order, the clusters changing after each one
+        that leaves the guard zone (``first_to_leave``)."""
         changed = True
         while changed and self.pending:
             changed = False
-            for p in list(self.pending):
+            last = self.pending[-1].group  # the source deciding one by one leaves set
+            i = 0
+            while (found := self.first_to_leave(self.pending[i:])) is not None:
+                k, decision = found
+                p = self.pending.pop(i + k)
+                self.set_source(p.group)
+                self.resolved[p.key] = self.apply(decision, p.x, p.cov)
+                changed = True
+                i += k
+            self.set_source(last)
+
+    def first_to_leave(self, rest: list[PendingPattern]) -> tuple[int, Decision] | None:
+        """The first of the pending patterns ``rest`` that leaves the guard zone with the
+        clusters as they are, and its decision (None if none does). Many (a long stretch's
+        guard patterns, re-decided after every pattern) are decided in one batch."""
+        if len(rest) < BATCH or not self.clusters:
+            for k, p in enumerate(rest):
                 self.set_source(p.group)
                 decision = self.decide(p.x, p.cov)
                 if decision.action != "guard":
-                    self.pending.remove(p)
-                    self.resolved[p.key] = self.apply(decision, p.x, p.cov)
-                    changed = True
+                    return k, decision
+            return None
+        q, again = self.distances_each(*self.stacked_pending(rest), [p.group for p in rest])
+        smallest = q.min(axis=1)  # NaN where a solve failed: decided one by one below
+        for k in np.flatnonzero(~((smallest >= self.accept) & (smallest < self.new))).tolist():
+            self.set_source(rest[k].group)
+            decision = self.judge(*self.smallest(q[k].tolist(), lambda k=k: again(k)))
+            if decision.action != "guard":
+                return k, decision
+        return None
 
     def close_group(self, group: Hashable, segment_clusters: set[int] = frozenset()) -> None:
         """Decide the guard-zone patterns of a finished segment together: their pooled mean
