@@ -113,8 +113,10 @@ def test_undecided_long_cells_are_converted_by_python(tmp_path):
     t, u, y = _read(p)
     assert _same_bits(u, [float(s) for s in texts]) and _same_bits(y, [float(s) for s in texts[::-1]])
     buf = np.frombuffer(body.encode(), np.uint8)
-    out = np.empty((3, len(texts)), np.uint64)
-    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out, np.empty((0, 4), np.int64))
+    out, counts = np.empty((3, len(texts))), np.zeros(2, np.int64)
+    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out, np.empty((0, 4), np.int64),
+                               counts)
+    assert counts.tolist() == [len(texts), len(buf)]
     assert n > 64  # most are undecided by their first 19 digits
 
 
@@ -172,3 +174,29 @@ def test_ties_are_decided_by_the_digits_beyond_the_19th(tmp_path):
     _, u, _ = _read(p)
     assert _same_bits(u, [float(c) for c in cells])
     assert len({abs(float(c)) for c in cells}) == 2  # both neighbours occur
+
+
+@pytest.mark.parametrize("note", ['a"b', "a#b", "\u00e9", "a\rb", "\r"])
+def test_bytes_the_general_parser_treats_specially_in_unread_cells_are_unusual(tmp_path, note):
+    p = tmp_path / "run.csv"
+    p.write_bytes(f"t,note,u,y\n0,x,1,2\n1,{note},1,2\n2,x,1,2\n".encode())
+    with pytest.raises(csv_fast.Unusual):
+        _read(p)
+
+
+@pytest.mark.parametrize("end", ["", "\r\n", "\n"])
+def test_a_last_row_without_lf_is_read_but_a_lone_cr_at_the_end_is_unusual(tmp_path, end):
+    p = _write(tmp_path, "t,note,u,y\n0,x,1,2\n1,x,3,4" + end)
+    assert _same_bits(_read(p)[2], [2.0, 4.0])
+    p.write_bytes(b"t,note,u,y\n0,x,1,2\n1,x,3,4\r")
+    with pytest.raises(csv_fast.Unusual):
+        _read(p)
+
+
+def test_each_block_hands_out_arrays_of_its_own(tmp_path):
+    """The reader reuses its buffers; the arrays it yields must not change afterwards."""
+    body = "".join(f"{k * 0.5},{k},{-k}\n" for k in range(3000))
+    p = _write(tmp_path, "t,u,y\n" + body)
+    parts = list(csv_fast.blocks(p, csv_fast.sniff(p, "t", "u", "y", None), 997))
+    assert len(parts) > 50 and all(a.base is None for part in parts for a in part)
+    assert _same_bits(np.concatenate([u for _, u, _ in parts]), np.arange(3000.0))

@@ -26,6 +26,7 @@ from fdi_audit.logs.csv_reader import _delimiter, columns_of
 BLOCK_BYTES = 1 << 21
 _SLOW_CELLS = 64  #: room for cells Python converts, per block (more: the block is parsed again)
 _BOM = b"\xef\xbb\xbf"
+_LF, _CR = 10, 13
 
 
 class Unusual(Exception):
@@ -91,58 +92,79 @@ def blocks(path: Path, layout: Layout, block_bytes: int = BLOCK_BYTES
     """(time or None, u, y) float64 arrays, shape (m,) each, per block of whole rows, all
     finite; raises Unusual on any row the general parser might read differently."""
     cols = sorted({c for c in (layout.time, layout.input, layout.output) if c is not None})
-    want = np.array(cols, dtype=np.int64)
+    parse = _BlockParser(layout, np.array(cols, dtype=np.int64))
     rows = 0
     with open(path, "rb", buffering=0) as f:  # one read call (one GIL release) per block
         f.seek(layout.offset)
-        for chunk in _whole_rows(f, block_bytes):
-            _check(chunk)
-            if not chunk.endswith(b"\n"):  # the last row
-                chunk += b"\n"
-            values = _parse(chunk, layout, want)
+        for values in _whole_rows(f, block_bytes, parse):
             arrays = dict(zip(cols, values))
-            rows += values.shape[1]
+            rows += len(values[0])
             yield (None if layout.time is None else arrays[layout.time],
                    arrays[layout.input], arrays[layout.output])
     if rows == 0:
         raise Unusual
 
 
-def _whole_rows(f, block_bytes: int) -> Iterator[bytes]:
-    """The bytes of ``f`` from its position in blocks of about ``block_bytes`` that end in
-    LF, but for the last one if the file does not."""
-    rest = b""
-    while True:
-        data = f.read(block_bytes)
-        chunk = rest + data
-        cut = chunk.rfind(b"\n") + 1 if data else len(chunk)
-        chunk, rest = chunk[:cut], chunk[cut:]
-        if chunk:
-            yield chunk
-        elif not data:
-            return
+class _BlockParser:
+    """The kernel's call on a block, with output and scratch arrays reused across blocks."""
 
+    def __init__(self, layout: Layout, want: np.ndarray) -> None:
+        from fdi_audit.logs import csv_kernels  # numba: only when a CSV is read
 
-def _parse(chunk: bytes, layout: Layout, want: np.ndarray) -> np.ndarray:
-    """The wanted columns of the rows in ``chunk``, float64 of shape (len(want), rows)."""
-    from fdi_audit.logs import csv_kernels as kernels  # numba: only when a CSV is read
+        self.kernels, self.want = csv_kernels, want
+        self.delimiter, self.fields = ord(layout.delimiter), layout.fields
+        self.min_row = layout.fields + len(want)  # bytes: a delimiter or LF per field, a digit per wanted one
+        self.out = np.empty((len(want), 0))
+        self.slow = np.empty((_SLOW_CELLS, 4), dtype=np.int64)
+        self.counts = np.zeros(2, dtype=np.int64)
 
-    buf = np.frombuffer(chunk, dtype=np.uint8)
-    out = np.empty((len(want), chunk.count(b"\n")), dtype=np.float64)
-    args = buf, ord(layout.delimiter), layout.fields, want, out.view(np.uint64)
-    slow = np.empty((_SLOW_CELLS, 4), dtype=np.int64)
-    n = kernels.parse_rows(*args, slow)
-    if n > len(slow):
-        slow = np.empty((n, 4), dtype=np.int64)
-        n = kernels.parse_rows(*args, slow)
-    if n == kernels.UNUSUAL:
-        raise Unusual
-    for c, row, start, stop in slow[:n].tolist():
-        value = float(chunk[start:stop])
-        if not math.isfinite(value):
+    def __call__(self, buf: np.ndarray) -> tuple[list[np.ndarray], int]:
+        """The wanted columns of the whole rows of ``buf`` (uint8), fresh float64 arrays of
+        shape (rows,), and the bytes those rows take (0: ``buf`` has no LF)."""
+        rows_max = len(buf) // self.min_row + 1
+        if self.out.shape[1] < rows_max:
+            self.out = np.empty((len(self.want), rows_max))
+        args = buf, self.delimiter, self.fields, self.want, self.out
+        n = self.kernels.parse_rows(*args, self.slow, self.counts)
+        if n > len(self.slow):
+            self.slow = np.empty((n, 4), dtype=np.int64)
+            n = self.kernels.parse_rows(*args, self.slow, self.counts)
+        if n == self.kernels.UNUSUAL:
             raise Unusual
-        out[c, row] = value
-    return out
+        rows, used = self.counts.tolist()
+        for c, row, start, stop in self.slow[:n].tolist():
+            value = float(buf[start:stop].tobytes())
+            if not math.isfinite(value):
+                raise Unusual
+            self.out[c, row] = value
+        return [self.out[c, :rows].copy() for c in range(len(self.want))], used
+
+
+def _whole_rows(f, block_bytes: int, parse: _BlockParser) -> Iterator[list[np.ndarray]]:
+    """``parse``'s columns of each block of whole rows read from ``f`` (from its position)
+    into one buffer of about ``block_bytes`` (larger if a row needs it). The bytes after a
+    block's last LF move to the front for the next read; a last row without LF is given one."""
+    buf = np.empty(block_bytes + 1, dtype=np.uint8)  # + 1: room for that LF
+    held = 0
+    while True:
+        if held == len(buf) - 1:  # a row longer than the buffer
+            buf = np.concatenate([buf, np.empty(len(buf), dtype=np.uint8)])
+        n = f.readinto(memoryview(buf)[held:len(buf) - 1])
+        total = held + n
+        if n == 0:
+            if total == 0:
+                return
+            if buf[total - 1] == _CR:  # a lone CR, which the general parser reads as LF
+                raise Unusual
+            buf[total] = _LF
+            total += 1
+        values, used = parse(buf[:total])
+        if used:
+            yield values
+        held = total - used
+        buf[:held] = buf[used:total]  # numpy copies through a temporary where they overlap
+        if n == 0:
+            return
 
 
 def prefetched(items: Iterator, depth: int = 2) -> Iterator:
@@ -183,11 +205,3 @@ def prefetched(items: Iterator, depth: int = 2) -> Iterator:
             yield item
     finally:
         stop.set()
-
-
-def _check(chunk: bytes) -> None:
-    """Bytes the general parser treats specially: non-ASCII (UTF-8 check), quotes, comments,
-    lone carriage returns."""
-    if not chunk.isascii() or b'"' in chunk or b"#" in chunk \
-            or (b"\r" in chunk and chunk.count(b"\r") != chunk.count(b"\r\n")):
-        raise Unusual

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numba.cpython.unsafe.numbers import leading_zeros  # LLVM's ctlz: one instruction
 
 Q_MIN, Q_MAX = -342, 308
 MAX_DIGITS = 19  #: significant digits a uint64 significand holds (10**19 < 2**64)
@@ -68,9 +69,7 @@ def eisel_lemire(w, q, negative, hi_table, lo_table):
     elif q > Q_MAX:
         bits = _U(0x7FF) << _U(52)
     else:
-        lz = 0
-        while (w << _U(lz)) >> _U(63) == _U(0):
-            lz += 1
+        lz = np.int64(leading_zeros(w))
         w = w << _U(lz)
         i = q - Q_MIN
         high, low = _mul128(w, hi_table[i])
