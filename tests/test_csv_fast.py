@@ -200,3 +200,18 @@ def test_each_block_hands_out_arrays_of_its_own(tmp_path):
     parts = list(csv_fast.blocks(p, csv_fast.sniff(p, "t", "u", "y", None), 997))
     assert len(parts) > 50 and all(a.base is None for part in parts for a in part)
     assert _same_bits(np.concatenate([u for _, u, _ in parts]), np.arange(3000.0))
+
+
+def test_digit_runs_of_every_length_anywhere_in_a_block(tmp_path):
+    """The kernel reads digits eight bytes at a time but byte by byte near a block's end:
+    runs of 1-24 digits before and after the point, at every offset from that end."""
+    rng = np.random.default_rng(5)
+    run = lambda n: "".join(rng.choice(list("0123456789"), n))  # noqa: E731
+    cells = [f"{run(a)}.{run(b)}" for a in range(1, 25) for b in (0, 1, 7, 8, 9, 16, 17)]
+    cells += [f"-{run(a)}e-{run(2)}" for a in range(1, 25)]
+    body = "".join(f"{k},{c},{c}\n" for k, c in enumerate(cells))
+    p = _write(tmp_path, "t,u,y\n" + body)
+    expected = [float(c) for c in cells]
+    for block in [*range(30, 60), csv_fast.BLOCK_BYTES]:
+        _, u, y = _read(p, block)
+        assert _same_bits(u, expected) and _same_bits(y, expected)

@@ -13,7 +13,9 @@ The scanners need no end checks: every row ends in LF, which no scanner steps ov
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from fdi_audit.logs.mcap_decimal import (MAX_DIGITS, POW5_HI, POW5_LO, eisel_lemire,
                                          exponent_digits, significant_digits)
@@ -24,21 +26,56 @@ _PLUS, _MINUS, _DOT, _E, _e = 43, 45, 46, 69, 101
 _EXPONENT_MASK = np.uint64(0x7FF) << np.uint64(52)
 _EXACT_INT = np.uint64(1 << 53)  #: integers up to this are exact doubles
 _POW10 = np.array([10.0 ** k for k in range(23)])  #: exact doubles 10**0 .. 10**22
+_U = np.uint64
+_HIGH_NIBBLES, _SIXES = _U(0xF0F0F0F0F0F0F0F0), _U(0x0606060606060606)
+_THREES, _ZEROS = _U(0x3333333333333333), _U(0x3030303030303030)
+_BYTES_0_4 = _U(0x000000FF000000FF)
+_MUL_100_1E6, _MUL_1_1E4 = _U(100 + (1000000 << 32)), _U(1 + (10000 << 32))
+
+
+@njit(cache=True, inline="always")
+def _at(buf, i):
+    """buf[i] for an ``i`` known to be >= 0: numba adds a negative-index fix-up to every
+    signed index, not to unsigned ones (~6 % of the kernel's time)."""
+    return buf[np.uint64(i)]
 
 
 @njit(cache=True, inline="always")
 def _blanks(buf, i, delimiter):
     """The first position from ``i`` that is not a space (or a tab, if tabs do not delimit)."""
-    while buf[i] == _SPACE or (buf[i] == _TAB and delimiter != _TAB):
+    while _at(buf, i) == _SPACE or (_at(buf, i) == _TAB and delimiter != _TAB):
         i += 1
     return i
 
 
+@intrinsic
+def _eight_bytes(typingctx, buf, i):
+    """buf[i:i + 8] as a little-endian uint64, one unaligned load (the caller checks that
+    the bytes exist; numba's indexing would add a negative-index check per byte)."""
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        pointer = builder.bitcast(builder.gep(data, [args[1]]), ir.IntType(64).as_pointer())
+        return builder.load(pointer, align=1)
+
+    return types.uint64(buf, i), codegen
+
+
 @njit(cache=True, inline="always")
 def _digits(buf, i, w):
-    """The digits from ``i`` appended to ``w`` (uint64, wraps beyond 19 digits): (stop, w)."""
-    while 48 <= buf[i] <= 57:
-        w = w * np.uint64(10) + np.uint64(buf[i] - 48)
+    """The digits from ``i`` appended to ``w`` (uint64, wraps beyond 19 digits): (stop, w).
+    Eight at a time while there are (SWAR, as fast_float does), then one by one."""
+    while i + 8 <= len(buf):
+        v = _eight_bytes(buf, i)
+        if (v & _HIGH_NIBBLES) | (((v + _SIXES) & _HIGH_NIBBLES) >> _U(4)) != _THREES:
+            break  # not eight digits
+        v = v - _ZEROS
+        v = v * _U(10) + (v >> _U(8))  # pairs of digits in every other byte
+        v = ((v & _BYTES_0_4) * _MUL_100_1E6 + ((v >> _U(16)) & _BYTES_0_4) * _MUL_1_1E4) >> _U(32)
+        w = w * _U(100000000) + (v & _U(0xFFFFFFFF))
+        i += 8
+    while 48 <= _at(buf, i) <= 57:
+        w = w * _U(10) + _U(_at(buf, i) - 48)
         i += 1
     return i, w
 
@@ -49,7 +86,7 @@ def _long_significand(buf, i, end):
     (w, decimal exponent of its last digit in w, dropped non-zero digits)."""
     i, w, digits, dropped, _ = significant_digits(buf, i, end, np.uint64(0), 0, False)
     q = max(digits - MAX_DIGITS, 0)  # integer digits beyond the significand's scale it up
-    if buf[i] == _DOT:
+    if _at(buf, i) == _DOT:
         beyond = max(digits - MAX_DIGITS, 0)
         i, w, digits, dropped, n_frac = significant_digits(buf, i + 1, end, w, digits, dropped)
         q -= n_frac - (max(digits - MAX_DIGITS, 0) - beyond)  # fraction digits in w
@@ -65,13 +102,12 @@ def _cell(buf, i, delimiter, out, bits, c, row):
     written is then meaningless)."""
     end = len(buf)
     i = _blanks(buf, i, delimiter)
-    negative = buf[i] == _MINUS
-    if buf[i] == _PLUS or buf[i] == _MINUS:
-        i += 1
+    negative = _at(buf, i) == _MINUS
+    i += np.int64(negative or _at(buf, i) == _PLUS)  # no branch: signs are unpredictable
     start = i
     i, w = _digits(buf, i, np.uint64(0))
     n_int, n_frac = i - start, 0
-    if buf[i] == _DOT:
+    if _at(buf, i) == _DOT:
         i, w = _digits(buf, i + 1, w)
         n_frac = i - start - n_int - 1
     if n_int + n_frac == 0:
@@ -79,21 +115,21 @@ def _cell(buf, i, delimiter, out, bits, c, row):
     q, dropped = -n_frac, False
     if n_int + n_frac > MAX_DIGITS:  # rare: w may have wrapped; read again digit by digit
         w, q, dropped = _long_significand(buf, start, end)
-    if buf[i] == _e or buf[i] == _E:
+    if _at(buf, i) == _e or _at(buf, i) == _E:
         i += 1
-        negative_exponent = buf[i] == _MINUS
-        if buf[i] == _PLUS or buf[i] == _MINUS:
+        negative_exponent = _at(buf, i) == _MINUS
+        if _at(buf, i) == _PLUS or _at(buf, i) == _MINUS:
             i += 1
         i, e, n_exp = exponent_digits(buf, i, end)
         if n_exp == 0:
             return -1, False
         q += -e if negative_exponent else e
     i = _blanks(buf, i, delimiter)
-    if buf[i] == _CR:
+    if _at(buf, i) == _CR:
         i += 1
-        if buf[i] != _LF:
+        if _at(buf, i) != _LF:
             return -1, False
-    elif buf[i] != _LF and buf[i] != delimiter:
+    elif _at(buf, i) != _LF and _at(buf, i) != delimiter:
         return -1, False
     if not dropped and w <= _EXACT_INT and -22 <= q <= 22:
         # Clinger's fast path: w and 10**|q| are exact doubles, so one IEEE operation rounds
@@ -113,9 +149,9 @@ def _cell(buf, i, delimiter, out, bits, c, row):
 def _skip(buf, i, delimiter):
     """The position of the delimiter or LF that ends the unwanted cell at ``i``; -1 if the
     cell has a byte the general parser treats specially."""
-    while buf[i] != delimiter and buf[i] != _LF:
-        b = buf[i]
-        if b >= 128 or b == _QUOTE or b == _HASH or (b == _CR and buf[i + 1] != _LF):
+    while _at(buf, i) != delimiter and _at(buf, i) != _LF:
+        b = _at(buf, i)
+        if b >= 128 or b == _QUOTE or b == _HASH or (b == _CR and _at(buf, i + 1) != _LF):
             return -1
         i += 1
     return i
@@ -162,7 +198,7 @@ def parse_rows(buf, delimiter, fields, want, out, slow, counts):
                 if i < 0:
                     return UNUSUAL
             f += 1
-            if rows[i] == _LF:
+            if _at(rows, i) == _LF:
                 break
             if f == fields:  # a delimiter after the last field
                 return UNUSUAL
