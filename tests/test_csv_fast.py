@@ -114,8 +114,8 @@ def test_undecided_long_cells_are_converted_by_python(tmp_path):
     assert _same_bits(u, [float(s) for s in texts]) and _same_bits(y, [float(s) for s in texts[::-1]])
     buf = np.frombuffer(body.encode(), np.uint8)
     out, counts = np.empty((3, len(texts))), np.zeros(2, np.int64)
-    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out, np.empty((0, 4), np.int64),
-                               counts)
+    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out,
+                               np.empty((0, 4), np.int64), counts)
     assert counts.tolist() == [len(texts), len(buf)]
     assert n > 64  # most are undecided by their first 19 digits
 
@@ -215,3 +215,18 @@ def test_digit_runs_of_every_length_anywhere_in_a_block(tmp_path):
     for block in [*range(30, 60), csv_fast.BLOCK_BYTES]:
         _, u, y = _read(p, block)
         assert _same_bits(u, expected) and _same_bits(y, expected)
+
+
+def test_kernel_parses_up_to_the_last_lf_and_refuses_an_output_too_small():
+    from fdi_audit.logs import csv_kernels
+
+    def parse(text: bytes, capacity: int):
+        out, counts = np.zeros((2, capacity)), np.zeros(2, np.int64)
+        n = csv_kernels.parse_rows(np.frombuffer(text, np.uint8), ord(","), 2, np.array([0, 1]),
+                                   out, np.empty((4, 4), np.int64), counts)
+        return n, counts.tolist(), out
+
+    n, counts, out = parse(b"1,2\n3.5,-4e1\n5,6", 3)
+    assert n == 0 and counts == [2, 13] and out[:, :2].tolist() == [[1, 3.5], [2, -40]]
+    assert parse(b"1,2", 3)[:2] == (0, [0, 0])  # no whole row yet
+    assert parse(b"1,2\n3,4\n", 1)[0] == csv_kernels.UNUSUAL

@@ -113,7 +113,8 @@ class _BlockParser:
 
         self.kernels, self.want = csv_kernels, want
         self.delimiter, self.fields = ord(layout.delimiter), layout.fields
-        self.min_row = layout.fields + len(want)  # bytes: a delimiter or LF per field, a digit per wanted one
+        # the fewest bytes of a row: a delimiter or LF per field, a digit per wanted one
+        self.min_row = layout.fields + len(want)
         self.out = np.empty((len(want), 0))
         self.slow = np.empty((_SLOW_CELLS, 4), dtype=np.int64)
         self.counts = np.zeros(2, dtype=np.int64)
