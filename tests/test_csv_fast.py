@@ -198,7 +198,8 @@ def test_each_block_hands_out_arrays_of_its_own(tmp_path):
     body = "".join(f"{k * 0.5},{k},{-k}\n" for k in range(3000))
     p = _write(tmp_path, "t,u,y\n" + body)
     parts = list(csv_fast.blocks(p, csv_fast.sniff(p, "t", "u", "y", None), 997))
-    assert len(parts) > 50 and all(a.base is None for part in parts for a in part)
+    arrays = [a for part in parts for a in part]
+    assert len(parts) > 50 and not any(np.shares_memory(a, b) for a, b in zip(arrays, arrays[3:]))
     assert _same_bits(np.concatenate([u for _, u, _ in parts]), np.arange(3000.0))
 
 

@@ -120,25 +120,24 @@ class _BlockParser:
         self.counts = np.zeros(2, dtype=np.int64)
 
     def __call__(self, buf: np.ndarray) -> tuple[list[np.ndarray], int]:
-        """The wanted columns of the whole rows of ``buf`` (uint8), fresh float64 arrays of
-        shape (rows,), and the bytes those rows take (0: ``buf`` has no LF)."""
+        """The wanted columns of the whole rows of ``buf`` (uint8), float64 of shape (rows,)
+        each (rows of one array new for this block), and the bytes those rows take (0: ``buf`` has no LF)."""
         rows_max = len(buf) // self.min_row + 1
         if self.out.shape[1] < rows_max:
             self.out = np.empty((len(self.want), rows_max))
         args = buf, self.delimiter, self.fields, self.want, self.out
-        n = self.kernels.parse_rows(*args, self.slow, self.counts)
+        n, values = self.kernels.parse_block(*args, self.slow, self.counts)
         if n > len(self.slow):
             self.slow = np.empty((n, 4), dtype=np.int64)
-            n = self.kernels.parse_rows(*args, self.slow, self.counts)
+            n, values = self.kernels.parse_block(*args, self.slow, self.counts)
         if n == self.kernels.UNUSUAL:
             raise Unusual
-        rows, used = self.counts.tolist()
         for c, row, start, stop in self.slow[:n].tolist():
             value = float(buf[start:stop].tobytes())
             if not math.isfinite(value):
                 raise Unusual
-            self.out[c, row] = value
-        return [self.out[c, :rows].copy() for c in range(len(self.want))], used
+            values[c, row] = value
+        return list(values), int(self.counts[1])
 
 
 def _whole_rows(f, block_bytes: int, parse: _BlockParser) -> Iterator[list[np.ndarray]]:

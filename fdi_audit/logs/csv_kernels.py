@@ -209,3 +209,12 @@ def parse_rows(buf, delimiter, fields, want, out, slow, counts):
         row += 1
     counts[0] = row
     return n_slow
+
+
+@njit(cache=True, nogil=True)
+def parse_block(buf, delimiter, fields, want, out, slow, counts):
+    """``parse_rows``, and a fresh copy of the rows it parsed, shape (len(want), rows): made
+    here, without the GIL (numpy's copies release and re-take it, each a wait of up to the
+    switch interval while another thread holds it). Returns (its result, the copy)."""
+    n = parse_rows(buf, delimiter, fields, want, out, slow, counts)
+    return n, out[:, :counts[0]].copy()
