@@ -51,7 +51,10 @@ def _blanks(buf, i, delimiter):
 @intrinsic
 def _eight_bytes(typingctx, buf, i):
     """buf[i:i + 8] as a little-endian uint64, one unaligned load (the caller checks that
-    the bytes exist; numba's indexing would add a negative-index check per byte)."""
+    the bytes exist; numba's indexing would add a negative-index check per byte). ``buf``:
+    a contiguous uint8 array."""
+    if not (isinstance(buf, types.Array) and buf.dtype == types.uint8 and buf.layout == "C"):
+        return None
 
     def codegen(context, builder, signature, args):
         data = context.make_array(signature.args[0])(context, builder, args[0]).data
