@@ -113,8 +113,10 @@ def test_undecided_long_cells_are_converted_by_python(tmp_path):
     t, u, y = _read(p)
     assert _same_bits(u, [float(s) for s in texts]) and _same_bits(y, [float(s) for s in texts[::-1]])
     buf = np.frombuffer(body.encode(), np.uint8)
-    out = np.empty((3, len(texts)), np.uint64)
-    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out, np.empty((0, 4), np.int64))
+    out, counts = np.empty((3, len(texts))), np.zeros(2, np.int64)
+    n = csv_kernels.parse_rows(buf, ord(","), 4, np.array([0, 1, 3]), out,
+                               np.empty((0, 4), np.int64), counts)
+    assert counts.tolist() == [len(texts), len(buf)]
     assert n > 64  # most are undecided by their first 19 digits
 
 
@@ -172,3 +174,60 @@ def test_ties_are_decided_by_the_digits_beyond_the_19th(tmp_path):
     _, u, _ = _read(p)
     assert _same_bits(u, [float(c) for c in cells])
     assert len({abs(float(c)) for c in cells}) == 2  # both neighbours occur
+
+
+@pytest.mark.parametrize("note", ['a"b', "a#b", "\u00e9", "a\rb", "\r"])
+def test_bytes_the_general_parser_treats_specially_in_unread_cells_are_unusual(tmp_path, note):
+    p = tmp_path / "run.csv"
+    p.write_bytes(f"t,note,u,y\n0,x,1,2\n1,{note},1,2\n2,x,1,2\n".encode())
+    with pytest.raises(csv_fast.Unusual):
+        _read(p)
+
+
+@pytest.mark.parametrize("end", ["", "\r\n", "\n"])
+def test_a_last_row_without_lf_is_read_but_a_lone_cr_at_the_end_is_unusual(tmp_path, end):
+    p = _write(tmp_path, "t,note,u,y\n0,x,1,2\n1,x,3,4" + end)
+    assert _same_bits(_read(p)[2], [2.0, 4.0])
+    p.write_bytes(b"t,note,u,y\n0,x,1,2\n1,x,3,4\r")
+    with pytest.raises(csv_fast.Unusual):
+        _read(p)
+
+
+def test_each_block_hands_out_arrays_of_its_own(tmp_path):
+    """The reader reuses its buffers; the arrays it yields must not change afterwards."""
+    body = "".join(f"{k * 0.5},{k},{-k}\n" for k in range(3000))
+    p = _write(tmp_path, "t,u,y\n" + body)
+    parts = list(csv_fast.blocks(p, csv_fast.sniff(p, "t", "u", "y", None), 997))
+    arrays = [a for part in parts for a in part]
+    assert len(parts) > 50 and not any(np.shares_memory(a, b) for a, b in zip(arrays, arrays[3:]))
+    assert _same_bits(np.concatenate([u for _, u, _ in parts]), np.arange(3000.0))
+
+
+def test_digit_runs_of_every_length_anywhere_in_a_block(tmp_path):
+    """The kernel reads digits eight bytes at a time but byte by byte near a block's end:
+    runs of 1-24 digits before and after the point, at every offset from that end."""
+    rng = np.random.default_rng(5)
+    run = lambda n: "".join(rng.choice(list("0123456789"), n))  # noqa: E731
+    cells = [f"{run(a)}.{run(b)}" for a in range(1, 25) for b in (0, 1, 7, 8, 9, 16, 17)]
+    cells += [f"-{run(a)}e-{run(2)}" for a in range(1, 25)]
+    body = "".join(f"{k},{c},{c}\n" for k, c in enumerate(cells))
+    p = _write(tmp_path, "t,u,y\n" + body)
+    expected = [float(c) for c in cells]
+    for block in [*range(30, 60), csv_fast.BLOCK_BYTES]:
+        _, u, y = _read(p, block)
+        assert _same_bits(u, expected) and _same_bits(y, expected)
+
+
+def test_kernel_parses_up_to_the_last_lf_and_refuses_an_output_too_small():
+    from fdi_audit.logs import csv_kernels
+
+    def parse(text: bytes, capacity: int):
+        out, counts = np.zeros((2, capacity)), np.zeros(2, np.int64)
+        n = csv_kernels.parse_rows(np.frombuffer(text, np.uint8), ord(","), 2, np.array([0, 1]),
+                                   out, np.empty((4, 4), np.int64), counts)
+        return n, counts.tolist(), out
+
+    n, counts, out = parse(b"1,2\n3.5,-4e1\n5,6", 3)
+    assert n == 0 and counts == [2, 13] and out[:, :2].tolist() == [[1, 3.5], [2, -40]]
+    assert parse(b"1,2", 3)[:2] == (0, [0, 0])  # no whole row yet
+    assert parse(b"1,2\n3,4\n", 1)[0] == csv_kernels.UNUSUAL
