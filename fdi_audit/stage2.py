@@ -39,7 +39,7 @@ class Segment:
 @dataclass
 class OpenStretch:
     """The stretch being fed: its tiles' [start, end) (n,) each, thetas (n, d), covariances
-    (n, d, d) as chunks, their first decisions, and its header once ``complete``."""
+    (n, d, d) as chunks (``joined``), their first decisions, and its header once complete."""
 
     index: int
     starts: list = field(default_factory=list)
@@ -49,11 +49,11 @@ class OpenStretch:
     decisions: list[Decision] = field(default_factory=list)
     header: object = None  # the Stretch (its kind, bounds, detection), once complete
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(starts, ends, thetas, covs) of all tiles fed."""
-        if not self.starts:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 0)), np.zeros((0, 0, 0))
-        return tuple(np.concatenate(parts) for parts in (self.starts, self.ends, self.thetas, self.covs))
+    def joined(self, name: str) -> np.ndarray:
+        """All tiles' ``name`` ("starts", "ends", "thetas" or "covs") in one array (empty
+        without tiles)."""
+        parts = getattr(self, name)
+        return np.concatenate(parts) if parts else np.zeros(0)
 
 
 @dataclass
@@ -123,11 +123,11 @@ class Classifier:
     def close(self, s: OpenStretch) -> None:
         """A complete stretch that is not its log's last: close it, make its segments."""
         li = len(self.logs) - 1
-        starts, ends, thetas, covs = s.arrays()
-        if s.header.kind == "converged" and len(starts):
-            keys = [(li, s.index, pi) for pi in range(len(starts))]
-            self.clusterer.close_stretch((li, s.index), list(zip(keys, thetas, covs, s.decisions)))
-        self.settle(li, s, starts, ends, thetas)
+        if s.header.kind == "converged" and s.decisions:
+            keys = [(li, s.index, pi) for pi in range(len(s.decisions))]
+            self.clusterer.close_stretch((li, s.index), list(zip(keys, s.joined("thetas"), s.joined("covs"),
+                                                                 s.decisions)))
+        self.settle(li, s)
 
     def end_log(self) -> None:
         """The log's last stretch has been fed: it stays open until ``finish``."""
@@ -137,15 +137,13 @@ class Classifier:
         """Settle every log's last stretch; each log's segments, in order."""
         for li, log in enumerate(self.logs):
             if log.last is not None:
-                starts, ends, thetas, _ = log.last.arrays()
-                self.settle(li, log.last, starts, ends, thetas)
+                self.settle(li, log.last)
                 log.last = None
         if self.decided is not None:
             self.decided.update(self.clusterer.resolved)
         return [log.segments for log in self.logs]
 
-    def settle(self, li: int, s: OpenStretch, starts: np.ndarray, ends: np.ndarray,
-               thetas: np.ndarray) -> None:
+    def settle(self, li: int, s: OpenStretch) -> None:
         """Make the segments of stretch ``s`` of log ``li`` from its final decisions."""
         resolved = self.clusterer.resolved
         final = [resolved.get((li, s.index, pi), d) for pi, d in enumerate(s.decisions)]
@@ -155,10 +153,10 @@ class Classifier:
         if self.decided is not None:
             self.decided.update(((li, s.index, pi), d) for pi, d in enumerate(final))
         log = self.logs[li]
-        append_segments(log.segments, s.header, starts.tolist(), ends.tolist(), final,
+        append_segments(log.segments, s.header, s.joined("starts").tolist(), s.joined("ends").tolist(), final,
                         {key[2]: c for c, key in self.founded_at.items() if key[:2] == (li, s.index)})
         if self.keep_thetas:
-            clusters = np.array([-1 if d.action == "guard" else d.cluster for d in final])
+            clusters, thetas = np.array([-1 if d.action == "guard" else d.cluster for d in final]), s.joined("thetas")
             for c in dict.fromkeys(clusters.tolist()):
                 if c != -1:
                     log.thetas[c].append(thetas[clusters == c])

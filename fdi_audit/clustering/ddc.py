@@ -37,7 +37,7 @@ fused = lazy_module("fdi_audit.clustering.fused")
 BATCH = 8
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)  # a long stretch keeps one per pattern until it closes
 class Decision:
     """What happened to one pattern: "join" cluster, "new" (founded cluster) or "guard"
     (kept aside, cluster = the nearest). ``distance``: Q of eq. 8 to the nearest cluster."""
