@@ -13,6 +13,7 @@ they settle, so stage 2 can run beside a streaming stage 1."""
 from __future__ import annotations
 
 import os
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -107,7 +108,7 @@ class ZoneTracker:
         self.y_hist = np.zeros(max(m.na, 1))
         self.k = 0
         self.stretches: list[Stretch] = [Stretch("transition", 0, 0)]
-        self.uncommitted: list[tuple[int, Pattern]] = []  # (commit sample, pattern)
+        self.uncommitted: deque[tuple[int, Pattern]] = deque()  # (commit sample, pattern)
         # sum of the current stretch's committed thetas, left to right (its mean is the
         # reference of ``commit_consistent``): a ``settling.Settler`` may hand the patterns
         # themselves to stage 2 before the stretch ends
@@ -221,7 +222,7 @@ class ZoneTracker:
 
     def commit(self, now: int) -> None:
         while self.uncommitted and self.uncommitted[0][0] <= now:
-            self.keep(self.stretches[-1], self.uncommitted.pop(0)[1])
+            self.keep(self.stretches[-1], self.uncommitted.popleft()[1])
 
     def finish(self) -> list[Stretch]:
         """Commit what is left and close the last stretch at the last sample."""

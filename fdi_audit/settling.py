@@ -97,7 +97,8 @@ class Settler:
         self.done = len(stretches)
 
     def shifted(self, p: Pattern) -> Pattern:
-        return Pattern(p.start + self.offset, p.end + self.offset, p.theta, p.cov)
+        """``p`` in log indices (itself in a piece that starts the log)."""
+        return Pattern(p.start + self.offset, p.end + self.offset, p.theta, p.cov) if self.offset else p
 
 
 def final(stretches: list[Stretch], i: int) -> bool:
