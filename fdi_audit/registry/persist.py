@@ -59,12 +59,14 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                 todo[sha] = path
         # stage 2 beside stage 1 needs the clusters now; a run --force replaces changes them first
         together = jobs <= 1 and not arrays and not (known & set(todo))
-        before = registry_clusterer(session, stored_system, config) if together else None
+        start, start_state = None, None  # the clusterer and the registry's state now
+        if together:  # (not its rows: they belong to this session)
+            start, *_, start_state = registry_clusterer(session, stored_system, config)
     for path in todo.values():
         if progress:
             progress(path)
     if together:
-        logs, classifier = stages_together(list(todo.values()), selectors, config, before[0], list(todo),
+        logs, classifier = stages_together(list(todo.values()), selectors, config, start, list(todo),
                                            keep_thetas=True)
         fresh = {sha: LogResult(log, []) for sha, log in zip(todo, logs)}
     else:
@@ -99,7 +101,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                 repo.remove_run(session, stored.pop(sha), config.clustering.floor)
         clusterer, rows, pending_rows, now_state = registry_clusterer(session, sysrow, config)
         order = list(fresh.values())
-        if classifier is None or now_state != before[3] or len(order) != len(todo):
+        if classifier is None or now_state != start_state or len(order) != len(todo):
             if classifier is not None:  # another process changed the registry meanwhile
                 for result, (log, stretches) in zip(order, stage1_of([r.log.path for r in order], selectors,
                                                                      config, shas=[r.log.sha256 for r in order])):
@@ -109,10 +111,10 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
         for result, segments in zip(order, classifier.finish()):
             result.segments = segments
         runs = []
-        for result in order:
+        for result, output in zip(order, classifier.logs):
             run = Run(system_id=sysrow.id, path=result.log.path, sha256=result.log.sha256,
                       samples=len(result.log), analysed_at=utcnow(), config=config.as_dict(),
-                      contribution=contribution(classifier.logs[len(runs)]))
+                      contribution=contribution(output))
             session.add(run)
             runs.append(run)
         session.flush()
