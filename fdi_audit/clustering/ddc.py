@@ -31,6 +31,7 @@ def lazy_module(name: str):
 # numba takes a third of a second to import: only clustering itself needs the loops, not the
 # registry commands that import this module for ClusterState and apply_floor
 fused = lazy_module("fdi_audit.clustering.fused")
+native = lazy_module("fdi_audit.clustering.native")
 
 
 #: pending patterns from which ``first_to_leave`` decides them in one batch
@@ -115,15 +116,21 @@ class DecisionDirectedClusterer:
     def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
         no finite Q). One batched solve and one batched dot over all clusters (the same
-        LAPACK and BLAS calls per cluster as ``distance``)."""
+        LAPACK and BLAS calls per cluster as ``distance``; ``native.distances`` makes them)."""
         if not self.clusters:
             return None, np.inf
         stack = self.stacked()
-        diffs = x - stack.means
         metrics = self.with_excess(stack.covariances, cov, copy=True)
-        rhs = diffs[..., None]
-        q = (diffs[:, None, :] @ lapack.solve(metrics, rhs, check=False)).ravel().tolist()
-        return self.smallest(q, lambda: (diffs[:, None, :] @ np.linalg.solve(metrics, rhs)).ravel().tolist())
+
+        def through(solve):
+            diffs = x - stack.means
+            return (diffs[:, None, :] @ solve(metrics, diffs[..., None])).ravel().tolist()
+
+        if native.usable(metrics) and native.usable(x):
+            q = native.distances(x, stack.means, metrics).tolist()
+        else:
+            q = through(lambda a, b: lapack.solve(a, b, check=False))
+        return self.smallest(q, lambda: through(np.linalg.solve))
 
     def stacked_pending(self, rest: list[PendingPattern]) -> tuple[np.ndarray, np.ndarray]:
         """xs (P, d) and covs (P, d, d) of ``rest``, kept while the same patterns wait (the
@@ -384,6 +391,10 @@ class StackedClusters:
 
 def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(L, L^-1) for the Cholesky factor L L' = r0 of a (d, d) symmetric positive definite r0."""
+    if native.usable(r0):
+        got = native.factor(r0)
+        if got is not None:
+            return got
     L = lapack.cholesky(r0)
     return L, lapack.inv(L)
 
@@ -417,6 +428,10 @@ def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float,
     R, r0: (d, d) symmetric positive definite; ``factors``: ``factor(r0)`` if known.
     Returns a symmetric (d, d) matrix."""
     L, Linv = factors or factor(r0)
+    if floor > 0 and native.usable(R):
+        got = native.floored(R, L, Linv, floor)
+        if got is not None:
+            return got
     w, V = eig_in_metric(R, Linv)
     return fused.symmetric(R) if fused.all_at_least(w, floor) else raised(w, V, L, floor)
 
