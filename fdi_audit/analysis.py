@@ -5,8 +5,12 @@ This is the application layer the CLI calls; the numeric work is in ``pipeline``
 from __future__ import annotations
 
 import copy
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Callable
 
 import numpy as np
@@ -86,35 +90,45 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
 
 def stages_together(paths: list[str], selectors: Selectors, config: Config,
                     clusterer: DecisionDirectedClusterer, shas: list[str] | None = None,
-                    keep_thetas: bool = False) -> tuple[list[LogData], Classifier]:
+                    keep_thetas: bool = False, head=None) -> tuple[list[LogData], Classifier]:
     """Stream each log (in order) into stage 1, with stage 2 (``clusterer``) in a thread
     beside it fed the stretches as they settle: (LogData of each log, the Classifier, to
     ``finish()``). The same results as ``stage1_of`` then ``classify``, with neither the
     patterns of a whole log in memory nor stage 2 after stage 1. A stream pass that does not
     hold (``logs.stream_log`` may read a log twice) is clustered again from the state before
-    that log. ``shas``: the files' sha256 if known; ``keep_thetas``: see ``Classifier``."""
+    that log. ``shas``: the files' sha256 if known; ``keep_thetas``: see ``Classifier``;
+    ``head``: a ``head_start.HeadStart`` of the first log, already under way."""
     state = Classifier(clusterer, keep_thetas=keep_thetas)
     logs = []
     with quick_handover():
         for path, sha in zip(paths, shas or [None] * len(paths)):
-            log, state = log_together(path, sha, selectors, config, state)
+            if head is not None and not logs:
+                log, state = head.join(state)
+            else:
+                log, state = log_together(path, sha, selectors, config, lambda before=state: before)
             logs.append(log)
     return logs, state
 
 
-def log_together(path: str, sha: str | None, selectors: Selectors, config: Config,
-                 before: Classifier) -> tuple[LogData, Classifier]:
+def log_together(path: str, sha, selectors: Selectors, config: Config,
+                 before: Callable[[], Classifier], stop: threading.Event | None = None
+                 ) -> tuple[LogData, Classifier]:
     """One log of ``stages_together``: (its LogData, the Classifier after it). Each stream
-    pass clusters in its own thread from a copy of ``before``; the pass that held wins."""
+    pass clusters in its own thread from a copy of ``before()`` (called there: it may wait
+    for the registry); the pass that held wins. ``sha``: the file's sha256, a Future of it,
+    or None; ``stop``: set to abandon the log (``PieceStage1``)."""
     passes: list[Stage2Thread] = []
+
+    def begun() -> Classifier:
+        classifier = copy.deepcopy(before())
+        classifier.begin_log()
+        return classifier
 
     def sink() -> PieceStage1:
         if passes:
             passes[-1].cancel()
-        classifier = copy.deepcopy(before)
-        classifier.begin_log()
-        passes.append(Stage2Thread(classifier))
-        return PieceStage1(config, str(path), passes[-1])
+        passes.append(Stage2Thread(begun))
+        return PieceStage1(config, str(path), passes[-1], stop)
 
     try:
         log, runner = stream_log(path, sink, sha, **_read_args(selectors))
@@ -133,16 +147,33 @@ def stage1(log: LogData, config: Config) -> list[Stretch]:
     return feed_log(log, PieceStage1(config, log.path)).finish().stretches
 
 
+class Abandoned(Exception):
+    """Stage 1 of a log was stopped from outside (``PieceStage1.stop``)."""
+
+
+@cache
+def excitation_worker() -> ThreadPoolExecutor:
+    """The thread that runs the excitation check of a block while stage 1's kernel (which
+    releases the GIL) tracks it: the check is numpy work on the block, a tenth of stage 1's
+    time on the paper preset, that would otherwise run after the kernel on the same thread
+    (measured on a 10 M-sample CSV: 0.3-0.6 s less wall time)."""
+    return ThreadPoolExecutor(1, thread_name_prefix="fdi-audit excitation")
+
+
+os.register_at_fork(after_in_child=excitation_worker.cache_clear)  # a forked --jobs worker has no such thread
+
+
 class PieceStage1:
     """Stage 1 on each gap-free piece of a log, fed block by block (a sink of
     ``logs.stream_align``): the estimator and the detector start afresh in every piece, so
     nothing is estimated across a gap and no stretch spans one. The stretches, in log
     indices, go to ``target`` as they settle (``settling.Settler``; default a
     ``settling.Collector`` that keeps them). A piece too short for the detector is one
-    transition stretch (test "gap"); a log with no piece long enough fails like a short log."""
+    transition stretch (test "gap"); a log with no piece long enough fails like a short log.
+    ``stop``: once set, the next block raises ``Abandoned``."""
 
-    def __init__(self, config: Config, path: str, target=None):
-        self.config, self.path = config, path
+    def __init__(self, config: Config, path: str, target=None, stop: threading.Event | None = None):
+        self.config, self.path, self.stop = config, path, stop
         self.target = Collector() if target is None else target
         self.beside = getattr(self.target, "beside", nullcontext)  # see ``stage2_thread``
         self.short: LogDataError | None = None
@@ -174,9 +205,14 @@ class PieceStage1:
         self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
 
     def feed(self, u, y) -> None:
-        with self.beside():
-            self.tracker.feed(u, y)
-        self.monitor.feed(u)
+        if self.stop is not None and self.stop.is_set():
+            raise Abandoned(self.path)
+        checked = excitation_worker().submit(self.monitor.feed, u)  # beside the kernel: see
+        try:                                                        # ``excitation_worker``
+            with self.beside():
+                self.tracker.feed(u, y)
+        finally:
+            checked.result()
         self.samples += len(y)
         if self.samples >= min_samples(self.config):  # a shorter piece is one "gap" stretch
             self.settler.advance()

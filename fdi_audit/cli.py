@@ -7,6 +7,7 @@ from __future__ import annotations
 import functools
 import json
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -167,12 +168,9 @@ def analyze(
 
     hashes = HashAhead(logs)  # first: it overlaps the imports and the registry's opening
     from fdi_audit.kernel import will_compile
-    from fdi_audit.registry.persist import analyze_with_registry as run
-    from fdi_audit.registry import Registry
     from fdi_audit.config import load_config
-    from fdi_audit.report.json_report import analysis_to_json
-    from fdi_audit.report.outputs import preflight, write_with_progress
-    from fdi_audit.report.tables import cluster_seen, console, log_callback, print_summary, progress_bar
+    from fdi_audit.head_start import HeadStart
+    from fdi_audit.report.outputs import preflight
 
     cfg = load_config(config, preset)
     cfg = cfg.with_overrides("model", na=na, nb=nb, nk=nk)
@@ -186,10 +184,19 @@ def analyze(
     if not quiet and will_compile(cfg):
         typer.echo("fdi-audit: compiling the stage-1 kernel for this machine "
                    "(once after an install or upgrade, about half a minute)", err=True)
-    with progress_bar(quiet) as bar, Registry(registry) as reg:
-        result = run([str(p) for p in logs], cfg, reg, system, selectors, force=force,
-                     progress=log_callback(bar, len(logs)), jobs=jobs,
-                     arrays=plot is not None or annotate is not None, hashes=hashes)
+    arrays = plot is not None or annotate is not None
+    paths = [str(p) for p in logs]
+    with (HeadStart(paths[0], hashes.future(paths[0]), selectors, cfg) if jobs == 1 and not arrays
+          else nullcontext()) as head:  # stage 1 starts while the registry opens
+        from fdi_audit.registry.persist import analyze_with_registry as run
+        from fdi_audit.registry import Registry
+        from fdi_audit.report.json_report import analysis_to_json
+        from fdi_audit.report.outputs import write_with_progress
+        from fdi_audit.report.tables import cluster_seen, console, log_callback, print_summary, progress_bar
+
+        with progress_bar(quiet) as bar, Registry(registry) as reg:
+            result = run(paths, cfg, reg, system, selectors, force=force, progress=log_callback(bar, len(logs)),
+                         jobs=jobs, arrays=arrays, hashes=hashes, head=head)
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:
             typer.echo(f"fdi-audit: warning: {w}", err=True)

@@ -8,7 +8,7 @@ standard library, so it can start before anything heavy is imported."""
 from __future__ import annotations
 
 import hashlib
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 
@@ -26,10 +26,14 @@ class HashAhead:
         self.futures = {str(p): pool.submit(file_sha256, p) for p in paths}
         pool.shutdown(wait=False)
 
+    def future(self, path: str | Path) -> Future | None:
+        """The Future of ``path``'s digest (None if it was not asked for)."""
+        return self.futures.get(str(path))
+
     def sha256(self, path: str | Path) -> str | None:
         """The digest of ``path``; None if it was not asked for or could not be read
         (reading it again then says why)."""
-        future = self.futures.get(str(path))
+        future = self.future(path)
         try:
             return None if future is None else future.result()
         except OSError:

@@ -16,6 +16,7 @@ import queue
 import sys
 import threading
 from contextlib import contextmanager
+from typing import Callable
 
 from fdi_audit.stage2 import Classifier
 
@@ -26,12 +27,15 @@ STEP = 64
 
 class Stage2Thread:
     """A target for ``settling.Settler`` (``patterns``, ``stretch``) that applies the calls
-    to ``classifier`` in its own thread, in order, while inside ``beside()``. ``join()``
-    lets it run to the end and returns the classifier (or re-raises what it raised);
-    ``cancel()`` drops the rest (a stream pass that did not hold)."""
+    to the classifier ``start()`` returns in its own thread, in order, while inside
+    ``beside()``; ``start`` may block (the starting clusters may not be known yet) while the
+    calls queue up. ``join()`` lets it run to the end and returns the classifier (or
+    re-raises what it or ``start`` raised); ``cancel()`` drops the rest (a stream pass that
+    did not hold)."""
 
-    def __init__(self, classifier: Classifier):
-        self.classifier = classifier
+    def __init__(self, start: Callable[[], Classifier]):
+        self.start = start
+        self.classifier: Classifier | None = None
         self.calls: queue.SimpleQueue = queue.SimpleQueue()
         self.error: BaseException | None = None
         self.cancelled = self.finished = False
@@ -51,18 +55,22 @@ class Stage2Thread:
 
     def patterns(self, patterns: list) -> None:  # equal to one call (``Classifier.patterns``)
         for i in range(0, len(patterns), STEP):
-            self.calls.put((self.classifier.patterns, patterns[i:i + STEP]))
+            self.calls.put((Classifier.patterns, patterns[i:i + STEP]))
 
     def stretch(self, stretch) -> None:
-        self.calls.put((self.classifier.stretch, stretch))
+        self.calls.put((Classifier.stretch, stretch))
 
     def run(self) -> None:
         yield_cores()
+        try:
+            self.classifier = self.start()
+        except BaseException as e:  # noqa: BLE001 - re-raised by join
+            self.error = e
         while (call := self.calls.get()) is not None:
             self.go.wait()
             if self.error is None and not self.cancelled:
                 try:
-                    call[0](call[1])
+                    call[0](self.classifier, call[1])
                 except BaseException as e:  # noqa: BLE001 - re-raised by join
                     self.error = e
 

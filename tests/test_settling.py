@@ -9,8 +9,10 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from fdi_audit import analysis
-from fdi_audit.analysis import PieceStage1, analyze
+from fdi_audit.analysis import PieceStage1, Selectors, analyze
 from fdi_audit.config import load_config
+from fdi_audit.errors import LogDataError
+from fdi_audit.head_start import HeadStart
 from fdi_audit.logs import csv_fast, write_csv
 from fdi_audit.pipeline import run_stage1
 from fdi_audit.registry import Registry
@@ -170,3 +172,54 @@ def test_a_registry_written_meanwhile_is_clustered_again_in_the_transaction(tmp_
         result = analyze_with_registry(paths[:2], cfg, reg)
     assert calls and all(r.segments for r in result.logs)
     assert registry_contents(tmp_path / "raced.sqlite") == registry_contents(tmp_path / "in-order.sqlite")
+
+
+def test_a_head_start_gives_the_results_of_starting_after_the_registry(tmp_path, monkeypatch):
+    paths = csv_logs(tmp_path)
+    order = [paths[1], paths[0], paths[2]]  # the jittered log first: its head start streams it twice
+    cfg = load_config(preset="default")
+    monkeypatch.setattr(csv_fast, "BLOCK_BYTES", 30011)
+    with Registry(str(tmp_path / "plain.sqlite")) as reg:
+        plain = analysis_to_json(analyze_with_registry(order, cfg, reg))
+    passes = []
+    monkeypatch.setattr(analysis, "PieceStage1", lambda *a: passes.append(1) or PieceStage1(*a))
+    with HeadStart(order[0], None, Selectors(), cfg) as head, Registry(str(tmp_path / "head.sqlite")) as reg:
+        ahead = analysis_to_json(analyze_with_registry(order, cfg, reg, head=head))
+        assert head.result is not None and not head.thread.is_alive()
+    assert ahead == plain
+    assert len(passes) > len(order)
+    assert registry_contents(tmp_path / "head.sqlite") == registry_contents(tmp_path / "plain.sqlite")
+
+
+def test_a_head_start_is_dropped_when_the_registry_has_its_log(tmp_path):
+    paths = csv_logs(tmp_path)
+    cfg = load_config(preset="default")
+    reg_path = str(tmp_path / "reg.sqlite")
+    with Registry(reg_path) as reg:
+        analyze_with_registry(paths[:1], cfg, reg)
+    before = registry_contents(reg_path)
+    with HeadStart(paths[0], None, Selectors(), cfg) as head, Registry(reg_path) as reg:
+        result = analyze_with_registry(paths[:1], cfg, reg, head=head)
+        assert head.stop.is_set() and not head.thread.is_alive() and head.result is None
+    assert result.logs[0].stored
+    assert registry_contents(reg_path) == before
+
+
+def test_a_head_start_left_unjoined_stops(tmp_path):
+    paths = csv_logs(tmp_path)
+    with HeadStart(paths[0], None, Selectors(), load_config()) as head:
+        pass
+    assert not head.thread.is_alive() and head.result is None
+    assert isinstance(head.error, analysis.Abandoned)
+
+
+def test_a_head_start_raises_what_its_log_raises(tmp_path):
+    short = tmp_path / "short.csv"
+    short.write_text("t,u,y\n0,1,2\n0.02,1,2\n")
+    cfg = load_config()
+    with Registry(str(tmp_path / "plain.sqlite")) as reg, pytest.raises(LogDataError) as plain:
+        analyze_with_registry([str(short)], cfg, reg)
+    with (HeadStart(str(short), None, Selectors(), cfg) as head, Registry(str(tmp_path / "head.sqlite")) as reg,
+          pytest.raises(LogDataError) as ahead):
+        analyze_with_registry([str(short)], cfg, reg, head=head)
+    assert str(ahead.value) == str(plain.value)

@@ -10,7 +10,7 @@ arrays are fed to the sink: same results, its memory, its error messages."""
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -28,17 +28,18 @@ from fdi_audit.logs.timeline import Timeline
 def stream_csv(path: str | Path, sink_factory: Callable, *, time_col: str | None = "t",
                input_col: str = "u", output_col: str = "y", time_unit: str = "s",
                sample_time: float | None = None, block_bytes: int | None = None,
-               sha256: str | None = None):
+               sha256: str | Future | None = None):
     """(LogData without arrays, the sink that saw the samples) for the CSV at ``path``;
     ``sink_factory()`` makes a fresh sink for each pass (see ``stream_align``). Arguments
     as ``read_csv``; ``block_bytes``: bytes read per block (default csv_fast.BLOCK_BYTES);
-    ``sha256``: the file's, if known (else hashed in a background thread meanwhile)."""
+    ``sha256``: the file's, if known or being computed (a Future; else hashed in a
+    background thread meanwhile)."""
     block_bytes = block_bytes or csv_fast.BLOCK_BYTES
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     path = Path(path)
     with ThreadPoolExecutor(1) as pool:
-        sha = pool.submit(sha256_file, path) if sha256 is None else None
+        sha = pool.submit(sha256_file, path) if sha256 is None else sha256
         try:
             log, sink = _stream(path, sink_factory, divisor, sample_time, block_bytes,
                                 (time_col, input_col, output_col))
@@ -46,7 +47,7 @@ def stream_csv(path: str | Path, sink_factory: Callable, *, time_col: str | None
             log = read_csv(path, time_col=time_col, input_col=input_col, output_col=output_col,
                            time_unit=time_unit, sample_time=sample_time)
             return log, feed_log(log, sink_factory())
-        log.sha256 = sha256 or sha.result()
+        log.sha256 = sha if isinstance(sha, str) else sha.result()
         return log, sink
 
 

@@ -20,7 +20,7 @@ a given ``sample_time``."""
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -43,12 +43,13 @@ _NONE = (np.empty(0), np.empty(0))
 
 def stream_mcap(path: str | Path, sink_factory: Callable, *, time_col: str | None = "t",
                 input_col: str = "u", output_col: str = "y", time_unit: str = "s",
-                sample_time: float | None = None, sha256: str | None = None,
+                sample_time: float | None = None, sha256: str | Future | None = None,
                 bulk: bool | None = None):
     """(LogData, the sink that saw the samples) of the MCAP at ``path``: streamed (no arrays
     kept, see ``LogData.timeline``) if ``bulk`` (None: from ``BULK_MIN_BYTES`` on) and the
     path above can prove it, else read whole by ``read_mcap`` and fed from its arrays.
-    Arguments as ``read_mcap``; ``sha256``: the file's, if known."""
+    Arguments as ``read_mcap``; ``sha256``: the file's, if known or being computed (a
+    Future)."""
     path = Path(path)
     kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
               time_unit=time_unit, sample_time=sample_time)
@@ -65,7 +66,7 @@ def stream_mcap(path: str | Path, sink_factory: Callable, *, time_col: str | Non
 def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
     """(LogData, sink) streamed, or None if this path cannot prove the result."""
     with ThreadPoolExecutor(1) as pool:
-        sha = pool.submit(sha256_file, path) if sha256 is None else None
+        sha = pool.submit(sha256_file, path) if sha256 is None else sha256
         got = _Got()
 
         def blocks():
@@ -80,13 +81,13 @@ def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
                 ts, stats, aligner, timeline, sink = stream_pair(blocks, sink_factory)
                 plan, jitter = Plan(False, ts, None), stats.jitter()
         except Unusual:
-            if sha is not None:
+            if sha256 is None:
                 sha.cancel()
             return None
         log: LogData = _log(path, plan, stats, aligner, timeline, got.t0)
         log.jitter = jitter or log.jitter
         log.warnings = got.warnings + log.warnings
-        log.sha256 = sha256 or sha.result()
+        log.sha256 = sha if isinstance(sha, str) else sha.result()
         return log, sink
 
 

@@ -15,11 +15,12 @@ _SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 
               "protobuf channels)")
 
 
-def stream_log(path: str | Path, sink_factory, sha256: str | None = None, **selectors):
+def stream_log(path: str | Path, sink_factory, sha256=None, **selectors):
     """(LogData, sink): the log's aligned samples fed piece by piece to a sink made by
     ``sink_factory()`` (see ``stream_align``). CSV logs and the large MCAP logs the bulk
     path can prove (``mcap_stream``) are streamed in blocks and the LogData keeps no arrays;
-    other MCAP logs are read whole (``read_log``). ``sha256``: the file's, if known;
+    other MCAP logs are read whole (``read_log``). ``sha256``: the file's, if known (or a
+    Future of it);
     ``selectors``: the keyword arguments of ``read_log``."""
     p = Path(path)
     if log_format(p) == "csv":

@@ -13,6 +13,7 @@ from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
 from fdi_audit.hash_ahead import HashAhead
+from fdi_audit.head_start import HeadStart
 from fdi_audit.logs import content_sha256
 from fdi_audit.pipeline import feed_stage2
 from fdi_audit.registry import repository as repo
@@ -26,7 +27,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                           selectors: Selectors = Selectors(), force: bool = False,
                           progress: Callable[[str], None] | None = None,
                           jobs: int = 1, arrays: bool = False,
-                          hashes: HashAhead | None = None) -> AnalysisResult:
+                          hashes: HashAhead | None = None, head: HeadStart | None = None) -> AnalysisResult:
     """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
 
     Stage 1 runs on every log before the registry is written. With one job, streamed
@@ -42,7 +43,9 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     reported (its log is only read). With ``force`` the stored run is replaced: its patterns
     are first taken out of their clusters (``repository.remove_run``: exact counts and
     means, covariance by the pooled-statistics inverse, re-floored), then the log is
-    clustered afresh. ``hashes``: the logs' sha256 being computed ahead, if started."""
+    clustered afresh. ``hashes``: the logs' sha256 being computed ahead, if started;
+    ``head``: stage 1 of ``paths[0]`` begun ahead (``head_start``), used if that log is the
+    first to analyse with stage 2 beside stage 1, else cancelled."""
     shas = [content_sha256(p, hashes.sha256(p) if hashes else None) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
@@ -62,12 +65,15 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
         start, start_state = None, None  # the clusterer and the registry's state now
         if together:  # (not its rows: they belong to this session)
             start, *_, start_state = registry_clusterer(session, stored_system, config)
+    if head is not None and not (together and todo and next(iter(todo.values())) == head.path):
+        head.cancel()
+        head = None
     for path in todo.values():
         if progress:
             progress(path)
     if together:
         logs, classifier = stages_together(list(todo.values()), selectors, config, start, list(todo),
-                                           keep_thetas=True)
+                                           keep_thetas=True, head=head)
         fresh = {sha: LogResult(log, []) for sha, log in zip(todo, logs)}
     else:
         classifier = None
