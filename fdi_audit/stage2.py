@@ -18,6 +18,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fdi_audit.clustering import Decision, DecisionDirectedClusterer
+from fdi_audit.errors import LogDataError
+
+#: a window estimate with zero covariance: no residual at all, which no recorded log has
+EXACT_FIT = ("the ARX model fits the output exactly (zero residuals: a noise-free log), so its "
+             "estimates have no covariance to cluster by; analyse a log with measurement noise "
+             "(fdi-audit simulate --snr 40)")
 
 
 @dataclass
@@ -98,11 +104,14 @@ class Classifier:
         keys = [(li, si, n + i) for i in range(len(patterns))]
         thetas = [p.theta for p in patterns]
         covs = [p.cov for p in patterns]
+        stacked = np.array(covs)
+        if not stacked.reshape(len(covs), -1).any(axis=1).all():
+            raise LogDataError(EXACT_FIT)
         s.decisions += self.clusterer.add_all(thetas, covs, keys, (li, si))
         s.starts.append(np.array([p.start for p in patterns], np.int64))
         s.ends.append(np.array([p.end for p in patterns], np.int64))
         s.thetas.append(np.array(thetas))
-        s.covs.append(np.array(covs))
+        s.covs.append(stacked)
 
     def stretch(self, stretch) -> None:
         """The log's current stretch is complete (``pipeline.Stretch``; its own ``patterns``

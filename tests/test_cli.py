@@ -152,3 +152,14 @@ def test_jobs_gives_the_same_analysis_as_one_process(logs, tmp_path):
         return [log["segments"] for log in doc["logs"]], doc["clusters"]
 
     assert segments("--jobs", 2, reg="a.sqlite") == segments(reg="b.sqlite")
+
+
+def test_a_noise_free_log_gets_one_clear_error_not_a_crash(tmp_path):
+    log, reg = tmp_path / "clean.csv", tmp_path / "reg.sqlite"
+    assert run("simulate", "-o", log).exit_code == 0  # the paper's schedule, no --snr
+    paper = run("analyze", log, "--preset", "paper", "--registry", reg)
+    assert paper.exit_code == 1 and "Traceback" not in paper.output
+    assert "noise-free log" in paper.stderr and "--snr" in paper.stderr and len(paper.stderr.splitlines()) == 1
+    default = run("analyze", log, "--json", "--registry", reg)  # the IV refresh met a zero covariance
+    assert default.exit_code == 0, default.stderr
+    assert json.loads(default.stdout)["logs"][0]["segments"][0]["kind"] == "transition"

@@ -84,8 +84,7 @@ class RecursiveIV:
         returns "changed": the working regression changed, the caller restarts the windows
         and the zone (Young's SRIV iterations, one per convergence)."""
         if self.auxiliary is not None:
-            diff = self.theta - self.auxiliary
-            if diff @ np.linalg.solve(cov, diff) <= threshold:
+            if mahalanobis2(self.theta - self.auxiliary, cov) <= threshold:
                 if is_stable(self.theta[:self.na]):
                     self.auxiliary = self.theta.copy()
                 return "same"
@@ -100,6 +99,15 @@ class RecursiveIV:
     def reset_covariance(self) -> "RecursiveIV":
         self.P = self.p0 * np.eye(self.dim)
         return self
+
+
+def mahalanobis2(diff: np.ndarray, cov: np.ndarray) -> float:
+    """diff' cov^-1 diff for diff (d,), cov (d, d); for a singular cov (an exact fit: a
+    noise-free log) 0 if diff is 0, else inf."""
+    try:
+        return float(diff @ np.linalg.solve(cov, diff))
+    except np.linalg.LinAlgError:
+        return 0.0 if not diff.any() else np.inf
 
 
 class SRIV(RecursiveIV):
