@@ -7,7 +7,7 @@ from __future__ import annotations
 import copy
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from functools import cache
@@ -212,7 +212,8 @@ class PieceStage1:
             with self.beside():
                 self.tracker.feed(u, y)
         finally:
-            checked.result()
+            wait([checked])  # the monitor's error only once the tracker's is not raised
+        checked.result()
         self.samples += len(y)
         if self.samples >= min_samples(self.config):  # a shorter piece is one "gap" stretch
             self.settler.advance()

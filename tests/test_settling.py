@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from fdi_audit import analysis
 from fdi_audit.analysis import PieceStage1, Selectors, analyze
 from fdi_audit.config import load_config
-from fdi_audit.errors import LogDataError
+from fdi_audit.errors import LogDataError, RegistryError
 from fdi_audit.head_start import HeadStart
 from fdi_audit.logs import csv_fast, write_csv
 from fdi_audit.pipeline import run_stage1
@@ -223,3 +223,16 @@ def test_a_head_start_raises_what_its_log_raises(tmp_path):
           pytest.raises(LogDataError) as ahead):
         analyze_with_registry([str(short)], cfg, reg, head=head)
     assert str(ahead.value) == str(plain.value)
+
+
+def test_a_head_start_is_cancelled_when_the_registry_refuses_the_run(tmp_path):
+    paths = csv_logs(tmp_path)
+    cfg = load_config(preset="default")
+    reg_path = str(tmp_path / "reg.sqlite")
+    with Registry(reg_path) as reg:
+        analyze_with_registry(paths[:1], cfg, reg)
+    other = cfg.with_overrides("model", na=3)  # not the system's model
+    with HeadStart(paths[1], None, Selectors(), other) as head, Registry(reg_path) as reg:
+        with pytest.raises(RegistryError):
+            analyze_with_registry(paths[1:2], other, reg, head=head)
+        assert head.stop.is_set() and not head.thread.is_alive()

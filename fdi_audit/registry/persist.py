@@ -45,7 +45,18 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     means, covariance by the pooled-statistics inverse, re-floored), then the log is
     clustered afresh. ``hashes``: the logs' sha256 being computed ahead, if started;
     ``head``: stage 1 of ``paths[0]`` begun ahead (``head_start``), used if that log is the
-    first to analyse with stage 2 beside stage 1, else cancelled."""
+    first to analyse with stage 2 beside stage 1, else cancelled (also on any error)."""
+    try:
+        return _analyze_with_registry(paths, config, registry, system, selectors, force, progress, jobs,
+                                      arrays, hashes, head)
+    except BaseException:
+        if head is not None:
+            head.cancel()
+        raise
+
+
+def _analyze_with_registry(paths, config, registry, system, selectors, force, progress, jobs, arrays,
+                           hashes, head) -> AnalysisResult:
     shas = [content_sha256(p, hashes.sha256(p) if hashes else None) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
