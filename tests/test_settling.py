@@ -227,7 +227,7 @@ def test_a_head_start_raises_what_its_log_raises(tmp_path):
 
 def test_a_head_start_is_cancelled_when_the_registry_refuses_the_run(tmp_path):
     paths = csv_logs(tmp_path)
-    cfg = load_config(preset="default")
+    cfg = load_config(preset="paper")
     reg_path = str(tmp_path / "reg.sqlite")
     with Registry(reg_path) as reg:
         analyze_with_registry(paths[:1], cfg, reg)
