@@ -191,12 +191,16 @@ def test_a_head_start_gives_the_results_of_starting_after_the_registry(tmp_path,
     assert registry_contents(tmp_path / "head.sqlite") == registry_contents(tmp_path / "plain.sqlite")
 
 
-def test_a_head_start_is_dropped_when_the_registry_has_its_log(tmp_path):
-    paths = csv_logs(tmp_path)
-    cfg = load_config(preset="default")
-    reg_path = str(tmp_path / "reg.sqlite")
+def registry_with_the_first_log(tmp_path, preset: str):
+    """(the csv_logs, the preset's config, a registry path holding the analysis of the first)."""
+    paths, cfg, reg_path = csv_logs(tmp_path), load_config(preset=preset), str(tmp_path / "reg.sqlite")
     with Registry(reg_path) as reg:
         analyze_with_registry(paths[:1], cfg, reg)
+    return paths, cfg, reg_path
+
+
+def test_a_head_start_is_dropped_when_the_registry_has_its_log(tmp_path):
+    paths, cfg, reg_path = registry_with_the_first_log(tmp_path, "default")
     before = registry_contents(reg_path)
     with HeadStart(paths[0], None, Selectors(), cfg) as head, Registry(reg_path) as reg:
         result = analyze_with_registry(paths[:1], cfg, reg, head=head)
@@ -226,11 +230,7 @@ def test_a_head_start_raises_what_its_log_raises(tmp_path):
 
 
 def test_a_head_start_is_cancelled_when_the_registry_refuses_the_run(tmp_path):
-    paths = csv_logs(tmp_path)
-    cfg = load_config(preset="paper")
-    reg_path = str(tmp_path / "reg.sqlite")
-    with Registry(reg_path) as reg:
-        analyze_with_registry(paths[:1], cfg, reg)
+    paths, cfg, reg_path = registry_with_the_first_log(tmp_path, "paper")
     other = cfg.with_overrides("model", na=3)  # not the system's model
     with HeadStart(paths[1], None, Selectors(), other) as head, Registry(reg_path) as reg:
         with pytest.raises(RegistryError):

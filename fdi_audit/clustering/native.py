@@ -11,10 +11,10 @@ same routines of the same library (the OpenBLAS numpy links, found through its
 column-major order for LAPACK as numpy's ``linearize_matrix`` does, the same JOBZ/UPLO, the
 workspace sizes LAPACK's own query gives, and ``cblas_dgemm`` with the transpose flags
 numpy's ``dot`` and ``matmul`` choose for C-ordered operands and transposed views. So the
-bits are numpy's (tests/test_clustering_native.py checks every routine and both functions
-against the numpy expressions). Where numpy's LAPACK is not that OpenBLAS (its symbols
-differ) ``available()`` is False and stage 2 stays with numpy; a call whose LAPACK routine
-reports a failure returns False and the caller repeats it through numpy, which raises."""
+bits are numpy's (tests/test_clustering_native.py checks every function against the numpy
+expressions). Where numpy's LAPACK is not that OpenBLAS (its symbols differ) ``AVAILABLE``
+is False and stage 2 stays with numpy; a call whose LAPACK routine reports a failure
+returns None and the caller repeats it through numpy, which raises."""
 
 from __future__ import annotations
 
