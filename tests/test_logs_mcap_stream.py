@@ -50,9 +50,7 @@ def same_as_whole(path, sel, time="t", **kw):
         (whole.pieces, whole.sample_time, whole.t0, whole.warnings, len(whole), whole.sha256)
     if log.u is None:  # streamed: the timeline gives the same seconds
         k = np.arange(len(whole) + 2)
-        keep = k if log.timeline.kept is None else np.r_[
-            np.arange(log.timeline.kept_from), log.timeline.kept, len(whole), len(whole) + 1]
-        assert np.array_equal(log.seconds(keep), whole.seconds(keep))
+        assert np.array_equal(log.seconds(k), whole.seconds(k))
         for side in ("output", "input"):
             a, b = log.jitter[side], whole.jitter[side]
             assert a["median_step"] == b["median_step"]
@@ -301,7 +299,7 @@ def test_stored_run_reports_the_same_seconds(tmp_path, monkeypatch):
     with Registry(str(tmp_path / "reg.sqlite")) as reg:
         first = analysis_to_json(analyze_with_registry([path], cfg, reg, selectors=sel))
         again = analyze_with_registry([path], cfg, reg, selectors=sel)
-    assert again.logs[0].stored and again.logs[0].log.timeline.kept is not None
+    assert again.logs[0].stored and again.logs[0].log.timeline.off_grid is not None
     times = lambda doc: [(s["start"], s["end"], s["t_start"], s["t_end"], s["t_detected"])  # noqa: E731
                          for s in doc["logs"][0]["segments"]]
     assert times(analysis_to_json(again)) == times(first) and len(times(first)) > 2

@@ -196,8 +196,8 @@ def test_streamed_alignment_equals_align(tmp_path, kind, block_bytes):
     assert log.jitter["output"]["max_dev"] == pytest.approx(whole.jitter["output"]["max_dev"], rel=1e-9)
     # one pass if the first block tells the plan (a clean log's steps are 0.02 to 9 digits)
     assert (len(passes) == 1) == (kind in ("from-zero", "clean") or block_bytes > 100_000)
-    # samples used as recorded keep the times asked for unless they lie on the grid
-    assert (log.timeline.kept is None) == (kind not in ("clean", "jitter"))
+    # samples used as recorded keep their times unless they lie on the grid
+    assert (log.timeline.off_grid is None) == (kind not in ("clean", "jitter"))
 
 
 def test_streamed_sample_time_and_short_logs(tmp_path):
@@ -226,7 +226,7 @@ def servo_log(tmp_path, name, seed, schedule, gaps=False, jitter=0.0, offset=0.0
 def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
     paths = [servo_log(tmp_path, "a.csv", 5, "nominal:30,a:30,c:30", gaps=True),
              servo_log(tmp_path, "b.csv", 6, "c:30,nominal:30,b:30", jitter=0.008),
-             # used as recorded, off the grid: the times of segment boundaries are kept
+             # used as recorded, off the grid: the recorded times are kept
              servo_log(tmp_path, "c.csv", 7, "b:30,a:30,nominal:30", jitter=0.002, offset=1.7e9),
              servo_log(tmp_path, "d.csv", 8, "a:30,nominal:30", offset=321.5)]
     cfg = load_config(None, "default")
@@ -237,7 +237,7 @@ def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
     assert analysis_to_json(streamed) == whole
     assert len(whole["logs"][0]["pieces"]) == 2 and len(whole["clusters"]) >= 3
     assert "jitter" in whole["logs"][2]["warnings"][0]
-    assert [r.log.timeline.kept is not None for r in streamed.logs] == [False, False, True, True]
+    assert [r.log.timeline.off_grid is not None for r in streamed.logs] == [False, False, True, True]
     assert analysis_to_json(analyze(paths, cfg, jobs=2)) == whole
 
 
@@ -250,7 +250,7 @@ def test_stored_run_reports_the_same_seconds(tmp_path):
     with Registry(str(tmp_path / "reg.sqlite")) as reg:
         first = analysis_to_json(analyze_with_registry([path], cfg, reg))
         again = analyze_with_registry([path], cfg, reg)
-    assert again.logs[0].stored and again.logs[0].log.timeline.kept is not None
+    assert again.logs[0].stored and again.logs[0].log.timeline.off_grid is not None
     times = lambda doc: [(s["start"], s["end"], s["t_start"], s["t_end"], s["t_detected"])  # noqa: E731
                          for s in doc["logs"][0]["segments"]]
     assert times(analysis_to_json(again)) == times(first)

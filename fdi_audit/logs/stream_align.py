@@ -9,10 +9,8 @@ carried across block boundaries, and hands them to a ``sink``:
     sink.end_piece()
 
 A run's grid points are emitted once the samples they are interpolated from have arrived;
-the last samples of each block are carried into the next. Samples used as recorded keep
-their own times where the sink says a segment may start or end (optional
-``sink.referenced(lo, hi)``: sample indices in [lo, hi], within ``sink.lookback`` samples
-before the end of the block it was just fed)."""
+the last samples of each block are carried into the next. Samples used as recorded that
+are not exactly on the grid keep their recorded times (``timeline.OffGrid``)."""
 
 from __future__ import annotations
 
@@ -20,7 +18,7 @@ import numpy as np
 
 from fdi_audit.logs.align import grid, grid_count, sample_at
 from fdi_audit.logs.step_stats import Plan
-from fdi_audit.logs.timeline import Timeline
+from fdi_audit.logs.timeline import OffGrid, Timeline
 
 _EMPTY = np.empty(0)
 
@@ -53,12 +51,7 @@ class SharedTimeAligner:
         self.dropped = 0
         self.run_start: float | None = None  # grid time a of the current run
         self.j = 0  # next grid index of the current run
-        # regular samples: from sample kept_from on (None: none yet) they are off the grid
-        # and the times of the referenced ones are kept; recent: the last times
-        self.kept_from: int | None = None
-        self.kept: list[tuple[np.ndarray, np.ndarray]] = []  # (indices, times) per block
-        self.recent = _EMPTY
-        self.pending = False  # keep the next block's first time
+        self.off_grid = OffGrid()  # regular samples: the recorded times off the grid
 
     def push(self, t: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
         if self.plan.regular:
@@ -119,43 +112,18 @@ class SharedTimeAligner:
         if not self.starts:
             self._start_piece(float(t[0]))
         first = self.firsts[0]
-        since = t - first
-        if self.kept_from is None:
-            on_grid = (first + self.plan.ts * np.arange(self.n, self.n + len(t))) - first
-            if not np.array_equal(on_grid, since):
-                self.kept_from, self.pending = self.n, True
-        if self.pending:
-            self._keep_times([self.n], since[:1])
+        on_grid = (first + self.plan.ts * np.arange(self.n, self.n + len(t))) - first
+        self.off_grid.add(self.n, t - first, on_grid)
         self.sink.feed(u, y)
-        lookback = getattr(self.sink, "lookback", 0)
-        self.recent = np.concatenate([self.recent[max(len(self.recent) - lookback, 0):], since])
         self.n += len(t)
-        if self.kept_from is not None:
-            self._keep_referenced(self.n - len(self.recent))
-
-    def _keep_referenced(self, lo: int) -> None:
-        """Keep the times of the samples in [lo, n) the sink refers to; note sample n."""
-        referenced = getattr(self.sink, "referenced", None)
-        indices = np.asarray(referenced(lo, self.n) if referenced else [], dtype=np.int64)
-        inside = indices[(indices >= max(lo, self.kept_from)) & (indices < self.n)]
-        self._keep_times(inside, self.recent[inside - lo])
-        self.pending = bool((indices == self.n).any())
-
-    def _keep_times(self, indices, times) -> None:
-        self.kept.append((np.asarray(indices, dtype=np.int64), np.asarray(times, dtype=float)))
 
     def finish(self) -> Timeline:
         """Close the last run / piece; the timeline of all output samples."""
-        kept = None
         if self.plan.regular:
             if self.starts:
                 self._end_piece()
-            if self.kept_from is not None:
-                self._keep_times([self.n - 1], self.recent[-1:])  # seconds(n) extends it
-                k, i = np.unique(np.concatenate([k for k, _ in self.kept]), return_index=True)
-                kept = (self.kept_from, k, np.concatenate([t for _, t in self.kept])[i])
         elif self.run_start is not None:
             self._end_run(float(self.t[-1]), self.t, self.u, self.y)
         origin = self.firsts[0] if self.firsts else 0.0
         return Timeline(np.array(self.starts, dtype=np.int64), np.array(self.firsts),
-                        self.plan.ts, self.n, origin, *(kept or (0, None, None)))
+                        self.plan.ts, self.n, origin, self.off_grid or None)
