@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fdi_audit.cli import app
+from fdi_audit.errors import LogDataError
 from fdi_audit.logs import read_log, stream_log
 from fdi_audit.logs.stream_align import NullSink
 from fdi_audit.sim import parse_schedule, simulate
@@ -85,3 +86,70 @@ def test_defect_20_every_streamed_sample_has_the_whole_reads_time(tmp_path):
     assert np.array_equal(streamed.seconds(k), whole.seconds(k))
     assert all(streamed.seconds(int(i)) == whole.seconds(int(i)) for i in (0, 1, 1049, 2499, 2500))
     assert np.count_nonzero(whole.t != 0.02 * np.arange(len(whole))) > 100  # off the grid
+
+
+# ------------------------------------------------------------------ defect 7
+
+def sim_csv(path: Path, *, ms: bool = False, seconds: float = 40.0, scale: float = 1.0,
+            seed: int = 3) -> Path:
+    """A servo log (u, y times ``scale``) at 0.02 s, time in s or integer ms."""
+    r = simulate(parse_schedule(f"nominal:{seconds / 2:g},high-friction:{seconds / 2:g}"),
+                 seed=seed, snr_db=40)
+    t = [f"{20 * k}" if ms else repr(float(v)) for k, v in enumerate(r.t)]
+    rows = "".join(f"{a},{float(u) * scale!r},{float(y) * scale!r}\n"
+                   for a, u, y in zip(t, r.u, r.y))
+    path.write_text("t,u,y\n" + rows)
+    return path
+
+
+def with_thousands_separator(path: Path, line: int) -> Path:
+    """Line ``line`` (1-based) rewritten as if its u had been written '1,234.5' unquoted."""
+    lines = path.read_text().splitlines(keepends=True)
+    t, _, y = lines[line - 1].rstrip("\n").split(",")
+    lines[line - 1] = f"{t},1,234.5,{y}\n"
+    path.write_text("".join(lines))
+    return path
+
+
+EXTRA = ("has 4 fields but the header has 3", "line 7")
+
+
+@pytest.mark.parametrize("first", ["", "# exported by hand\n"], ids=["fast", "general"])
+@pytest.mark.parametrize("kw", [{}, {"time_unit": "ms"}, {"sample_time": 0.02}],
+                         ids=["s", "ms", "sample-time"])
+def test_defect_7_csv_row_with_extra_fields_is_refused(tmp_path, first, kw):
+    """Defect 7: a row with more fields than the header shifted the values (u=1, y=234.5)
+    and was accepted. The fast and the general parser, with any time handling, refuse it
+    naming the line (line 7 of the file, after a comment line in the general case)."""
+    rows = "".join(f"{k * (20 if kw else 0.02)},{k % 3},{k % 5}\n" for k in range(20))
+    text = "t,u,y\n" + rows
+    p = tmp_path / "run.csv"
+    p.write_text(first + text)
+    read_log(p, **kw)  # the file is fine before the damage
+    with_thousands_separator(p, 7)
+    with pytest.raises(LogDataError) as info:
+        read_log(p, **kw)
+    msg = str(info.value)
+    assert all(w in msg for w in EXTRA) and "data row" in msg and "\n" not in msg, msg
+
+
+def test_defect_7_fast_general_stream_and_ms_paths_agree_on_extra_fields(tmp_path):
+    """Defect 7: the same extra-field error from read_log's fast path, the general parser,
+    the streamed CSV (analyze) and the --time-unit ms path; a CSV with one field fewer
+    than the header but all the selected columns stays readable."""
+    p = with_thousands_separator(sim_csv(tmp_path / "s.csv"), 7)
+    ms = with_thousands_separator(sim_csv(tmp_path / "ms.csv", ms=True), 7)
+    messages = set()
+    for log, extra in ((p, []), (ms, ["--time-unit", "ms"])):
+        res = run("analyze", log, *extra)
+        messages.add(one_error_line(res).replace(log.name, "X"))
+        with pytest.raises(LogDataError) as info:
+            read_log(log, time_unit="ms" if extra else "s")
+        messages.add("fdi-audit: error: " + str(info.value).replace(log.name, "X"))
+        with pytest.raises(LogDataError) as info:
+            stream_log(log, NullSink, time_unit="ms" if extra else "s")
+        messages.add("fdi-audit: error: " + str(info.value).replace(log.name, "X"))
+    assert len(messages) == 1 and all(w in messages.pop() for w in EXTRA)
+    short = tmp_path / "short.csv"  # a trailing note column left out: the selected cells are there
+    short.write_text("t,u,y,note\n" + "".join(f"{k * 0.02},{k % 3},{k % 5}\n" for k in range(9)))
+    assert len(read_log(short)) == 9

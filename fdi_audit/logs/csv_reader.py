@@ -234,10 +234,9 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
     for row in rows:
         if not "".join(row).strip():
             continue  # a row of empty cells, e.g. ',,'
-        if len(row) <= need:
-            raise LogDataError(f"data row {len(nums) + 1} (line {line_no[0]}) of {source} has "
-                               f"{len(row)} fields but the header has {len(header)}; fix or "
-                               f"delete that row")
+        if len(row) <= need or len(row) > len(header):
+            _wrong_fields(row, header, headerless, f"data row {len(nums) + 1} (line "
+                                                   f"{line_no[0]}) of {source}")
         cols["u"].append(row[ui])
         cols["y"].append(row[yi])
         if ti is not None and (sample_time is None or not nums):
@@ -255,6 +254,17 @@ def _parse(f, suffix, source, time_col, input_col, output_col, sample_time):
     raw = np.concatenate(blocks["t"]) if blocks["t"] else None
     return (raw, np.concatenate(blocks["u"]), np.concatenate(blocks["y"]), nums, time_col,
             bool(iso[0]))
+
+
+def _wrong_fields(row: list[str], header: list[str], headerless: bool, where: str):
+    """Raise for a row with too few fields for the selected columns or more than the
+    header (a delimiter inside a value, e.g. 1,234.5, would shift the columns)."""
+    first = "the first row" if headerless else "the header"
+    fix = "fix or delete that row"
+    if len(row) > len(header):
+        fix = (f"a delimiter inside a value (e.g. the thousands separator of 1,234.5) shifts "
+               f"the columns: {fix}, or quote such values")
+    raise LogDataError(f"{where} has {len(row)} fields but {first} has {len(header)}; {fix}")
 
 
 def _looks_iso(s: str) -> bool:
