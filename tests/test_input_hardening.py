@@ -5,7 +5,9 @@ streamed log (defect 20). Real files, the real simulator, the CLI in process."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,7 @@ import pytest
 from typer.testing import CliRunner
 
 from fdi_audit.cli import app
-from fdi_audit.errors import LogDataError
+from fdi_audit.errors import LogDataError, LogReadError
 from fdi_audit.logs import read_log, stream_log
 from fdi_audit.logs.stream_align import NullSink
 from fdi_audit.sim import parse_schedule, simulate
@@ -153,3 +155,95 @@ def test_defect_7_fast_general_stream_and_ms_paths_agree_on_extra_fields(tmp_pat
     short = tmp_path / "short.csv"  # a trailing note column left out: the selected cells are there
     short.write_text("t,u,y,note\n" + "".join(f"{k * 0.02},{k % 3},{k % 5}\n" for k in range(9)))
     assert len(read_log(short)) == 9
+
+
+# ------------------------------------------------------------------ defect 9
+
+def _unblock(fifo: Path) -> None:
+    """Open ``fifo`` for writing a few times: a reader blocked in its open (a regression)
+    then gets EOF instead of holding the test run's exit."""
+    for _ in range(8):
+        try:
+            os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        except OSError:  # no reader waiting
+            return
+
+
+def _hostile(tmp_path: Path, kind: str, request) -> Path:
+    """A log path that is not a regular file: a FIFO with no writer, a symlink to
+    /dev/zero, a directory."""
+    if kind == "fifo":
+        p = tmp_path / "fifo.csv"
+        os.mkfifo(p)
+        request.addfinalizer(lambda: _unblock(p))
+    elif kind == "zero":
+        if not os.path.exists("/dev/zero"):
+            pytest.skip("no /dev/zero")
+        p = tmp_path / "zero.csv"
+        p.symlink_to("/dev/zero")
+    else:
+        p = tmp_path / "dir.csv"
+        p.mkdir()
+    return p
+
+
+KIND_WORDS = {"fifo": "FIFO", "zero": "character device", "dir": "directory"}
+COMMANDS = {"analyze": [], "calibrate": [], "plot": ["-o", "x.png"], "report": ["--html", "x.html"],
+            "inspect": []}
+
+
+def _in_thread(fn, timeout: float = 20.0):
+    """fn() in a daemon thread: (finished, its result); a call that blocks does not hang the
+    test run."""
+    out = []
+    thread = threading.Thread(target=lambda: out.append(fn()), daemon=True)
+    thread.start()
+    thread.join(timeout)
+    return bool(out), (out[0] if out else None)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
+@pytest.mark.parametrize("command", list(COMMANDS))
+@pytest.mark.parametrize("kind", list(KIND_WORDS))
+def test_defect_9_non_regular_log_files_are_refused(tmp_path, monkeypatch, request, kind, command):
+    """Defect 9: a FIFO with no writer or a symlink to /dev/zero blocked every command for
+    ever. Every command that opens a log refuses a non-regular file with one line naming
+    what it is, and stores no run."""
+    monkeypatch.chdir(tmp_path)
+    p = _hostile(tmp_path, kind, request)
+    finished, res = _in_thread(lambda: run(command, p, *COMMANDS[command]))
+    assert finished, f"{command} of a {kind} blocked"
+    line = one_error_line(res)
+    assert p.name in line and KIND_WORDS[kind] in line, line
+    assert no_runs()
+
+
+def no_runs() -> bool:
+    """True if the test's registry (conftest) holds no run, or does not exist."""
+    if not Path(os.environ["FDI_AUDIT_REGISTRY"]).exists():
+        return True
+    res = run("runs", "--json")
+    assert res.exit_code == 0, res.output
+    return json.loads(res.stdout)["runs"] == []
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
+@pytest.mark.parametrize("kind", list(KIND_WORDS))
+def test_defect_9_library_readers_and_hash_refuse_without_blocking(tmp_path, request, kind):
+    """Defect 9: read_log, stream_log, content_sha256 and the background hash of the CLI
+    (``hash_ahead``) neither block nor read a FIFO or device; the readers raise
+    LogReadError naming what the path is."""
+    from fdi_audit.hash_ahead import HashAhead
+    from fdi_audit.logs import content_sha256
+
+    p = _hostile(tmp_path, kind, request)
+    for call in (lambda: read_log(p), lambda: stream_log(p, NullSink), lambda: content_sha256(p)):
+        def attempt(call=call):
+            try:
+                call()
+            except LogReadError as e:
+                return str(e)
+        finished, msg = _in_thread(attempt)
+        assert finished and msg and KIND_WORDS[kind] in msg and "\n" not in msg, msg
+    finished, digest = _in_thread(lambda: HashAhead([p]).sha256(p))
+    assert finished and digest is None

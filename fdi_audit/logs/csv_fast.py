@@ -21,6 +21,7 @@ from typing import Iterator
 import numpy as np
 
 from fdi_audit.errors import FdiAuditError
+from fdi_audit.hash_ahead import open_regular
 from fdi_audit.logs.csv_reader import _delimiter, columns_of
 
 BLOCK_BYTES = 1 << 21
@@ -51,7 +52,7 @@ def sniff(path: Path, time_col: str | None, input_col: str, output_col: str,
           sample_time: float | None) -> Layout:
     """The layout of ``path`` from its first line; raises Unusual for anything else."""
     try:
-        with open(path, "rb") as f:
+        with open_regular(path) as f:
             line = f.readline(1 << 16)
     except OSError:
         raise Unusual from None
@@ -94,7 +95,7 @@ def blocks(path: Path, layout: Layout, block_bytes: int = BLOCK_BYTES
     cols = sorted({c for c in (layout.time, layout.input, layout.output) if c is not None})
     parse = _BlockParser(layout, np.array(cols, dtype=np.int64))
     rows = 0
-    with open(path, "rb", buffering=0) as f:  # one read call (one GIL release) per block
+    with open_regular(path, "rb", buffering=0) as f:  # one read call (one GIL release) per block
         f.seek(layout.offset)
         for values in _whole_rows(f, block_bytes, parse):
             arrays = dict(zip(cols, values))

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from fdi_audit.errors import LogDataError, LogReadError, SelectorError
+from fdi_audit.hash_ahead import open_regular
 from fdi_audit.logs.align import align
 from fdi_audit.logs.data import (LogData, check_sample_time, listing, one_line, sha256_file,
                                  time_divisor)
@@ -138,7 +139,7 @@ def parse_general(path: Path, time_col, input_col, output_col, sample_time):
     general parser (every dialect this module reads)."""
     source = path.name
     try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
+        with open_regular(path, "r", encoding="utf-8-sig", newline="") as f:
             return _parse(f, path.suffix.lower(), source, time_col, input_col, output_col,
                           sample_time)
     except UnicodeDecodeError:

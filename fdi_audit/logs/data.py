@@ -6,7 +6,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import os
+from pathlib import Path
+from typing import IO
+
 from fdi_audit.errors import LogReadError
+from fdi_audit.hash_ahead import NotRegularFile, open_regular
 from fdi_audit.hash_ahead import file_sha256 as sha256_file  # noqa: F401 - the logs' own name for it
 from fdi_audit.logs.timeline import Timeline, seconds_of
 
@@ -89,3 +94,22 @@ def listing(names, limit: int = 30) -> str:
              for n in list(names)[:limit]]
     more = f" ... ({len(names) - limit} more)" if len(names) > limit else ""
     return (", ".join(shown) or "none") + more
+
+
+def open_log_file(path: str | Path, fix: str) -> IO[bytes]:
+    """The log file at ``path`` opened for binary reading (``open_regular``: never blocks,
+    only regular files); raises LogReadError for a missing, unreadable or non-regular path,
+    ``fix`` saying what to pass instead of a non-regular one."""
+    p = Path(path)
+    try:
+        return open_regular(p)
+    except FileNotFoundError:
+        raise LogReadError(f"log file {p} not found; check the path") from None
+    except NotRegularFile as e:
+        link = f" (a link to {os.path.realpath(p)})" if p.is_symlink() else ""
+        if e.kind == "a directory":
+            raise LogReadError(f"{p}{link} is a directory; {fix}") from None
+        raise LogReadError(f"{p}{link} is {e.kind}, not a regular file; {fix}") from None
+    except OSError as e:
+        raise LogReadError(f"cannot read {p}: {e.strerror or e}; check that the file is "
+                           f"readable") from None

@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 from fdi_audit.errors import FdiAuditError, LogReadError
+from fdi_audit.logs.data import open_log_file
 from fdi_audit.logs.fields import numeric_paths
 from fdi_audit.logs.mcap_decode import Decoders
 from fdi_audit.logs.mcap_scan import CORRUPT, ScanState, scan
@@ -26,11 +27,11 @@ TIME_NAMES = ("t", "time", "timestamp", "stamp")
 def inspect_log(path: str | Path) -> dict:
     """Summary dict of the CSV or MCAP log at ``path`` (see module docstring)."""
     p = Path(path)
-    try:
-        with open(p, "rb") as f:
+    with open_log_file(p, "pass a CSV or MCAP log file") as f:  # refuses FIFOs, devices
+        try:
             magic = f.read(len(MCAP_MAGIC))
-    except OSError as e:
-        raise LogReadError(f"cannot read {p}: {e.strerror or e}; check the path") from None
+        except OSError as e:
+            raise LogReadError(f"cannot read {p}: {e.strerror or e}; check the path") from None
     return _mcap(p) if magic == MCAP_MAGIC else _csv(p)
 
 

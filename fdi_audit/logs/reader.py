@@ -7,7 +7,7 @@ from pathlib import Path
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv
 from fdi_audit.logs.csv_stream import stream_csv
-from fdi_audit.logs.data import LogData, sha256_file
+from fdi_audit.logs.data import LogData, open_log_file, sha256_file
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
@@ -56,17 +56,15 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
 
 
 def log_format(p: Path) -> str:
-    """"mcap" (by its magic bytes) or "csv" (by suffix); raises for anything else."""
-    try:
-        if p.is_dir():
-            raise LogReadError(f"{p} is a directory; pass a log file ({_SUPPORTED})")
-        with open(p, "rb") as f:
+    """"mcap" (by its magic bytes) or "csv" (by suffix); raises for anything else, and for
+    a path that is not a regular file (``open_log_file``: every command's log goes
+    through here before it is read)."""
+    with open_log_file(p, f"pass a log file ({_SUPPORTED})") as f:
+        try:
             magic = f.read(len(MCAP_MAGIC))
-    except FileNotFoundError:
-        raise LogReadError(f"log file {p} not found; check the path") from None
-    except OSError as e:
-        raise LogReadError(f"cannot read {p}: {e.strerror or e}; check that the file is "
-                           f"readable") from None
+        except OSError as e:
+            raise LogReadError(f"cannot read {p}: {e.strerror or e}; check that the file is "
+                               f"readable") from None
     if magic == MCAP_MAGIC:
         return "mcap"
     suffix = p.suffix.lower()
