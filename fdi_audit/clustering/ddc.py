@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from collections import Counter
 from dataclasses import dataclass
 from typing import Hashable
@@ -11,27 +9,14 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
-from fdi_audit.clustering import lapack
+from fdi_audit.clustering import fused, lapack, native
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
 
-
-def lazy_module(name: str):
-    """Module ``name``, executed on first attribute access (importlib.util.LazyLoader)."""
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.find_spec(name)
-    spec.loader = importlib.util.LazyLoader(spec.loader)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-# numba takes a third of a second to import: only clustering itself needs the loops, not the
-# registry commands that import this module for ClusterState and apply_floor
-fused = lazy_module("fdi_audit.clustering.fused")
-native = lazy_module("fdi_audit.clustering.native")
+# plain imports (numba, about 0.2 s): importlib's lazy loader is not thread-safe on Python
+# 3.11 (two threads touching a lazy module both execute it; one sees it half-initialised),
+# and stage 1 runs in a thread while the registry opens. The CLI imports this module only
+# inside the commands that need it, so --help stays fast.
 
 
 #: pending patterns from which ``first_to_leave`` decides them in one batch
