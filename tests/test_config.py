@@ -20,7 +20,7 @@ def test_presets_and_file_overrides(tmp_path):
 @pytest.mark.parametrize("text,words", [
     ("[detection]\nwindo = 3\n", ["unknown key", "windo", "window"]),
     ("[detecton]\n", ["unknown section"]),
-    ("[detection]\nwindow = 3\n", ["window must be at least 10"]),
+    ("[detection]\nwindow = 3\n", ["window must be a whole number in 10.."]),
     ("[detection]\ntests = ['energy', 'magic']\n", ["magic"]),
     ("[clustering]\naccept = 10.0\nnew = 5.0\n", ["accept (A) < new (B)"]),
     ("[estimator]\nforgetting = 1.5\n", ["forgetting"]),
