@@ -5,7 +5,10 @@ Exit codes: 0 ok, 1 bad input or failure (one line on stderr), 2 usage error."""
 from __future__ import annotations
 
 import functools
+import inspect
 import json
+import math
+import os
 import sys
 from contextlib import nullcontext
 from pathlib import Path
@@ -13,11 +16,13 @@ from typing import Annotated, Optional
 
 import typer
 
-from fdi_audit.errors import ConfigError, FdiAuditError
+from fdi_audit.errors import ConfigError, FdiAuditError, LogWriteError, ScheduleError
 
+# rich_markup_mode=None: plain help text, so "[s]" and "[name=servo]" are not taken as markup
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
-                  help="Find and recognise faults in input/output logs of dynamic systems.")
+                  rich_markup_mode=None, help="Find and recognise faults in input/output logs of dynamic systems.")
 state = {"debug": False}
+DebugOption = Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")]
 
 RegistryOption = Annotated[Optional[str], typer.Option(
     "--registry", envvar="FDI_AUDIT_REGISTRY",
@@ -41,11 +46,57 @@ def selectors_of(time: str, input_: str, output_: str, time_unit: str, sample_ti
     return Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
 
 
+def check_number(option: str, value: float | None, low: float | None = None, *, above: bool = False) -> None:
+    """Refuse a number option that is NaN, infinite or below ``low`` (``above``: or equal)."""
+    if value is None:
+        return
+    bad = not math.isfinite(value) or (low is not None and (value <= low if above else value < low))
+    if bad:
+        limit = "" if low is None else f" {'>' if above else '>='} {low:g}"
+        raise ConfigError(f"{option} {value:g}: pass a finite number{limit}")
+
+
+def check_outputs(plot: Path | None = None, annotate: Path | None = None, html: Path | None = None,
+                  plot_option: str = "--plot") -> None:
+    """Refuse output paths that cannot be written before anything runs: a directory, a
+    missing directory, an image format matplotlib does not know (it would otherwise add
+    .png to a name without a suffix, or fail after the analysis)."""
+    for option, path in ((plot_option, plot), ("--annotate", annotate), ("--html", html)):
+        if path is None:
+            continue
+        if path.is_dir():
+            raise LogWriteError(f"{option} {path} is a directory; pass a file name in it")
+        folder = path.absolute().parent
+        if not folder.is_dir():
+            raise LogWriteError(f"{option} {path}: the directory {folder} does not exist; create it first")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise LogWriteError(f"{option} {path}: cannot write in {folder} (permission denied); pass a writable path")
+    if plot is not None:
+        try:
+            from matplotlib.backend_bases import FigureCanvasBase
+        except ImportError:
+            return  # preflight and plot say how to install it
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if plot.suffix[1:].lower() not in formats:
+            raise LogWriteError(f"{plot_option} {plot}: unknown image format {plot.suffix or '(no suffix)'}; "
+                                f"name it .png, .svg or .pdf (or .{', .'.join(sorted(set(formats) - {'png', 'svg', 'pdf'}))})")
+
+
+def with_options(cfg, options: dict[str, dict], **typed):
+    """``cfg`` with the command line's settings (section -> field -> value, None = not given)
+    applied at once; a ConfigError names the options, as typed (``typed``: field -> text)."""
+    given = [f"--{'estimator' if k == 'name' else k.replace('_', '-')} {typed.get(k, v)}"
+             for values in options.values() for k, v in values.items() if v is not None]
+    return cfg.with_settings(options, source=" ".join(given) or None)
+
+
 def guarded(fn):
-    """Turn errors into one line on stderr and an exit code (a traceback only with --debug)."""
+    """Turn errors into one line on stderr and an exit code (a traceback only with --debug).
+    The command also takes ``--debug`` itself, as ``fdi-audit --debug COMMAND`` does."""
 
     @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
+    def wrapper(*args, debug: bool = False, **kwargs):
+        state["debug"] = state["debug"] or debug
         try:
             return fn(*args, **kwargs)
         except FdiAuditError as err:
@@ -65,11 +116,15 @@ def guarded(fn):
                        "(rerun with --debug for the traceback and report it)", err=True)
             raise typer.Exit(1) from None
 
+    signature = inspect.signature(fn, eval_str=True)
+    wrapper.__signature__ = signature.replace(parameters=[*signature.parameters.values(), inspect.Parameter(
+        "debug", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=DebugOption)])
+    wrapper.__annotations__ = {**fn.__annotations__, "debug": DebugOption}
     return wrapper
 
 
 @app.callback()
-def main_options(debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks on errors.")] = False):
+def main_options(debug: DebugOption = False):
     """fdi-audit: ARX identification, transition zones and decision-directed clustering
     (Srinivasan & Batur 1994).
 
@@ -78,16 +133,48 @@ def main_options(debug: Annotated[bool, typer.Option("--debug", help="Show trace
     state["debug"] = debug
 
 
+#: the most samples ``simulate`` writes (80 MB per array)
+MAX_SIMULATED_SAMPLES = 10_000_000
+#: each plant's schedule when --schedule is not given: every fault once, between nominals
+DEFAULT_SCHEDULES = {"servo": "nominal:30,a:30,b:30,c:30,nominal:30",
+                     "msd": "nominal:30,spring-loss:30,added-damping:30,payload:30,nominal:30"}
+
+
+def check_simulate_options(seed: int, snr, noise_std, equation_noise, sample_time, operating_point) -> None:
+    """Refuse simulate's number options that would be ignored or crash (NaN, negative)."""
+    if seed < 0:
+        raise ConfigError(f"--seed {seed}: pass a whole number >= 0")
+    check_number("--snr", snr)
+    check_number("--noise-std", noise_std, 0)
+    check_number("--equation-noise", equation_noise, 0)
+    check_number("--sample-time", sample_time, 0, above=True)
+    check_number("--operating-point", operating_point)
+
+
+def check_schedule(conditions, overrides: dict[str, float], sample_time: float) -> None:
+    """Refuse non-finite plant parameters and a schedule of more than MAX_SIMULATED_SAMPLES."""
+    for key, value in [*overrides.items(), *(kv for c in conditions for kv in c.overrides)]:
+        if not math.isfinite(value):
+            raise ScheduleError(f"plant parameter {key}={value}: pass a finite number")
+    seconds = sum(c.duration for c in conditions)
+    samples = seconds / sample_time
+    if not samples <= MAX_SIMULATED_SAMPLES:
+        raise ScheduleError(f"the schedule ({seconds:g} s at a sample time of {sample_time:g} s) makes "
+                            f"{samples:.3g} samples, more than {MAX_SIMULATED_SAMPLES}; shorten it "
+                            "or pass a longer --sample-time")
+
+
 @app.command()
 @guarded
 def simulate(
     output: Annotated[Path, typer.Option("-o", "--output", help="Log to write: .csv or .mcap.")],
-    schedule: Annotated[str, typer.Option(help="CONDITION:SECONDS,... ; servo conditions: nominal, "
+    schedule: Annotated[Optional[str], typer.Option(help="CONDITION:SECONDS,... ; servo conditions: nominal, "
                                           "no-speed-feedback (a), low-armature-resistance (b), "
                                           "high-friction (c); msd: nominal, spring-loss, added-damping, "
                                           "payload; or overrides like F=0.003 or c+J=6e-4. CONDITION@hold holds the input, "
-                                          "CONDITION@sine=PERIOD drives one sinusoid (e.g. nominal@hold:10).")]
-    = "nominal:30,a:30,b:30,c:30,nominal:30",
+                                          "CONDITION@sine=PERIOD drives one sinusoid (e.g. nominal@hold:10). "
+                                          f"Default: servo {DEFAULT_SCHEDULES['servo']}; msd {DEFAULT_SCHEDULES['msd']}.")]
+    = None,
     plant: Annotated[str, typer.Option(help="servo (the paper's) or msd (mass-spring-damper).")] = "servo",
     seed: Annotated[int, typer.Option(help="Random seed (PRBS and noise).")] = 0,
     snr: Annotated[Optional[float], typer.Option(help="Measurement noise on y as SNR [dB].")] = None,
@@ -103,16 +190,31 @@ def simulate(
 
     Example: fdi-audit simulate --schedule nominal:30,high-friction:30 --snr 40 -o run.csv
     """
+    import numpy as np
+
     from fdi_audit.logs import write_log, write_truth
     from fdi_audit.sim import get_plant, parse_schedule, simulate as run
     from fdi_audit.sim.faults import parse_overrides
 
+    check_simulate_options(seed, snr, noise_std, equation_noise, sample_time, operating_point)
     chosen = get_plant(plant)
-    base = chosen.params.with_overrides(parse_overrides(set_ or [], chosen))
-    result = run(parse_schedule(schedule, chosen), seed=seed,
-                 sample_time=sample_time or chosen.sample_time, snr_db=snr,
-                 noise_std=noise_std, equation_noise_std=equation_noise,
-                 operating_point=operating_point, base=base)
+    overrides = parse_overrides(set_ or [], chosen)
+    base = chosen.params.with_overrides(overrides)
+    conditions = parse_schedule(DEFAULT_SCHEDULES.get(chosen.name, "nominal:30") if schedule is None else schedule,
+                                chosen)
+    sample_time = chosen.sample_time if sample_time is None else sample_time
+    check_schedule(conditions, overrides, sample_time)
+    unusable = ("the plant cannot be simulated with these parameters ({}); check the --set and "
+                "schedule parameters (masses, inertias, resistances > 0) and --sample-time")
+    try:
+        with np.errstate(all="ignore"):  # an overflow ends in the check below, not in stray warnings
+            result = run(conditions, seed=seed, sample_time=sample_time, snr_db=snr,
+                         noise_std=noise_std, equation_noise_std=equation_noise,
+                         operating_point=operating_point, base=base)
+    except (ArithmeticError, np.linalg.LinAlgError) as err:  # e.g. J=0 divides by zero
+        raise ScheduleError(unusable.format(f"{type(err).__name__}: {err}")) from None
+    if not (np.isfinite(result.y).all() and np.isfinite(result.u).all()):
+        raise ScheduleError(unusable.format("the output is not finite"))
     write_log(output, result.t, result.u, result.y)
     truth_path = write_truth(output, result.truth)
     typer.echo(f"wrote {output} ({len(result.y)} samples, {len(result.names)} conditions) "
@@ -167,18 +269,19 @@ def analyze(
     from fdi_audit.hash_ahead import HashAhead
 
     hashes = HashAhead(logs)  # first: it overlaps the imports and the registry's opening
+    check_outputs(plot=plot, annotate=annotate)
     from fdi_audit.kernel import will_compile
     from fdi_audit.config import load_config
     from fdi_audit.head_start import HeadStart
     from fdi_audit.report.outputs import preflight
 
-    cfg = load_config(config, preset)
-    cfg = cfg.with_overrides("model", na=na, nb=nb, nk=nk)
-    cfg = cfg.with_overrides("estimator", name=estimator, p0=p0, forgetting=forgetting)
-    cfg = cfg.with_overrides("detection", window=window, lags=lags, energy_threshold=energy_threshold,
-                             trace_threshold=trace_threshold,
-                             tests=None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip()))
-    cfg = cfg.with_overrides("clustering", accept=accept, new=new)
+    options = {"model": {"na": na, "nb": nb, "nk": nk},
+               "estimator": {"name": estimator, "p0": p0, "forgetting": forgetting},
+               "detection": {"window": window, "lags": lags, "energy_threshold": energy_threshold,
+                             "trace_threshold": trace_threshold,
+                             "tests": None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip())},
+               "clustering": {"accept": accept, "new": new}}
+    cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests)
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
     if not quiet and will_compile(cfg):
@@ -255,7 +358,7 @@ def calibrate(
     from fdi_audit.calibration import calibrate as run, calibrated_config_toml
     from fdi_audit.config import load_config
 
-    cfg = load_config(config, preset).with_overrides("estimator", name=estimator)
+    cfg = with_options(load_config(config, preset), {"estimator": {"name": estimator}}, estimator=estimator)
     data = read_logs([str(log)], selectors_of(time, input_, output_, time_unit, sample_time))[0]
     report = run(data.u, data.y, data.sample_time, cfg)
     if write is not None:
@@ -411,9 +514,12 @@ def plot(
 
     Example: fdi-audit plot 3 --figure residuals -o run3.png
     """
-    from fdi_audit.report.outputs import write_with_progress
+    from fdi_audit.report.outputs import FIGURES, write_with_progress
     from fdi_audit.report.runs import load
 
+    if figure not in FIGURES:
+        raise ConfigError(f"unknown --figure {figure!r}; choose from {', '.join(FIGURES)}")
+    check_outputs(plot=output, plot_option="-o")
     result, views = load(run_or_log, registry, preset)
     write_with_progress(result, quiet, views=views, plot=output, pair=pair, kind=figure)
 
@@ -436,6 +542,7 @@ def report(
     from fdi_audit.report.outputs import write_with_progress
     from fdi_audit.report.runs import load
 
+    check_outputs(html=html)
     result, views = load(run_or_log, registry, preset)
     write_with_progress(result, quiet, views=views, html=html, pair=pair)
 
@@ -470,7 +577,7 @@ def import_(file: Annotated[Path, typer.Argument(metavar="FILE.json", help="File
     typer.echo(f"imported {len(mapping)} clusters from {file} (ids {moved})")
 
 
-db_app = typer.Typer(no_args_is_help=True, help="Registry schema: upgrade, current revision.")
+db_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Registry schema: upgrade, current revision.")
 app.add_typer(db_app, name="db")
 
 
