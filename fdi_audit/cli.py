@@ -90,6 +90,15 @@ def with_options(cfg, options: dict[str, dict], **typed):
     return cfg.with_settings(options, source=" ".join(given) or None)
 
 
+def unwrapped_examples(doc: str | None) -> str | None:
+    """``doc`` with its 'Example:' paragraphs marked (click's \\b) to be printed as written:
+    rewrapped, a command would break at a hyphen (run-\\nannotated.mcap)."""
+    if not doc:
+        return doc
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join("\b\n" + p if p.startswith("Example") else p for p in paragraphs)
+
+
 def guarded(fn):
     """Turn errors into one line on stderr and an exit code (a traceback only with --debug).
     The command also takes ``--debug`` itself, as ``fdi-audit --debug COMMAND`` does."""
@@ -116,6 +125,7 @@ def guarded(fn):
                        "(rerun with --debug for the traceback and report it)", err=True)
             raise typer.Exit(1) from None
 
+    wrapper.__doc__ = unwrapped_examples(fn.__doc__)
     signature = inspect.signature(fn, eval_str=True)
     wrapper.__signature__ = signature.replace(parameters=[*signature.parameters.values(), inspect.Parameter(
         "debug", inspect.Parameter.KEYWORD_ONLY, default=False, annotation=DebugOption)])

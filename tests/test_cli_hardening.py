@@ -372,7 +372,7 @@ def test_defect_21_debug_before_or_after_the_command_shows_the_traceback(tmp_pat
 def test_defect_22_help_shows_every_word_of_every_option():
     """'Sample time [s]' showed as 'Sample time ;' (rich markup ate '[s]', '[name=servo]',
     '[model], [estimator], ...'); check every option's and command's help text."""
-    squeeze = lambda text: re.sub(r"[\s│╭╮╰╯─]+", "", text)  # noqa: E731  (wrapping, boxes)
+    squeeze = lambda text: re.sub(r"[\s\b│╭╮╰╯─]+", "", text)  # noqa: E731  (wrapping, click's \b, boxes)
     missing = []
     for path, command in command_paths():
         shown = squeeze(run(*path, "--help", env={"COLUMNS": "120"}).stdout)
@@ -380,7 +380,9 @@ def test_defect_22_help_shows_every_word_of_every_option():
         texts += (command.help or "").split("\n\n")
         missing += [(path, t) for t in texts if squeeze(t) not in shown]
     assert not missing
-    assert "Sample time [s];" in " ".join(run("analyze", "--help").stdout.split())
+    analyze = run("analyze", "--help").stdout
+    assert "Sample time [s];" in " ".join(analyze.split())
+    assert "--annotate run-annotated.mcap" in analyze  # an example is printed as written, not broken at "-"
 
 
 # ---- defect 23: the lazy-import race ----------------------------------------------------
