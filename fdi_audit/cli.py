@@ -42,7 +42,11 @@ StartPresetOption = Annotated[str, typer.Option(help="Starting configuration: de
 
 def selectors_of(time: str, input_: str, output_: str, time_unit: str, sample_time: float | None):
     from fdi_audit.analysis import Selectors
+    from fdi_audit.errors import SelectorError
 
+    if input_.strip() == output_.strip():
+        raise SelectorError(f"--input and --output both pick {input_!r}; the input u and output y must be "
+                            "different columns or fields (see `fdi-audit inspect`)")
     return Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
 
 

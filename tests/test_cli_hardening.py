@@ -477,3 +477,10 @@ def test_careless_output_paths_are_refused_before_the_analysis(tmp_path):
     one_clean_error(run("plot", PAPER_LOG, "-o", tmp_path / "x.xyz"), "-o", "unknown image format")
     one_clean_error(run("plot", PAPER_LOG, "-o", tmp_path / "x.png", "--figure", "bogus"), "--figure", "overview")
     one_clean_error(run("report", PAPER_LOG, "--html", tmp_path / "adir"), "--html", "is a directory")
+
+
+def test_careless_same_column_for_input_and_output_is_refused(tmp_path):
+    """`--input y --output y` analysed y against itself, exit 0, without a word."""
+    same = "--input and --output both pick 'y'"
+    one_clean_error(run("analyze", PAPER_LOG, "--input", "y", "--output", "y", "--registry", "sqlite://"), same)
+    one_clean_error(run("calibrate", PAPER_LOG, "--input", "y", "--output", "y"), same)
