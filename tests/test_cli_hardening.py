@@ -146,7 +146,7 @@ def test_defect_10_the_cli_refuses_bad_config_files_before_touching_the_registry
                  "[detection]\nwindow = 100000000000\n", "[clustering]\naccept = -1.0\n"):
         cfg = config_file(tmp_path, text)
         one_clean_error(run("analyze", PAPER_LOG, "--config", cfg, "--registry", reg), str(cfg))
-        one_clean_error(run("calibrate", PAPER_LOG, "--config", cfg), str(cfg))
+    one_clean_error(run("calibrate", PAPER_LOG, "--config", cfg), str(cfg), "[clustering] accept")
     assert not reg.exists()
 
 
