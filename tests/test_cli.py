@@ -84,9 +84,10 @@ def test_human_summary_and_flags_override_config(logs, tmp_path):
     assert res.exit_code == 0 and "NEW cluster" in res.stdout and "transition" in res.stdout
     cfg = tmp_path / "fdi.toml"
     cfg.write_text("[detection]\nwindow = 120\n")
-    doc = json.loads(run("analyze", logs / "run.csv", "--config", cfg, "--json").stdout)
+    # another config on a log the registry has: --force (without, it is refused: issue 14 defect 19)
+    doc = json.loads(run("analyze", logs / "run.csv", "--config", cfg, "--json", "--force").stdout)
     assert doc["config"]["detection"]["window"] == 120
-    doc = json.loads(run("analyze", logs / "run.csv", "--config", cfg, "--window", 160, "--json").stdout)
+    doc = json.loads(run("analyze", logs / "run.csv", "--config", cfg, "--window", 160, "--json", "--force").stdout)
     assert doc["config"]["detection"]["window"] == 160
 
 

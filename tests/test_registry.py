@@ -120,7 +120,8 @@ def test_force_replaces_the_run(logs, reg):
     before, (run_before,) = counts(reg), runs(reg)
     ok("analyze", logs / "first.csv", "--registry", reg, "--force")
     (run_after,) = runs(reg)
-    assert counts(reg) == before
+    # its clusters held only its patterns: emptied, deleted, founded again under new ids (never reused)
+    assert sorted(counts(reg).values()) == sorted(before.values())
     assert run_after["analysed_at"] > run_before["analysed_at"] and run_after["sha256"] == run_before["sha256"]
 
 
@@ -229,10 +230,13 @@ def test_registry_location_env_and_default(logs, tmp_path, monkeypatch):
     monkeypatch.delenv("FDI_AUDIT_REGISTRY", raising=False)
     res = run("clusters", env={"FDI_AUDIT_REGISTRY": None})
     assert res.exit_code == 0, res.output
-    assert (tmp_path / "fdi-registry.sqlite").exists()
+    assert str(tmp_path / "fdi-registry.sqlite") in res.stdout
+    assert not (tmp_path / "fdi-registry.sqlite").exists()  # a listing never creates a registry
     url = f"sqlite:///{tmp_path / 'url.sqlite'}"
     ok("db", "upgrade", "--registry", url)
-    assert "revision 0001" in ok("db", "current", "--registry", url).stdout
+    from fdi_audit.registry.db import HEAD_REVISION
+
+    assert f"revision {HEAD_REVISION}" in ok("db", "current", "--registry", url).stdout
 
 
 def test_label_clear_forget_merge(logs, reg):

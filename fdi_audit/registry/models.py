@@ -1,9 +1,15 @@
 """SQLAlchemy 2 models of the registry. Portable types only (JSON, not SQLite specifics).
 
-Arrays (cluster mean, covariance, r0; pending patterns) are stored as JSON lists."""
+Arrays (cluster mean, covariance, r0; pending patterns) are stored as JSON lists.
+
+Cluster ids are never reused: they come from the ``counters`` row "cluster" (the next id
+to give), not from max(id) + 1, so that a forgotten cluster's id can never be mistaken for a
+later one's (a run's stored contribution names its clusters by id). A cluster's ``uid`` is
+its identity across registries: export carries it, import recognises it."""
 
 from __future__ import annotations
 
+import uuid
 from datetime import datetime, timezone
 
 from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Integer, MetaData, String,
@@ -23,8 +29,30 @@ def utcnow() -> datetime:
     return datetime.now(timezone.utc)
 
 
+def new_uid() -> str:
+    return uuid.uuid4().hex
+
+
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+#: the length limits of the text columns (checked before a write: SQLite does not enforce them)
+LABEL_LENGTH = 500
+SYSTEM_NAME_LENGTH = 200
+PATH_LENGTH = 4096
+
+
+class Counter(Base):
+    """A named counter that only grows, e.g. "cluster": the next cluster id to give. A table
+    rather than AUTOINCREMENT or a sequence: the same on SQLite and PostgreSQL, inside the
+    write transaction (read FOR UPDATE, it is also the write lock on PostgreSQL), and stage 2
+    numbers its new clusters before they are inserted."""
+
+    __tablename__ = "counters"
+
+    name: Mapped[str] = mapped_column(String(40), primary_key=True)
+    value: Mapped[int] = mapped_column(Integer)
 
 
 class System(Base):
@@ -33,7 +61,7 @@ class System(Base):
     __tablename__ = "systems"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    name: Mapped[str] = mapped_column(String(200), unique=True)
+    name: Mapped[str] = mapped_column(String(SYSTEM_NAME_LENGTH), unique=True)
     na: Mapped[int] = mapped_column(Integer)
     nb: Mapped[int] = mapped_column(Integer)
     nk: Mapped[int] = mapped_column(Integer)
@@ -44,36 +72,43 @@ class System(Base):
 
 class Run(Base):
     """One analysed log. ``contribution``: {cluster id: {count, mean, covariance}} of the
-    patterns this run added, so that ``--force`` can take them out again."""
+    patterns this run added, so that ``--force`` can take them out again. ``selectors``:
+    the time/input/output columns it was read with (``analysis.Selectors`` as a dict; None
+    for runs stored before revision 0002)."""
 
     __tablename__ = "runs"
     __table_args__ = (UniqueConstraint("system_id", "sha256"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     system_id: Mapped[int] = mapped_column(ForeignKey("systems.id", ondelete="CASCADE"), index=True)
-    path: Mapped[str] = mapped_column(String(4096))
+    path: Mapped[str] = mapped_column(String(PATH_LENGTH))
     sha256: Mapped[str] = mapped_column(String(64), index=True)
     samples: Mapped[int] = mapped_column(Integer)
     analysed_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     config: Mapped[dict] = mapped_column(JSON)
     contribution: Mapped[dict] = mapped_column(JSON, default=dict)
+    selectors: Mapped[dict | None] = mapped_column(JSON, nullable=True)
 
     segments: Mapped[list["SegmentRow"]] = relationship(
         back_populates="run", cascade="all, delete-orphan", order_by="SegmentRow.position")
 
 
 class Cluster(Base):
-    """A learned operating condition of one system (paper: a class)."""
+    """A learned operating condition of one system (paper: a class). ``uid``: 32 hex
+    digits, unique; nullable in the schema only because SQLite cannot add a NOT NULL column
+    without rebuilding the table (which, with the segments' ON DELETE SET NULL, would drop
+    every segment's cluster); every row has one."""
 
     __tablename__ = "clusters"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    uid: Mapped[str | None] = mapped_column(String(32), nullable=True, unique=True, index=True, default=new_uid)
     system_id: Mapped[int] = mapped_column(ForeignKey("systems.id", ondelete="CASCADE"), index=True)
     mean: Mapped[list] = mapped_column(JSON)
     covariance: Mapped[list] = mapped_column(JSON)
     r0: Mapped[list] = mapped_column(JSON)
     count: Mapped[int] = mapped_column(Integer)
-    label: Mapped[str | None] = mapped_column(String(500), nullable=True)
+    label: Mapped[str | None] = mapped_column(String(LABEL_LENGTH), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     first_run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"), nullable=True)

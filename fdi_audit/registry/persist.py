@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Callable
 
 import numpy as np
@@ -17,7 +18,9 @@ from fdi_audit.head_start import HeadStart
 from fdi_audit.logs import content_sha256
 from fdi_audit.pipeline import feed_stage2
 from fdi_audit.registry import repository as repo
-from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, utcnow
+from fdi_audit.registry.db import shown
+from fdi_audit.registry.models import (PATH_LENGTH, SYSTEM_NAME_LENGTH, Cluster, PendingPatternRow, Run, SegmentRow,
+                                       utcnow)
 from fdi_audit.registry.stats import batch
 from fdi_audit.stage2 import Classifier, LogOutput
 from fdi_audit.report.json_report import finite
@@ -40,7 +43,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     before the commit leaves the registry as it was.
 
     A log whose sha256 the system already has is not counted again: its stored run is
-    reported (its log is only read). With ``force`` the stored run is replaced: its patterns
+    reported (its log is only read; ``LogResult.stored``), if it was analysed with the same
+    selectors and config (else a RegistryError). With ``force`` the stored run is replaced: its patterns
     are first taken out of their clusters (``repository.remove_run``: exact counts and
     means, covariance by the pooled-statistics inverse, re-floored), then the log is
     clustered afresh. ``hashes``: the logs' sha256 being computed ahead, if started;
@@ -55,8 +59,19 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
         raise
 
 
+def check_names(paths: list[str], system: str) -> None:
+    """Refuse a system name or a log path the registry cannot store."""
+    repo.check_text(system, "system name (--system)", SYSTEM_NAME_LENGTH)
+    if not system.strip():
+        raise RegistryError("the system name (--system) is empty; pass a name, e.g. --system bench-servo")
+    for path in paths:
+        repo.check_text(path, f"log path {shown(path)}", PATH_LENGTH, "rename the file (or link it under a UTF-8 name)")
+
+
 def _analyze_with_registry(paths, config, registry, system, selectors, force, progress, jobs, arrays,
                            hashes, head) -> AnalysisResult:
+    check_names(paths, system)
+    how = asdict(selectors), config.as_dict()  # stored with each run; a stored run must match them
     shas = [content_sha256(p, hashes.sha256(p) if hashes else None) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
@@ -67,6 +82,10 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
                             for k in (seg.start, seg.end, seg.detected_at) if k is not None]
                       for sha, run in stored_runs.items()}
         known = set(stored_runs)
+        if not force:
+            for path, sha in zip(paths, shas):
+                if sha in stored_runs:
+                    repo.refuse_other_analysis(stored_runs[sha], path, *how)
         todo: dict[str, str] = {}  # sha256 -> the path that analyses it (once per content)
         for path, sha in zip(paths, shas):
             if sha not in todo and (sha not in known or force):
@@ -112,6 +131,7 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
         stored = repo.runs_by_sha(session, sysrow.id, [g.sha256 for g in logs])
         for sha, result in list(fresh.items()):
             if sha in stored and not force:  # analysed by another process meanwhile
+                repo.refuse_other_analysis(stored[sha], result.log.path, *how)
                 result.stored, result.stretches = True, []
                 del fresh[sha]
             elif sha in stored:
@@ -130,7 +150,7 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
         runs = []
         for result, output in zip(order, classifier.logs):
             run = Run(system_id=sysrow.id, path=result.log.path, sha256=result.log.sha256,
-                      samples=len(result.log), analysed_at=utcnow(), config=config.as_dict(),
+                      samples=len(result.log), analysed_at=utcnow(), config=how[1], selectors=how[0],
                       contribution=contribution(output))
             session.add(run)
             runs.append(run)
@@ -153,6 +173,7 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
             row.count, row.updated_at = c.count, now
             if seen:
                 row.last_run_id = seen[-1]
+        repo.advance_cluster_counter(session, clusterer.next_id)  # ids given are never given again
         session.flush()
         for result, run in zip(order, runs):  # after the clusters: segments reference them
             for i, s in enumerate(result.segments):

@@ -1,14 +1,17 @@
 """Reading and writing the registry's rows. Portable SQLAlchemy only (no dialect SQL).
 
-Cluster ids are global over the registry (``show 3`` needs no system name); a new cluster
-takes max(id) + 1 inside the write transaction, which holds the write lock on SQLite."""
+Cluster ids are global over the registry (``show 3`` needs no system name) and never
+reused: new clusters take the ``counters`` row "cluster" (``next_cluster_id``), advanced in
+the write transaction that inserts them (``advance_cluster_counter``)."""
 
 from __future__ import annotations
 
-from datetime import datetime
+import json
+import uuid
+from datetime import datetime, timezone
 
 import numpy as np
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from fdi_audit.clustering import ClusterState, apply_floor
@@ -16,9 +19,24 @@ from fdi_audit.config import ModelConfig
 from fdi_audit.errors import RegistryError
 from fdi_audit.pipeline import Segment
 from fdi_audit.registry import stats
-from fdi_audit.registry.models import Cluster, PendingPatternRow, Run, SegmentRow, System, utcnow
+from fdi_audit.registry.models import Cluster, Counter, PendingPatternRow, Run, SegmentRow, System, utcnow
 
 SAMPLE_TIME_RTOL = 1e-6
+#: ids are Integer columns: 32 bits on PostgreSQL
+MAX_ID = 2**31 - 1
+
+
+def check_text(value: str, what: str, limit: int, fix: str = "pass it in UTF-8") -> str:
+    """``value`` if it can be stored as a text of at most ``limit`` characters, else a
+    RegistryError naming ``what`` (a label, a system name)."""
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:  # undecodable command-line bytes arrive as surrogate escapes
+        raise RegistryError(f"the {what} is not valid UTF-8 text; {fix}") from None
+    if len(value) > limit:
+        raise RegistryError(f"the {what} has {len(value)} characters, more than the {limit} the registry "
+                            f"keeps; shorten it")
+    return value
 
 
 def get_system(session: Session, name: str) -> System | None:
@@ -40,9 +58,52 @@ def check_system(system: System | None, model: ModelConfig, sample_time: float, 
             f"({system.sample_time:g} s); pass another --system NAME for logs of another rate")
 
 
-def create_system(session: Session, name: str, model: ModelConfig, sample_time: float, config: dict) -> System:
+SELECTOR_FLAGS = {"time": "--time", "input": "--input", "output": "--output", "time_unit": "--time-unit",
+                  "sample_time": "--sample-time"}
+
+
+def plain(value):
+    """``value`` as it reads back from a JSON column (tuples become lists)."""
+    return json.loads(json.dumps(value))
+
+
+def analysis_differences(run: Run, selectors: dict, config: dict) -> list[str]:
+    """What differs between how ``run`` was analysed and ``selectors`` / ``config``
+    (``Selectors`` and ``Config.as_dict()`` as dicts), e.g. ["--input 'u' (now 'cmd')"].
+    Runs stored before selectors were kept compare on the config only."""
+    from fdi_audit.errors import ConfigError
+    from fdi_audit.report.runs import config_from_dict
+
+    out = []
+    if run.selectors is not None:
+        out += [f"{SELECTOR_FLAGS.get(k, k)} {run.selectors.get(k)!r} (now {v!r})"
+                for k, v in plain(selectors).items() if run.selectors.get(k) != v]
+    try:  # a field added since gets its default
+        stored = plain(config_from_dict(run.config).as_dict())
+    except (ConfigError, TypeError, ValueError):
+        stored = run.config or {}
+    now = plain(config)
+    for section in sorted(set(stored) | set(now)):
+        a, b = stored.get(section) or {}, now.get(section) or {}
+        out += [f"{section}.{k} {a.get(k)!r} (now {b.get(k)!r})" for k in sorted(set(a) | set(b))
+                if a.get(k) != b.get(k)]
+    return out
+
+
+def refuse_other_analysis(run: Run, path: str, selectors: dict, config: dict) -> None:
+    """Refuse to report stored ``run`` for ``path`` when it was analysed another way."""
+    differences = analysis_differences(run, selectors, config)
+    if differences:
+        raise RegistryError(f"{path} was analysed before (run {run.id}) with other options: "
+                            f"{'; '.join(differences[:4])}{'; ...' if len(differences) > 4 else ''}; pass "
+                            f"--force to analyse it again with these and replace run {run.id}, or the "
+                            f"options it was analysed with to see it")
+
+
+def create_system(session: Session, name: str, model: ModelConfig, sample_time: float, config: dict,
+                  created_at: datetime | None = None) -> System:
     system = System(name=name, na=model.na, nb=model.nb, nk=model.nk, sample_time=sample_time,
-                    config=config, created_at=utcnow())
+                    config=config, created_at=created_at or utcnow())
     session.add(system)
     session.flush()
     return system
@@ -57,8 +118,32 @@ def clusters_of(session: Session, system_id: int) -> list[Cluster]:
     return list(session.scalars(select(Cluster).where(Cluster.system_id == system_id).order_by(Cluster.id)))
 
 
+def cluster_counter(session: Session) -> Counter:
+    row = session.get(Counter, "cluster")
+    if row is None:  # (every revision >= 0002 has it; a hand-made database may not)
+        row = Counter(name="cluster", value=1)
+        session.add(row)
+    return row
+
+
 def next_cluster_id(session: Session) -> int:
-    return (session.scalar(select(func.max(Cluster.id))) or 0) + 1
+    """The id the next new cluster takes: never one given before (forgotten or merged)."""
+    row = session.get(Counter, "cluster")
+    return max(row.value if row else 1, (session.scalar(select(func.max(Cluster.id))) or 0) + 1)
+
+
+def advance_cluster_counter(session: Session, next_id: int) -> None:
+    """Record that ids below ``next_id`` are given (inside the write that inserts them)."""
+    row = cluster_counter(session)
+    row.value = max(row.value, next_id, next_cluster_id(session))
+
+
+def allocate_cluster_id(session: Session, wanted: int) -> int:
+    """``wanted`` if no cluster ever had it here, else the next new id; given either way."""
+    given = next_cluster_id(session)
+    chosen = wanted if wanted >= given else given
+    cluster_counter(session).value = chosen + 1
+    return chosen
 
 
 def runs_by_sha(session: Session, system_id: int, shas) -> dict[str, Run]:
@@ -72,7 +157,7 @@ def segments_of_run(run: Run) -> list[Segment]:
 
 
 def get_cluster(session: Session, cluster_id: int) -> Cluster:
-    row = session.get(Cluster, cluster_id)
+    row = session.get(Cluster, cluster_id) if 0 < cluster_id <= MAX_ID else None
     if row is None:
         raise RegistryError(f"no cluster {cluster_id} in the registry; list them with `fdi-audit clusters`")
     return row
@@ -82,6 +167,18 @@ def detach_cluster(session: Session, cluster_id: int, replacement: int | None = 
     """Point segments of ``cluster_id`` at ``replacement`` (None: no cluster)."""
     session.execute(update(SegmentRow).where(SegmentRow.cluster_id == cluster_id)
                     .values(cluster_id=replacement))
+
+
+def forget_cluster(session: Session, row: Cluster) -> None:
+    """Delete a cluster: its segments keep their place with no cluster, and no run's stored
+    contribution names it any more (``--force`` of such a run takes nothing out of it)."""
+    key = str(row.id)
+    for run in session.scalars(select(Run).where(Run.system_id == row.system_id)):
+        if key in (run.contribution or {}):
+            run.contribution = {k: v for k, v in run.contribution.items() if k != key}
+    detach_cluster(session, row.id)
+    session.delete(row)
+    session.flush()
 
 
 def remove_run(session: Session, run: Run, floor: float) -> None:
@@ -97,6 +194,7 @@ def remove_run(session: Session, run: Run, floor: float) -> None:
         if rest is None:
             detach_cluster(session, row.id)
             session.delete(row)
+            session.flush()
             continue
         n, m, R = rest
         R = apply_floor(R, np.array(row.r0), floor)
@@ -191,21 +289,32 @@ def run_summaries(session: Session) -> list[dict]:
 
 # --- export / import ------------------------------------------------------------------
 EXPORT_SCHEMA = "fdi-audit/registry-1"
+#: keep equal to the copy in migrations/versions/0002_*.py
+LEGACY_UID_NAMESPACE = uuid.UUID("6f1c2a34-8d0e-4b7a-9c55-0f4a1e2d3b6c")
+
+
+def legacy_uid(system: str, cluster_id: int, created_at: datetime) -> str:
+    """The uid of a cluster stored or exported before clusters had one: the same for its
+    row (migration 0002) and for its entry in an old export."""
+    when = as_aware(created_at).astimezone(timezone.utc)
+    return uuid.uuid5(LEGACY_UID_NAMESPACE, f"{system}/{cluster_id}/{when.isoformat()}").hex
 
 
 def export_data(session: Session) -> dict:
+    """The whole registry as plain data (``export_schema`` describes it)."""
     systems = []
     for system in session.scalars(select(System).order_by(System.id)):
         runs = list(session.scalars(select(Run).where(Run.system_id == system.id).order_by(Run.id)))
         systems.append({
             "name": system.name, "na": system.na, "nb": system.nb, "nk": system.nk,
             "sample_time": system.sample_time, "config": system.config, "created_at": iso(system.created_at),
-            "clusters": [{"id": c.id, "label": c.label, "count": c.count, "mean": c.mean,
+            "clusters": [{"id": c.id, "uid": c.uid or legacy_uid(system.name, c.id, c.created_at),
+                          "label": c.label, "count": c.count, "mean": c.mean,
                           "covariance": c.covariance, "r0": c.r0, "created_at": iso(c.created_at),
                           "updated_at": iso(c.updated_at), "first_run": c.first_run_id,
                           "last_run": c.last_run_id} for c in clusters_of(session, system.id)],
             "runs": [{"id": r.id, "path": r.path, "sha256": r.sha256, "samples": r.samples,
-                      "analysed_at": iso(r.analysed_at), "config": r.config,
+                      "analysed_at": iso(r.analysed_at), "config": r.config, "selectors": r.selectors,
                       "contribution": r.contribution,
                       "segments": [{"kind": s.kind, "start": s.start, "end": s.end, "cluster": s.cluster_id,
                                     "new_cluster": s.new_cluster, "distance": s.distance,
@@ -220,60 +329,85 @@ def export_data(session: Session) -> dict:
 
 
 def parse_time(value: str | None) -> datetime:
-    return utcnow() if value is None else datetime.fromisoformat(value)
+    return utcnow() if value is None else as_aware(datetime.fromisoformat(value))
 
 
-def import_data(session: Session, data: dict) -> dict:
-    """Add an export to this registry. A system of the same name must have the same model
-    structure and sample time; its clusters are added beside the existing ones under new ids,
-    runs whose sha256 it already has are skipped. Returns {old cluster id: new id}."""
-    if not isinstance(data, dict) or data.get("schema") != EXPORT_SCHEMA:
-        raise RegistryError(f"not an fdi-audit registry export (schema {EXPORT_SCHEMA!r} expected); "
-                            f"create one with `fdi-audit export FILE.json`")
-    mapping: dict[int, int] = {}
-    try:
-        for s in data["systems"]:
-            model = ModelConfig(na=int(s["na"]), nb=int(s["nb"]), nk=int(s["nk"]))
-            system = get_system(session, s["name"])
-            check_system(system, model, float(s["sample_time"]), f"import of system {s['name']!r}")
-            if system is None:
-                system = create_system(session, s["name"], model, float(s["sample_time"]), s["config"])
-            known = runs_by_sha(session, system.id, [r["sha256"] for r in s["runs"]])
-            run_ids: dict[int, int] = {}
-            new_runs = []
-            for r in s["runs"]:
-                if r["sha256"] in known:
-                    run_ids[r["id"]] = known[r["sha256"]].id
-                    continue
-                run = Run(system_id=system.id, path=r["path"], sha256=r["sha256"], samples=r["samples"],
-                          analysed_at=parse_time(r["analysed_at"]), config=r["config"], contribution={})
-                session.add(run)
-                new_runs.append((r, run))
-            session.flush()
-            run_ids.update({r["id"]: run.id for r, run in new_runs})
-            next_id = next_cluster_id(session)
-            for c in s["clusters"]:
-                mapping[c["id"]] = next_id
-                session.add(Cluster(id=next_id, system_id=system.id, mean=c["mean"], covariance=c["covariance"],
-                                    r0=c["r0"], count=int(c["count"]), label=c["label"],
-                                    created_at=parse_time(c["created_at"]), updated_at=parse_time(c["updated_at"]),
-                                    first_run_id=run_ids.get(c["first_run"]), last_run_id=run_ids.get(c["last_run"])))
-                next_id += 1
-            session.flush()
-            for r, run in new_runs:
-                run.contribution = {str(mapping[int(k)]): v for k, v in (r["contribution"] or {}).items()
-                                    if int(k) in mapping}
-                for i, g in enumerate(r["segments"]):
-                    run.segments.append(SegmentRow(
-                        position=i, kind=g["kind"], start=g["start"], end=g["end"],
-                        cluster_id=mapping.get(g["cluster"]), new_cluster=bool(g["new_cluster"]),
-                        distance=g["distance"], detected_at=g["detected_at"], test=g["test"],
-                        patterns=g["patterns"]))
-            for p in s["pending"]:
+def import_data(session: Session, data: dict) -> dict[int, int]:
+    """Add an export (checked by ``export_schema.check_export`` first) to this registry.
+
+    A system of the same name must have the same model structure and sample time. A cluster
+    is recognised by its uid: one the registry has is not added again (an import is
+    idempotent), but the patterns the export's new runs contributed to it are pooled into
+    it. Other clusters keep their id if it was never given here, else take a new one. Runs
+    whose sha256 the system has are skipped, and so are pending patterns it holds already.
+    Returns {export id: new id} of the clusters added."""
+    added: dict[int, int] = {}
+    for s in data["systems"]:
+        model = ModelConfig(na=s["na"], nb=s["nb"], nk=s["nk"])
+        system = get_system(session, s["name"])
+        check_system(system, model, float(s["sample_time"]), f"import of system {s['name']!r}")
+        if system is None:
+            system = create_system(session, s["name"], model, float(s["sample_time"]), s["config"],
+                                   parse_time(s["created_at"]))
+        known = runs_by_sha(session, system.id, [r["sha256"] for r in s["runs"]])
+        run_ids = {r["id"]: known[r["sha256"]].id for r in s["runs"] if r["sha256"] in known}
+        new_runs = [(r, Run(system_id=system.id, path=r["path"], sha256=r["sha256"], samples=r["samples"],
+                            analysed_at=parse_time(r["analysed_at"]), config=r["config"],
+                            selectors=r.get("selectors"), contribution={}))
+                    for r in s["runs"] if r["sha256"] not in known]
+        session.add_all([run for _, run in new_runs])
+        session.flush()
+        run_ids.update({r["id"]: run.id for r, run in new_runs})
+        mapping, pooled = import_clusters(session, system, s, run_ids)
+        added.update({k: v for k, v in mapping.items() if v not in pooled})
+        for r, run in new_runs:
+            run.contribution = {str(mapping[int(k)]): v for k, v in r["contribution"].items() if int(k) in mapping}
+            for key, part in run.contribution.items():
+                if int(key) in pooled:
+                    pool_into(pooled[int(key)], part)
+            for i, g in enumerate(r["segments"]):
+                run.segments.append(SegmentRow(
+                    position=i, kind=g["kind"], start=g["start"], end=g["end"],
+                    cluster_id=None if g["cluster"] is None else mapping[g["cluster"]],
+                    new_cluster=g["new_cluster"], distance=g["distance"], detected_at=g["detected_at"],
+                    test=g["test"], patterns=g["patterns"]))
+        held = {(json.dumps(p.x), json.dumps(p.cov)) for p in session.scalars(
+            select(PendingPatternRow).where(PendingPatternRow.system_id == system.id))}
+        for p in s["pending"]:
+            if (json.dumps(p["x"]), json.dumps(p["cov"])) not in held:
                 session.add(PendingPatternRow(system_id=system.id, run_id=run_ids.get(p["run"]), x=p["x"],
                                               cov=p["cov"], created_at=parse_time(p["created_at"])))
-            session.flush()
-    except (KeyError, TypeError, ValueError) as err:
-        raise RegistryError(f"the registry export is malformed ({type(err).__name__}: {err}); "
-                            f"export it again with `fdi-audit export FILE.json`") from None
-    return mapping
+        session.flush()
+    return added
+
+
+def import_clusters(session: Session, system: System, s: dict, run_ids: dict[int, int]):
+    """({export id: id here}, {id here: row} of the clusters the registry had already)."""
+    uids = {c["id"]: c.get("uid") or legacy_uid(s["name"], c["id"], parse_time(c["created_at"]))
+            for c in s["clusters"]}
+    have = {row.uid: row for row in session.scalars(select(Cluster).where(Cluster.uid.in_(list(uids.values()))))}
+    mapping, pooled = {}, {}
+    for c in sorted(s["clusters"], key=lambda c: c["id"]):
+        row = have.get(uids[c["id"]])
+        if row is not None:
+            if row.system_id != system.id:
+                raise RegistryError(f"cluster {c['id']} of system {s['name']!r} in the export is cluster {row.id} "
+                                    f"of system {row.system.name!r} here; import it under its own system")
+            mapping[c["id"]] = row.id
+            pooled[row.id] = row
+            continue
+        row = Cluster(id=allocate_cluster_id(session, c["id"]), uid=uids[c["id"]], system_id=system.id,
+                      mean=c["mean"], covariance=c["covariance"], r0=c["r0"], count=c["count"], label=c["label"],
+                      created_at=parse_time(c["created_at"]), updated_at=parse_time(c["updated_at"]),
+                      first_run_id=run_ids.get(c["first_run"]), last_run_id=run_ids.get(c["last_run"]))
+        session.add(row)
+        mapping[c["id"]] = row.id
+    session.flush()
+    return mapping, pooled
+
+
+def pool_into(row: Cluster, part: dict) -> None:
+    """Add the patterns ``part`` ({count, mean, covariance}) to cluster ``row``."""
+    n, m, R = stats.pool(row.count, np.array(row.mean), np.array(row.covariance),
+                         part["count"], np.array(part["mean"], float), np.array(part["covariance"], float))
+    row.count, row.mean, row.covariance, row.updated_at = n, m.tolist(), R.tolist(), utcnow()

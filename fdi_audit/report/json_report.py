@@ -15,7 +15,8 @@ def finite(value: float | None) -> float | None:
 
 def analysis_to_json(result: AnalysisResult) -> dict:
     """Segments are contiguous over each log, start/end sample indices (end exclusive),
-    t_start/t_end seconds since the log's first sample."""
+    t_start/t_end seconds since the log's first sample. ``stored``: the log had been
+    analysed before (same sha256, selectors and config) and this is its stored run."""
     labels = {c.id: c.label for c in result.clusters}
     logs = []
     for r in result.logs:
@@ -31,7 +32,7 @@ def analysis_to_json(result: AnalysisResult) -> dict:
             "t_detected": None if s.detected_at is None else seconds(s.detected_at),
             "test": s.test, "patterns": s.patterns,
         } for s in r.segments]
-        logs.append({"path": r.log.path, "sha256": r.log.sha256, "samples": len(r.log),
+        logs.append({"path": r.log.path, "sha256": r.log.sha256, "stored": r.stored, "samples": len(r.log),
                      "sample_time": ts, "pieces": [list(p) for p in r.log.pieces],
                      "warnings": list(r.log.warnings), "segments": segments})
     clusters = [{"id": c.id, "label": c.label, "count": c.count,
