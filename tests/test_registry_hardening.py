@@ -387,6 +387,8 @@ def test_defect_11_argument_edge_cases(filled, tmp_path):
     before = dump(reg)
     assert "no cluster" in one_error_line(run("label", "99999999999999999999999", "x", "--registry", reg))
     assert "no cluster" in one_error_line(run("show", "99999999999999999999999", "--registry", reg))
+    assert "no run" in one_error_line(run("report", "99999999999999999999999", "--html", tmp_path / "r.html",
+                                          "--registry", reg))
     assert "UTF-8" in one_error_line(run("label", 1, "fric\udcfftion", "--registry", reg))
     assert "500" in one_error_line(run("label", 1, "x" * 100_000, "--registry", reg))
     assert dump(reg) == before

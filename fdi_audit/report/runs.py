@@ -27,7 +27,7 @@ def load_run(registry: str | None, run_id: int, selectors: Selectors = Selectors
     from fdi_audit.registry.models import Run, System
 
     with Registry(registry, read_only=True) as reg, reg.session() as s:  # never creates nor migrates it
-        run = s.get(Run, run_id)
+        run = s.get(Run, run_id) if 0 < run_id <= repo.MAX_ID else None
         if run is None:
             raise RegistryError(f"no run {run_id} in the registry {reg.display}; list them with `fdi-audit runs`")
         config = config_from_dict(run.config)
