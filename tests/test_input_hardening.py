@@ -5,9 +5,11 @@ streamed log (defect 20). Real files, the real simulator, the CLI in process."""
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import threading
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +18,7 @@ from typer.testing import CliRunner
 
 from fdi_audit.cli import app
 from fdi_audit.errors import LogDataError, LogReadError
-from fdi_audit.logs import read_log, stream_log
+from fdi_audit.logs import read_log, stream_log, write_log
 from fdi_audit.logs.stream_align import NullSink
 from fdi_audit.sim import parse_schedule, simulate
 
@@ -151,7 +153,8 @@ def test_defect_7_fast_general_stream_and_ms_paths_agree_on_extra_fields(tmp_pat
         with pytest.raises(LogDataError) as info:
             stream_log(log, NullSink, time_unit="ms" if extra else "s")
         messages.add("fdi-audit: error: " + str(info.value).replace(log.name, "X"))
-    assert len(messages) == 1 and all(w in messages.pop() for w in EXTRA)
+    assert len(messages) == 1, messages
+    assert all(w in next(iter(messages)) for w in EXTRA), messages
     short = tmp_path / "short.csv"  # a trailing note column left out: the selected cells are there
     short.write_text("t,u,y,note\n" + "".join(f"{k * 0.02},{k % 3},{k % 5}\n" for k in range(9)))
     assert len(read_log(short)) == 9
@@ -247,3 +250,81 @@ def test_defect_9_library_readers_and_hash_refuse_without_blocking(tmp_path, req
         assert finished and msg and KIND_WORDS[kind] in msg and "\n" not in msg, msg
     finished, digest = _in_thread(lambda: HashAhead([p]).sha256(p))
     assert finished and digest is None
+
+
+# ------------------------------------------------------------------ defect 8
+
+def scaled_csv(path: Path, su: float, sy: float, seed: int = 5) -> Path:
+    """The servo log of ``test_cli`` (nominal, high friction, nominal; 4000 samples) with u
+    times ``su`` and y times ``sy``."""
+    r = simulate(parse_schedule("nominal:30,high-friction:30,nominal:20"), seed=seed, snr_db=40)
+    write_log(path, r.t, r.u * su, r.y * sy)
+    return path
+
+
+@pytest.mark.parametrize("su, sy, column, words", [
+    (1e155, 1.0, "u", "as large as"),       # was: RuntimeWarning, internal error: LinAlgError
+    (1.0, 1e306, "y", "as large as"),       # was: one transition segment, exit 0, no word
+    (1.0, 1e-120, "y", "only values as small as"),  # was: accepted
+], ids=["u-1e155", "y-1e306", "y-1e-120"])
+def test_defect_8_magnitudes_the_analysis_is_not_exact_for_are_refused(tmp_path, su, sy,
+                                                                        column, words):
+    """Defect 8: huge (or all tiny) finite values gave a stray RuntimeWarning and an
+    internal LinAlgError, or a silent meaningless result. analyze refuses them in one line
+    that names the column, its magnitude, the exact range and the fix; no run is stored."""
+    p = scaled_csv(tmp_path / "big.csv", su, sy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # nothing may overflow on the way
+        line = one_error_line(run("analyze", p))
+    assert f"column {column!r}" in line and words in line and "rescale" in line, line
+    assert "SI units" in line and ("1e+50" in line or "1e-50" in line), line
+    assert no_runs()
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".mcap"])
+@pytest.mark.parametrize("streamed", [False, True], ids=["whole", "streamed"])
+def test_defect_8_csv_and_mcap_whole_and_streamed_are_checked_alike(tmp_path, monkeypatch,
+                                                                    suffix, streamed):
+    """Defect 8: the magnitude check is one (``validate.check_magnitude``) for CSV and MCAP,
+    read whole or streamed (MCAP through its bulk stream)."""
+    from fdi_audit.logs import mcap_reader
+
+    monkeypatch.setattr(mcap_reader, "BULK_MIN_BYTES", 0)  # stream even a small MCAP
+    n = 600
+    t, rng = np.arange(n) * 0.02, np.random.default_rng(0)
+    for u, y, words in ((rng.normal(size=n), 1e306 * rng.normal(size=n), "as large as "),
+                        (rng.normal(size=n) * 1e-77, rng.normal(size=n), "as small as")):
+        p = tmp_path / f"log{suffix}"
+        write_log(p, t, u, y)
+        with pytest.raises(LogDataError) as info:
+            stream_log(p, NullSink) if streamed else read_log(p)
+        msg = str(info.value)
+        assert words in msg and p.name in msg and "rescale" in msg, msg
+        assert ("output" if "large" in words else "input") in msg, msg
+        assert ("e+30" if "large" in words else "e-7") in msg, msg
+    write_log(p, t, 4e49 * rng.normal(size=n) / 5, 1e-49 * rng.normal(size=n))  # in range
+    assert len(stream_log(p, NullSink)[0] if streamed else read_log(p)) == n
+
+
+def test_defect_8_the_analysis_is_exact_at_the_edges_of_the_accepted_range(tmp_path):
+    """Defect 8, the range: u and y scaled by 2**k (exact) with the prior p0 by 2**-2k give
+    the very segments and clusters of the unscaled log at max |values| near 1e+-50, and u
+    and y scaled apart to the edges (1e+-49) raise no RuntimeWarning."""
+    from fdi_audit.analysis import analyze
+    from fdi_audit.config import load_config
+
+    cfg = load_config(None, "default")
+
+    def segments(p, k=0):
+        got = analyze([str(p)], cfg.with_overrides("estimator", p0=math.ldexp(cfg.estimator.p0, -2 * k)))
+        return [(s.start, s.end, s.kind, s.cluster) for s in got.logs[0].segments]
+
+    reference = segments(scaled_csv(tmp_path / "one.csv", 1.0, 1.0))
+    assert len(reference) == 6
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        for k in (166, -164):  # max |u| = 0.447 * 2**k: 4.2e+49 and 1.9e-50
+            c = math.ldexp(1.0, k)
+            assert segments(scaled_csv(tmp_path / f"{k}.csv", c, c), k) == reference
+        for su, sy in ((1e49, 1e-49), (1e-49, 1e49)):
+            segments(scaled_csv(tmp_path / "apart.csv", su, sy))

@@ -39,10 +39,10 @@ FAST = [
     rows(),  # no header: columns by number
     "t,u,y\n" + rows(fmt=lambda t: f"{t:.0f}.") + rows(fmt=lambda t: f".{t * 100:.0f}"),
 ]
-# valid logs the fast path leaves to the general parser: a blank line, a row with more fields
+# valid logs the fast path leaves to the general parser: blank lines (a row with more fields
+# than the header is refused: tests/test_input_hardening.py, defect 7)
 LEFT_TO_GENERAL = [
     "t,u,y\n\n" + rows() + "\n  \n",
-    "t,u,y\n" + rows().replace("0.5\n", "0.5,7\n", 1),
 ]
 GENERAL_ONLY = [
     "# exported by bench 3\n\nt;u;y\n" + rows(sep=";"),

@@ -8,6 +8,7 @@ from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv
 from fdi_audit.logs.csv_stream import stream_csv
 from fdi_audit.logs.data import LogData, open_log_file, sha256_file
+from fdi_audit.logs.validate import MagnitudeGuard, check_magnitude, largest
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CSV_SUFFIXES = (".csv", ".txt", ".tsv")
@@ -17,17 +18,38 @@ _SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 
 
 def stream_log(path: str | Path, sink_factory, sha256=None, **selectors):
     """(LogData, sink): the log's aligned samples fed piece by piece to a sink made by
-    ``sink_factory()`` (see ``stream_align``). CSV logs and the large MCAP logs the bulk
+    ``sink_factory()`` (see ``stream_align``), whose magnitudes are checked on the way
+    (``validate.MagnitudeGuard``). CSV logs and the large MCAP logs the bulk
     path can prove (``mcap_stream``) are streamed in blocks and the LogData keeps no arrays;
     other MCAP logs are read whole (``read_log``). ``sha256``: the file's, if known (or a
     Future of it);
     ``selectors``: the keyword arguments of ``read_log``."""
     p = Path(path)
-    if log_format(p) == "csv":
-        return stream_csv(p, sink_factory, sha256=sha256, **selectors)
-    from fdi_audit.logs.mcap_stream import stream_mcap  # the MCAP libraries: only for MCAP
+    kind = log_format(p)
+    names = _signal_names(kind, selectors.get("input_col", "u"), selectors.get("output_col", "y"))
+    guarded = lambda: MagnitudeGuard(sink_factory(), names, p.name)  # noqa: E731
+    if kind == "csv":
+        log, guard = stream_csv(p, guarded, sha256=sha256, **selectors)
+    else:
+        from fdi_audit.logs.mcap_stream import stream_mcap  # the MCAP libraries: only for MCAP
 
-    return stream_mcap(p, sink_factory, sha256=sha256, **selectors)
+        log, guard = stream_mcap(p, guarded, sha256=sha256, **selectors)
+    guard.finish_check()
+    return log, guard.sink
+
+
+def _signal_names(kind: str, input_col: str, output_col: str) -> tuple[str, str]:
+    """How messages name the input and the output of a log of ``kind``."""
+    what = "column" if kind == "csv" else "field"
+    return f"input {what} {input_col!r}", f"output {what} {output_col!r}"
+
+
+def checked(log: LogData, kind: str, input_col: str, output_col: str) -> LogData:
+    """``log``, once the magnitudes of its input and output are ones the analysis is exact
+    for (``validate.check_magnitude``)."""
+    for name, a in zip(_signal_names(kind, input_col, output_col), (log.u, log.y)):
+        check_magnitude(largest(a), name, source=Path(log.path).name)
+    return log
 
 
 def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
@@ -48,11 +70,12 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
     p = Path(path)
     kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
               time_unit=time_unit, sample_time=sample_time)
-    if log_format(p) == "csv":
-        return read_csv(p, **kw)
+    kind = log_format(p)
+    if kind == "csv":
+        return checked(read_csv(p, **kw), kind, input_col, output_col)
     from fdi_audit.logs.mcap_reader import read_mcap  # the MCAP libraries: only for MCAP
 
-    return read_mcap(p, **kw)
+    return checked(read_mcap(p, **kw), kind, input_col, output_col)
 
 
 def log_format(p: Path) -> str:
