@@ -116,8 +116,9 @@ def piece_warnings(pieces: int, dropped: int, gap_factor: float, source: str) ->
 
 def align(tu: np.ndarray, u: np.ndarray, ty: np.ndarray, y: np.ndarray,
           sample_time: float | None = None, gap_factor: float = GAP_FACTOR,
-          source: str = "the log") -> Aligned:
-    """Align u at ``tu`` and y at ``ty`` (strictly increasing, seconds, shape (n_u,), (n_y,))."""
+          source: str = "the log", breaks: int = 0) -> Aligned:
+    """Align u at ``tu`` and y at ``ty`` (strictly increasing, seconds, shape (n_u,), (n_y,)).
+    ``breaks``: gaps the caller put between episodes (not counted as gaps in the warning)."""
     if len(ty) < 2 or len(tu) < 1:
         raise LogDataError(f"{source} has {len(ty)} output and {len(tu)} input sample(s), too "
                            f"few to infer the sample time; record a longer log")
@@ -154,6 +155,6 @@ def align(tu: np.ndarray, u: np.ndarray, ty: np.ndarray, y: np.ndarray,
         raise LogDataError(f"input and output of {source} do not overlap in time (input "
                            f"{tu[0]:.6g}..{tu[-1]:.6g} s, output {ty[0]:.6g}..{ty[-1]:.6g} s); "
                            f"pick an input and output recorded together")
-    warnings += piece_warnings(len(pieces), dropped, gap_factor, source)
+    warnings += piece_warnings(len(pieces) - breaks, dropped, gap_factor, source)
     return Aligned(np.concatenate(ts_list), np.concatenate(us), np.concatenate(ys), ts, pieces,
                    jit, warnings, True)

@@ -18,7 +18,7 @@ from fdi_audit.errors import FdiAuditError, LogReadError
 from fdi_audit.logs.data import open_log_file
 from fdi_audit.logs.fields import numeric_paths
 from fdi_audit.logs.mcap_decode import Decoders
-from fdi_audit.logs.mcap_scan import CORRUPT, ScanState, scan
+from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, ScanState, scan, survey
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 TIME_NAMES = ("t", "time", "timestamp", "stamp")
@@ -38,35 +38,33 @@ def inspect_log(path: str | Path) -> dict:
 def _mcap(p: Path) -> dict:
     warnings: list[str] = []
     chans: dict[str, dict] = {}
+    times: dict[str, list[int]] = {}  # topic: [messages, first, last log_time]
     decoders = Decoders(p.name)
     with open(p, "rb") as f:
         size = os.fstat(f.fileno()).st_size
+        survey(f, size, p.name)
         state = ScanState(size)
+
+        def want(cid: int) -> bool:  # the payload of a topic's first message only
+            ch = state.channel(cid)
+            return ch is not None and ch.topic not in chans
+
         try:
-            for ch, msg in scan(f, size, None, warnings, state, p.name):
+            for ch, msg in scan(f, size, None, warnings, state, p.name, want):
                 c = chans.get(ch.topic)
                 if c is None:
-                    schema = state.schemas.get(ch.schema_id)
-                    c = chans[ch.topic] = {
-                        "topic": ch.topic, "message_encoding": ch.message_encoding,
-                        "schema": schema.name if schema else None,
-                        "schema_encoding": schema.encoding if schema else None,
-                        "messages": 0, "first": msg.log_time, "last": msg.log_time,
-                        "fields": [], "decodable": True, "note": None}
-                    why = decoders.why_unsupported(ch, schema)
-                    try:
-                        if why:
-                            raise LogReadError(why)
-                        c["fields"] = [f"{ch.topic}:{x}" for x in
-                                       numeric_paths(decoders.decode(ch, schema, msg.data))]
-                    except FdiAuditError as e:
-                        c["decodable"], c["note"] = False, str(e)
-                c["messages"] += 1
-                c["first"] = min(c["first"], msg.log_time)
-                c["last"] = max(c["last"], msg.log_time)
+                    c = chans[ch.topic] = _channel(ch, state.schema_of(ch), msg, decoders)
+                    times[ch.topic] = [0, msg.log_time, msg.log_time]
+                tally = times[ch.topic]
+                tally[0] += 1
+                if msg.log_time < tally[1]:
+                    tally[1] = msg.log_time
+                elif msg.log_time > tally[2]:
+                    tally[2] = msg.log_time
         except CORRUPT as e:
             warnings.append(f"{p.name}: reading stopped ({type(e).__name__})")
-    for c in chans.values():
+    for topic, c in chans.items():
+        c["messages"], c["first"], c["last"] = times[topic]
         span = (c["last"] - c["first"]) / 1e9
         c["rate_hz"] = (c["messages"] - 1) / span if span > 0 else None
         c["first"], c["last"] = c["first"] / 1e9, c["last"] / 1e9
@@ -77,6 +75,25 @@ def _mcap(p: Path) -> dict:
             "time_span": _span(starts, ends), "channels": sorted(chans.values(),
                                                                  key=lambda c: c["topic"]),
             "warnings": warnings}
+
+
+def _channel(ch, schema, msg, decoders) -> dict:
+    """The inspect entry of channel ``ch`` from its first message ``msg`` (without counts)."""
+    c = {"topic": ch.topic, "message_encoding": ch.message_encoding,
+         "schema": schema.name if schema else None,
+         "schema_encoding": schema.encoding if schema else None,
+         "messages": 0, "first": 0, "last": 0, "fields": [], "decodable": True, "note": None}
+    why = decoders.why_unsupported(ch, schema)
+    if why is None and msg.data is None:
+        why = f"messages over {MAX_PAYLOAD / 2**20:g} MiB, too large to decode"
+    try:
+        if why:
+            raise LogReadError(why)
+        c["fields"] = [f"{ch.topic}:{x}" for x in
+                       numeric_paths(decoders.decode(ch, schema, msg.data))]
+    except FdiAuditError as e:
+        c["decodable"], c["note"] = False, str(e)
+    return c
 
 
 def _span(starts, ends) -> dict | None:

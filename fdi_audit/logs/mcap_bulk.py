@@ -12,11 +12,15 @@ the chunk at once. The collector's own ``message`` (the one-by-one path) still d
 
 So the signals get the same numbers in the same order, and errors are raised at the same
 message, as message by message. A damaged or unusual file (truncated, a corrupt chunk, no
-footer, log times >= 2**63) returns None: the caller reads it again with the salvage scan."""
+footer, log times >= 2**63, a message on an undefined channel or over ``MAX_PAYLOAD``, a
+chunk over ``BULK_CHUNK``) returns None: the caller reads it again with the salvage scan.
+Memory: one decompressed chunk (at most ``BULK_CHUNK``) and the record arrays of ``WINDOW``
+records; the chunks count against the same budget as the scan's (``ScanState.charge``)."""
 
 from __future__ import annotations
 
 import io
+import itertools
 import struct
 
 import numpy as np
@@ -28,9 +32,13 @@ from fdi_audit.logs import mcap_kernels as K
 from fdi_audit.logs.fields import resolve
 from fdi_audit.logs.mcap_layout import ITok, layout_of, place_of
 from fdi_audit.logs.mcap_reader import header_stamp
-from fdi_audit.logs.mcap_scan import CORRUPT, Truncated, decompress, message, records, route, small
+from fdi_audit.logs.mcap_scan import (CORRUPT, MAX_PAYLOAD, Truncated, decompress, message,
+                                      records, route, small, verified_pieces)
 
 _BATCH = 1 << 16          #: top-level messages of an unchunked file walked at once
+WINDOW = 1 << 16          #: records of a chunk walked at once
+BULK_CHUNK = 16 * 2**20   #: largest chunk decompressed whole [bytes]; larger: in blocks of
+BLOCK = 8 * 2**20         #: ... this many bytes (plus a record that runs past a block)
 _HEAD = struct.Struct("<BQ")
 _LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
 _MAX_SEC = 9_000_000_000  #: |header.stamp.sec| above which sec * 1e9 + nsec may overflow int64
@@ -71,7 +79,7 @@ class _Walk:
         self.first: dict[int, bytes] = {}   # first payload per channel id
         self.plans: dict[tuple, object] = {}
         self.stats = {"bulk": 0, "single": 0}
-        self.out = np.empty((6, 0), dtype=np.int64)  # walk_records' outputs, reused
+        self.out = np.empty((6, WINDOW), dtype=np.int64)  # walk_records' outputs, reused
 
     def steps(self, f, size: int):
         pending: list[bytes] = []
@@ -88,7 +96,12 @@ class _Walk:
                 pending.clear()
                 yield self.stats
             if op == Opcode.CHUNK:
-                self.chunk(decompress(Chunk.read(ReadDataStream(io.BytesIO(body)))))
+                chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                self.c.state.charge(chunk, self.c.source)
+                if chunk.uncompressed_size > BULK_CHUNK:
+                    self.blocks(verified_pieces(chunk))
+                else:
+                    self.chunk(decompress(chunk))
                 yield self.stats
             elif op == Opcode.FOOTER:
                 self.c.state.complete = True
@@ -98,17 +111,44 @@ class _Walk:
                 route(small(op, body), self.c.state)
 
     def chunk(self, data: bytes) -> None:
-        """All records of decompressed chunk ``data``: one by one up to the last
-        schema/channel record and first message of a channel, the rest in bulk."""
-        buf = np.frombuffer(data, dtype=np.uint8)
-        if self.out.shape[1] <= len(buf) // 9:  # records are >= 9 bytes
-            self.out = np.empty((6, len(buf) // 9 + 1), dtype=np.int64)
-        op, cid, log, pub, start, end = self.out
+        """All records of decompressed chunk ``data``."""
+        self.walk(data, True)
+
+    def blocks(self, pieces) -> None:
+        """All records of a large chunk, decompressed in ``pieces``, a block at a time."""
+        carry, parts, have = b"", [], 0
+        for p in itertools.chain(pieces, [None]):  # None: the end
+            if p is not None:
+                parts.append(p)
+                have += len(p)
+                if have < BLOCK:
+                    continue
+            data = carry + b"".join(parts)
+            carry = data[self.walk(data, p is None):]
+            parts, have = [], 0
+            if len(carry) > MAX_PAYLOAD + 31:
+                raise _Unusual  # the scan does not read such payloads
+
+    def walk(self, data: bytes, last: bool) -> int:
+        """The records of ``data`` (``last``: the end of its chunk), ``WINDOW`` at a time;
+        returns where the first record that runs past ``data`` starts."""
+        buf, pos = np.frombuffer(data, dtype=np.uint8), 0
+        while pos < len(buf):
+            op, cid, log, pub, start, end = self.out
+            n, pos = K.walk_records(buf, pos, last, op, cid, log.view(np.uint64),
+                                    pub.view(np.uint64), start, end)
+            if n == K.MALFORMED:
+                raise _Unusual
+            if n == 0:
+                break  # a record runs past the block
+            self.window(data, buf, n)
+        return pos
+
+    def window(self, data: bytes, buf: np.ndarray, n: int) -> None:
+        """The ``n`` records in ``self.out``: one by one up to the last schema/channel record
+        and first message of a channel, the rest in bulk."""
+        op, cid, log, pub, start, end = self.out[:, :n]
         log, pub = log.view(np.uint64), pub.view(np.uint64)
-        n = K.walk_records(buf, op, cid, log, pub, start, end)
-        if n == K.MALFORMED:
-            raise _Unusual
-        op, cid, log, pub, start, end = op[:n], cid[:n], log[:n], pub[:n], start[:n], end[:n]
         if n and max(int(log.max()), int(pub.max())) >= 2**63:
             raise _Unusual  # the one-by-one path turns such times into floats
         split = self.split(op, cid)
@@ -134,14 +174,15 @@ class _Walk:
 
     def record(self, data: bytes, op: int, start: int, end: int) -> None:
         """One record of a chunk, as the salvage scan handles it."""
-        if op == K.OP_MESSAGE:
+        if op in (K.OP_SCHEMA, K.OP_CHANNEL):
+            route(small(op, data[start:end]), self.c.state)
+        elif op == K.OP_MESSAGE:
             r = message(data, start - 22, end)
-        elif op in (K.OP_SCHEMA, K.OP_CHANNEL):
-            r = small(op, data[start:end])
-        else:
-            return
-        ch = route(r, self.c.state)
-        if ch is not None:
+            ch = route(r, self.c.state)
+            if ch is None:
+                raise _Unusual  # an undefined channel: the scan looks in the summary
+            if end - start > MAX_PAYLOAD and ch.topic not in self.c.skip:
+                raise _Unusual  # the scan does not read such payloads
             self.single(ch, r)
 
     def single(self, ch, msg) -> None:
@@ -156,7 +197,9 @@ class _Walk:
         by_topic: dict[str, list[int]] = {}
         for i in _ids(cid):
             ch = channels.get(i)
-            if ch is not None and ch.topic not in c.skip:
+            if ch is None:
+                raise _Unusual  # an undefined channel: the scan looks in the summary
+            if ch.topic not in c.skip:
                 by_topic.setdefault(ch.topic, []).append(i)
         slow: list[int] = []
         for topic, ids in by_topic.items():
@@ -181,7 +224,7 @@ class _Walk:
         key = (cid, tuple(s.flag for s in owners), ok)
         if key not in self.plans:
             ch = c.state.channels[cid]
-            self.plans[key] = _plan(layout_of(ch, c.state.schemas.get(ch.schema_id),
+            self.plans[key] = _plan(layout_of(ch, c.state.schema_of(ch),
                                               self.first[cid]), owners, c.mode, c.tsel, ok)
         return self.plans[key]
 

@@ -6,9 +6,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import logging
+import re
+import threading
+import warnings
 
 from fdi_audit.errors import LogReadError
+from fdi_audit.logs.data import one_line
 
 MAX_JSON = 4 * 2**20  #: largest JSON message accepted [bytes]
 SUPPORTED = "json, cdr (ROS 2 ros2msg schemas), protobuf"
@@ -63,24 +70,29 @@ class Decoders:
         enc = channel.message_encoding
         if enc == "json":
             return self._json
+        said = io.StringIO()
         try:
-            if enc == "cdr":
-                if self._ros2 is None:
-                    from mcap_ros2.decoder import DecoderFactory
-                    self._ros2 = DecoderFactory()
-                fn = self._ros2.decoder_for(enc, schema)
-            else:
-                if self._proto is None:
-                    from mcap_protobuf.decoder import DecoderFactory
-                    self._proto = DecoderFactory()
-                fn = self._proto.decoder_for(enc, schema)
+            with quiet(said):
+                fn = self._factory(enc).decoder_for(enc, schema)
         except Exception as e:
             raise LogReadError(f"the {schema.encoding} schema {schema.name!r} of {channel.topic} "
-                               f"in {self.source} cannot be parsed ({type(e).__name__}: "
-                               f"{str(e)[:80]}); re-record with a valid schema") from None
+                               f"in {self.source} cannot be parsed{_culprit(said.getvalue())} "
+                               f"({type(e).__name__}: {one_line(e, 120)}); re-record with a "
+                               f"valid schema") from None
         if fn is None:
             raise LogReadError(f"no decoder for {channel.topic} of {self.source}")
         return fn
+
+    def _factory(self, enc: str):
+        if enc == "cdr":
+            if self._ros2 is None:
+                from mcap_ros2.decoder import DecoderFactory
+                self._ros2 = DecoderFactory()
+            return self._ros2
+        if self._proto is None:
+            from mcap_protobuf.decoder import DecoderFactory
+            self._proto = DecoderFactory()
+        return self._proto
 
     def _json(self, data: bytes):
         if len(data) > MAX_JSON:
@@ -91,3 +103,33 @@ class Decoders:
         except ValueError as e:
             raise LogReadError(f"a message in {self.source} is not valid JSON "
                                f"({str(e)[:60]}); fix the exporter") from None
+
+
+_QUIET = threading.Lock()
+
+
+@contextlib.contextmanager
+def quiet(said: io.StringIO):
+    """Catch what the decoder libraries print (mcap_ros2's schema parser prints the bad line
+    to stderr before it raises), log or warn into ``said`` instead of the user's terminal.
+    sys.stdout/stderr are process-wide: the lock keeps two threads from swapping them at once,
+    and the window is one schema parse."""
+    handler = logging.StreamHandler(said)
+    root = logging.getLogger()
+    with _QUIET, contextlib.redirect_stderr(said), contextlib.redirect_stdout(said), \
+            warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        root.addHandler(handler)
+        try:
+            yield said
+        finally:
+            root.removeHandler(handler)
+            for w in caught:
+                said.write(f"{w.category.__name__}: {w.message}\n")
+
+
+def _culprit(text: str) -> str:
+    """The schema line a decoder library complained about, as " (line '...')", or ""."""
+    m = re.search(r"Error processing '(.*?)' of '", text) or re.search(
+        r"Error with: \S+ \S+ (.*)", text)
+    return f" (line {one_line(m.group(1), 80)!r})" if m else ""

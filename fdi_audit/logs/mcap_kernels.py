@@ -28,32 +28,35 @@ def _u64(buf, p, n):
 
 
 @njit(cache=True, nogil=True)
-def walk_records(buf, op, cid, log_time, pub_time, start, end):
-    """Fill the records of chunk ``buf`` into the output arrays (each (>= nbytes // 9,)):
-    opcode and body [start, end); for messages also the channel id, log_time and
-    publish_time, with the payload as [start, end). Returns the record count, or MALFORMED
-    (a record overruns the chunk or a message is shorter than its header)."""
-    n, pos, k = len(buf), 0, 0
-    while pos < n:
+def walk_records(buf, pos, last, op, cid, log_time, pub_time, start, end):
+    """Fill the records of chunk bytes ``buf`` from byte ``pos`` on into the output arrays
+    (each (m,): at most m records): opcode and body [start, end); for messages also the
+    channel id, log_time and publish_time, with the payload as [start, end). Returns (record
+    count, byte where the next record starts). A record that does not end inside ``buf``:
+    MALFORMED if ``buf`` is the ``last`` part of the chunk, else the walk stops before it;
+    MALFORMED too for a message shorter than its header."""
+    n, k, m = len(buf), 0, len(op)
+    while pos < n and k < m:
+        at = pos
         if n - pos < 9:
-            return MALFORMED
+            return (MALFORMED if last else k), at
         op[k] = buf[pos]
         length = _u64(buf, pos + 1, 8)
         pos += 9
         if length > np.uint64(n - pos):
-            return MALFORMED
+            return (MALFORMED if last else k), at
         stop = pos + np.int64(length)
         start[k], end[k], cid[k], log_time[k], pub_time[k] = pos, stop, -1, 0, 0
         if op[k] == OP_MESSAGE:
             if stop - pos < 22:
-                return MALFORMED
+                return MALFORMED, at
             cid[k] = np.int64(_u64(buf, pos, 2))
             log_time[k] = _u64(buf, pos + 6, 8)
             pub_time[k] = _u64(buf, pos + 14, 8)
             start[k] = pos + 22
         k += 1
         pos = stop
-    return k
+    return k, pos
 
 
 @njit(cache=True, nogil=True)

@@ -16,13 +16,14 @@ those channels are decoded message by message."""
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass
 
 import numpy as np
 
 from fdi_audit.logs import mcap_kernels as K
-from fdi_audit.logs.mcap_decode import MAX_JSON
+from fdi_audit.logs.mcap_decode import MAX_JSON, quiet
 
 
 class ITok(int):
@@ -94,7 +95,8 @@ def layout_of(channel, schema, data: bytes):
             return _json_layout(data)
         if channel.message_encoding == "cdr" and schema is not None \
                 and schema.encoding == "ros2msg":
-            return _cdr_layout(schema, data)
+            with quiet(io.StringIO()):  # the schema parser prints what it does not like
+                return _cdr_layout(schema, data)
     except Exception:  # noqa: BLE001 - no layout: the channel is decoded one by one
         return None
     return None

@@ -5,9 +5,12 @@ Selectors: ``FIELD`` (any topic whose messages carry it) or ``TOPIC:PATH`` (see
 grid (``align``). Time base (``time_col``): ``"header"`` = the message's header.stamp
 (or protobuf ``timestamp``); ``"log_time"`` / ``"publish_time"``; a numeric field name /
 ``TOPIC:PATH`` read in ``time_unit``; the default ``"t"`` falls back to log_time when no
-such field exists. Damaged files are salvaged as far as they can be read (``mcap_scan``);
-undamaged files from ``BULK_MIN_BYTES`` on are read in bulk (``mcap_bulk``), with the same
-result.
+such field exists. Each signal is put in time order; timestamps that restart (a
+multi-episode recording) split the log into episodes, one piece each (``mcap_time``).
+Damaged files are salvaged as far as they can be read (``mcap_scan``); undamaged files
+that are (or decompress to) ``BULK_MIN_BYTES`` or more are read in bulk (``mcap_bulk``),
+with the same result. A file whose chunks decompress to more than its budget (a
+decompression bomb, ``mcap_scan.ScanState.budget``) is refused before it is decompressed.
 """
 
 from __future__ import annotations
@@ -19,16 +22,19 @@ from pathlib import Path
 import numpy as np
 
 from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError, SelectorError
-from fdi_audit.logs.align import align
+from fdi_audit.logs.align import GAP_FACTOR, align
 from fdi_audit.logs.data import LogData, check_sample_time, listing, sha256_file, time_divisor
 from fdi_audit.logs.fields import is_number, numeric_paths, parse_selector, resolve
 from fdi_audit.logs.mcap_decode import Decoders
-from fdi_audit.logs.mcap_scan import CORRUPT, ScanState, scan
-from fdi_audit.logs.validate import check_finite, check_increasing
+from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, ScanState, scan, survey
+from fdi_audit.logs.mcap_time import (Series, episodes, fix_hint, restart_warning,
+                                      sorted_part)
+from fdi_audit.logs.validate import check_finite
 
 _MAX_LISTED = 20
-#: smallest file read in bulk by default [bytes]: below it, loading the numba kernels
-#: (~1 s in a fresh process) costs more than decoding message by message (~0.2 M/s)
+#: smallest file read in bulk by default [bytes; a compressed file: what it decompresses to]:
+#: below it, loading the numba kernels (~1 s in a fresh process) costs more than decoding
+#: message by message (~0.05-0.2 M/s)
 BULK_MIN_BYTES = 4 * 2**20
 _STAMPS = (("header", "stamp"), ("timestamp",))
 _LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
@@ -114,20 +120,20 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     file was read message by message only)."""
     path = Path(path)
     source = path.name
-    f, size, collector, sample_time = open_log(path, time_col, input_col, output_col, time_unit,
-                                               sample_time)
+    f, size, collector, sample_time, extent = open_log(path, time_col, input_col, output_col,
+                                                       time_unit, sample_time)
     stats = None
     with f:
         try:
             c = collector()
-            if bulk or (bulk is None and size >= BULK_MIN_BYTES):
+            if bulk or (bulk is None and extent >= BULK_MIN_BYTES):
                 from fdi_audit.logs.mcap_bulk import collect_bulk
                 stats = collect_bulk(f, size, c)
                 if stats is None:  # damaged or unusual: start again
                     f.seek(0)
                     c = collector()
             if stats is None:  # message by message, salvaging what a damaged file holds
-                for ch, msg in scan(f, size, None, c.warnings, c.state, source):
+                for ch, msg in scan(f, size, None, c.warnings, c.state, source, c.wants):
                     c.message(ch, msg)
             fields, tdiv = c.finish()
         except FdiAuditError:
@@ -141,12 +147,15 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     mode, tsel = c.mode, c.tsel
     name = {"field": f"time field {tsel.text if tsel else ''!r}", "header": "header.stamp"
             }.get(mode, mode) if tdiv != 1e9 or mode != "field" else "log_time"
-    return _finish(path, c.sig_u, c.sig_y, tdiv, sample_time, c.warnings, source, name), stats
+    return _finish(path, c.sig_u, c.sig_y, tdiv, sample_time, c.warnings, source, name,
+                   c.state.damage), stats
 
 
 def open_log(path: Path, time_col, input_col, output_col, time_unit, sample_time):
     """(open binary file, its size [bytes], a factory of fresh ``_Collector``s, the checked
-    sample time) for the MCAP at ``path``; argument errors are raised before any I/O."""
+    sample time, its extent: the larger of its size and what its chunks decompress to
+    [bytes]) for the MCAP at ``path``; argument errors are raised before any I/O, a
+    decompression bomb (``mcap_scan.survey``) before anything is decompressed."""
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     for selector, flag in ((input_col, "--input"), (output_col, "--output")):
@@ -158,12 +167,17 @@ def open_log(path: Path, time_col, input_col, output_col, time_unit, sample_time
     except OSError as e:
         raise LogReadError(f"cannot read {path.name}: {e.strerror or e}; check that the file "
                            f"exists and is readable") from None
+    try:
+        extent = max(size, survey(f, size, path.name))
+    except BaseException:
+        f.close()
+        raise
 
     def collector():
         return _Collector(path.name, ScanState(size), [], input_col, output_col, time_col,
                           divisor)
 
-    return f, size, collector, sample_time
+    return f, size, collector, sample_time, extent
 
 
 def _time_mode(time_col):
@@ -194,11 +208,18 @@ class _Collector:
     def sigs(self) -> tuple[_Signal, _Signal]:
         return self.sig_u, self.sig_y
 
+    def wants(self, cid: int) -> bool:
+        """Whether the payloads of channel id ``cid`` are needed (for ``scan``)."""
+        ch = self.state.channel(cid)
+        return ch is not None and ch.topic not in self.skip
+
     def message(self, ch, msg) -> None:
         """Decode message ``msg`` of channel ``ch`` and append what the signals select."""
         if ch.topic in self.skip:
             return
-        schema = self.state.schemas.get(ch.schema_id)
+        if msg.data is None:  # a payload over MAX_PAYLOAD: not read
+            return self._oversize(ch)
+        schema = self.state.schema_of(ch)
         if ch.topic not in self.fields:
             why = self.decoders.why_unsupported(ch, schema)
             if why:
@@ -222,6 +243,15 @@ class _Collector:
             if sig.topic == ch.topic:
                 _take(sig, d, t, ch.topic, self.fields[ch.topic], self.source)
 
+    def _oversize(self, ch) -> None:
+        why = f"messages over {MAX_PAYLOAD / 2**20:g} MiB, too large to decode"
+        if ch.topic in self.want or any(s.topic == ch.topic for s in self.sigs):
+            raise LogReadError(f"a message on {ch.topic} of {self.source} is over "
+                               f"{MAX_PAYLOAD / 2**20:g} MiB, too large to decode; select "
+                               f"topics with smaller messages")
+        self.unsupported[ch.topic] = why
+        self.skip.add(ch.topic)
+
     def time_divisor(self) -> float:
         """Divisor of the collected times to seconds (given the messages seen so far)."""
         if self.mode != "field" or not any(self.tfield_ok.values()):
@@ -233,10 +263,15 @@ class _Collector:
         collected times to seconds)."""
         mode, source, sigs = self.mode, self.source, self.sigs
         if not self.fields:
+            damage = self.state.damage
             if self.unsupported:
                 found = [f"{t} [{w}]" for t, w in self.unsupported.items()]
+                hurt = f"; it is also damaged: {_damage(damage)}" if damage else ""
                 raise LogReadError(f"{source} has no channel that can be decoded (found: "
-                                   f"{listing(found, 5)})")
+                                   f"{listing(found, 5)}){hurt}")
+            if damage:
+                raise LogReadError(f"{source} is damaged and none of its messages could be "
+                                   f"read: {_damage(damage)}; re-export or re-record it")
             raise LogDataError(f"{source} contains no messages; record or export a log with "
                                f"messages carrying the input and output")
         ok = self.tfield_ok
@@ -338,9 +373,16 @@ def _time_of(d, msg, topic, mode, tsel, tfield_ok, source):
     return msg.log_time
 
 
+def _damage(lines: list[str]) -> str:
+    """The first damage lines of a scan, for an error message."""
+    more = f" (and {len(lines) - 2} more)" if len(lines) > 2 else ""
+    return "; ".join(lines[:2]) + more
+
+
 def _no_match(sig, fields, source, state):
     pairs = [f"{tp}:{p}" for tp, ps in fields.items() for p in ps]
-    damaged = " (the file is damaged; not all of it was read)" if not state.complete else ""
+    damaged = (f" (the file is damaged, not all of it was read: {_damage(state.damage)})"
+               if state.damage else "")
     if sig.sel.topic and sig.sel.topic not in fields:
         what = f"topic {sig.sel.topic} of {sig.flag} is not in {source}{damaged}"
     else:
@@ -350,38 +392,112 @@ def _no_match(sig, fields, source, state):
                         f"TOPIC:FIELD (see `fdi-audit inspect {source}`)")
 
 
-def _arrays(sig, tdiv, source):
+def _series(sig, source, damage) -> Series:
+    """The file-order samples of ``sig``, checked finite."""
     if not sig.values:
+        why = (f"the file is damaged: {_damage(damage)}; re-export or re-record it" if damage
+               else "record a longer log")
         raise LogDataError(f"{sig.flag} {sig.topic}:{sig.sel.text} has no readable messages in "
-                           f"{source}; record a longer log")
+                           f"{source}; {why}")
     raw = np.frombuffer(sig.times, dtype=np.int64 if sig.times.typecode == "q" else np.float64)
-    v = np.frombuffer(sig.values, dtype=np.float64)
-    if raw.dtype != np.int64 or (raw[1:] < raw[:-1]).any():  # int64 in order: sort = identity
-        order = np.argsort(raw, kind="stable")
-        raw, v = raw[order], v[order]
-    locate = lambda i: f"message {i + 1} on {sig.topic}"  # noqa: E731
-    check_finite(v, f"field {sig.sel.text!r}", source=source, locate=locate)
+    s = Series(raw, np.frombuffer(sig.values, dtype=np.float64), sig.topic)
+    check_finite(s.v, f"field {sig.sel.text!r}", source=source, locate=s.where)
     if raw.dtype != np.int64:
-        check_finite(raw, "time", source=source, locate=locate)
-    return raw, v, locate
+        check_finite(raw, "time", source=source, locate=s.where)
+    return s
 
 
-def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name) -> LogData:
-    (ru, u, _), (ry, y, locate) = _arrays(sig_u, tdiv, source), _arrays(sig_y, tdiv, source)
-    base = min(ru[0], ry[0])
-    t0 = float(base) / tdiv
+def _seconds(raw: np.ndarray, base, tdiv: float, source: str) -> np.ndarray:
+    """(raw - base) / tdiv as float64 seconds; raises if that loses the order of ``raw``."""
     with np.errstate(over="ignore", invalid="ignore"):
-        tu, ty = (np.asarray(r - base, dtype=np.float64) / tdiv for r in (ru, ry))
-    if not (np.isfinite(tu).all() and np.isfinite(ty).all()):
+        t = np.asarray(raw - base, dtype=np.float64) / tdiv
+    if not np.isfinite(t).all():
         raise LogDataError(f"the time span of {source} overflows float64; check --time-unit")
-    check_increasing(ty, ry.astype(np.float64), name, source=source, locate=locate)
-    check_increasing(tu, ru.astype(np.float64), name, source=source,
-                     locate=lambda i: f"message {i + 1} on {sig_u.topic}")
-    if sample_time is not None and sig_u.topic == sig_y.topic:  # rows uniformly spaced
-        n = len(y)
-        return LogData(str(path), np.arange(n, dtype=np.float64) * sample_time, u, y,
-                       sample_time, t0, sha256_file(path), warnings=warnings)
-    a = align(tu, u, ty, y, sample_time, source=source)
+    if not (t[1:] > t[:-1]).all():
+        raise LogDataError(f"the time span of {source} is too long for its time resolution "
+                           f"(two timestamps become one in float64 seconds); check --time-unit")
+    return t
+
+
+def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name, damage) -> LogData:
+    su, sy = _series(sig_u, source, damage), _series(sig_y, source, damage)
+    shared = sig_u.topic == sig_y.topic
+    eu, ey = episodes(su.raw), episodes(sy.raw)
+    if sample_time is not None and shared:  # rows uniformly spaced
+        return _uniform(path, su, sy, ey, tdiv, sample_time, warnings, source, name)
+    if len(eu) != len(ey):
+        raise LogDataError(f"the timestamps of {source} restart {len(eu) - 1} time(s) on "
+                           f"{sig_u.topic} (--input) but {len(ey) - 1} time(s) on {sig_y.topic} "
+                           f"(--output); pick an input and output recorded together")
+    fix = fix_hint(shared)
+    parts = [(sorted_part(su, a, name, source, fix), sorted_part(sy, b, name, source, fix))
+             for a, b in zip(eu, ey)]
+    if len(parts) == 1:
+        (ru, u, _), (ry, y, _) = parts[0]
+        base = min(ru[0], ry[0])
+        t0 = float(base) / tdiv
+        tu, ty = _seconds(ru, base, tdiv, source), _seconds(ry, base, tdiv, source)
+        a = align(tu, u, ty, y, sample_time, source=source)
+        more = []
+    else:
+        tu, u, ty, y, t0, gap = _laid_out(parts, tdiv, sample_time, source)
+        a = align(tu, u, ty, y, sample_time, source=source, breaks=len(parts) - 1)
+        more = [restart_warning(source, sy, ey, gap, None)]
     t0 += float(a.t[0])
     return LogData(str(path), a.t - a.t[0], a.u, a.y, a.sample_time, t0, sha256_file(path),
-                   pieces=a.pieces, jitter=a.jitter, warnings=warnings + a.warnings)
+                   pieces=a.pieces, jitter=a.jitter, warnings=warnings + more + a.warnings)
+
+
+def _laid_out(parts, tdiv, sample_time, source):
+    """(tu, u, ty, y, t0, gap): the episodes ``parts`` one after the other, each in seconds
+    since its own start plus the end of the one before and a gap [s] that ``align`` splits
+    pieces at; t0 [s]: absolute time of the first."""
+    secs = []
+    for (ru, u, _), (ry, y, _) in parts:
+        base = min(ru[0], ry[0])
+        secs.append((_seconds(ru, base, tdiv, source), u, _seconds(ry, base, tdiv, source), y))
+    steps = [np.median(np.diff(t)) for tu, _, ty, _ in secs for t in (tu, ty) if len(t) > 1]
+    gap = 4 * GAP_FACTOR * max(steps + [sample_time or 0.0, 1e-9])
+    out, at = [], 0.0
+    for tu, u, ty, y in secs:
+        out.append((tu + at, u, ty + at, y))
+        at += max(tu[-1], ty[-1]) + gap
+    tu, u, ty, y = (np.concatenate([p[i] for p in out]) for i in range(4))
+    (ru, _, _), (ry, _, _) = parts[0]
+    return tu, u, ty, y, float(min(ru[0], ry[0])) / tdiv, gap
+
+
+def _uniform(path, su, sy, spans, tdiv, sample_time, warnings, source, name) -> LogData:
+    """Input and output on one topic with --sample-time: the messages in time order (in file
+    order, one piece per episode, if their timestamps restart or repeat), uniformly spaced."""
+    order = None
+    if len(spans) == 1:
+        try:
+            order = sorted_part(sy, spans[0], name, source, "")[2]
+        except LogDataError:
+            pass  # repeated timestamps: file order
+    n = len(sy.v)
+    if order is not None:
+        return LogData(str(path), np.arange(n, dtype=np.float64) * sample_time, su.v[order],
+                       sy.v[order], sample_time, float(sy.raw.min()) / tdiv, sha256_file(path),
+                       warnings=warnings)
+    kept = [(int(a), int(b)) for a, b in spans if b - a >= 2]
+    if not kept:
+        raise LogDataError(f"every episode of {source} has fewer than two messages; record "
+                           f"longer episodes")
+    gap = 4 * GAP_FACTOR * sample_time
+    t, pieces, at, k = [], [], 0.0, 0
+    for a, b in kept:
+        t.append(at + np.arange(b - a, dtype=np.float64) * sample_time)
+        pieces.append((k, k + b - a))
+        at, k = t[-1][-1] + gap, k + b - a
+    idx = np.concatenate([np.arange(a, b) for a, b in kept])
+    t0 = float(sy.raw[kept[0][0]:kept[0][1]].min()) / tdiv
+    line = (restart_warning(source, sy, spans, gap, sample_time) if len(spans) > 1 else
+            f"{source}: the timestamps of {sy.topic} repeat or go back; with --sample-time "
+            f"{sample_time:g} s the messages are taken in file order, uniformly spaced")
+    if len(kept) < len(spans):
+        line += f"; {len(spans) - len(kept)} episode(s) of one message dropped"
+    t = np.concatenate(t)
+    return LogData(str(path), t, su.v[idx], sy.v[idx], sample_time, t0, sha256_file(path),
+                   pieces=pieces, warnings=warnings + [line])

@@ -1,11 +1,20 @@
 """Linear, salvaging, bounded-memory scan of an MCAP file's records.
 
-``scan(f, size, topics, warnings)`` yields ``(channel, message)`` in file order. It never
-seeks backwards, so a truncated file yields every message before the cut; a chunk that fails to
-decompress, fails its CRC or holds malformed records is skipped. Each loss appends one
-line to ``warnings``. Limits: no record longer than the file, no chunk that decompresses
-to more than ``MAX_CHUNK`` bytes, or (above 16 MiB) to ``MAX_RATIO`` times its compressed
-size; decompression never produces more than the chunk's declared size.
+``scan(f, size, topics, warnings, state, source)`` yields ``(channel, message)`` in file
+order. It never seeks backwards through the data, so a truncated file yields every message
+before the cut; a chunk that fails to decompress, fails its CRC or holds malformed records is
+skipped (from the malformed record on). Each loss appends one line to ``warnings`` and to
+``state.damage``. A channel or schema whose record was lost with a skipped chunk is taken from
+the summary section, if the file has an intact one.
+
+Bounds (decompression bombs): a chunk is decompressed ``PIECE`` bytes at a time and its
+records are handed on as they come, so memory does not grow with the chunk; a payload is
+only read when the caller wants it (``want``) and is at most ``MAX_PAYLOAD`` bytes. No
+record is longer than the file, no chunk decompresses to more than ``MAX_CHUNK`` bytes, or
+(above 16 MiB) to ``MAX_RATIO`` times its compressed size, or to more than its declared
+size; and all chunks together may declare at most ``ScanState.budget`` bytes
+(``BUDGET_RATIO`` times the file size, at least ``BUDGET_FLOOR``), else ``Bomb`` is raised
+before the chunk that would exceed it is decompressed.
 """
 
 from __future__ import annotations
@@ -14,29 +23,54 @@ import io
 import struct
 import zlib
 from dataclasses import dataclass, field
+from typing import Callable, Iterator
 
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import Channel, Chunk, Schema
 
 from fdi_audit.errors import LogReadError
 
 MAX_CHUNK = 256 * 2**20
+MAX_RATIO = 1000
+PIECE = 2**20              #: bytes decompressed at a time from a large chunk
+MAX_PAYLOAD = 32 * 2**20   #: largest message payload read into memory [bytes]
+BUDGET_RATIO = 32          #: all chunks may decompress to this many times the file size ...
+BUDGET_FLOOR = 8 * 2**20   #: ... or to this many bytes, whichever is more
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
+_FOOTER = struct.Struct("<QQI")
+_DECLARED = struct.Struct("<QQQ")  # a chunk's message start / end time, uncompressed size
+_FOOTER_LEN = 9 + 20  # a footer record with its opcode and length
 _KEEP = (Opcode.CHUNK, Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.FOOTER)
-MAX_RATIO = 1000
 #: what the mcap package raises on damaged input
 CORRUPT = (McapError, struct.error, ValueError, EOFError, KeyError, IndexError, RuntimeError,
            OverflowError, MemoryError, OSError, UnicodeDecodeError, zstandard.ZstdError)
 
 
+class Bomb(LogReadError):
+    """The chunks of a file decompress to more than its budget."""
+
+
+class Msg:
+    """A message record (the fields of ``mcap.records.Message``, lighter to make); ``data``
+    None: its payload was not read."""
+
+    __slots__ = ("channel_id", "sequence", "log_time", "publish_time", "data")
+
+    def __init__(self, channel_id, sequence, log_time, publish_time, data):
+        self.channel_id, self.sequence, self.data = channel_id, sequence, data
+        self.log_time, self.publish_time = log_time, publish_time
+
+
 @dataclass
 class ScanState:
-    """What the scan saw: schemas and channels by id, bytes read, chunks skipped."""
+    """What the scan saw: schemas and channels by id, bytes read, chunks skipped, the damage
+    found (warning lines), bytes the chunks declared so far (``inflated``), and the schemas
+    and channels of the summary section (``spare_*``, used only for ids the data lacks)."""
 
     size: int
     schemas: dict[int, Schema] = field(default_factory=dict)
@@ -45,38 +79,199 @@ class ScanState:
     skipped_chunks: int = 0
     complete: bool = False
     messages: int = 0
+    orphans: int = 0
+    inflated: int = 0
+    damage: list[str] = field(default_factory=list)
+    spare_schemas: dict[int, Schema] = field(default_factory=dict)
+    spare_channels: dict[int, Channel] = field(default_factory=dict)
+
+    @property
+    def budget(self) -> int:
+        """Bytes all chunks of the file may decompress to."""
+        return max(BUDGET_FLOOR, BUDGET_RATIO * self.size)
+
+    def charge(self, chunk: Chunk, source: str) -> None:
+        """Count ``chunk``'s declared size against the budget; raises Bomb beyond it."""
+        self.inflated += chunk.uncompressed_size
+        if self.inflated > self.budget:
+            raise self.bomb(source, f"its chunks decompress to more than "
+                                    f"{self.budget / 2**20:.0f} MiB")
+
+    def bomb(self, source: str, what: str) -> Bomb:
+        return Bomb(f"{source}: {what}, over {BUDGET_RATIO} times its {self.size / 2**20:.2f} "
+                    f"MiB: refusing it as a possible decompression bomb; if it is a genuine "
+                    f"recording, re-export it with less compression or split it")
+
+    def channel(self, cid: int) -> Channel | None:
+        """The channel of id ``cid``: from the data, else from the summary (then adopted)."""
+        ch = self.channels.get(cid)
+        if ch is None and cid in self.spare_channels:
+            ch = self.channels[cid] = self.spare_channels[cid]
+        return ch
+
+    def schema_of(self, ch: Channel) -> Schema | None:
+        """The schema of channel ``ch`` (None if it has none or it is unknown)."""
+        s = self.schemas.get(ch.schema_id)
+        return s if s is not None else self.spare_schemas.get(ch.schema_id)
+
+    def lose(self, line: str, warnings: list[str]) -> None:
+        """Note damage: one warning line."""
+        self.damage.append(line)
+        warnings.append(line)
 
 
 def decompress(chunk: Chunk) -> bytes:
-    """The records bytes of ``chunk``, within the limits; raises on any failure."""
-    n = chunk.uncompressed_size
-    if n > MAX_CHUNK or (n > 16 * 2**20 and n > MAX_RATIO * len(chunk.data)):
-        raise ValueError(f"chunk claims {n} uncompressed bytes from {len(chunk.data)}")
-    if chunk.compression == "zstd":
-        data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=n)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-        d = lz4.frame.LZ4FrameDecompressor()
-        data = d.decompress(chunk.data, max_length=n)
-        if not d.eof:
-            raise ValueError(f"lz4 chunk decompresses beyond its declared {n} bytes")
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
-    if len(data) != n:
-        raise ValueError(f"chunk decompressed to {len(data)} bytes, expected {n}")
+    """The records bytes of ``chunk`` in one piece, within the limits; raises on any
+    failure."""
+    data = b"".join(_inflate(chunk))
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ValueError("chunk CRC mismatch")
     return data
 
 
-def message(data: bytes, pos: int, end: int) -> Message:
+def _check_claim(chunk: Chunk) -> int:
+    n = chunk.uncompressed_size
+    if n > MAX_CHUNK or (n > 16 * 2**20 and n > MAX_RATIO * len(chunk.data)):
+        raise ValueError(f"chunk claims {n} uncompressed bytes from {len(chunk.data)}")
+    if chunk.compression not in ("", "zstd", "lz4"):
+        raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+    return n
+
+
+def _inflate(chunk: Chunk) -> Iterator[bytes]:
+    """The records bytes of ``chunk`` in pieces of at most ``PIECE`` bytes, exactly its
+    declared size in all; raises when it decompresses to fewer or more bytes."""
+    n = _check_claim(chunk)
+    if chunk.compression == "":
+        pieces = (chunk.data[i:i + PIECE] for i in range(0, len(chunk.data), PIECE))
+    elif chunk.compression == "zstd":
+        pieces = _zstd(chunk.data)
+    else:
+        pieces = _lz4(chunk.data)
+    got = 0
+    for p in pieces:
+        got += len(p)
+        if got > n:
+            raise ValueError(f"chunk decompresses beyond its declared {n} bytes")
+        yield p
+    if got != n:
+        raise ValueError(f"chunk decompressed to {got} bytes, expected {n}")
+
+
+def _zstd(data: bytes) -> Iterator[bytes]:
+    """The first zstd frame of ``data``, decompressed in pieces."""
+    with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)) as r:
+        while True:
+            p = r.read(PIECE)
+            if not p:
+                return
+            yield p
+
+
+def _lz4(data: bytes) -> Iterator[bytes]:
+    """The first lz4 frame of ``data``, decompressed in pieces (fed in pieces too: the
+    decompressor copies the input it has not used yet on every call)."""
+    import lz4.frame
+
+    d = lz4.frame.LZ4FrameDecompressor()
+    view, at, idle = memoryview(data), 0, 0
+    while not d.eof:
+        if d.needs_input:
+            if at >= len(view):
+                raise ValueError("lz4 chunk ends inside its frame")
+            feed, at = view[at:at + PIECE], at + PIECE
+        else:
+            feed = b""
+        p = d.decompress(feed, max_length=PIECE)
+        idle = 0 if p or feed else idle + 1
+        if idle > 2:
+            raise ValueError("lz4 decompression makes no progress")
+        if p:
+            yield p
+
+
+class ChunkBytes:
+    """The records bytes of one chunk, read front to back without holding more than a piece
+    (plus the payload asked for): ``need`` / ``take`` / ``skip``; ``left`` bytes to come."""
+
+    def __init__(self, pieces: Iterator[bytes], size: int):
+        self.pieces, self.left = pieces, size
+        self.buf, self.pos = b"", 0
+
+    def need(self, n: int) -> None:
+        """Make ``n`` (<= left) bytes available contiguously at ``buf[pos:]``."""
+        have = len(self.buf) - self.pos
+        if have >= n:
+            return
+        parts = [self.buf[self.pos:]]
+        while have < n:
+            p = next(self.pieces, b"")
+            if not p:
+                raise ValueError("chunk ends early")
+            parts.append(p)
+            have += len(p)
+        self.buf, self.pos = b"".join(parts), 0
+
+    def take(self, n: int) -> bytes:
+        """The next ``n`` (<= left) bytes."""
+        self.need(n)
+        out = self.buf[self.pos:self.pos + n]
+        self.advance(n)
+        return out
+
+    def advance(self, n: int) -> None:
+        """Pass ``n`` bytes that ``need`` made available."""
+        self.pos += n
+        self.left -= n
+
+    def skip(self, n: int) -> None:
+        """Pass the next ``n`` (<= left) bytes without keeping them."""
+        self.left -= n
+        while n:
+            have = len(self.buf) - self.pos
+            if have >= n:
+                self.pos += n
+                return
+            n -= have
+            self.buf, self.pos = next(self.pieces, b""), 0
+            if not self.buf:
+                raise ValueError("chunk ends early")
+
+    def close(self) -> None:
+        """Check that nothing follows the declared size (the size and CRC checks of the
+        piece generator run here)."""
+        for p in self.pieces:
+            if p:
+                raise ValueError("chunk decompresses beyond its declared size")
+
+
+def open_chunk(chunk: Chunk) -> ChunkBytes:
+    """The verified records bytes of ``chunk``: decompressed whole up to ``PIECE`` bytes,
+    else as ``verified_pieces``."""
+    n = _check_claim(chunk)
+    if n <= PIECE:
+        return ChunkBytes(iter([decompress(chunk)]), n)
+    return ChunkBytes(verified_pieces(chunk), n)
+
+
+def verified_pieces(chunk: Chunk) -> Iterator[bytes]:
+    """The records bytes of ``chunk`` in pieces (``_inflate``); a chunk with a CRC is
+    decompressed twice, first to check the CRC, so that none of its records is used before
+    the whole chunk is known good."""
+    if chunk.uncompressed_crc:
+        crc = 0
+        for p in _inflate(chunk):
+            crc = zlib.crc32(p, crc)
+        if crc != chunk.uncompressed_crc:
+            raise ValueError("chunk CRC mismatch")
+    return _inflate(chunk)
+
+
+def message(data: bytes, pos: int, end: int) -> Msg:
     if end - pos < 22:
         raise ValueError("message record shorter than its header")
     cid, seq, log_time, pub = _MSG.unpack_from(data, pos)
-    return Message(channel_id=cid, sequence=seq, log_time=log_time, publish_time=pub,
-                   data=data[pos + 22:end])
+    return Msg(cid, seq, log_time, pub, data[pos + 22:end])
 
 
 def small(op: int, body: bytes):
@@ -85,32 +280,74 @@ def small(op: int, body: bytes):
     return Schema.read(stream) if op == Opcode.SCHEMA else Channel.read(stream)
 
 
-def _chunk_records(chunk: Chunk) -> list:
-    """Schema/Channel/Message records of ``chunk``; raises on any malformed record."""
-    data = decompress(chunk)
-    n, pos, out = len(data), 0, []
-    while pos < n:
-        if n - pos < 9:
-            raise ValueError("chunk ends inside a record header")
-        op, length = _HEAD.unpack_from(data, pos)
-        pos += 9
-        end = pos + length
-        if end > n:
-            raise ValueError(f"record of {length} bytes overruns its chunk")
-        if op == Opcode.MESSAGE:
-            out.append(message(data, pos, end))
-        elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-            out.append(small(op, data[pos:end]))
-        pos = end
-    return out
+#: whether the payload of a message on channel id ``cid`` is wanted
+Want = Callable[[int], bool]
+
+
+def chunk_records(cb: ChunkBytes, want: Want) -> Iterator:
+    """Schema/Channel/Message (``Msg``) records of a chunk's bytes, one at a time (the caller
+    routes each before the next is read). A message whose payload is not wanted or is longer
+    than ``MAX_PAYLOAD`` comes with ``data=None``. Raises on a malformed record. ``want`` is
+    asked once per channel id until the next schema or channel record (an answer may turn
+    from yes to no meanwhile: then a payload is read that was not needed)."""
+    head, msg, message_op = _HEAD.unpack_from, _MSG.unpack_from, Opcode.MESSAGE.value
+    asked: dict[int, bool] = {}
+    while cb.left:
+        buf, pos = cb.buf, cb.pos
+        if len(buf) - pos >= 31:  # the common case: the record inside the current piece
+            op, length = head(buf, pos)
+            stop = pos + 9 + length
+            if op == message_op and 22 <= length <= MAX_PAYLOAD + 22 and stop <= len(buf) \
+                    and 9 + length <= cb.left:
+                cid, seq, log_time, pub = msg(buf, pos + 9)
+                w = asked.get(cid)
+                if w is None:
+                    w = asked[cid] = want(cid)
+                cb.pos, cb.left = stop, cb.left - 9 - length
+                yield Msg(cid, seq, log_time, pub, buf[pos + 31:stop] if w else None)
+                continue
+        asked.clear()
+        yield from _one_record(cb, want)
+    cb.close()
+
+
+def _one_record(cb: ChunkBytes, want: Want):
+    """The next record of ``cb`` (zero or one), across pieces."""
+    if cb.left < 9:
+        raise ValueError("chunk ends inside a record header")
+    cb.need(9)
+    op, length = _HEAD.unpack_from(cb.buf, cb.pos)
+    cb.advance(9)
+    if length > cb.left:
+        raise ValueError(f"record of {length} bytes overruns its chunk")
+    if op == Opcode.MESSAGE:
+        if length < 22:
+            raise ValueError("message record shorter than its header")
+        cb.need(22)
+        cid, seq, log_time, pub = _MSG.unpack_from(cb.buf, cb.pos)
+        cb.advance(22)
+        n = length - 22
+        if n <= MAX_PAYLOAD and want(cid):
+            data = cb.take(n)
+        else:
+            data = None
+            cb.skip(n)
+        yield Msg(cid, seq, log_time, pub, data)
+    elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
+        yield small(op, cb.take(length))
+    else:
+        cb.skip(length)
 
 
 def route(record, state: ScanState) -> Channel | None:
     """Register a Schema/Channel record in ``state``; for a Message, its channel (None if the
-    channel is unknown, then the message is dropped)."""
-    if isinstance(record, Message):
-        ch = state.channels.get(record.channel_id)
-        state.messages += ch is not None
+    channel is unknown, then the message is dropped and counted in ``state.orphans``)."""
+    if isinstance(record, Msg):
+        ch = state.channel(record.channel_id)
+        if ch is None:
+            state.orphans += 1
+        else:
+            state.messages += 1
         return ch
     if isinstance(record, Schema):
         state.schemas[record.id] = record
@@ -146,29 +383,129 @@ def records(f, size: int):
             f.seek(length, 1)
 
 
-def _batch(op: int, body: bytes, k: int, state: ScanState, warnings: list[str], source: str):
-    """The records inside top-level record ``k``; a corrupt chunk is skipped with a warning."""
-    if op == Opcode.MESSAGE:
-        return [message(body, 0, len(body))]
-    if op == Opcode.FOOTER:
-        state.complete = True
-        return []
-    if op != Opcode.CHUNK:
-        return [small(op, body)]
-    chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+def survey(f, size: int, source: str, records_max: int = 1 << 16) -> int:
+    """The bytes the chunks of open file ``f`` (``size`` bytes) declare they decompress to,
+    from the top-level record headers alone (at most ``records_max`` records; it stops at
+    the first damage); raises Bomb when that is over the budget, before anything is
+    decompressed. Leaves ``f`` at offset 0."""
+    state, total = ScanState(size), 0
     try:
-        return _chunk_records(chunk)
-    except CORRUPT as e:
-        state.skipped_chunks += 1
-        warnings.append(f"{source}: chunk {k} (log time {chunk.message_start_time}.."
-                        f"{chunk.message_end_time} ns) is corrupt ({type(e).__name__}: "
-                        f"{str(e)[:60]}); skipped")
-        return []
+        f.seek(len(MAGIC))
+        for _ in range(records_max):
+            head = f.read(9)
+            if len(head) < 9:
+                break
+            op, length = _HEAD.unpack(head)
+            if length > size - f.tell() or op == Opcode.FOOTER:
+                break
+            if op == Opcode.CHUNK and length >= 24:
+                total += _DECLARED.unpack(f.read(24))[2]
+                length -= 24
+            f.seek(length, 1)
+    except CORRUPT:
+        pass
+    f.seek(0)
+    if total > state.budget:
+        raise state.bomb(source, f"its chunks declare {total / 2**20:.0f} MiB of data")
+    return total
+
+
+def summary_records(f, size: int) -> tuple[dict, dict]:
+    """({id: Schema}, {id: Channel}) of the summary section of open file ``f`` (``size``
+    bytes), if its footer is intact and the summary's CRC (when it has one) holds; else
+    empty. Leaves ``f`` at offset 0."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    try:
+        got = _summary(f, size, schemas, channels)
+    except CORRUPT:
+        got = False
+    f.seek(0)
+    return (schemas, channels) if got else ({}, {})
+
+
+def _summary(f, size: int, schemas: dict, channels: dict) -> bool:
+    footer = size - len(MAGIC) - _FOOTER_LEN
+    if footer < 2 * len(MAGIC):
+        return False
+    f.seek(footer)
+    tail = f.read(_FOOTER_LEN + len(MAGIC))
+    op, length = _HEAD.unpack_from(tail, 0)
+    if op != Opcode.FOOTER or length != 20 or tail[_FOOTER_LEN:] != MAGIC:
+        return False
+    start, offsets, crc = _FOOTER.unpack_from(tail, 9)
+    if not len(MAGIC) < start <= footer:
+        return False
+    end = offsets if start <= offsets <= footer else footer
+    if crc and _crc_of(f, start, footer + 9 + 16) != crc:
+        return False
+    f.seek(start)
+    while f.tell() + 9 <= end:
+        op, length = _HEAD.unpack(f.read(9))
+        if length > end - f.tell():
+            return False
+        if op in (Opcode.SCHEMA, Opcode.CHANNEL):
+            r = small(op, f.read(length))
+            (schemas if op == Opcode.SCHEMA else channels)[r.id] = r
+        else:
+            f.seek(length, 1)
+    return True
+
+
+def _crc_of(f, start: int, end: int) -> int:
+    """CRC32 of bytes [start, end) of ``f``, read in pieces."""
+    f.seek(start)
+    crc = 0
+    while start < end:
+        p = f.read(min(PIECE, end - start))
+        if not p:
+            break
+        crc = zlib.crc32(p, crc)
+        start += len(p)
+    return crc
+
+
+def _top_message(body: bytes, want: Want) -> Msg:
+    m = message(body, 0, len(body))
+    if len(m.data) > MAX_PAYLOAD or not want(m.channel_id):
+        m.data = None
+    return m
+
+
+def _batch(op: int, body: bytes, k: int, state: ScanState, want: Want, source: str):
+    """The records inside top-level record ``k``, one at a time (raises Bomb)."""
+    if op == Opcode.MESSAGE:
+        yield _top_message(body, want)
+    elif op == Opcode.FOOTER:
+        state.complete = True
+    elif op != Opcode.CHUNK:
+        yield small(op, body)
+    else:
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+        state.charge(chunk, source)
+        try:
+            yield from chunk_records(open_chunk(chunk), want)
+        except CORRUPT as e:
+            raise _BadChunk(chunk, e) from None
+
+
+class _BadChunk(Exception):
+    def __init__(self, chunk: Chunk, error: Exception):
+        super().__init__()
+        self.chunk, self.error = chunk, error
+
+
+def _all(cid: int) -> bool:
+    return True
 
 
 def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: ScanState,
-         source: str):
-    """Yield (channel, message) for messages on ``topics`` (None: all) of open file ``f``."""
+         source: str, want: Want | None = None):
+    """Yield (channel, message) for messages on ``topics`` (None: all) of open file ``f``;
+    ``want(channel id)``: whether a message's payload is needed (default: always; else its
+    ``data`` is None)."""
+    state.spare_schemas, state.spare_channels = summary_records(f, size)
+    want = want or _all
     stream = records(f, size)
     k = 0
     while not state.complete:
@@ -177,27 +514,55 @@ def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: Scan
         except StopIteration:
             break
         except (Truncated, *CORRUPT) as e:
-            why = str(e)[:60] or type(e).__name__
-            if state.good_bytes <= 8 and not state.channels:
-                raise LogReadError(f"{source} is not a readable MCAP file ({why}); re-export "
-                                   f"it") from None
-            pct = 100.0 * state.good_bytes / max(size, 1)
-            warnings.append(f"{source} is truncated or damaged after byte {state.good_bytes} of "
-                            f"{size} ({pct:.1f} % read, {state.messages} messages; {why}); "
-                            f"analysing what could be read")
+            _cut(e, state, size, warnings, source)
             return
         k += 1
+        routed = 0
+        channels = state.channels
         try:
-            batch = _batch(op, body, k, state, warnings, source)
+            for r in _batch(op, body, k, state, want, source):
+                routed += 1
+                ch = channels.get(r.channel_id) if type(r) is Msg else None
+                if ch is not None:
+                    state.messages += 1
+                else:
+                    ch = route(r, state)
+                if ch is not None and (topics is None or ch.topic in topics):
+                    yield ch, r
+        except _BadChunk as bad:
+            _skipped(bad, k, routed, state, warnings, source)
         except CORRUPT as e:
-            warnings.append(f"{source}: record {k} at byte {state.good_bytes} is malformed "
-                            f"({type(e).__name__}); skipped")
-            batch = []
-        for r in batch:
-            ch = route(r, state)
-            if ch is not None and (topics is None or ch.topic in topics):
-                yield ch, r
+            state.lose(f"{source}: record {k} at byte {state.good_bytes} is malformed "
+                       f"({type(e).__name__}); skipped", warnings)
         state.good_bytes = f.tell()
     if not state.complete:
-        warnings.append(f"{source} ends without a footer after byte {state.good_bytes} of {size}"
-                        f" ({state.messages} messages read); the recording may be cut short")
+        state.lose(f"{source} ends without a footer after byte {state.good_bytes} of {size}"
+                   f" ({state.messages} messages read); the recording may be cut short",
+                   warnings)
+    if state.orphans:
+        state.lose(f"{source}: {state.orphans} message(s) on channels that the file does not "
+                   f"define were dropped", warnings)
+
+
+def _cut(e: Exception, state: ScanState, size: int, warnings: list[str], source: str) -> None:
+    why = str(e)[:60] or type(e).__name__
+    if state.good_bytes <= 8 and not state.channels:
+        if isinstance(e, Truncated):
+            raise LogReadError(f"{source} is truncated or damaged before its first message "
+                               f"({why}; {size} bytes): none of its messages could be read; "
+                               f"re-export or re-record it") from None
+        raise LogReadError(f"{source} is not a readable MCAP file ({why}); re-export "
+                           f"it") from None
+    pct = 100.0 * state.good_bytes / max(size, 1)
+    state.lose(f"{source} is truncated or damaged after byte {state.good_bytes} of {size} "
+               f"({pct:.1f} % read, {state.messages} messages; {why}); analysing what could "
+               f"be read", warnings)
+
+
+def _skipped(bad: _BadChunk, k: int, routed: int, state: ScanState, warnings: list[str],
+             source: str) -> None:
+    chunk, e = bad.chunk, bad.error
+    state.skipped_chunks += 1
+    what = "skipped" if not routed else f"the rest of it skipped after {routed} records"
+    state.lose(f"{source}: chunk {k} (log time {chunk.message_start_time}..{chunk.message_end_time}"
+               f" ns) is corrupt ({type(e).__name__}: {str(e)[:60]}); {what}", warnings)

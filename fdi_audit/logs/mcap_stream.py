@@ -53,9 +53,10 @@ def stream_mcap(path: str | Path, sink_factory: Callable, *, time_col: str | Non
     path = Path(path)
     kw = dict(time_col=time_col, input_col=input_col, output_col=output_col,
               time_unit=time_unit, sample_time=sample_time)
-    f, size, collector, sample_time = open_log(path, *kw.values())
+    f, size, collector, sample_time, extent = open_log(path, *kw.values())
     f.close()  # each pass opens its own: a stopped pass's thread may still be reading
-    if sample_time is None and (bulk or (bulk is None and size >= mcap_reader.BULK_MIN_BYTES)):
+    if sample_time is None and (bulk or (bulk is None and
+                                         extent >= mcap_reader.BULK_MIN_BYTES)):
         got = _try_stream(path, size, collector, sink_factory, sha256)
         if got is not None:
             return got
