@@ -11,6 +11,8 @@ import pytest
 
 from fdi_audit.config import load_config
 
+pytestmark = pytest.mark.slow  # a benchmark smoke run of a minute or more; CI runs it (-m slow)
+
 BENCH = Path(__file__).resolve().parent.parent / "bench" / "accuracy.py"
 SEEDS = range(900, 902)
 

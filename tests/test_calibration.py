@@ -25,6 +25,7 @@ def test_calibrate_finds_the_noise_structure_and_the_papers_window(tmp_path, noi
     assert cfg.clustering.accept == pytest.approx(report["thresholds"]["accept_A"])
 
 
+@pytest.mark.slow
 def test_calibrate_command_prints_and_writes_a_config_analyze_accepts(tmp_path):
     from typer.testing import CliRunner
 

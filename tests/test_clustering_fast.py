@@ -98,6 +98,7 @@ def assert_same_decisions(fast, ref):
         assert same_bits(float(f.distance), float(r.distance)), (key, f.distance, r.distance)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("config", [ClusteringConfig(), ClusteringConfig(r0=1e-4, floor=0.5),
                                     ClusteringConfig(max_condition=30.0)], ids=["default", "fixed-r0", "capped"])
 @pytest.mark.parametrize("case", [*CASES, "synthetic", "long"])
@@ -110,6 +111,7 @@ def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
     assert sum(len(s.patterns) for log in logs for s in log) > 20
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("first,then", [("servo-40", "servo-30"), ("synthetic", "msd-30"), ("long", "synthetic")])
 def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, first, then):
     """As registry.persist runs it: clusters (no sources here yet) and pending patterns of an
@@ -129,6 +131,7 @@ def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, fi
     assert_same_clusterers(fast, ref)
 
 
+@pytest.mark.slow
 def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
     """The identities above cover the batched re-decision only if it ran, with patterns
     leaving the guard zone inside a batch and rows that add the excess (patterns of a log

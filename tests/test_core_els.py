@@ -63,6 +63,7 @@ def test_the_test_noise_model_meets_the_els_convergence_condition():
     assert np.min(np.real(1 / (1 + C[0] * z + C[1] * z ** 2))) > 0.5
 
 
+@pytest.mark.slow
 def test_els_converges_to_the_true_armax_parameters_where_rls_is_biased():
     """Monte Carlo over 8 seeds of 10000 samples. The standard errors are the spread over
     the seeds: lambda P_ext is not ELS's covariance (its regressors hold estimated
@@ -157,6 +158,7 @@ def analyze_json(runner, log, registry, *extra):
     return json.loads(res.stdout)["logs"][0]["segments"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [3, 4])
 def test_analyze_with_els_finds_the_fault_and_the_recurrence_like_the_default(tmp_path, seed):
     """Servo at 40 dB (sensor noise: ARMAX with C = A): nominal, no speed feedback,
@@ -177,6 +179,7 @@ def test_analyze_with_els_finds_the_fault_and_the_recurrence_like_the_default(tm
         assert segments[-1]["end"] == 4500
 
 
+@pytest.mark.slow
 def test_calibrate_can_pin_els_and_analyze_accepts_the_written_config(tmp_path):
     runner = CliRunner()
     log, cfg = tmp_path / "run.csv", tmp_path / "fdi.toml"

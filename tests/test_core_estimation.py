@@ -77,6 +77,7 @@ def test_forgetting_equals_exponentially_weighted_least_squares():
     np.testing.assert_allclose(est.theta, np.linalg.solve(A, (Phi * w[:, None]).T @ Y), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_p_stays_symmetric_over_a_long_run():
     u, y = arx_data(20_000, 5)
     Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)

@@ -50,6 +50,7 @@ def test_noise_structure_tells_sensor_noise_from_equation_error(seed):
         assert noise_structure(*record(equation_noise_std=std), 2, 2, 1) == "equation-error"
 
 
+@pytest.mark.slow
 def test_hausman_statistic_is_chi_square_under_equation_error_and_large_under_sensor_noise():
     """LS against input-lag IV: chi-square with na = 2 degrees of freedom (the output lags
     are the only regressors not instrumented by themselves) when LS is consistent (50 logs),

@@ -38,6 +38,7 @@ def windows_inside(truth, kind: str):
 
 # --- the monitor ----------------------------------------------------------------------
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(cuts=st.lists(st.integers(1, 3999), max_size=12), seed=st.integers(0, 1000))
 def test_blocks_of_any_size_give_the_same_result_as_one_call(cuts, seed):
@@ -81,6 +82,7 @@ def test_held_input_and_single_sinusoid_are_flagged_on_both_plants(plant, second
     assert not any(flags[j] for j in prbs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plant", ["servo", "msd"])
 @pytest.mark.parametrize("snr", [50, 40, 30, 20])
 def test_prbs_logs_are_never_flagged(plant, snr):
@@ -180,6 +182,7 @@ def converged_clusters(doc):
     return [c for i, c in enumerate(out) if i == 0 or out[i - 1] != c]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plant,seconds,fault", [("servo", 30, "high-friction"), ("msd", 90, "payload")])
 def test_a_held_input_is_reported_unexcited_and_changes_no_cluster(tmp_path, plant, seconds, fault):
     hold = seconds // 3

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
 
 from fdi_audit.analysis import analyze
@@ -40,6 +41,7 @@ def test_inspect_ros2_text_and_json(tmp_path):
     assert "Example" in run("inspect", "--help").stdout
 
 
+@pytest.mark.slow
 def test_analyze_ros2_with_selectors_and_warnings(tmp_path):
     s = simulate(parse_schedule("nominal:30,high-friction:30"), seed=2, snr_db=40)
     p = write_ros2(tmp_path / "bag.mcap", s.t, s.u, s.y)

@@ -147,6 +147,7 @@ def test_exception_in_the_write_leaves_registry_untouched(logs, reg, monkeypatch
     assert dump(reg) == before
 
 
+@pytest.mark.slow
 def test_sigkill_in_the_middle_of_a_write(logs, reg, tmp_path):
     ok("analyze", logs / "first.csv", "--registry", reg)
     before = dump(reg)
@@ -182,6 +183,7 @@ main()
     assert len(runs(reg)) == 2
 
 
+@pytest.mark.slow
 def test_concurrent_analyses_all_succeed_and_counts_add_up(logs, reg):
     ok("db", "upgrade", "--registry", reg)
     names = ["first.csv", "second.csv", "third.csv", "fourth.csv"]
@@ -198,6 +200,7 @@ def test_concurrent_analyses_all_succeed_and_counts_add_up(logs, reg):
     assert sum(counts(reg).values()) == patterns
 
 
+@pytest.mark.slow
 def test_concurrent_first_use_creates_the_registry_once(logs, reg):
     procs = [subprocess.Popen([sys.executable, "-m", "fdi_audit", "analyze", str(logs / n), "--registry", str(reg)],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

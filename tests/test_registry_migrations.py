@@ -79,6 +79,7 @@ def test_wheel_contains_the_migrations(wheel):
     assert len(versions) == len(list((ROOT / "migrations" / "versions").glob("*.py")))
 
 
+@pytest.mark.slow
 def test_installed_wheel_migrates_without_a_source_tree(wheel, tmp_path):
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),

@@ -130,6 +130,7 @@ def check(value, schema):
             check(value[key], sub)
 
 
+@pytest.mark.slow
 def test_annotated_mcap_keeps_the_input_and_adds_channels(servo, tmp_path):
     from fdi_audit.report.annotate import FOXGLOVE_LOG_SCHEMA, TOPICS, annotate
 

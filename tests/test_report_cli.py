@@ -38,6 +38,7 @@ def png_size(path):
     return struct.unpack(">II", data[16:24])
 
 
+@pytest.mark.slow
 def test_progress_callback_gives_the_same_stretches(log):
     from fdi_audit.config import load_config
     from fdi_audit.logs import read_log
@@ -53,6 +54,7 @@ def test_progress_callback_gives_the_same_stretches(log):
     assert calls[-1] == (len(data.y), len(data.y)) and len(calls) == -(-len(data.y) // 500)
 
 
+@pytest.mark.slow
 def test_one_traced_pass_equals_the_analysis(log):
     from fdi_audit.analysis import analyze
     from fdi_audit.config import load_config
@@ -67,6 +69,7 @@ def test_one_traced_pass_equals_the_analysis(log):
     assert np.array_equal(again.theta, views[0].theta) and np.array_equal(again.k, views[0].k)
 
 
+@pytest.mark.slow
 def test_analyze_plot_annotate_then_plot_and_report_the_run(log, tmp_path):
     png, mcap_out = tmp_path / "a.png", tmp_path / "a.mcap"
     res = ok("analyze", log, "--plot", png, "--annotate", mcap_out)
@@ -89,6 +92,7 @@ def test_analyze_plot_annotate_then_plot_and_report_the_run(log, tmp_path):
     assert "data:image/png;base64," in text and str(log) in text and f"wrote {page}" in res.stderr
 
 
+@pytest.mark.slow
 def test_quiet_prints_nothing_and_json_stays_clean(log, tmp_path):
     res = ok("analyze", log, "--quiet")
     assert res.stdout == "" and res.stderr == ""
@@ -96,6 +100,7 @@ def test_quiet_prints_nothing_and_json_stays_clean(log, tmp_path):
     assert json.loads(res.stdout)["schema"] == "fdi-audit/analysis-1"
 
 
+@pytest.mark.slow
 def test_plot_a_log_file_and_bad_options(log, tmp_path):
     out = tmp_path / "e.png"
     ok("plot", log, "--figure", "ellipses", "--pair", "a1,b1", "-o", out, "--preset", "paper")

@@ -67,6 +67,7 @@ def same_stretches(a, b) -> bool:
                and np.array_equal(p.cov, q.cov) for s, t in zip(a, b) for p, q in zip(s.patterns, t.patterns))
 
 
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(schedule=st.sampled_from(SCHEDULES), seed=st.integers(0, 50),
        cuts=st.lists(st.integers(1, 9999), max_size=25), kernel=st.sampled_from(["compiled", "reference"]))
@@ -109,6 +110,7 @@ def csv_logs(tmp_path):
     return paths
 
 
+@pytest.mark.slow
 def test_stages_together_equal_stage1_then_stage2(tmp_path, monkeypatch):
     paths = csv_logs(tmp_path)  # the jittered one is streamed twice
     cfg = load_config(preset="default")
@@ -137,6 +139,7 @@ def registry_contents(path):
                 rows(PendingPatternRow, "x", "cov"))
 
 
+@pytest.mark.slow
 def test_registry_analysis_together_equals_sequential(tmp_path):
     paths = csv_logs(tmp_path)
     cfg = load_config(preset="default")
@@ -147,6 +150,7 @@ def test_registry_analysis_together_equals_sequential(tmp_path):
     assert registry_contents(tmp_path / "together.sqlite") == registry_contents(tmp_path / "sequential.sqlite")
 
 
+@pytest.mark.slow
 def test_a_registry_written_meanwhile_is_clustered_again_in_the_transaction(tmp_path, monkeypatch):
     """Another process adds a log while this one runs stage 1 and 2: the commit sees the
     registry changed, runs stage 2 again on what it now holds, and the result is that of
@@ -174,6 +178,7 @@ def test_a_registry_written_meanwhile_is_clustered_again_in_the_transaction(tmp_
     assert registry_contents(tmp_path / "raced.sqlite") == registry_contents(tmp_path / "in-order.sqlite")
 
 
+@pytest.mark.slow
 def test_a_head_start_gives_the_results_of_starting_after_the_registry(tmp_path, monkeypatch):
     paths = csv_logs(tmp_path)
     order = [paths[1], paths[0], paths[2]]  # the jittered log first: its head start streams it twice

@@ -12,6 +12,8 @@ from fdi_audit.config import load_config
 from fdi_audit.pipeline import ZoneTracker, make_tracker, run_stage1
 from fdi_audit.sim import parse_schedule, simulate
 
+pytestmark = pytest.mark.slow  # minutes of compiled-against-reference runs; CI runs them (-m slow)
+
 pytest.importorskip("numba")
 
 SCHEDULE = parse_schedule("nominal:30,a:30,b:30,c:30")

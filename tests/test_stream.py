@@ -267,6 +267,7 @@ def test_quantiles_equal_scipy_stats_bit_for_bit():
             assert f_isf(q, d, 3 * d + 50) == float(f.isf(q, d, 3 * d + 50))
 
 
+@pytest.mark.slow
 def test_analyze_of_a_csv_imports_only_what_it_needs(tmp_path):
     """scipy.stats, alembic (registry current), matplotlib and the MCAP libraries stay out."""
     import subprocess
