@@ -16,11 +16,11 @@ def prepare(ctx: Context) -> Inputs:
 
     inp = Inputs(ctx)
     with ThreadPoolExecutor(3) as pool:  # the simulations run beside the base registry's analyses
-        jobs = [pool.submit(getattr, inp, a) for a in ("good_csv", "third_csv", "good_mcap")]
+        jobs = [pool.submit(getattr, inp, a) for a in ("good_csv", "third_csv")]
         inp.make_base()
         for j in jobs:
             j.result()
-    inp.ros2_mcap, inp.export_json
+    inp.export_json
     inp.measure_baseline()
     return inp
 

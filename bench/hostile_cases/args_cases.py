@@ -9,7 +9,7 @@ import shutil
 import threading
 import time
 
-from .harness import Case
+from .harness import Case, device_kept, device_link, device_node
 
 HUGE = "99999999999999999999999"
 
@@ -49,12 +49,6 @@ def _fifo_with_writer(name, source_attr="good_csv"):
             stop.set()
             th.join(2)
         return cleanup
-    return setup
-
-
-def _link(name, target):
-    def setup(case_dir, ctx):
-        os.symlink(target, case_dir / name)
     return setup
 
 
@@ -141,9 +135,9 @@ def cases(ctx, inp) -> list[Case]:
         "directory": (_dir, list(log_cmds), 20),
         "fifo-no-writer": (_fifo, list(log_cmds), 15),
         "fifo-with-writer": (_fifo_with_writer, ["analyze", "inspect", "calibrate"], 40),
-        "dev-zero-symlink": (lambda n: _link(n, "/dev/zero"), list(log_cmds), 15),
-        "dev-null-symlink": (lambda n: _link(n, "/dev/null"), ["analyze", "inspect", "import"], 15),
-        "dev-urandom-symlink": (lambda n: _link(n, "/dev/urandom"), ["analyze", "inspect"], 15),
+        "dev-zero-symlink": (lambda n: device_link(n, "zero"), list(log_cmds), 15),
+        "dev-null-symlink": (lambda n: device_link(n, "null"), ["analyze", "inspect", "import"], 15),
+        "dev-urandom-symlink": (lambda n: device_link(n, "urandom"), ["analyze", "inspect"], 15),
         "symlink-loop": (_loop, ["analyze", "inspect", "import"], 15),
     }
     for kind, (maker, cmds, timeout) in kinds.items():
@@ -168,18 +162,27 @@ def cases(ctx, inp) -> list[Case]:
     out.append(Case("args/good-then-binary/analyze", "csv-input",
                     ["analyze", "{IN}/third.csv", "{IN}/csv/binary-garbage.csv", "-q"], "refuse"))
     # output paths
-    for cmd, argv in (("export-dir", ["export", "{CASE}"]), ("export-dev-full", ["export", "/dev/full"]),
+    for cmd, argv in (("export-dir", ["export", "{CASE}"]),
                       ("export-missing-dir", ["export", "{CASE}/nope/e.json"]),
-                      ("plot-dev-full", ["plot", "1", "-o", "/dev/full"]),
                       ("plot-into-dir", ["plot", "1", "-o", "{CASE}"]),
                       ("plot-bad-extension", ["plot", "1", "-o", "{CASE}/p.xyz"]),
                       ("plot-bad-figure", ["plot", "1", "-o", "{CASE}/p.png", "--figure", "bogus"]),
                       ("plot-bad-pair", ["plot", "1", "-o", "{CASE}/p.png", "--pair", "a1,zz"]),
-                      ("report-dev-full", ["report", "1", "--html", "/dev/full"]),
                       ("report-missing-dir", ["report", "1", "--html", "{CASE}/nope/r.html"])):
         area = "registry" if cmd.startswith("export") else "cli-config"
         out.append(Case(f"args/output-{cmd}/{cmd.split('-')[0]}", area, argv, "refuse", readonly=True,
                         timeout=150 if cmd.startswith(("plot", "report")) else 30))
+    # outputs onto a character device (a private copy of /dev/full or /dev/null): an error,
+    # or a write through it, never a rename that replaces the device node
+    for cmd, argv, name, kind, expect in (
+            ("export", ["export", "{CASE}/full.json"], "full.json", "full", "refuse"),
+            ("export", ["export", "{CASE}/null.json"], "null.json", "null", "either"),
+            ("plot", ["plot", "1", "-o", "{CASE}/full.png"], "full.png", "full", "refuse"),
+            ("report", ["report", "1", "--html", "{CASE}/full.html"], "full.html", "full", "refuse"),
+            ("report", ["report", "1", "--html", "{CASE}/null.html"], "null.html", "null", "either")):
+        area = "registry" if cmd == "export" else "cli-config"
+        out.append(Case(f"args/output-dev-{kind}/{cmd}", area, argv, expect, setup=device_node(name, kind),
+                        check=device_kept(name), readonly=True, timeout=150 if cmd != "export" else 30))
     out.append(Case("args/debug-after-command/analyze", "cli-config", ["analyze", "{CASE}/missing.csv", "--debug"],
                     "refuse", check=check_debug_accepted, smoke=True, debug=True))
     out.append(Case("args/help-square-brackets/analyze", "cli-config", ["analyze", "--help"], "accept",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 
-from .harness import Case
+from .harness import Case, device_kept, device_link, device_node
 
 AREA = "cli-config"
 
@@ -94,7 +94,6 @@ FLAGS = {
     "plot-missing-directory": (["--plot", "{CASE}/nope/p.png"], "refuse"),
     "plot-bad-extension": (["--plot", "{CASE}/p.xyz"], "refuse"),
     "annotate-missing-directory": (["--annotate", "{CASE}/nope/a.mcap"], "refuse"),
-    "annotate-dev-full": (["--annotate", "/dev/full"], "refuse"),
     "jobs-huge": (["--jobs", "100000"], "either"),
     "system-empty": (["--system", ""], "either"),
     "system-10k": (["--system", "s" * 10_000], "either"),
@@ -117,8 +116,7 @@ def config_fifo(case_dir, ctx):
     os.mkfifo(case_dir / "fdi.toml")
 
 
-def config_dev_zero(case_dir, ctx):
-    os.symlink("/dev/zero", case_dir / "fdi.toml")
+config_dev_zero = device_link("fdi.toml", "zero")
 
 
 def cases(ctx, inp) -> list[Case]:
@@ -130,6 +128,8 @@ def cases(ctx, inp) -> list[Case]:
         inputs = {fname: make_toml(text)}
         for cmd in ("analyze", "calibrate") if name in CALIBRATED else ("analyze",):
             argv = [cmd, good, "--config", "{IN}/" + fname] + (["-q"] if cmd == "analyze" else [])
+            if cmd == "calibrate" and name == "window-longer-than-log":
+                expect = "either"  # calibrate derives its own window; the configured one is shown
             out.append(Case(f"config/{name}/{cmd}", AREA, argv, expect, inputs, readonly=cmd == "calibrate",
                             smoke=cmd == "analyze" and name in smoke_toml, timeout=45))
     for name, setup in (("directory", config_dir), ("fifo", config_fifo), ("dev-zero", config_dev_zero),
@@ -143,5 +143,8 @@ def cases(ctx, inp) -> list[Case]:
     out.append(Case("flags/calibrate-write-into-directory/calibrate", AREA,
                     ["calibrate", good, "--write", "{CASE}"], "refuse", readonly=True))
     out.append(Case("flags/calibrate-write-dev-full/calibrate", AREA,
-                    ["calibrate", good, "--write", "/dev/full"], "refuse", readonly=True))
+                    ["calibrate", good, "--write", "{CASE}/full.toml"], "refuse", readonly=True,
+                    setup=device_node("full.toml"), check=device_kept("full.toml")))
+    out.append(Case("flags/annotate-dev-full/analyze", AREA, ["analyze", good, "-q", "--annotate", "{CASE}/full.mcap"],
+                    "refuse", setup=device_node("full.mcap"), check=device_kept("full.mcap"), timeout=60))
     return out

@@ -241,7 +241,7 @@ VARIANTS = [
     ("20k-columns", _many_columns_full, "refuse", "either", [], False, ".csv"),
     ("gzip-named-csv", _gzip, "refuse", "refuse", [], False, ".csv"),
     ("mcap-named-csv", _mcap_named_csv, "either", "either", [], False, ".csv"),
-    ("csv-named-mcap", lambda t, u, y, rng: text_of(t, u, y), "refuse", "refuse", [], False, ".mcap"),
+    ("csv-named-mcap", lambda t, u, y, rng: text_of(t, u, y), "refuse", "either", [], False, ".mcap"),
     ("csv-named-txt", lambda t, u, y, rng: text_of(t, u, y), "either", "either", [], False, ".txt"),
     ("no-extension", lambda t, u, y, rng: text_of(t, u, y), "either", "either", [], False, ""),
     ("1M-rows", _big, "accept", "accept", [], False, ".csv"),

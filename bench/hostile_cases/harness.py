@@ -23,6 +23,7 @@ import re
 import shutil
 import signal
 import sqlite3
+import stat
 import subprocess
 import sys
 import tempfile
@@ -380,8 +381,8 @@ def classify(case: Case, proc: Proc, before: dict | None, after: dict | None,
             flags.append("unclear-stderr")
             if "internal-error" not in flags:
                 details.append("stderr: " + " | ".join(lines[:4])[:300] if lines else "empty stderr")
-    elif finished and not failed:
-        stray = [ln for ln in lines if not ln.startswith("fdi-audit: ")]
+    elif finished and not failed:  # the tool's own lines: "fdi-audit: ..." and "wrote FILE"
+        stray = [ln for ln in lines if not ln.startswith(("fdi-audit: ", "wrote "))]
         if stray:
             flags.append("unclear-stderr")
             details.append("stray stderr: " + " | ".join(stray[:3])[:300])
@@ -494,6 +495,43 @@ def run_all(cases: list[Case], ctx: Context, jobs: int = 2,
 
 
 # --- checks shared by the case modules ------------------------------------------------
+DEVICES = {"full": (1, 7), "null": (1, 3), "zero": (1, 5), "urandom": (1, 9)}
+
+
+def device_node(name: str, kind: str = "full") -> Callable:
+    """A setup: a character device like /dev/<kind> at {CASE}/name. Never the system's
+    own: a command that replaces its output file by a rename would destroy it (as root)."""
+    major, minor = DEVICES[kind]
+
+    def setup(case_dir: Path, ctx) -> None:
+        os.mknod(case_dir / name, 0o666 | stat.S_IFCHR, os.makedev(major, minor))
+    return setup
+
+
+def device_link(name: str, kind: str) -> Callable:
+    """A setup: {CASE}/name a symlink to a private /dev/<kind> node in the case directory
+    (SQLite, for one, writes its journal beside the link's target)."""
+    node = device_node(f"dev-{kind}", kind)
+
+    def setup(case_dir: Path, ctx) -> None:
+        node(case_dir, ctx)
+        os.symlink(f"dev-{kind}", case_dir / name)
+    return setup
+
+
+def device_kept(name: str) -> Callable:
+    """A check: the output path that was a character device still is one."""
+    def check(proc: Proc, where) -> str | None:
+        p = Path(where["case_dir"]) / name
+        if not p.exists() and not p.is_symlink():
+            return f"the character device {name} was deleted"
+        if not stat.S_ISCHR(os.lstat(p).st_mode):
+            return f"the character device {name} was replaced by a regular file (output written by rename)"
+        return None
+    return check
+
+
+
 def json_stdout(proc: Proc):
     return json.loads(proc.stdout)
 

@@ -1,6 +1,6 @@
 """The good material the hostile cases are made from: simulated logs (by the real
-``fdi-audit simulate``), a ROS 2 MCAP written with mcap_ros2, a populated base registry
-(two analysed logs, three clusters, one label) and its export."""
+``fdi-audit simulate``), a populated base registry (two analysed logs, three clusters, one
+label) and its export; ``write_ros2`` writes ROS 2 MCAPs with mcap_ros2."""
 
 from __future__ import annotations
 
@@ -87,19 +87,8 @@ class Inputs:
         return self._sim("good.csv", "nominal:20,high-friction:20", 5)
 
     @property
-    def good_mcap(self) -> Path:
-        return self._sim("good.mcap", "nominal:20,high-friction:20", 5)
-
-    @property
     def third_csv(self) -> Path:  # a good log not in the base registry
         return self._sim("third.csv", "nominal:30,low-armature-resistance:30", 13)
-
-    @property
-    def ros2_mcap(self) -> Path:
-        def make(p):
-            t, u, y = load_csv(self.good_csv)
-            write_ros2(p, t, u, y)
-        return self.ctx.ensure("ros2.mcap", make)
 
     def arrays(self):
         return load_csv(self.good_csv)

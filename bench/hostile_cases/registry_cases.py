@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .harness import Case
+from .harness import Case, device_link
 
 AREA = "registry"
 
@@ -101,8 +101,7 @@ def symlink_loop(case_dir, ctx):
     os.symlink("reg.sqlite", case_dir / "reg2.sqlite")
 
 
-def symlink_dev_zero(case_dir, ctx):
-    os.symlink("/dev/zero", case_dir / "reg.sqlite")
+symlink_dev_zero = device_link("reg.sqlite", "zero")
 
 
 def fifo(case_dir, ctx):
@@ -144,7 +143,7 @@ def _other_app(cmd):
 def _fresh(cmd):
     if cmd in NEEDS_RUN_OR_CLUSTER:
         return "refuse"
-    return "accept"
+    return "either" if cmd == "export" else "accept"  # "no registry yet" is a fair answer to export
 
 
 def _bad_rows(cmd):

@@ -3,7 +3,7 @@ asks for 1.5e10 samples), noise, plants, overrides and output paths."""
 
 from __future__ import annotations
 
-from .harness import Case
+from .harness import Case, device_kept, device_node
 
 AREA = "other"
 
@@ -42,7 +42,6 @@ OUTPUTS = {
     "output-missing-dir": ("{CASE}/nope/x.csv", "refuse"),
     "output-directory": ("{CASE}", "refuse"),
     "output-unknown-extension": ("{CASE}/x.txt", "refuse"),
-    "output-dev-full": ("/dev/full", "refuse"),
 }
 
 
@@ -55,4 +54,6 @@ def cases(ctx, inp) -> list[Case]:
                         expect, readonly=True, smoke=name == "sample-time-1e-9"))
     for name, (path, expect) in OUTPUTS.items():
         out.append(Case(f"simulate/{name}/simulate", AREA, ["simulate", *short, "-o", path], expect, readonly=True))
+    out.append(Case("simulate/output-dev-full/simulate", AREA, ["simulate", *short, "-o", "{CASE}/full.csv"], "refuse",
+                    readonly=True, setup=device_node("full.csv"), check=device_kept("full.csv")))
     return out
