@@ -66,6 +66,7 @@ def _same_bits(a, b) -> bool:
                           np.asarray(b, np.float64).view(np.uint64))
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data(), n_rows=st.integers(1, 25), extra=st.integers(0, 3),
        delimiter=st.sampled_from(DELIMITERS), crlf=st.booleans())

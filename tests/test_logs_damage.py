@@ -81,6 +81,7 @@ def test_corrupt_chunk_is_skipped_with_warning(tmp_path):
     assert 0.8 * N < len(log) < N
 
 
+@pytest.mark.slow
 def test_random_byte_corruption_never_crashes(tmp_path):
     data = json_log(tmp_path / "a.mcap")
     rng = np.random.default_rng(1)
@@ -155,6 +156,7 @@ def test_not_a_log(tmp_path):
         assert kind == "error"
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(st.data())
