@@ -13,8 +13,6 @@ from dataclasses import dataclass, field
 from functools import cache
 from typing import Callable
 
-import numpy as np
-
 from fdi_audit.clustering import ClusterState, DecisionDirectedClusterer
 from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError
@@ -178,25 +176,6 @@ class PieceStage1:
         self.beside = getattr(self.target, "beside", nullcontext)  # see ``stage2_thread``
         self.short: LogDataError | None = None
         self.pieces = self.analysed = 0
-        self.lookback = 2 * config.detection.window  # see ``referenced``
-
-    def referenced(self, lo: int, hi: int) -> list[int]:
-        """Log sample indices in [lo, hi] (lo at most ``lookback`` before the samples fed
-        so far) that a segment may start or end at: stretch starts, detections and every
-        tile boundary of a converged stretch (start + m N; the tiles a block made start at
-        most N samples before it). A superset; stretch ends are the next one's starts."""
-        a, n = self.start, self.config.detection.window
-        out: list[int] = []
-        stretches = self.tracker.stretches
-        for i in range(len(stretches) - 1, -1, -1):
-            s = stretches[i]
-            end = hi - a if i == len(stretches) - 1 else s.end
-            if end < lo - a:
-                break
-            out += [s.start] if s.detected_at is None else [s.start, s.detected_at]
-            if s.kind == "converged":
-                out.extend(range(s.start + max(-((s.start + a - lo) // n), 0) * n, end + 1, n))
-        return [k + a for k in out]
 
     def start_piece(self, start: int) -> None:
         self.start, self.samples = start, 0
@@ -252,22 +231,9 @@ def stage1_of(paths: list[str], selectors: Selectors, config: Config, jobs: int 
     return map_stage1(stream_stage1, items, config, jobs)
 
 
-def scan_log(path: str, selectors: Selectors, indices=(), sha256: str | None = None) -> LogData:
-    """The LogData of ``path`` streamed without analysing it (e.g. a stored run's log);
-    ``indices``: the sample indices whose seconds will be asked for (segment boundaries)."""
-    return stream_log(path, lambda: KeepTimes(indices), sha256, **_read_args(selectors))[0]
-
-
-class KeepTimes(NullSink):
-    """A sink that drops the samples and asks for the times of ``indices`` only."""
-
-    lookback = 0
-
-    def __init__(self, indices):
-        self.indices = np.unique(np.asarray(indices, dtype=np.int64))
-
-    def referenced(self, lo: int, hi: int) -> np.ndarray:
-        return self.indices[(self.indices >= lo) & (self.indices <= hi)]
+def scan_log(path: str, selectors: Selectors, sha256: str | None = None) -> LogData:
+    """The LogData of ``path`` streamed without analysing it (e.g. a stored run's log)."""
+    return stream_log(path, NullSink, sha256, **_read_args(selectors))[0]
 
 
 def stream_stage1(item: tuple[str, Selectors, str | None], config: Config

@@ -78,9 +78,6 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
         if stored_system is not None and paths:  # the model now; sample times once read
             repo.check_system(stored_system, config.model, stored_system.sample_time, paths[0])
         stored_runs = repo.runs_by_sha(session, stored_system.id, shas) if stored_system else {}
-        boundaries = {sha: [k for seg in repo.segments_of_run(run)
-                            for k in (seg.start, seg.end, seg.detected_at) if k is not None]
-                      for sha, run in stored_runs.items()}
         known = set(stored_runs)
         if not force:
             for path, sha in zip(paths, shas):
@@ -110,7 +107,7 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
         fresh = {sha: LogResult(log, stretches) for sha, (log, stretches)
                  in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays,
                                         list(todo)))}
-    results = [fresh.get(sha) or LogResult(scan_log(path, selectors, boundaries[sha], sha), [],
+    results = [fresh.get(sha) or LogResult(scan_log(path, selectors, sha), [],
                                            stored=True)
                for path, sha in zip(paths, shas)]
     logs = [r.log for r in results]
