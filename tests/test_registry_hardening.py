@@ -510,3 +510,37 @@ def test_defect_19_stored_result_is_marked_and_other_options_are_refused(logs, r
     forced = analyze_json(logs / "x.csv", "--window", 100, "--registry", reg, "--force")
     assert forced["logs"][0]["stored"] is False
     assert analyze_json(logs / "x.csv", "--window", 100, "--registry", reg)["logs"][0]["stored"] is True
+
+
+@pytest.mark.parametrize("stored", ['"abc"', '["abc", 1, 2, 3]', '[1, 2, NaN, 4]', 'not json', '{"a": 1}'])
+def test_a_cluster_array_changed_by_hand_is_one_clear_error(tmp_path, stored):
+    """A valid SQLite registry whose cluster mean was overwritten outside fdi-audit gave
+    'internal error: ValueError: could not convert string to float' (bench/hostile.py,
+    registry/garbage-json-mean). Every command that reads it now says the registry holds a
+    value fdi-audit did not write, and the file is left as it was."""
+    import sqlite3
+
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+    from fdi_audit.logs import write_csv
+    from fdi_audit.sim import get_plant, parse_schedule, simulate
+
+    servo = get_plant("servo")
+    sim = simulate(parse_schedule("nominal:30", servo), seed=3, sample_time=servo.sample_time, snr_db=40)
+    log = tmp_path / "run.csv"
+    write_csv(log, sim.t, sim.u, sim.y)
+    reg = tmp_path / "r.sqlite"
+    runner = CliRunner()
+    assert runner.invoke(app, ["analyze", str(log), "--registry", str(reg), "-q"]).exit_code == 0
+    with sqlite3.connect(reg) as db:
+        db.execute("UPDATE clusters SET mean = ?", (stored,))
+    before = reg.read_bytes()
+    for args in (["clusters"], ["show", "1"], ["export", str(tmp_path / "e.json")],
+                 ["analyze", str(log), "--force", "-q"]):
+        result = runner.invoke(app, [*args, "--registry", str(reg)])
+        assert result.exit_code == 1, (args, result.output)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("fdi-audit: error: registry "), (args, result.stderr)
+        assert "did not write" in lines[0] and "internal error" not in lines[0]
+    assert reg.read_bytes() == before

@@ -26,6 +26,7 @@ from sqlalchemy.exc import ArgumentError, DatabaseError, IntegrityError, Operati
 from sqlalchemy.orm import Session
 
 from fdi_audit.errors import RegistryError
+from fdi_audit.registry.models import MalformedRow
 
 ENV_VAR = "FDI_AUDIT_REGISTRY"
 DEFAULT_FILE = "fdi-registry.sqlite"
@@ -331,6 +332,9 @@ class Registry:
                                 f"and permissions, or pass another --registry") from None
         except (DatabaseError, sqlite3.DatabaseError) as err:
             raise self.damaged(err) from None
+        except MalformedRow as err:
+            raise RegistryError(f"registry {self.display} holds a value fdi-audit did not write: {err}; "
+                                f"restore a backup, or pass another --registry") from None
 
     @contextmanager
     def session(self) -> Iterator[Session]:

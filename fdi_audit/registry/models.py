@@ -12,7 +12,8 @@ from __future__ import annotations
 import uuid
 from datetime import datetime, timezone
 
-from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Integer, MetaData, String,
+import numpy as np
+from sqlalchemy import (JSON, Boolean, DateTime, Float, ForeignKey, Integer, MetaData, String, TypeDecorator,
                         UniqueConstraint)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
@@ -27,6 +28,43 @@ NAMING_CONVENTION = {
 
 def utcnow() -> datetime:
     return datetime.now(timezone.utc)
+
+
+class MalformedRow(ValueError):
+    """A row's stored value is not what fdi-audit writes (the file was changed by hand or by
+    another program); ``Registry.translate`` names the registry."""
+
+
+class Numbers(TypeDecorator):
+    """A JSON list, or list of equal-length lists, of finite numbers (a mean, a covariance).
+    Anything else read back raises MalformedRow instead of failing later in numpy."""
+
+    impl = JSON
+    cache_ok = True
+
+    def process_result_value(self, value, dialect):
+        if value is None:
+            return None
+        try:
+            a = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.ndim not in (1, 2) or not np.isfinite(a).all():
+            raise MalformedRow(f"a stored array is not a list of finite numbers ({str(value)[:40]!r})")
+        return value
+
+    def result_processor(self, dialect, coltype):
+        process = super().result_processor(dialect, coltype)
+
+        def checked(value):
+            try:
+                return process(value)
+            except MalformedRow:
+                raise
+            except ValueError as err:  # not JSON at all
+                raise MalformedRow(f"a stored array is not JSON ({err})") from None
+
+        return checked
 
 
 def new_uid() -> str:
@@ -104,9 +142,9 @@ class Cluster(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
     uid: Mapped[str | None] = mapped_column(String(32), nullable=True, unique=True, index=True, default=new_uid)
     system_id: Mapped[int] = mapped_column(ForeignKey("systems.id", ondelete="CASCADE"), index=True)
-    mean: Mapped[list] = mapped_column(JSON)
-    covariance: Mapped[list] = mapped_column(JSON)
-    r0: Mapped[list] = mapped_column(JSON)
+    mean: Mapped[list] = mapped_column(Numbers)
+    covariance: Mapped[list] = mapped_column(Numbers)
+    r0: Mapped[list] = mapped_column(Numbers)
     count: Mapped[int] = mapped_column(Integer)
     label: Mapped[str | None] = mapped_column(String(LABEL_LENGTH), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
@@ -149,6 +187,6 @@ class PendingPatternRow(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     system_id: Mapped[int] = mapped_column(ForeignKey("systems.id", ondelete="CASCADE"), index=True)
     run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"), nullable=True)
-    x: Mapped[list] = mapped_column(JSON)
-    cov: Mapped[list] = mapped_column(JSON)
+    x: Mapped[list] = mapped_column(Numbers)
+    cov: Mapped[list] = mapped_column(Numbers)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
