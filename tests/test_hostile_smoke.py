@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
-SMOKE_TIMEOUT_S = 15.0
+SMOKE_TIMEOUT_S = 120.0  # a case that compiles a numba kernel variant in a fresh venv takes a minute
 
 
 def describe(results) -> str:

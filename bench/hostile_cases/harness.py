@@ -204,9 +204,9 @@ def rss_mb(pid: int) -> tuple[float, float]:
     return _status_mb(pid, "VmHWM:") + kids, _status_mb(pid, "VmRSS:") + kids
 
 
-def run_process(argv: list, cwd: Path, env: dict, timeout: float) -> Proc:
+def run_process(argv: list, cwd: Path, env: dict, timeout: float, memory_kill_mb: float = MEMORY_KILL_MB) -> Proc:
     """Run ``argv`` in its own session with stdout/stderr to files; SIGKILL its process
-    group at ``timeout`` or beyond MEMORY_KILL_MB. Peak RSS and CPU time from wait4."""
+    group at ``timeout`` or beyond ``memory_kill_mb``. Peak RSS and CPU time from wait4."""
     out_path, err_path = cwd / ".stdout", cwd / ".stderr"
     with open(out_path, "wb") as out, open(err_path, "wb") as err:
         t0 = time.monotonic()
@@ -221,7 +221,7 @@ def run_process(argv: list, cwd: Path, env: dict, timeout: float) -> Proc:
         if pid:
             break
         elapsed = time.monotonic() - t0
-        if elapsed > timeout or now > MEMORY_KILL_MB:
+        if elapsed > timeout or now > memory_kill_mb:
             timed_out, mem_killed = elapsed > timeout, elapsed <= timeout
             kill_group(proc.pid)
             _, status, usage = os.wait4(proc.pid, 0)
