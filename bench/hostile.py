@@ -111,10 +111,12 @@ def failures_by_area(results) -> str:
         for r in sorted(by[area], key=lambda r: r.case.name):
             argv = " ".join(a if isinstance(a, str) else repr(a) for a in r.proc.argv[1:])
             argv = argv if len(argv) < 160 else argv[:157] + "..."
-            err = " | ".join(ln for ln in r.proc.stderr.strip().splitlines()[-2:])[:300]
+            lines = r.proc.stderr.strip().splitlines()
+            err = " | ".join(lines[-2:])[:300]
+            why = "; ".join(d for d in r.detail.split("; ") if d and d not in lines)
             out.append(f"- {r.case.name} [{', '.join(r.flags)}] exit {r.proc.exit}, {r.proc.cpu_s:.1f} s CPU, "
                        f"{r.proc.peak_mb:.0f} MB\n    $ fdi-audit {argv}\n    stderr: {err or '(empty)'}"
-                       + (f"\n    why: {r.detail}" if r.detail else ""))
+                       + (f"\n    why: {why}" if why else ""))
     return "\n".join(out)
 
 

@@ -293,8 +293,9 @@ def cases(ctx, inp) -> list[Case]:
                         check=check, smoke=smoke, timeout=slow_timeout))
         out.append(Case(f"csv/{name}/inspect", AREA, ["inspect", log], expect_inspect, inputs, readonly=True,
                         timeout=slow_timeout))
-        if name in CALIBRATED:
-            out.append(Case(f"csv/{name}/calibrate", AREA, ["calibrate", log, *extra], expect, inputs,
+        if name in CALIBRATED:  # calibrate may derive from a log too short to analyse (50 rows)
+            cexpect = "either" if name == "million-column-header" else expect
+            out.append(Case(f"csv/{name}/calibrate", AREA, ["calibrate", log, *extra], cexpect, inputs,
                             readonly=True, timeout=slow_timeout))
         if name in PLOTTED:
             out.append(Case(f"csv/{name}/plot", AREA, ["plot", log, "-o", "{CASE}/p.png"], expect, inputs,

@@ -171,20 +171,29 @@ def _summary_start_garbage(u, y):
     return patched(data, nth(data, OP_FOOTER) + 9, (2**63 - 5).to_bytes(8, "little"))
 
 
+def junk_json(size: int) -> bytes:
+    """A valid JSON message of ``size`` bytes that compresses to almost nothing."""
+    return b'{"z": "' + b"0" * (size - 9) + b'"}'
+
+
 def _bomb(kind):
-    """Decompression bombs (each bounded): 64 MiB of junk messages in one chunk (lz4, zstd;
-    large or small records), or 8 chunks of 16 MiB, beside the real /servo data."""
+    """Decompression bombs (each bounded): 64 MiB of valid JSON messages on /junk in one
+    chunk (lz4, zstd; large or small records), or 8 chunks of 16 MiB, beside the real
+    /servo data (selected explicitly: the junk is never needed)."""
     def make(u, y):
         if kind == "lz4-64MiB-big-records":
-            return json_mcap(u, y, compression="lz4", chunk_size=80 * MiB, junk=(b"\0" * MiB, 64))
+            return json_mcap(u, y, compression="lz4", chunk_size=80 * MiB, junk=(junk_json(MiB), 64))
         if kind == "zstd-64MiB-big-records":
-            return json_mcap(u, y, compression="zstd", chunk_size=80 * MiB, junk=(b"\0" * MiB, 64))
+            return json_mcap(u, y, compression="zstd", chunk_size=80 * MiB, junk=(junk_json(MiB), 64))
         if kind == "lz4-64MiB-small-records":
-            return json_mcap(u, y, compression="lz4", chunk_size=80 * MiB, junk=(b"\0" * 200, 64 * MiB // 230))
+            return json_mcap(u, y, compression="lz4", chunk_size=80 * MiB, junk=(junk_json(200), 64 * MiB // 230))
         if kind == "lz4-8x16MiB":
-            return json_mcap(u, y, compression="lz4", chunk_size=16 * MiB, junk=(b"\0" * (256 * 1024), 512))
+            return json_mcap(u, y, compression="lz4", chunk_size=16 * MiB, junk=(junk_json(256 * 1024), 512))
         raise ValueError(kind)
     return make
+
+
+SERVO = ["--input", "/servo:u", "--output", "/servo:y"]
 
 
 def _ros2(fn=None, **kw):
@@ -310,7 +319,7 @@ def variants(ctx) -> list:
         ("channels-only-in-summary", _summary_only_channel, "accept", "accept", [], True, "summary"),
     ]
     for kind in ("lz4-64MiB-big-records", "zstd-64MiB-big-records", "lz4-64MiB-small-records", "lz4-8x16MiB"):
-        out.append((f"bomb-{kind}", _bomb(kind), "either", "either", [], kind == "lz4-64MiB-big-records", "bomb"))
+        out.append((f"bomb-{kind}", _bomb(kind), "either", "either", SERVO, kind == "lz4-64MiB-big-records", "bomb"))
     for frac in (0.002, 0.02, 0.1, 0.25, 0.4, 0.5, 0.75, 0.9, 0.995, 0.9995):
         out.append((f"truncated-at-{frac:g}", lambda u, y, frac=frac: (lambda d: d[:int(len(d) * frac)])(
             json_mcap(u, y)), "either", "either", [], frac == 0.5, "damage"))

@@ -146,6 +146,11 @@ def _fresh(cmd):
     return "either" if cmd == "export" else "accept"  # "no registry yet" is a fair answer to export
 
 
+def _missing_dir_url(cmd):
+    # read-only commands list a registry that does not exist yet as empty (as for a missing file)
+    return "either" if cmd in READ else "refuse"
+
+
 def _bad_rows(cmd):
     return "refuse" if cmd in ("analyze", "merge") else "either"
 
@@ -189,7 +194,8 @@ VARIANTS = {
     "garbage-wal": (garbage_wal, {}, _either, MID, set()),
     "url-unknown-dialect": (None, {"FDI_AUDIT_REGISTRY": "nosuch://x/y"}, _broken, FEW, set()),
     "url-postgres-unreachable": (None, {"FDI_AUDIT_REGISTRY": "postgresql://u:p@127.0.0.1:1/x"}, _broken, FEW, set()),
-    "url-sqlite-missing-dir": (None, {"FDI_AUDIT_REGISTRY": "sqlite:////nonexistent-dir/x.db"}, _broken, FEW, set()),
+    "url-sqlite-missing-dir": (None, {"FDI_AUDIT_REGISTRY": "sqlite:////nonexistent-dir/x.db"}, _missing_dir_url, FEW,
+                               set()),
     "url-garbage": (None, {"FDI_AUDIT_REGISTRY": "sqlite://:::/\x01"}, _broken, FEW, set()),
 }
 

@@ -107,9 +107,9 @@ def kill_once(sc: Scenario, index: int, mode: str, rng: random.Random, recover: 
         deadline = t0 + delay
         while time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.002)
-    else:  # the k-th growth of the WAL (k = 1 or 2), then a few milliseconds
+    else:  # the k-th growth of the WAL (the schema, then the run's pages and its commit), then a few ms
         delay = rng.uniform(0.0, 0.004)
-        want = rng.choice([1, 2]) if sc.before is None else 1
+        want = rng.choice([1, 2, 3, 4] if sc.before is None else [1, 2, 3])
         seen, last = 0, start_wal
         limit = t0 + 3 * sc.duration + 30
         while proc.poll() is None and time.monotonic() < limit:
