@@ -301,6 +301,9 @@ def read_config_file(path: str | Path) -> dict:
         raise ConfigError(f"{where} is not UTF-8 text (byte {err.start}); save it as UTF-8 TOML") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{where} is not valid TOML: {err}") from None
+    except RecursionError:
+        raise ConfigError(f"{where} nests arrays or tables too deeply to be a config; "
+                          "a config is a few flat [sections]") from None
 
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:

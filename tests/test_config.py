@@ -44,3 +44,12 @@ def test_missing_config_file():
 def test_parameter_scales_must_start_at_one():
     with pytest.raises(ConfigError, match="starting at 1"):
         DetectionConfig(parameter_scales=(2, 3))
+
+
+def test_a_config_nested_too_deeply_is_one_clear_error(tmp_path):
+    """tomllib raised RecursionError on `x = [[[...]]]` 50 000 deep: 'internal error'
+    (bench/hostile.py config/deep-nesting)."""
+    path = tmp_path / "deep.toml"
+    path.write_text("x = " + "[" * 50000 + "]" * 50000 + "\n")
+    with pytest.raises(ConfigError, match="too deeply"):
+        load_config(path)

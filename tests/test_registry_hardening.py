@@ -512,7 +512,8 @@ def test_defect_19_stored_result_is_marked_and_other_options_are_refused(logs, r
     assert analyze_json(logs / "x.csv", "--window", 100, "--registry", reg)["logs"][0]["stored"] is True
 
 
-@pytest.mark.parametrize("stored", ['"abc"', '["abc", 1, 2, 3]', '[1, 2, NaN, 4]', 'not json', '{"a": 1}'])
+@pytest.mark.parametrize("stored", ['"abc"', '["abc", 1, 2, 3]', '[1, 2, NaN, 4]', 'not json', '{"a": 1}',
+                                    '[1, 2, 3]'])
 def test_a_cluster_array_changed_by_hand_is_one_clear_error(tmp_path, stored):
     """A valid SQLite registry whose cluster mean was overwritten outside fdi-audit gave
     'internal error: ValueError: could not convert string to float' (bench/hostile.py,
@@ -536,11 +537,29 @@ def test_a_cluster_array_changed_by_hand_is_one_clear_error(tmp_path, stored):
     with sqlite3.connect(reg) as db:
         db.execute("UPDATE clusters SET mean = ?", (stored,))
     before = reg.read_bytes()
-    for args in (["clusters"], ["show", "1"], ["export", str(tmp_path / "e.json")],
-                 ["analyze", str(log), "--force", "-q"]):
+    commands = [["clusters"], ["show", "1"], ["export", str(tmp_path / "e.json")], ["analyze", str(log), "--force", "-q"]]
+    if stored == "[1, 2, 3]":  # valid numbers, wrong shape: what compares a log with it notices
+        other = tmp_path / "other.csv"
+        sim = simulate(parse_schedule("nominal:30", servo), seed=4, sample_time=servo.sample_time, snr_db=40)
+        write_csv(other, sim.t, sim.u, sim.y)
+        commands = [["analyze", str(other), "-q"]]
+    for args in commands:
         result = runner.invoke(app, [*args, "--registry", str(reg)])
         assert result.exit_code == 1, (args, result.output)
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("fdi-audit: error: registry "), (args, result.stderr)
         assert "did not write" in lines[0] and "internal error" not in lines[0]
     assert reg.read_bytes() == before
+
+
+def test_a_registry_url_with_a_bad_port_is_one_clear_error(monkeypatch):
+    """sqlite://:::/ made SQLAlchemy's URL parser raise ValueError (int of the port):
+    'internal error' for every command (bench/hostile.py registry/url-garbage)."""
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+
+    monkeypatch.setenv("FDI_AUDIT_REGISTRY", "sqlite://:::/x")
+    result = CliRunner().invoke(app, ["clusters"])
+    assert result.exit_code == 1 and result.stderr.startswith("fdi-audit: error: registry URL")
+    assert len(result.stderr.strip().splitlines()) == 1

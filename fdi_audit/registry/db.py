@@ -77,7 +77,7 @@ def resolve_location(registry: str | None = None) -> tuple[str, str]:
         try:
             url = make_url(value)
             path = sqlite_file(value)
-        except ArgumentError:
+        except (ArgumentError, ValueError):  # ValueError: e.g. a port that is not a number
             raise RegistryError(f"registry URL {shown(value)!r} is not a SQLAlchemy URL; pass a file path "
                                 f"or e.g. sqlite:///registry.sqlite") from None
         return value, str(path) if path is not None else url.render_as_string(hide_password=True)

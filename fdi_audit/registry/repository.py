@@ -19,7 +19,7 @@ from fdi_audit.config import ModelConfig
 from fdi_audit.errors import RegistryError
 from fdi_audit.pipeline import Segment
 from fdi_audit.registry import stats
-from fdi_audit.registry.models import Cluster, Counter, PendingPatternRow, Run, SegmentRow, System, utcnow
+from fdi_audit.registry.models import Cluster, Counter, MalformedRow, PendingPatternRow, Run, SegmentRow, System, utcnow
 
 SAMPLE_TIME_RTOL = 1e-6
 #: ids are Integer columns: 32 bits on PostgreSQL
@@ -110,8 +110,14 @@ def create_system(session: Session, name: str, model: ModelConfig, sample_time: 
 
 
 def to_state(row: Cluster) -> ClusterState:
-    return ClusterState(row.id, np.array(row.mean, float), np.array(row.covariance, float),
-                        np.array(row.r0, float), row.count, row.label)
+    """The cluster as the clusterer holds it; MalformedRow where its arrays do not have the
+    shapes of its system's model (the file was changed outside fdi-audit)."""
+    mean, cov, r0 = (np.array(v, float) for v in (row.mean, row.covariance, row.r0))
+    d = row.system.na + row.system.nb
+    if mean.shape != (d,) or cov.shape != (d, d) or r0.shape != (d, d) or row.count < 1:
+        raise MalformedRow(f"cluster {row.id} does not have the mean, covariance and count of a model "
+                           f"with {d} parameters")
+    return ClusterState(row.id, mean, cov, r0, row.count, row.label)
 
 
 def clusters_of(session: Session, system_id: int) -> list[Cluster]:
@@ -212,6 +218,7 @@ def merge_clusters(session: Session, keep_id: int, other_id: int) -> Cluster:
     if keep_id == other_id:
         raise RegistryError(f"cannot merge cluster {keep_id} with itself; pass two different ids")
     keep, other = get_cluster(session, keep_id), get_cluster(session, other_id)
+    to_state(keep), to_state(other)  # refuse malformed rows before pooling them
     if keep.system_id != other.system_id:
         raise RegistryError(f"clusters {keep_id} and {other_id} belong to different systems "
                             f"({keep.system.name!r}, {other.system.name!r}) and cannot be merged")
