@@ -563,3 +563,27 @@ def test_a_registry_url_with_a_bad_port_is_one_clear_error(monkeypatch):
     result = CliRunner().invoke(app, ["clusters"])
     assert result.exit_code == 1 and result.stderr.startswith("fdi-audit: error: registry URL")
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "url-missing-dir"])
+def test_a_registry_that_is_no_regular_file_is_refused_at_once(tmp_path, kind):
+    """A FIFO as the registry hung `clusters` and `db current` (sqlite blocks opening it), a
+    link to /dev/zero and a sqlite:/// URL into a missing folder were listed as 0 clusters
+    (bench/hostile.py registry/fifo, symlink-dev-zero, url-sqlite-missing-dir)."""
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+
+    if kind == "fifo":
+        where = tmp_path / "reg"
+        os.mkfifo(where)
+    elif kind == "dev-zero":
+        where = tmp_path / "reg.sqlite"
+        where.symlink_to("/dev/zero")
+    else:
+        where = f"sqlite:///{tmp_path / 'missing' / 'reg.sqlite'}"
+    for args in (["clusters"], ["db", "current"], ["label", "1", "x"]):
+        result = CliRunner().invoke(app, [*args, "--registry", str(where)])
+        assert result.exit_code == 1, (args, result.output)
+        assert result.stderr.startswith("fdi-audit: error: ") and len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "missing").exists()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib.resources
 import os
 import sqlite3
+import stat
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -48,10 +49,18 @@ def resolve_path(value: str) -> Path:
         raise RegistryError(f"registry path {shown(value)} is not valid UTF-8; rename the file or pass "
                             f"another --registry PATH") from None
     try:
-        return Path(value).expanduser().resolve()
+        path = Path(value).expanduser().resolve()
+        mode = path.stat().st_mode if path.exists() else None
     except (RuntimeError, OSError) as err:  # RuntimeError: a symlink loop (Python < 3.13)
         raise RegistryError(f"registry path {shown(value)} cannot be resolved ({err}); fix the symbolic "
                             f"link or pass another --registry PATH") from None
+    if mode is not None and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # a directory: said below
+        raise RegistryError(f"registry {path} is not a regular file (a FIFO, socket or device); "
+                            f"pass a registry file, e.g. --registry {DEFAULT_FILE}")
+    if not path.parent.is_dir():
+        raise RegistryError(f"the directory of registry {path} does not exist; create it or pass "
+                            f"another --registry PATH")
+    return path
 
 
 def sqlite_file(url: str) -> Path | None:
@@ -85,9 +94,6 @@ def resolve_location(registry: str | None = None) -> tuple[str, str]:
     if path.is_dir():
         raise RegistryError(f"registry {path} is a directory; pass a file, "
                             f"e.g. --registry {path / DEFAULT_FILE}")
-    if not path.parent.is_dir():
-        raise RegistryError(f"the directory of registry {path} does not exist; create it or pass "
-                            f"another --registry PATH")
     return "sqlite:///" + str(path), str(path)
 
 
