@@ -587,3 +587,19 @@ def test_a_registry_that_is_no_regular_file_is_refused_at_once(tmp_path, kind):
         assert result.exit_code == 1, (args, result.output)
         assert result.stderr.startswith("fdi-audit: error: ") and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "missing").exists()
+
+
+@pytest.mark.parametrize("args", [["label", "1", "x"], ["label", "1", "--clear"], ["forget", "1"], ["merge", "1", "2"]])
+def test_label_forget_merge_leave_an_empty_file_empty(tmp_path, args):
+    """On a 0-byte registry file label/forget/merge created the schema, then said there is
+    no such cluster: the failed command had written the file (bench/hostile.py
+    registry/empty-file). They now say there is no registry yet and write nothing."""
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+
+    reg = tmp_path / "empty.sqlite"
+    reg.write_bytes(b"")
+    result = CliRunner().invoke(app, [*args, "--registry", str(reg)])
+    assert result.exit_code == 1 and "no registry" in result.stderr, result.output
+    assert reg.read_bytes() == b"" and sorted(p.name for p in tmp_path.iterdir()) == ["empty.sqlite"]

@@ -208,6 +208,9 @@ class Registry:
             raise self.no_registry_yet()
         self.engine = make_engine(self.url, self.file if read_only and not missing else None)
         self.empty, self.revision = (True, None) if read_only and (missing or self.memory) else self.examine()
+        if self.empty and not create and not read_only and not self.memory:  # an empty file: no registry either
+            self.close()
+            raise self.no_registry_yet()
         if upgrade and not read_only:
             self.ensure_current()
 
