@@ -1,6 +1,7 @@
 """Hostile arguments: huge and odd ids, 100 kB and invalid-UTF-8 labels, missing files,
-directories, FIFOs (with and without a writer), /dev/zero and /dev/null symlinks, bad
-output paths, --debug after the command, --help text."""
+directories, FIFOs (with and without a writer), links to (private) /dev/zero, /dev/null
+and /dev/urandom nodes, bad output paths and output onto devices, --debug after the
+command, --help text."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ def _fifo(name):
     return setup
 
 
-def _fifo_with_writer(name, source_attr="good_csv"):
+def _fifo_with_writer(name):
     """A FIFO and a thread that writes a good CSV into it once a reader opens it."""
     def setup(case_dir, ctx):
         path = case_dir / name
@@ -182,7 +183,8 @@ def cases(ctx, inp) -> list[Case]:
             ("report", ["report", "1", "--html", "{CASE}/null.html"], "null.html", "null", "either")):
         area = "registry" if cmd == "export" else "cli-config"
         out.append(Case(f"args/output-dev-{kind}/{cmd}", area, argv, expect, setup=device_node(name, kind),
-                        check=device_kept(name), readonly=True, timeout=150 if cmd != "export" else 30))
+                        check=device_kept(name), readonly=True, timeout=150 if cmd != "export" else 30,
+                        smoke=(cmd, kind) == ("export", "full")))
     out.append(Case("args/debug-after-command/analyze", "cli-config", ["analyze", "{CASE}/missing.csv", "--debug"],
                     "refuse", check=check_debug_accepted, smoke=True, debug=True))
     out.append(Case("args/help-square-brackets/analyze", "cli-config", ["analyze", "--help"], "accept",

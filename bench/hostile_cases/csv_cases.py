@@ -296,7 +296,7 @@ def cases(ctx, inp) -> list[Case]:
         if name in CALIBRATED:  # calibrate may derive from a log too short to analyse (50 rows)
             cexpect = "either" if name == "million-column-header" else expect
             out.append(Case(f"csv/{name}/calibrate", AREA, ["calibrate", log, *extra], cexpect, inputs,
-                            readonly=True, timeout=slow_timeout))
+                            readonly=True, timeout=slow_timeout, smoke=name == "ten-rows"))
         if name in PLOTTED:
             out.append(Case(f"csv/{name}/plot", AREA, ["plot", log, "-o", "{CASE}/p.png"], expect, inputs,
                             readonly=True, timeout=150))

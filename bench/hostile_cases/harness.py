@@ -206,7 +206,8 @@ def rss_mb(pid: int) -> tuple[float, float]:
 
 def run_process(argv: list, cwd: Path, env: dict, timeout: float, memory_kill_mb: float = MEMORY_KILL_MB) -> Proc:
     """Run ``argv`` in its own session with stdout/stderr to files; SIGKILL its process
-    group at ``timeout`` or beyond ``memory_kill_mb``. Peak RSS and CPU time from wait4."""
+    group at ``timeout`` or beyond ``memory_kill_mb``. Peak RSS polled (``rss_mb``), CPU
+    time from wait4."""
     out_path, err_path = cwd / ".stdout", cwd / ".stderr"
     with open(out_path, "wb") as out, open(err_path, "wb") as err:
         t0 = time.monotonic()

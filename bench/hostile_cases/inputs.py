@@ -125,8 +125,12 @@ class Inputs:
         reg = self.ctx.inputs / "baseline.sqlite"
         for p in (reg, Path(str(reg) + "-wal"), Path(str(reg) + "-shm")):
             p.unlink(missing_ok=True)
-        proc = run([str(FDI), "analyze", str(self.third_csv), "--registry", str(reg), "-q"], self.ctx.inputs,
-                   child_env(), 300)
+        argv = [str(FDI), "analyze", str(self.third_csv), "--registry", str(reg), "-q"]
+        proc = run(argv, self.ctx.inputs, child_env(), 900, memory_kill_mb=float("inf"))
+        if "compiling" in proc.stderr:  # a fresh install compiled the kernels: measure again
+            for p in (reg, Path(str(reg) + "-wal"), Path(str(reg) + "-shm")):
+                p.unlink(missing_ok=True)
+            proc = run(argv, self.ctx.inputs, child_env(), 900, memory_kill_mb=float("inf"))
         if proc.exit != 0:
             raise RuntimeError(f"the baseline analyze failed: {proc.stderr[-400:]}")
         self.ctx.baseline_mb = proc.peak_mb

@@ -61,7 +61,7 @@ class Scenario:
         ref = self.root / "reference.sqlite"
         reg = self.fresh_registry(ref)
         t0 = time.monotonic()
-        proc = run_process(self.argv(reg), self.root, child_env(), 300)
+        proc = run_process(self.argv(reg), self.root, child_env(), 900, memory_kill_mb=float("inf"))
         self.duration = time.monotonic() - t0
         if proc.exit != 0:
             raise RuntimeError(f"reference run failed: {proc.stderr[-400:]}")
