@@ -13,6 +13,7 @@ from fdi_audit.detection.excitation import ExcitationMonitor
 from fdi_audit.estimation import estimator_class
 from fdi_audit.estimation.refine import noise_structure, refine_iv
 from fdi_audit.estimation.regressor import regressor_matrix
+from fdi_audit.pipeline import check_samples
 
 
 def slowest_time_constant(theta: np.ndarray, na: int, sample_time: float) -> float:
@@ -34,6 +35,7 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     window as ``analyze`` checks it (``detection.excitation``: the weakest direction's
     information in samples, worst over windows, the threshold, and the unexcited spans in
     seconds) and a window length of about six slowest time constants (the paper's rule)."""
+    check_samples(len(y), config)  # what analyze needs; fewer rows broke the fits below
     m, d = config.model, config.detection
     n = min(len(y), 4 * d.window)
     u0, y0 = u[:n], y[:n]

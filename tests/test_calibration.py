@@ -41,3 +41,16 @@ def test_calibrate_command_prints_and_writes_a_config_analyze_accepts(tmp_path):
                               "--registry", str(tmp_path / "r.sqlite")])
     assert res.exit_code == 0, res.output
     assert '"name": "sriv"' in res.stdout
+
+
+def test_calibrate_of_a_log_too_short_for_the_detector_is_one_clear_error(tmp_path):
+    """A 10-row CSV gave 'internal error: ValueError: matmul ...' in calibrate, while
+    analyze refused it as too short (bench/hostile.py csv/ten-rows/calibrate)."""
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+
+    log = tmp_path / "ten.csv"
+    log.write_text("t,u,y\n" + "".join(f"{k * 0.02},{k % 2},{k * 0.1}\n" for k in range(10)))
+    result = CliRunner().invoke(app, ["calibrate", str(log)])
+    assert result.exit_code == 1 and result.stderr.startswith("fdi-audit: error: the log has 10 samples")

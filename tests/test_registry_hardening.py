@@ -10,6 +10,7 @@ import json
 import os
 import shutil
 import sqlite3
+import stat
 import tempfile
 from pathlib import Path
 
@@ -603,3 +604,22 @@ def test_label_forget_merge_leave_an_empty_file_empty(tmp_path, args):
     result = CliRunner().invoke(app, [*args, "--registry", str(reg)])
     assert result.exit_code == 1 and "no registry" in result.stderr, result.output
     assert reg.read_bytes() == b"" and sorted(p.name for p in tmp_path.iterdir()) == ["empty.sqlite"]
+
+
+def test_export_onto_a_device_node_is_refused_and_leaves_it_a_device(tmp_path):
+    """`export /dev/null` as root renamed the temporary file over the device node, replacing
+    it with a regular file (bench/hostile.py args/output-dev-null, output-dev-full)."""
+    from typer.testing import CliRunner
+
+    from fdi_audit.cli import app
+
+    if os.geteuid() != 0:
+        pytest.skip("making a device node needs root")
+    node = tmp_path / "null.json"
+    os.mknod(node, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    reg = tmp_path / "r.sqlite"
+    runner = CliRunner()
+    assert runner.invoke(app, ["db", "upgrade", "--registry", str(reg)]).exit_code == 0
+    result = runner.invoke(app, ["export", str(node), "--registry", str(reg)])
+    assert result.exit_code == 1 and "not a regular file" in result.stderr, result.output
+    assert stat.S_ISCHR(node.stat().st_mode)

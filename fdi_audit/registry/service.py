@@ -76,6 +76,8 @@ def export_registry(registry: str | None, path: Path) -> dict:
     with Registry(registry, read_only=True) as reg, reg.session() as s:
         data = repo.export_data(s)
     path = Path(path)
+    if path.exists() and not path.is_file():  # the rename would replace a device node or a FIFO
+        raise RegistryError(f"{path} is not a regular file; pass a file path for the export, e.g. registry.json")
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
