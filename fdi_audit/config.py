@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import math
 import numbers
-import os
-import stat
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
 from fdi_audit.errors import ConfigError
+from fdi_audit.hash_ahead import NotRegularFile, open_regular
 
 RESIDUAL_TESTS = ("whiteness", "mean", "energy", "trace", "parameter")
 #: the names ``fdi_audit.estimation.ESTIMATORS`` registers (tests/test_cli_hardening.py checks)
@@ -279,17 +278,14 @@ def read_config_file(path: str | Path) -> dict:
     """The TOML table of the config file ``path``; ConfigError (naming the file) if it is
     missing, not a regular file, too large, not UTF-8 or not TOML."""
     where = f"config file {path}"
-    try:  # O_NONBLOCK: opening a FIFO must not wait for a writer; it is refused below
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
-        with open(fd, "rb") as f:
-            mode = os.fstat(fd).st_mode
-            _require(not stat.S_ISDIR(mode), f"{where} is a directory; pass a TOML file to --config")
-            _require(stat.S_ISREG(mode), f"{where} is not a regular file; pass a TOML file to --config")
+    try:
+        with open_regular(path) as f:
             raw = f.read(MAX_CONFIG_BYTES + 1)
+    except NotRegularFile as err:
+        raise ConfigError(f"{where} is a directory; pass a TOML file to --config" if err.kind == "a directory"
+                          else f"{where} is not a regular file; pass a TOML file to --config") from None
     except FileNotFoundError:
         raise ConfigError(f"{where} not found; check the --config path") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{where} is a directory; pass a TOML file to --config") from None
     except (OSError, ValueError) as err:  # ValueError: a NUL in the path
         raise ConfigError(f"cannot read {where}: {getattr(err, 'strerror', None) or err}; "
                           "check the --config path") from None

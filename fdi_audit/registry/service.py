@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import os
-import stat
 import tempfile
 from pathlib import Path
 
 from sqlalchemy import select
 
 from fdi_audit.errors import RegistryError
+from fdi_audit.hash_ahead import NotRegularFile, open_regular
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.db import Registry, head_revision, shown
 from fdi_audit.registry.export_schema import Invalid, check_export
@@ -100,11 +100,10 @@ def read_export(path: Path) -> dict:
     hint = "pass a file made by `fdi-audit export`"
     name = shown(str(path))
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # O_NONBLOCK: a FIFO does not block the open
-        with os.fdopen(fd, "rb") as f:
-            if not stat.S_ISREG(os.fstat(fd).st_mode):
-                raise RegistryError(f"{name} is not a regular file; {hint}")
+        with open_regular(path) as f:
             raw = f.read(MAX_IMPORT_BYTES + 1)
+    except NotRegularFile:
+        raise RegistryError(f"{name} is not a regular file; {hint}") from None
     except OSError as err:
         raise RegistryError(f"cannot read {name}: {err.strerror}; {hint}") from None
     if len(raw) > MAX_IMPORT_BYTES:
