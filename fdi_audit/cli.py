@@ -7,7 +7,6 @@ from __future__ import annotations
 import functools
 import inspect
 import json
-import math
 import os
 import sys
 from contextlib import nullcontext
@@ -16,7 +15,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from fdi_audit.errors import ConfigError, FdiAuditError, LogWriteError, ScheduleError
+from fdi_audit.errors import ConfigError, FdiAuditError, LogWriteError
 
 # rich_markup_mode=None: plain help text, so "[s]" and "[name=servo]" are not taken as markup
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
@@ -48,16 +47,6 @@ def selectors_of(time: str, input_: str, output_: str, time_unit: str, sample_ti
         raise SelectorError(f"--input and --output both pick {input_!r}; the input u and output y must be "
                             "different columns or fields (see `fdi-audit inspect`)")
     return Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
-
-
-def check_number(option: str, value: float | None, low: float | None = None, *, above: bool = False) -> None:
-    """Refuse a number option that is NaN, infinite or below ``low`` (``above``: or equal)."""
-    if value is None:
-        return
-    bad = not math.isfinite(value) or (low is not None and (value <= low if above else value < low))
-    if bad:
-        limit = "" if low is None else f" {'>' if above else '>='} {low:g}"
-        raise ConfigError(f"{option} {value:g}: pass a finite number{limit}")
 
 
 def check_outputs(plot: Path | None = None, annotate: Path | None = None, html: Path | None = None,
@@ -147,35 +136,9 @@ def main_options(debug: DebugOption = False):
     state["debug"] = debug
 
 
-#: the most samples ``simulate`` writes (80 MB per array)
-MAX_SIMULATED_SAMPLES = 10_000_000
 #: each plant's schedule when --schedule is not given: every fault once, between nominals
 DEFAULT_SCHEDULES = {"servo": "nominal:30,a:30,b:30,c:30,nominal:30",
                      "msd": "nominal:30,spring-loss:30,added-damping:30,payload:30,nominal:30"}
-
-
-def check_simulate_options(seed: int, snr, noise_std, equation_noise, sample_time, operating_point) -> None:
-    """Refuse simulate's number options that would be ignored or crash (NaN, negative)."""
-    if seed < 0:
-        raise ConfigError(f"--seed {seed}: pass a whole number >= 0")
-    check_number("--snr", snr)
-    check_number("--noise-std", noise_std, 0)
-    check_number("--equation-noise", equation_noise, 0)
-    check_number("--sample-time", sample_time, 0, above=True)
-    check_number("--operating-point", operating_point)
-
-
-def check_schedule(conditions, overrides: dict[str, float], sample_time: float) -> None:
-    """Refuse non-finite plant parameters and a schedule of more than MAX_SIMULATED_SAMPLES."""
-    for key, value in [*overrides.items(), *(kv for c in conditions for kv in c.overrides)]:
-        if not math.isfinite(value):
-            raise ScheduleError(f"plant parameter {key}={value}: pass a finite number")
-    seconds = sum(c.duration for c in conditions)
-    samples = seconds / sample_time
-    if not samples <= MAX_SIMULATED_SAMPLES:
-        raise ScheduleError(f"the schedule ({seconds:g} s at a sample time of {sample_time:g} s) makes "
-                            f"{samples:.3g} samples, more than {MAX_SIMULATED_SAMPLES}; shorten it "
-                            "or pass a longer --sample-time")
 
 
 @app.command()
@@ -204,31 +167,17 @@ def simulate(
 
     Example: fdi-audit simulate --schedule nominal:30,high-friction:30 --snr 40 -o run.csv
     """
-    import numpy as np
-
     from fdi_audit.logs import write_log, write_truth
     from fdi_audit.sim import get_plant, parse_schedule, simulate as run
     from fdi_audit.sim.faults import parse_overrides
 
-    check_simulate_options(seed, snr, noise_std, equation_noise, sample_time, operating_point)
     chosen = get_plant(plant)
-    overrides = parse_overrides(set_ or [], chosen)
-    base = chosen.params.with_overrides(overrides)
+    base = chosen.params.with_overrides(parse_overrides(set_ or [], chosen))
     conditions = parse_schedule(DEFAULT_SCHEDULES.get(chosen.name, "nominal:30") if schedule is None else schedule,
                                 chosen)
-    sample_time = chosen.sample_time if sample_time is None else sample_time
-    check_schedule(conditions, overrides, sample_time)
-    unusable = ("the plant cannot be simulated with these parameters ({}); check the --set and "
-                "schedule parameters (masses, inertias, resistances > 0) and --sample-time")
-    try:
-        with np.errstate(all="ignore"):  # an overflow ends in the check below, not in stray warnings
-            result = run(conditions, seed=seed, sample_time=sample_time, snr_db=snr,
-                         noise_std=noise_std, equation_noise_std=equation_noise,
-                         operating_point=operating_point, base=base)
-    except (ArithmeticError, np.linalg.LinAlgError) as err:  # e.g. J=0 divides by zero
-        raise ScheduleError(unusable.format(f"{type(err).__name__}: {err}")) from None
-    if not (np.isfinite(result.y).all() and np.isfinite(result.u).all()):
-        raise ScheduleError(unusable.format("the output is not finite"))
+    result = run(conditions, seed=seed, sample_time=chosen.sample_time if sample_time is None else sample_time,
+                 snr_db=snr, noise_std=noise_std, equation_noise_std=equation_noise,
+                 operating_point=operating_point, base=base)
     write_log(output, result.t, result.u, result.y)
     truth_path = write_truth(output, result.truth)
     typer.echo(f"wrote {output} ({len(result.y)} samples, {len(result.names)} conditions) "

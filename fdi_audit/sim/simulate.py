@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.signal import lfilter, lfiltic
 
-from fdi_audit.errors import ScheduleError
+from fdi_audit.errors import ConfigError, ScheduleError
 from fdi_audit.sim.faults import Condition
 from fdi_audit.sim.prbs import prbs
 from fdi_audit.sim.discrete import discretise, true_arx
@@ -43,6 +44,46 @@ def replace_inputs(u: np.ndarray, schedule: list[Condition], counts: list[int], 
         k += count
 
 
+#: the most samples one simulation makes (80 MB per array)
+MAX_SAMPLES = 10_000_000
+UNUSABLE = ("the plant cannot be simulated with these parameters ({}); check the --set and schedule "
+            "parameters (masses, inertias, resistances > 0) and --sample-time")
+
+
+def check_number(option: str, value: float | None, low: float | None = None, *, above: bool = False) -> None:
+    """Refuse a number option that is NaN, infinite or below ``low`` (``above``: or equal)."""
+    if value is None:
+        return
+    if not math.isfinite(value) or (low is not None and (value <= low if above else value < low)):
+        limit = "" if low is None else f" {'>' if above else '>='} {low:g}"
+        raise ConfigError(f"{option} {value:g}: pass a finite number{limit}")
+
+
+def check_request(schedule: list[Condition], seed: int, sample_time: float, snr_db, noise_std,
+                  equation_noise_std: float, operating_point: float, base) -> None:
+    """Refuse what ``simulate`` would ignore or crash on: NaN or negative options, non-finite
+    plant parameters, an empty schedule or one of more than MAX_SAMPLES samples."""
+    if seed < 0:
+        raise ConfigError(f"--seed {seed}: pass a whole number >= 0")
+    check_number("--snr", snr_db)
+    check_number("--noise-std", noise_std, 0)
+    check_number("--equation-noise", equation_noise_std, 0)
+    check_number("--sample-time", sample_time, 0, above=True)
+    check_number("--operating-point", operating_point)
+    if snr_db is not None and noise_std is not None:
+        raise ScheduleError("give the measurement noise as --snr or as --noise-std, not both")
+    if not schedule:
+        raise ScheduleError("the schedule is empty; give e.g. nominal:30")
+    for key, value in [*vars(base).items(), *(kv for c in schedule for kv in c.overrides)]:
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ScheduleError(f"plant parameter {key}={value}: pass a finite number")
+    seconds = sum(c.duration for c in schedule)
+    if not seconds / sample_time <= MAX_SAMPLES:
+        raise ScheduleError(f"the schedule ({seconds:g} s at a sample time of {sample_time:g} s) makes "
+                            f"{seconds / sample_time:.3g} samples, more than {MAX_SAMPLES}; shorten it "
+                            "or pass a longer --sample-time")
+
+
 def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0.02,
              snr_db: float | None = None, noise_std: float | None = None,
              equation_noise_std: float = 0.0, operating_point: float = 0.0,
@@ -54,11 +95,23 @@ def simulate(schedule: list[Condition], *, seed: int = 0, sample_time: float = 0
 
     Measurement noise on y is white Gaussian, given as ``snr_db`` (std of the clean output
     about its mean over std of noise) or as ``noise_std`` [rad]. ``equation_noise_std`` adds a
-    white equation error e(t) to the ARX equation of each condition (1/A(z) filtered)."""
-    if snr_db is not None and noise_std is not None:
-        raise ScheduleError("give the measurement noise as --snr or as --noise-std, not both")
-    if not schedule:
-        raise ScheduleError("the schedule is empty; give e.g. nominal:30")
+    white equation error e(t) to the ARX equation of each condition (1/A(z) filtered).
+    Options and parameters are checked first (``check_request``); a plant that cannot be
+    simulated (e.g. J = 0) raises ScheduleError."""
+    check_request(schedule, seed, sample_time, snr_db, noise_std, equation_noise_std, operating_point, base)
+    try:
+        with np.errstate(all="ignore"):  # an overflow ends in the check below, not in stray warnings
+            result = _simulate(schedule, seed, sample_time, snr_db, noise_std, equation_noise_std,
+                               operating_point, prbs_variance, prbs_clock, base)
+    except (ArithmeticError, np.linalg.LinAlgError) as err:  # e.g. J=0 divides by zero
+        raise ScheduleError(UNUSABLE.format(f"{type(err).__name__}: {err}")) from None
+    if not (np.isfinite(result.y).all() and np.isfinite(result.u).all()):
+        raise ScheduleError(UNUSABLE.format("the output is not finite"))
+    return result
+
+
+def _simulate(schedule, seed, sample_time, snr_db, noise_std, equation_noise_std, operating_point,
+              prbs_variance, prbs_clock, base) -> SimResult:
     rng = np.random.default_rng(seed)
     counts = [max(1, int(round(c.duration / sample_time))) for c in schedule]
     n = sum(counts)
