@@ -548,3 +548,18 @@ def test_defect_18_messages_on_undefined_channels_are_not_dropped_silently(tmp_p
     with pytest.raises(LogReadError) as e:
         read_log(p)
     assert "damaged" in str(e.value) and "channels that the file does not define" in str(e.value)
+
+
+def test_bad_trailing_magic_is_read_with_a_damage_warning(tmp_path):
+    """Hostile suite, mcap/bad-trailing-magic: a file whose last bytes are not the MCAP
+    magic was read as undamaged (exit 0, no warning). Every message is still read, and the
+    damage is named, on every read path and in inspect."""
+    data = json_log(tmp_path / "a.mcap")
+    bad = tmp_path / "tail.mcap"
+    bad.write_bytes(data[:-3] + b"XYZ")
+    for log in (read_log(bad), stream_log(bad, NullSink)[0], read_mcap(bad, bulk=True)):
+        assert len(log) == 600
+        assert any("no MCAP magic after the footer" in w for w in log.warnings), log.warnings
+    assert not read_log(tmp_path / "a.mcap").warnings
+    doc = inspect_log(bad)
+    assert doc["complete"] is False

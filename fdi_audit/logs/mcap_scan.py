@@ -376,6 +376,8 @@ def records(f, size: int):
             body = f.read(length)
             if len(body) < length:
                 raise Truncated("file ends inside a record")
+            if op == Opcode.FOOTER and f.read(len(MAGIC)) != MAGIC:
+                raise Truncated("no MCAP magic after the footer")
             yield op, body
             if op == Opcode.FOOTER:
                 return
