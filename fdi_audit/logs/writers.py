@@ -9,6 +9,9 @@ import numpy as np
 from mcap.writer import Writer
 
 from fdi_audit.errors import LogWriteError
+from fdi_audit.logs.output_file import replaced_whole
+
+HINT = "pass a file path in a writable directory"
 
 SCHEMA_NAME = "fdi_audit.Sample"
 SAMPLE_SCHEMA = {"type": "object", "title": SCHEMA_NAME,
@@ -25,19 +28,11 @@ def _columns(t, u, y) -> tuple[list[float], list[float], list[float]]:
     return tuple(c.tolist() for c in cols)
 
 
-def _open(path: Path, mode: str, **kw):
-    try:
-        return open(path, mode, **kw)
-    except OSError as e:
-        raise LogWriteError(f"cannot write {path}: {e.strerror or e}; check that the directory "
-                            f"exists and is writable") from None
-
-
 def write_csv(path: str | Path, t, u, y) -> None:
     """CSV with header ``t,u,y``; floats in repr form, so reading gives identical values.
     ``t`` [s], ``u``, ``y``: shape (n,)."""
     ts, us, ys = _columns(t, u, y)
-    with _open(Path(path), "w", encoding="utf-8", newline="") as f:
+    with replaced_whole(path, "w", HINT) as f:
         f.write("t,u,y\n")
         f.writelines(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(ts, us, ys))
 
@@ -48,7 +43,7 @@ def write_mcap(path: str | Path, t, u, y, *, topic: str = "/servo") -> None:
     ts, us, ys = _columns(t, u, y)
     if ts and min(ts) < 0:
         raise ValueError("MCAP log times are unsigned nanoseconds: t must be >= 0")
-    with _open(Path(path), "wb") as f:
+    with replaced_whole(path, "wb", HINT) as f:
         w = Writer(f)
         w.start()
         schema_id = w.register_schema(name=SCHEMA_NAME, encoding="jsonschema",
@@ -77,7 +72,7 @@ def write_truth(log_path: str | Path, truth: dict) -> Path:
     log_path = Path(log_path)
     out = log_path.with_name(log_path.stem + ".truth.json")
     text = json.dumps(truth, indent=2, sort_keys=False, default=_jsonable) + "\n"
-    with _open(out, "w", encoding="utf-8") as f:
+    with replaced_whole(out, "w", HINT) as f:
         f.write(text)
     return out
 

@@ -7,14 +7,13 @@ forget and merge need one that exists."""
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 from sqlalchemy import select
 
 from fdi_audit.errors import RegistryError
 from fdi_audit.hash_ahead import NotRegularFile, open_regular
+from fdi_audit.logs.output_file import replaced_whole
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.db import Registry, head_revision, shown
 from fdi_audit.registry.export_schema import Invalid, check_export
@@ -75,23 +74,8 @@ def export_registry(registry: str | None, path: Path) -> dict:
     """Write the registry to ``path`` (whole or not at all: a temporary file renamed)."""
     with Registry(registry, read_only=True) as reg, reg.session() as s:
         data = repo.export_data(s)
-    path = Path(path)
-    if path.exists() and not path.is_file():  # the rename would replace a device node or a FIFO
-        raise RegistryError(f"{path} is not a regular file; pass a file path for the export, e.g. registry.json")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            mask = os.umask(0o022)
-            os.umask(mask)
-            os.fchmod(fd, 0o666 & ~mask)  # as a plain open() would (mkstemp makes it 0600)
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(data, f, indent=1)
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
-    except OSError as err:
-        raise RegistryError(f"cannot write {shown(str(path))}: {err.strerror}; pass a writable FILE.json") from None
+    with replaced_whole(path, "w", "pass a writable file path for the export, e.g. registry.json") as f:
+        json.dump(data, f, indent=1)
     return data
 
 

@@ -24,6 +24,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 
 from fdi_audit.errors import LogWriteError
+from fdi_audit.logs.output_file import replaced_whole
 from fdi_audit.report.json_report import finite
 from fdi_audit.report.trace import LogView
 
@@ -182,11 +183,7 @@ def annotate(view: LogView, log, out: str | Path, config: dict) -> Path:
     with open(src_path, "rb") as f:
         is_mcap = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
     t0_ns = round(log.t0 * 1e9) if is_mcap else 0
-    try:
-        fout = open(out, "wb")
-    except OSError as e:
-        raise LogWriteError(f"cannot write {out}: {e.strerror or e}; check the directory") from None
-    with fout:
+    with replaced_whole(out, "wb") as fout:
         w = Writer(fout)
         w.start(profile="", library="fdi-audit")
         if is_mcap:

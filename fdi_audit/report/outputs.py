@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Callable
 
 from fdi_audit.errors import ConfigError
+from fdi_audit.logs.output_file import check_target, replaced_whole
 from fdi_audit.report.trace import LogView, log_view
 
 FIGURES = ("overview", "residuals", "parameters", "ellipses")
@@ -79,11 +80,8 @@ def write_outputs(result, *, plot: Path | None = None, annotate: Path | None = N
                                            result.config.as_dict()))
     if html:
         text = page(done, result.config.as_dict(), pair=parse_pair(pair, done[0].names))
-        try:
-            Path(html).write_text(text, encoding="utf-8")
-        except OSError as e:
-            from fdi_audit.errors import LogWriteError
-            raise LogWriteError(f"cannot write {html}: {e.strerror or e}; check the directory") from None
+        with replaced_whole(html, "w") as f:
+            f.write(text)
         written.append(Path(html))
     return written
 
@@ -113,6 +111,10 @@ def preflight(logs, config, *, plot=None, annotate=None, html=None, pair: str | 
         except ImportError:
             raise FdiAuditError("plots need matplotlib: pip install 'fdi-audit[plot]'") from None
         parse_pair(pair, parameter_names(config))
+    for option, out in (("--plot", plot), ("--annotate", annotate), ("--html", html)):
+        for p in logs if out else []:  # before the analysis: the run is committed before they are written
+            check_target(per_log(Path(out), str(p), len(logs) > 1 and option != "--html"),
+                         f"pass a file name for {option}")
     if annotate:
         targets = {per_log(Path(annotate), str(p), len(logs) > 1).resolve() for p in logs}
         if targets & {Path(p).resolve() for p in logs}:

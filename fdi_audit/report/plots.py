@@ -166,12 +166,11 @@ def overview_figure(view: LogView, pair: tuple[int, int] = (0, 1)):
 
 def save(fig, path: str | Path, dpi: int = 100) -> Path:
     """Write ``fig`` as PNG (or any format matplotlib knows from the suffix)."""
+    from fdi_audit.logs.output_file import replaced_whole
+
     path = Path(path)
-    try:
-        fig.savefig(path, dpi=dpi)
-    except OSError as e:
-        from fdi_audit.errors import LogWriteError
-        raise LogWriteError(f"cannot write {path}: {e.strerror or e}; check the directory") from None
+    with replaced_whole(path, "wb", "pass a writable file path") as f:
+        fig.savefig(f, format=path.suffix[1:].lower() or "png", dpi=dpi)
     return path
 
 
