@@ -317,7 +317,7 @@ def as_nobody():
 def test_defect_12_numba_modules_load_for_a_user_who_cannot_write_the_cache(as_nobody):
     """numba refused to load any ``cache=True`` module: 'cannot cache function '_dot': no
     locator available'. Importing them compiles nothing, so this is quick."""
-    out = as_nobody("import os, fdi_audit.kernel.stage1, fdi_audit.clustering.native, fdi_audit.logs.csv_kernels, "
+    out = as_nobody("import os, fdi_audit.kernel.stage1, fdi_audit.logs.csv_kernels, "
                     "fdi_audit.logs.mcap_kernels; print(os.environ['NUMBA_CACHE_DIR'])")
     assert out.returncode == 0, out.stderr[-2000:]
     chosen = Path(out.stdout.strip())

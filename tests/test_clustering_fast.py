@@ -1,12 +1,10 @@
 """The fast stage 2 equals the frozen reference (tests/ddc_reference.py) bit for bit."""
 
-import warnings
-
 import numpy as np
 import pytest
 
 from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify, reference_segments
-from fdi_audit.clustering import DecisionDirectedClusterer, fused, lapack
+from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import cap_condition, cap_conditions
 from fdi_audit.config import ClusteringConfig, load_config
 from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns
@@ -142,11 +140,11 @@ def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
     original = DecisionDirectedClusterer.distances_each
 
     def counted(self, xs, covs, groups):
-        q, again = original(self, xs, covs, groups)
+        q = original(self, xs, covs, groups)
         smallest = q.min(axis=1)
         excess = any(self.set_source(g) or self.missing_rows() for g in dict.fromkeys(groups))
         batches.append((len(xs), int(((smallest < self.accept) | (smallest >= self.new)).sum()), excess))
-        return q, again
+        return q
 
     monkeypatch.setattr(DecisionDirectedClusterer, "distances_each", counted)
     decide_patterns(stage1["long"], DecisionDirectedClusterer(ClusteringConfig(), 4))
@@ -205,53 +203,6 @@ def test_stacked_cap_equals_the_reference_per_matrix(max_condition):
     assert 0 < changed or max_condition == 1e12
 
 
-def test_lapack_wrappers_equal_numpy_linalg_and_raise_like_it():
-    rng = np.random.default_rng(11)
-    covs = random_covariances(rng, 500) + 1e-12 * np.eye(4)
-    b = rng.normal(size=(500, 4, 1))
-    for a, stacked in ((covs[0], False), (covs, True)):
-        w, V = lapack.eigh(a)
-        assert same_bits(w, np.linalg.eigh(a)[0]) and same_bits(V, np.linalg.eigh(a)[1])
-        assert same_bits(lapack.cholesky(a), np.linalg.cholesky(a))
-        assert same_bits(lapack.inv(a), np.linalg.inv(a))
-        rhs = b if stacked else b[0]
-        assert same_bits(lapack.solve(a, rhs), np.linalg.solve(a, rhs))
-    assert same_bits(lapack.solve_vector(covs[1], b[1, :, 0]), np.linalg.solve(covs[1], b[1, :, 0]))
-    singular = np.ones((4, 4))
-    bad = covs.copy()
-    bad[7] = -np.eye(4)  # one failing matrix in a stack
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        for call in (lambda: lapack.inv(singular), lambda: lapack.solve(singular, b[0]),
-                     lambda: lapack.solve_vector(singular, b[0, :, 0]), lambda: lapack.cholesky(-np.eye(4)),
-                     lambda: lapack.cholesky(bad), lambda: lapack.solve(np.ones((500, 4, 4)), b)):
-            with pytest.raises(np.linalg.LinAlgError):
-                call()
-
-
-def test_fused_loops_equal_their_numpy_expressions():
-    rng = np.random.default_rng(3)
-    for _ in range(3000):
-        s = 10.0 ** rng.uniform(-150, 150)
-        R, r0, cov = (rng.normal(size=(4, 4)) * s for _ in range(3))
-        mean, x, w = (rng.normal(size=4) * s for _ in range(3))
-        n, low = int(rng.integers(1, 10 ** 9)), abs(rng.normal()) * s
-        diff = x - mean
-        expected = (R + (n / (n + 1) * np.outer(diff, diff) - R) / (n + 1), mean + diff / (n + 1),
-                    r0 + (cov - r0) / (n + 1))
-        assert all(same_bits(a, b) for a, b in zip(fused.joined(R, mean, r0, x, cov, n), expected))
-        assert same_bits(fused.symmetric(R), (R + R.T) / 2)
-        w[rng.integers(4)] = low if rng.random() < 0.2 else w[0]  # ties
-        assert same_bits(fused.scaled_columns(R, w, low), R * np.maximum(w, low))
-        assert fused.all_at_least(w, low) == (w.min() >= low)
-        ws, lows = np.array([w, -w]), np.array([low, 2 * low])
-        assert same_bits(fused.scaled_columns_each(np.array([R, r0]), ws, lows),
-                         np.array([R * np.maximum(ws[0], lows[0]), r0 * np.maximum(ws[1], lows[1])]))
-    w = np.array([1.0, np.nan, 3.0, 4.0])
-    assert same_bits(fused.scaled_columns(R, w, 2.0), R * np.maximum(w, 2.0))
-    assert fused.all_at_least(w, 0.0) == (w.min() >= 0.0)
-
-
 def test_dot_and_matmul_give_the_same_bits():
     """ddc uses np.dot for A @ B (cheaper call, the same BLAS routine)."""
     rng = np.random.default_rng(4)
@@ -261,12 +212,25 @@ def test_dot_and_matmul_give_the_same_bits():
             assert same_bits(np.dot(A, b), A @ b)
 
 
-@pytest.mark.parametrize("name,call", [("eigh", "eigh_lo"), ("cholesky", "cholesky_lo"), ("inv", "_umath_linalg.inv"),
-                                       ("solve", "_umath_linalg.solve1")])
-def test_numpy_linalg_still_calls_the_gufuncs_lapack_calls(name, call):
-    """clustering/lapack.py calls these gufuncs itself; if numpy ever routes np.linalg
-    differently this fails (the bit-identity above could then break on another machine)."""
-    import inspect
+def test_a_singular_metric_raises_numpys_error_as_the_reference_does():
+    """A singular R of eq. 8 ends in numpy's LinAlgError as in the reference, one pattern at
+    a time and in the batched re-decision of many pending patterns alike. Cluster 2 (from a
+    registry: no member from either log) has zero covariance, so its metric is only the
+    excess of a pattern's covariance over its R0: none for the pending patterns (their
+    covariance is R0), R0 for the new one (twice R0), which joins cluster 1."""
+    import ddc_reference
+    from fdi_audit.clustering import ClusterState
+    from fdi_audit.clustering.ddc import BATCH, PendingPattern
 
-    source = inspect.getsource(getattr(np.linalg, name))
-    assert call in source and ("'d->dd'" in source if name == "eigh" else "'d->d'" in source or "'dd->d'" in source)
+    cov = 1e-2 * np.eye(4)
+    for make, pending in ((DecisionDirectedClusterer, PendingPattern), (ReferenceClusterer, ddc_reference.PendingPattern)):
+        clusters = [ClusterState(1, np.zeros(4), cov.copy(), cov.copy(), 5),
+                    ClusterState(2, np.full(4, 10.0), np.zeros((4, 4)), cov.copy(), 5)]
+        c = make(ClusteringConfig(), 4, clusters)
+        c.pending = [pending(i, np.full(4, 0.5), cov, ("old", 0)) for i in range(2 * BATCH)]
+        with pytest.raises(np.linalg.LinAlgError):
+            c.add(np.zeros(4), 2 * cov, key="x", group=("new", 0))
+        assert c.clusters[0].count == 6  # it joined, then the re-decision raised
+        c = make(ClusteringConfig(), 4, clusters)
+        with pytest.raises(np.linalg.LinAlgError):
+            c.add(np.full(4, 0.5), cov, group=("old", 0))

@@ -9,14 +9,8 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
-from fdi_audit.clustering import fused, lapack, native
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
-
-# plain imports (numba, about 0.2 s): importlib's lazy loader is not thread-safe on Python
-# 3.11 (two threads touching a lazy module both execute it; one sees it half-initialised),
-# and stage 1 runs in a thread while the registry opens. The CLI imports this module only
-# inside the commands that need it, so --help stays fast.
 
 
 #: pending patterns from which ``first_to_leave`` decides them in one batch
@@ -96,26 +90,18 @@ class DecisionDirectedClusterer:
     def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
         """Eq. 8: Q = (x - m)' R^-1 (x - m) with R = ``metric(cluster, cov)``."""
         diff = x - cluster.mean
-        return float(diff @ lapack.solve_vector(self.metric(cluster, cov), diff))
+        return float(diff @ np.linalg.solve(self.metric(cluster, cov), diff))
 
     def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
         no finite Q). One batched solve and one batched dot over all clusters (the same
-        LAPACK and BLAS calls per cluster as ``distance``; ``native.distances`` makes them)."""
+        LAPACK and BLAS calls per cluster as ``distance``)."""
         if not self.clusters:
             return None, np.inf
         stack = self.stacked()
         metrics = self.with_excess(stack.covariances, cov, copy=True)
-
-        def through(solve):
-            diffs = x - stack.means
-            return (diffs[:, None, :] @ solve(metrics, diffs[..., None])).ravel().tolist()
-
-        if native.usable(metrics) and native.usable(x):
-            q = native.distances(x, stack.means, metrics).tolist()
-        else:
-            q = through(lambda a, b: lapack.solve(a, b, check=False))
-        return self.smallest(q, lambda: through(np.linalg.solve))
+        diffs = x - stack.means
+        return self.smallest((diffs[:, None, :] @ np.linalg.solve(metrics, diffs[..., None])).ravel().tolist())
 
     def stacked_pending(self, rest: list[PendingPattern]) -> tuple[np.ndarray, np.ndarray]:
         """xs (P, d) and covs (P, d, d) of ``rest``, kept while the same patterns wait (the
@@ -125,11 +111,11 @@ class DecisionDirectedClusterer:
             kept = self.pending_stack = (rest, np.array([p.x for p in rest]), np.array([p.cov for p in rest]))
         return kept[1], kept[2]
 
-    def distances_each(self, xs: np.ndarray, covs: np.ndarray, groups: list):
-        """Q of each pattern xs[i] (d,), covs[i] (d, d) of group groups[i] to every cluster,
-        the clusters as they are: (q (P, K), again) in one batched solve and dot (per pattern
-        and cluster the same LAPACK and BLAS calls as ``nearest``); ``again(i)`` gives row i
-        as a list through numpy.linalg (see ``smallest``)."""
+    def distances_each(self, xs: np.ndarray, covs: np.ndarray, groups: list) -> np.ndarray:
+        """Q (P, K) of each pattern xs[i] (d,), covs[i] (d, d) of group groups[i] to every
+        cluster, the clusters as they are, in one batched solve and dot (per pattern and
+        cluster the same LAPACK and BLAS calls as ``nearest``). Rows of patterns whose solve
+        fails are NaN (``nearest`` raises numpy's LinAlgError for them, if they get there)."""
         stack = self.stacked()
         diffs = xs[:, None, :] - stack.means  # (P, K, d)
         metrics = np.repeat(stack.covariances[None], len(xs), axis=0)
@@ -138,9 +124,18 @@ class DecisionDirectedClusterer:
             if self.missing_rows():
                 for i in (i for i, g in enumerate(groups) if g == group):
                     self.with_excess(metrics[i], covs[i], copy=False)
-        rhs = diffs[..., None]
-        q = (diffs[..., None, :] @ lapack.solve(metrics, rhs, check=False)).reshape(len(xs), -1)
-        return q, lambda i: (diffs[i][:, None, :] @ np.linalg.solve(metrics[i], rhs[i])).ravel().tolist()
+        try:
+            return (diffs[..., None, :] @ np.linalg.solve(metrics, diffs[..., None])).reshape(len(xs), -1)
+        except np.linalg.LinAlgError:  # rare: find the rows that fail
+            return np.array([self.solved_or_nan(d, m) for d, m in zip(diffs, metrics)])
+
+    @staticmethod
+    def solved_or_nan(diffs: np.ndarray, metrics: np.ndarray) -> np.ndarray:
+        """Q (K,) of diffs (K, d) through metrics (K, d, d), or NaN if a solve fails."""
+        try:
+            return (diffs[:, None, :] @ np.linalg.solve(metrics, diffs[..., None])).ravel()
+        except np.linalg.LinAlgError:
+            return np.full(len(diffs), np.nan)
 
     def stacked(self) -> StackedClusters:
         if self.stack is None:
@@ -165,14 +160,13 @@ class DecisionDirectedClusterer:
             metrics[i] = self.metric(self.clusters[i], cov)
         return metrics
 
-    def smallest(self, q: list[float], again) -> tuple[ClusterState | None, float]:
+    def smallest(self, q: list[float]) -> tuple[ClusterState | None, float]:
         """The cluster with the smallest of the distances ``q`` (one per cluster) and that
-        distance; ``again()`` gives q through numpy.linalg, which raises if a solve failed."""
+        distance (a NaN never wins)."""
         finite = q
         total = sum(q)
-        if total != total:  # a NaN: numpy.linalg raises if a solve failed, else gives the same
-            q = again()
-            finite = [np.inf if v != v else v for v in q]  # NaN never wins
+        if total != total:
+            finite = [np.inf if v != v else v for v in q]
         j = finite.index(min(finite))
         return (self.clusters[j], q[j]) if q[j] < np.inf else (None, np.inf)
 
@@ -230,10 +224,12 @@ class DecisionDirectedClusterer:
     def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
         """Eq. 11 with the old n and m, then the covariance floor."""
         n = cluster.count
-        R, cluster.mean, r0 = fused.joined(cluster.covariance, cluster.mean, cluster.r0, x, cov, n)
+        diff = x - cluster.mean
+        R = cluster.covariance + (n / (n + 1) * np.outer(diff, diff) - cluster.covariance) / (n + 1)
+        cluster.mean = cluster.mean + diff / (n + 1)
         cluster.count = n + 1
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
-            cluster.r0 = r0
+            cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
         cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
         members = self.sources.setdefault(cluster.id, set())
         if self.stack is not None:
@@ -283,11 +279,15 @@ class DecisionDirectedClusterer:
                 if decision.action != "guard":
                     return k, decision
             return None
-        q, again = self.distances_each(*self.stacked_pending(rest), [p.group for p in rest])
+        q = self.distances_each(*self.stacked_pending(rest), [p.group for p in rest])
         smallest = q.min(axis=1)  # NaN where a solve failed: decided one by one below
         for k in np.flatnonzero(~((smallest >= self.accept) & (smallest < self.new))).tolist():
-            self.set_source(rest[k].group)
-            decision = self.judge(*self.smallest(q[k].tolist(), lambda k=k: again(k)))
+            p = rest[k]
+            self.set_source(p.group)
+            if smallest[k] == smallest[k]:
+                decision = self.judge(*self.smallest(q[k].tolist()))
+            else:  # a NaN: ``decide`` raises if a solve failed, else gives the same
+                decision = self.decide(p.x, p.cov)
             if decision.action != "guard":
                 return k, decision
         return None
@@ -376,23 +376,20 @@ class StackedClusters:
 
 def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(L, L^-1) for the Cholesky factor L L' = r0 of a (d, d) symmetric positive definite r0."""
-    if native.usable(r0):
-        got = native.factor(r0)
-        if got is not None:
-            return got
-    L = lapack.cholesky(r0)
-    return L, lapack.inv(L)
+    L = np.linalg.cholesky(r0)
+    return L, np.linalg.inv(L)
 
 
 def eig_in_metric(M: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues w (d,) and vectors V (d, d) of the symmetric (d, d) M measured in the
     metric r0 = L L' (``Linv`` = L^-1)."""
-    return lapack.eigh(fused.symmetric(np.dot(Linv, M) @ Linv.T))  # np.dot: see ``raised``
+    W = np.dot(Linv, M) @ Linv.T  # np.dot: see ``raised``
+    return np.linalg.eigh((W + W.T) / 2)
 
 
 def raised(w: np.ndarray, V: np.ndarray, L: np.ndarray, low: float) -> np.ndarray:
     """M with its eigenvalues ``eig_in_metric`` (w, V) raised to at least ``low``."""
-    scaled = fused.scaled_columns(V, w, low) if low > 0 else V * np.maximum(w, low)
+    scaled = V * np.maximum(w, low)
     # np.dot(A, B) makes the same cblas_dgemm call as A @ B, with less overhead (but not
     # for a transposed B)
     return np.dot(L, scaled @ V.T) @ L.T
@@ -413,12 +410,8 @@ def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float,
     R, r0: (d, d) symmetric positive definite; ``factors``: ``factor(r0)`` if known.
     Returns a symmetric (d, d) matrix."""
     L, Linv = factors or factor(r0)
-    if floor > 0 and native.usable(R):
-        got = native.floored(R, L, Linv, floor)
-        if got is not None:
-            return got
     w, V = eig_in_metric(R, Linv)
-    return fused.symmetric(R) if fused.all_at_least(w, floor) else raised(w, V, L, floor)
+    return (R + R.T) / 2 if w.min() >= floor else raised(w, V, L, floor)
 
 
 def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
@@ -431,14 +424,14 @@ def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
 def cap_conditions(covs: np.ndarray, max_condition: float) -> np.ndarray:
     """``cap_condition`` of each of covs (n, d, d) by one stacked eigh (the same LAPACK
     call per matrix): (n, d, d)."""
-    w, V = lapack.eigh((covs + covs.transpose(0, 2, 1)) / 2)
+    w, V = np.linalg.eigh((covs + covs.transpose(0, 2, 1)) / 2)
     low = w.max(axis=1) / max_condition
     todo = np.flatnonzero(~(w.min(axis=1) >= low))  # ~(>=): a NaN is capped, as before
     if not len(todo):
         return covs
     Vs = V[todo]
     if (low[todo] > 0).all():
-        scaled = fused.scaled_columns_each(Vs, w[todo], low[todo])
+        scaled = Vs * np.maximum(w[todo], low[todo, None])[:, None, :]
     else:  # a zero bound: np.maximum's own choice between -0.0 and 0.0
         scaled = np.array([V[i] * np.maximum(w[i], low[i]) for i in todo])
     capped = covs.copy()
