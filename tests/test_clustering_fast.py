@@ -234,3 +234,31 @@ def test_a_singular_metric_raises_numpys_error_as_the_reference_does():
         c = make(ClusteringConfig(), 4, clusters)
         with pytest.raises(np.linalg.LinAlgError):
             c.add(np.full(4, 0.5), cov, group=("old", 0))
+
+
+def test_factors_planned_ahead_are_the_factors_of_each_r0_alone(stage1, monkeypatch):
+    """A join factors the R0s the next patterns of its batch would give, in one batched call;
+    the patterns then join from those. Identical to the reference (above) only if the
+    batched factors are each R0's own, and worth it only if joins take them."""
+    from fdi_audit.clustering import ddc
+
+    single = []
+    original = ddc.factor
+    monkeypatch.setattr(ddc, "factor", lambda r0: single.append(1) or original(r0))
+    checked = []
+    plan = DecisionDirectedClusterer.next_r0
+
+    def next_r0(self, cluster, cov, ahead):
+        r0 = plan(self, cluster, cov, ahead)
+        for *_, later, L, Linv in self.planned.get(cluster.id, [])[:3]:
+            assert all(same_bits(a, b) for a, b in zip((L, Linv), original(later)))
+            checked.append(1)
+        return r0
+
+    monkeypatch.setattr(DecisionDirectedClusterer, "next_r0", next_r0)
+    logs = stage1["msd-30"]
+    fast, ref = DecisionDirectedClusterer(ClusteringConfig(), 4), ReferenceClusterer(ClusteringConfig(), 4)
+    assert_same_decisions(decide_patterns(logs, fast), reference_classify(logs, ref)[1])
+    assert_same_clusterers(fast, ref)
+    joins = sum(c.count - 1 for c in fast.clusters)
+    assert checked and len(single) < joins / 5, (len(single), joins)

@@ -15,6 +15,8 @@ from fdi_audit.config import ClusteringConfig
 
 #: pending patterns from which ``first_to_leave`` decides them in one batch
 BATCH = 8
+#: patterns of an ``add_all`` batch after a joining one whose R0 is factored ahead (``next_r0``)
+AHEAD = 16
 
 
 @dataclass(frozen=True, slots=True)  # a long stretch keeps one per pattern until it closes
@@ -63,6 +65,7 @@ class DecisionDirectedClusterer:
         self.group: Hashable = None  # the stretch of the pattern being decided
         self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
         self.factors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id -> (r0, L, L^-1)
+        self.planned: dict[int, list[tuple]] = {}  # id -> the next joins' R0s, factored (``next_r0``)
         self.stack: StackedClusters | None = None  # built by ``nearest``, dropped when clusters come or go
         self.pending_stack: tuple | None = None  # see ``stacked_pending``
 
@@ -192,11 +195,14 @@ class DecisionDirectedClusterer:
         together in one batched eigendecomposition."""
         if not xs:
             return []
-        capped = cap_conditions(np.array(covs), self.config.max_condition)
-        return [self.add_capped(x, cov, key, group) for x, cov, key in zip(xs, capped, keys)]
+        capped = list(cap_conditions(np.array(covs), self.config.max_condition))
+        return [self.add_capped(x, cov, key, group, capped[i + 1:i + 1 + AHEAD])
+                for i, (x, cov, key) in enumerate(zip(xs, capped, keys))]
 
-    def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable) -> Decision:
-        """``add`` of a pattern whose covariance is already capped (``cap_condition``)."""
+    def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable,
+                   ahead: list[np.ndarray] = ()) -> Decision:
+        """``add`` of a pattern whose covariance is already capped (``cap_condition``);
+        ``ahead``: the capped covariances of the patterns that come next (see ``next_r0``)."""
         self.set_source(group)
         nearest, q = self.nearest(x, cov)
         decision = self.judge(nearest, q)
@@ -204,7 +210,7 @@ class DecisionDirectedClusterer:
             self.pending.append(PendingPattern(key, x, cov, group))
             return decision
         if decision.action == "join":
-            self.join(nearest, x, cov)
+            self.join(nearest, x, cov, ahead)
         else:
             decision = self.apply(decision, x, cov)
         if self.pending:
@@ -221,15 +227,15 @@ class DecisionDirectedClusterer:
     def by_id(self, cluster_id: int) -> ClusterState:
         return next(c for c in self.clusters if c.id == cluster_id)
 
-    def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
-        """Eq. 11 with the old n and m, then the covariance floor."""
+    def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray, ahead: list[np.ndarray] = ()) -> None:
+        """Eq. 11 with the old n and m, then the covariance floor (``ahead``: see ``next_r0``)."""
         n = cluster.count
         diff = x - cluster.mean
-        R = cluster.covariance + (n / (n + 1) * np.outer(diff, diff) - cluster.covariance) / (n + 1)
+        R = cluster.covariance + (n / (n + 1) * (diff[:, None] * diff) - cluster.covariance) / (n + 1)
         cluster.mean = cluster.mean + diff / (n + 1)
         cluster.count = n + 1
         if self.config.r0 is None:  # the floor follows the members' own mean covariance
-            cluster.r0 = cluster.r0 + (cov - cluster.r0) / (n + 1)
+            cluster.r0 = self.next_r0(cluster, cov, ahead)
         cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
         members = self.sources.setdefault(cluster.id, set())
         if self.stack is not None:
@@ -237,6 +243,33 @@ class DecisionDirectedClusterer:
             if self.source not in members:
                 self.stack.missing.clear()
         members.add(self.source)
+
+    def next_r0(self, cluster: ClusterState, cov: np.ndarray, ahead: list[np.ndarray]) -> np.ndarray:
+        """R0 + (cov - R0) / n of eq. 11 for a ``cluster`` that now has n members, and its
+        ``factor`` kept for ``factors_of``. The floor needs that factor at every join, so the
+        R0s that joins of the next patterns (covariances ``ahead``, in order) would give are
+        factored in the same batched call (the same LAPACK calls per matrix); a join of the
+        pattern planned next (the same cov after the same R0) takes its R0 from there."""
+        planned = self.planned.pop(cluster.id, None)
+        if planned and planned[0][0] is cluster.r0 and planned[0][1] is cov:
+            r0, L, Linv = planned[0][2:]
+            self.factors[cluster.id] = (r0, L, Linv)
+            if len(planned) > 1:
+                self.planned[cluster.id] = planned[1:]
+            return r0
+        r0s = [cluster.r0 + (cov - cluster.r0) / cluster.count]
+        if ahead:
+            for n, later in enumerate(ahead, cluster.count + 1):
+                r0s.append(r0s[-1] + (later - r0s[-1]) / n)
+            try:
+                L = np.linalg.cholesky(np.array(r0s))
+                Linv = np.linalg.inv(L)
+            except np.linalg.LinAlgError:  # one is not positive definite: ``factors_of`` says which
+                return r0s[0]
+            self.factors[cluster.id] = (r0s[0], L[0], Linv[0])
+            self.planned[cluster.id] = [(r0s[i], ahead[i], r0s[i + 1], L[i + 1], Linv[i + 1])
+                                        for i in range(len(ahead))]
+        return r0s[0]
 
     def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
         """Eq. 12: a new cluster {m = x, R = R0, n = 1}."""
@@ -352,6 +385,7 @@ class DecisionDirectedClusterer:
             self.founded.discard(cluster_id)
             self.sources.pop(cluster_id, None)
             self.factors.pop(cluster_id, None)
+            self.planned.pop(cluster_id, None)
             del self.founded_by[cluster_id]
             if cluster_id == self.next_id - 1:
                 self.next_id -= 1
