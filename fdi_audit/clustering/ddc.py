@@ -1,4 +1,10 @@
-"""Decision-directed clustering (Young & Calvert 1974; paper eq. 8-13)."""
+"""Decision-directed clustering (Young & Calvert 1974; paper eq. 8-13).
+
+numpy.linalg and numpy expressions only, computed as the frozen tests/ddc_reference.py
+computes them (a batched numpy.linalg call makes the same LAPACK call per matrix as one by
+one), so the bits are the reference's; tests/test_clustering_fast.py holds them to it. Per
+pattern the cost is numpy's per-call overhead, not the 4x4 arithmetic: hence the stacked
+search over clusters (``nearest``) and the R0 factors planned ahead (``next_r0``)."""
 
 from __future__ import annotations
 
