@@ -9,7 +9,6 @@ import inspect
 import json
 import os
 import sys
-from contextlib import nullcontext
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -213,7 +212,6 @@ def analyze(
     force: Annotated[bool, typer.Option("--force", help="Re-analyse logs already in the registry: their old patterns are taken out of their clusters and the run is replaced.")] = False,
     fail_on_new: Annotated[bool, typer.Option("--fail-on-new", help="Exit 3 if a converged segment is in a new or unlabelled cluster.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the fdi-audit/analysis-1 JSON.")] = False,
-    jobs: Annotated[int, typer.Option("--jobs", "-j", min=1, help="Run stage 1 of the logs in N processes; the results equal the sequential run.")] = 1,
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Write a PNG: residual energy, parameter test, decisions, parameters, cluster ellipses (needs the plot extra).")] = None,
     annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write an MCAP: the input log plus channels for parameters, residuals, zones, decisions and foxglove.Log events.")] = None,
     pair: Annotated[Optional[str], typer.Option(help="Two parameters for the cluster ellipses in --plot, e.g. a1,a2.")] = None,
@@ -229,13 +227,8 @@ def analyze(
 
     Example: fdi-audit analyze run.mcap --plot run.png --annotate run-annotated.mcap
     """
-    from fdi_audit.hash_ahead import HashAhead
-
-    hashes = HashAhead(logs)  # first: it overlaps the imports and the registry's opening
     check_outputs(plot=plot, annotate=annotate)
-    from fdi_audit.kernel import will_compile
     from fdi_audit.config import load_config
-    from fdi_audit.head_start import HeadStart
     from fdi_audit.report.outputs import preflight
 
     options = {"model": {"na": na, "nb": nb, "nk": nk},
@@ -247,22 +240,16 @@ def analyze(
     cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests)
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
-    if not quiet and will_compile(cfg):
-        typer.echo("fdi-audit: compiling the stage-1 kernel for this machine "
-                   "(once after an install or upgrade, about half a minute)", err=True)
-    arrays = plot is not None or annotate is not None
-    paths = [str(p) for p in logs]
-    with (HeadStart(paths[0], hashes.future(paths[0]), selectors, cfg) if jobs == 1 and not arrays
-          else nullcontext()) as head:  # stage 1 starts while the registry opens
-        from fdi_audit.registry.persist import analyze_with_registry as run
-        from fdi_audit.registry import Registry
-        from fdi_audit.report.json_report import analysis_to_json
-        from fdi_audit.report.outputs import write_with_progress
-        from fdi_audit.report.tables import cluster_seen, console, log_callback, print_summary, progress_bar
+    from fdi_audit.registry import Registry
+    from fdi_audit.registry.persist import analyze_with_registry
+    from fdi_audit.report.json_report import analysis_to_json
+    from fdi_audit.report.outputs import write_with_progress
+    from fdi_audit.report.tables import cluster_seen, console, log_callback, print_summary, progress_bar
 
-        with progress_bar(quiet) as bar, Registry(registry) as reg:
-            result = run(paths, cfg, reg, system, selectors, force=force, progress=log_callback(bar, len(logs)),
-                         jobs=jobs, arrays=arrays, hashes=hashes, head=head)
+    with progress_bar(quiet) as bar, Registry(registry) as reg:
+        result = analyze_with_registry([str(p) for p in logs], cfg, reg, system, selectors, force=force,
+                                       progress=log_callback(bar, len(logs)),
+                                       arrays=plot is not None or annotate is not None)
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:
             typer.echo(f"fdi-audit: warning: {w}", err=True)

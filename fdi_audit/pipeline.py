@@ -239,10 +239,10 @@ KERNELS = ("auto", "compiled", "reference")
 
 def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None) -> ZoneTracker:
     """The stage-1 tracker for ``config``. ``kernel``: "reference" (the readable Python
-    ``ZoneTracker``), "compiled" (the numba kernel; raises if it does not cover the
-    configuration) or "auto" (compiled when numba is installed, the estimator is covered
-    and no trace is kept). None reads the environment variable FDI_AUDIT_KERNEL (default
-    "auto")."""
+    ``ZoneTracker``), "compiled" (the C extension ``kernel._stage1``; raises if it does not
+    cover the configuration or was not built) or "auto" (compiled when the extension imports,
+    the estimator is covered and no trace is kept). None reads the environment variable
+    FDI_AUDIT_KERNEL (default "auto")."""
     kernel = kernel or os.environ.get("FDI_AUDIT_KERNEL", "auto")
     if kernel not in KERNELS:
         raise ValueError(f"unknown stage-1 kernel {kernel!r}; choose from {', '.join(KERNELS)}")
@@ -326,19 +326,3 @@ def feed_stage2(logs: list[list[Stretch]], classifier: Classifier) -> Classifier
         classifier.end_log()
     return classifier
 
-
-def _map_job(args):
-    fn, item, config = args
-    return fn(item, config)
-
-
-def map_stage1(fn, items: list, config: Config, jobs: int = 1) -> list:
-    """``[fn(item, config) for item in items]``, in ``jobs`` worker processes when jobs > 1,
-    results in input order (e.g. ``fn`` = ``analysis.stage1`` over LogData). ``fn`` must be
-    a module-level function and items picklable. Errors raised in a worker re-raise here."""
-    if jobs <= 1 or len(items) <= 1:
-        return [fn(item, config) for item in items]
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(max_workers=min(jobs, len(items))) as pool:
-        return list(pool.map(_map_job, [(fn, item, config) for item in items]))

@@ -11,7 +11,6 @@ next few patterns when the kernel returns, and runs freely once stage 1 is done.
 
 from __future__ import annotations
 
-import os
 import queue
 import sys
 import threading
@@ -61,7 +60,6 @@ class Stage2Thread:
         self.calls.put((Classifier.stretch, stretch))
 
     def run(self) -> None:
-        yield_cores()
         try:
             self.classifier = self.start()
         except BaseException as e:  # noqa: BLE001 - re-raised by join
@@ -90,16 +88,6 @@ class Stage2Thread:
         if self.error is not None:
             raise self.error
         return self.classifier
-
-
-def yield_cores() -> None:
-    """Lower this thread's scheduling priority (Linux: nice is per thread): when stage 1's
-    kernel, the log reader and stage 2 all want one of two cores, stage 1 is the one that
-    sets the pace (measured: 7.0 s instead of 7.1-7.5 s for a 10 M-sample CSV)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
-    except (AttributeError, OSError):  # not Linux, or not allowed: the same results, a bit slower
-        pass
 
 
 @contextmanager

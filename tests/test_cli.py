@@ -144,17 +144,6 @@ def test_python_dash_m_and_help_have_examples():
         assert "Example" in run(cmd, "--help").stdout
 
 
-def test_jobs_gives_the_same_analysis_as_one_process(logs, tmp_path):
-    def segments(*extra, reg):
-        res = run("analyze", logs / "run.csv", logs / "run.mcap", "--json", "--force",
-                  "--registry", tmp_path / reg, *extra)
-        assert res.exit_code == 0, res.output
-        doc = json.loads(res.stdout)
-        return [log["segments"] for log in doc["logs"]], doc["clusters"]
-
-    assert segments("--jobs", 2, reg="a.sqlite") == segments(reg="b.sqlite")
-
-
 def test_a_noise_free_log_gets_one_clear_error_not_a_crash(tmp_path):
     log, reg = tmp_path / "clean.csv", tmp_path / "reg.sqlite"
     assert run("simulate", "-o", log).exit_code == 0  # the paper's schedule, no --snr

@@ -284,12 +284,11 @@ def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
     assert all(r.log.u is None for r in got.logs)
     assert analysis_to_json(got) == whole
     assert len(whole["logs"][0]["pieces"]) == 2 and len(whole["clusters"]) >= 3
-    assert analysis_to_json(analyze(paths, cfg, sel, jobs=2)) == whole
 
 
 def test_stored_run_reports_the_same_seconds(tmp_path, monkeypatch):
-    """A log analysed before is streamed again only for the times of its stored segments
-    (``scan_log``): off-grid samples used as recorded keep their own seconds."""
+    """A log analysed before is read again and its stored segments reported: off-grid
+    samples used as recorded keep their own seconds."""
     from fdi_audit.registry import Registry
     from fdi_audit.registry.persist import analyze_with_registry
 

@@ -1,6 +1,7 @@
 """Stage 2 beside stage 1: stretches settle as the log streams (``settling``), stage 2 takes
-them incrementally (``stage2.Classifier``), in a thread (``analysis.stages_together``), and
-the results equal stage 1 on the whole log followed by ``classify``."""
+them incrementally (``stage2.Classifier``), in a thread (``analysis.analyse_log``), and
+the results equal stage 1 on the whole log followed by ``classify``; the registry runs
+stage 2 again, not stage 1, when what it holds changed."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ from hypothesis import given, settings, strategies as st
 from fdi_audit import analysis
 from fdi_audit.analysis import PieceStage1, Selectors, analyze
 from fdi_audit.config import load_config
-from fdi_audit.errors import LogDataError, RegistryError
-from fdi_audit.head_start import HeadStart
-from fdi_audit.logs import csv_fast, write_csv
-from fdi_audit.pipeline import run_stage1
+from fdi_audit.analysis import AnalysisResult, LogResult
+from fdi_audit.clustering import DecisionDirectedClusterer
+from fdi_audit.errors import RegistryError
+from fdi_audit.logs import csv_source, write_csv
+from fdi_audit.pipeline import classify, run_stage1
 from fdi_audit.registry import Registry
 from fdi_audit.registry import persist
 from fdi_audit.registry.persist import analyze_with_registry
@@ -111,18 +113,22 @@ def csv_logs(tmp_path):
 
 
 @pytest.mark.slow
-def test_stages_together_equal_stage1_then_stage2(tmp_path, monkeypatch):
+def test_the_streamed_analysis_equals_stage1_on_whole_logs_then_stage2(tmp_path, monkeypatch):
     paths = csv_logs(tmp_path)  # the jittered one is streamed twice
     cfg = load_config(preset="default")
-    sequential = analysis_to_json(analyze(paths, cfg, jobs=2))
-    monkeypatch.setattr(csv_fast, "BLOCK_BYTES", 30011)
+    logs = analysis.read_logs(paths, Selectors())
+    clusterer = DecisionDirectedClusterer(cfg.clustering, cfg.model.dim)
+    stretches = [analysis.stage1(log, cfg) for log in logs]
+    whole = AnalysisResult([LogResult(log, st, seg) for log, st, seg in zip(logs, stretches, classify(stretches, clusterer))],
+                           clusterer.clusters, clusterer.founded, cfg)
+    monkeypatch.setattr(csv_source, "BLOCK_BYTES", 30011)
     passes = []
     monkeypatch.setattr(analysis, "PieceStage1", lambda *a: passes.append(1) or PieceStage1(*a))
-    together = analysis_to_json(analyze(paths, cfg))
-    assert together == sequential
+    streamed = analysis_to_json(analyze(paths, cfg))
+    assert streamed == analysis_to_json(whole)
     assert len(passes) > len(paths)  # a pass that did not hold was clustered, then dropped
-    assert sum(s["kind"] == "unexcited" for log in together["logs"] for s in log["segments"]) >= 3
-    assert len(together["clusters"]) >= 2
+    assert sum(s["kind"] == "unexcited" for log in streamed["logs"] for s in log["segments"]) >= 3
+    assert len(streamed["clusters"]) >= 2
 
 
 def registry_contents(path):
@@ -139,105 +145,74 @@ def registry_contents(path):
                 rows(PendingPatternRow, "x", "cov"))
 
 
+def counting_stage1(monkeypatch) -> list:
+    """Count the logs stage 1 runs on from now on (one per ``analyse_log``)."""
+    calls = []
+    original = persist.analyse_log
+
+    def counted(*args, **kwargs):
+        calls.append(args[0])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(persist, "analyse_log", counted)
+    return calls
+
+
 @pytest.mark.slow
-def test_registry_analysis_together_equals_sequential(tmp_path):
+def test_a_stored_log_among_new_ones_is_clustered_again_without_stage1(tmp_path, monkeypatch):
+    """Stage 2 ran beside stage 1 over all three logs, the first of which the registry
+    already has: the commit runs stage 2 again over the kept patterns of the other two
+    (stage 1 runs once per log), as if they had been analysed alone."""
     paths = csv_logs(tmp_path)
     cfg = load_config(preset="default")
-    for name, jobs in (("together", 1), ("sequential", 2)):
+    for name in ("mixed", "alone"):
         with Registry(str(tmp_path / f"{name}.sqlite")) as reg:
-            analyze_with_registry(paths[:2], cfg, reg, jobs=jobs)
-            analyze_with_registry(paths[2:], cfg, reg, jobs=jobs)  # from stored clusters
-    assert registry_contents(tmp_path / "together.sqlite") == registry_contents(tmp_path / "sequential.sqlite")
+            analyze_with_registry(paths[:1], cfg, reg)
+    calls = counting_stage1(monkeypatch)
+    with Registry(str(tmp_path / "mixed.sqlite")) as reg:
+        mixed = analyze_with_registry(paths, cfg, reg)
+    assert calls == paths and [r.stored for r in mixed.logs] == [True, False, False]
+    with Registry(str(tmp_path / "alone.sqlite")) as reg:
+        alone = analyze_with_registry(paths[1:], cfg, reg)
+    assert [r.segments for r in mixed.logs[1:]] == [r.segments for r in alone.logs]
+    assert registry_contents(tmp_path / "mixed.sqlite") == registry_contents(tmp_path / "alone.sqlite")
 
 
 @pytest.mark.slow
 def test_a_registry_written_meanwhile_is_clustered_again_in_the_transaction(tmp_path, monkeypatch):
     """Another process adds a log while this one runs stage 1 and 2: the commit sees the
-    registry changed, runs stage 2 again on what it now holds, and the result is that of
-    the two analyses one after the other."""
+    registry changed, runs stage 2 again (not stage 1) on what it now holds, and the
+    result is that of the two analyses one after the other."""
     paths = csv_logs(tmp_path)
     cfg = load_config(preset="default")
     with Registry(str(tmp_path / "in-order.sqlite")) as reg:
         analyze_with_registry(paths[2:], cfg, reg)
         analyze_with_registry(paths[:2], cfg, reg)
-    original = persist.stages_together
+    original = persist.analyse_log
     calls = []
 
     def meanwhile(*args, **kwargs):
         out = original(*args, **kwargs)
-        if not calls:
-            calls.append(1)
+        calls.append(args[0])
+        if len(calls) == 1:
             with Registry(str(tmp_path / "raced.sqlite")) as other:
                 analyze_with_registry(paths[2:], cfg, other)
         return out
 
-    monkeypatch.setattr(persist, "stages_together", meanwhile)
+    monkeypatch.setattr(persist, "analyse_log", meanwhile)
     with Registry(str(tmp_path / "raced.sqlite")) as reg:
         result = analyze_with_registry(paths[:2], cfg, reg)
-    assert calls and all(r.segments for r in result.logs)
+    assert calls == [paths[0], paths[2], paths[1]] and all(r.segments for r in result.logs)
     assert registry_contents(tmp_path / "raced.sqlite") == registry_contents(tmp_path / "in-order.sqlite")
 
 
-@pytest.mark.slow
-def test_a_head_start_gives_the_results_of_starting_after_the_registry(tmp_path, monkeypatch):
-    paths = csv_logs(tmp_path)
-    order = [paths[1], paths[0], paths[2]]  # the jittered log first: its head start streams it twice
-    cfg = load_config(preset="default")
-    monkeypatch.setattr(csv_fast, "BLOCK_BYTES", 30011)
-    with Registry(str(tmp_path / "plain.sqlite")) as reg:
-        plain = analysis_to_json(analyze_with_registry(order, cfg, reg))
-    passes = []
-    monkeypatch.setattr(analysis, "PieceStage1", lambda *a: passes.append(1) or PieceStage1(*a))
-    with HeadStart(order[0], None, Selectors(), cfg) as head, Registry(str(tmp_path / "head.sqlite")) as reg:
-        ahead = analysis_to_json(analyze_with_registry(order, cfg, reg, head=head))
-        assert head.result is not None and not head.thread.is_alive()
-    assert ahead == plain
-    assert len(passes) > len(order)
-    assert registry_contents(tmp_path / "head.sqlite") == registry_contents(tmp_path / "plain.sqlite")
-
-
-def registry_with_the_first_log(tmp_path, preset: str):
-    """(the csv_logs, the preset's config, a registry path holding the analysis of the first)."""
-    paths, cfg, reg_path = csv_logs(tmp_path), load_config(preset=preset), str(tmp_path / "reg.sqlite")
+def test_a_log_the_registry_refuses_leaves_it_unchanged(tmp_path):
+    paths, cfg = csv_logs(tmp_path), load_config(preset="paper")
+    reg_path = str(tmp_path / "reg.sqlite")
     with Registry(reg_path) as reg:
         analyze_with_registry(paths[:1], cfg, reg)
-    return paths, cfg, reg_path
-
-
-def test_a_head_start_is_dropped_when_the_registry_has_its_log(tmp_path):
-    paths, cfg, reg_path = registry_with_the_first_log(tmp_path, "default")
     before = registry_contents(reg_path)
-    with HeadStart(paths[0], None, Selectors(), cfg) as head, Registry(reg_path) as reg:
-        result = analyze_with_registry(paths[:1], cfg, reg, head=head)
-        assert head.stop.is_set() and not head.thread.is_alive() and head.result is None
-    assert result.logs[0].stored
-    assert registry_contents(reg_path) == before
-
-
-def test_a_head_start_left_unjoined_stops(tmp_path):
-    paths = csv_logs(tmp_path)
-    with HeadStart(paths[0], None, Selectors(), load_config()) as head:
-        pass
-    assert not head.thread.is_alive() and head.result is None
-    assert isinstance(head.error, analysis.Abandoned)
-
-
-def test_a_head_start_raises_what_its_log_raises(tmp_path):
-    short = tmp_path / "short.csv"
-    short.write_text("t,u,y\n0,1,2\n0.02,1,2\n")
-    cfg = load_config()
-    with Registry(str(tmp_path / "plain.sqlite")) as reg, pytest.raises(LogDataError) as plain:
-        analyze_with_registry([str(short)], cfg, reg)
-    with (HeadStart(str(short), None, Selectors(), cfg) as head, Registry(str(tmp_path / "head.sqlite")) as reg,
-          pytest.raises(LogDataError) as ahead):
-        analyze_with_registry([str(short)], cfg, reg, head=head)
-    assert str(ahead.value) == str(plain.value)
-
-
-def test_a_head_start_is_cancelled_when_the_registry_refuses_the_run(tmp_path):
-    paths, cfg, reg_path = registry_with_the_first_log(tmp_path, "paper")
     other = cfg.with_overrides("model", na=3)  # not the system's model
-    with HeadStart(paths[1], None, Selectors(), other) as head, Registry(reg_path) as reg:
-        with pytest.raises(RegistryError):
-            analyze_with_registry(paths[1:2], other, reg, head=head)
-        assert head.stop.is_set() and not head.thread.is_alive()
+    with Registry(reg_path) as reg, pytest.raises(RegistryError):
+        analyze_with_registry(paths[1:2], other, reg)
+    assert registry_contents(reg_path) == before

@@ -94,7 +94,6 @@ FLAGS = {
     "plot-missing-directory": (["--plot", "{CASE}/nope/p.png"], "refuse"),
     "plot-bad-extension": (["--plot", "{CASE}/p.xyz"], "refuse"),
     "annotate-missing-directory": (["--annotate", "{CASE}/nope/a.mcap"], "refuse"),
-    "jobs-huge": (["--jobs", "100000"], "either"),
     "system-empty": (["--system", ""], "either"),
     "system-10k": (["--system", "s" * 10_000], "either"),
 }

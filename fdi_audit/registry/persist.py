@@ -1,4 +1,4 @@
-"""Analyse logs into a persistent registry: stage 1 outside, stage 2 in one write transaction."""
+"""Analyse logs into a persistent registry: the logs analysed outside any transaction, the results written in one."""
 
 from __future__ import annotations
 
@@ -8,14 +8,11 @@ from typing import Callable
 import numpy as np
 from sqlalchemy import select
 
-from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, scan_log, stage1_of, stages_together
+from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
-from fdi_audit.hash_ahead import HashAhead
-from fdi_audit.head_start import HeadStart
-from fdi_audit.logs import content_sha256
 from fdi_audit.pipeline import feed_stage2
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.db import shown
@@ -24,39 +21,6 @@ from fdi_audit.registry.models import (PATH_LENGTH, SYSTEM_NAME_LENGTH, Cluster,
 from fdi_audit.registry.stats import batch
 from fdi_audit.stage2 import Classifier, LogOutput
 from fdi_audit.report.json_report import finite
-
-
-def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
-                          selectors: Selectors = Selectors(), force: bool = False,
-                          progress: Callable[[str], None] | None = None,
-                          jobs: int = 1, arrays: bool = False,
-                          hashes: HashAhead | None = None, head: HeadStart | None = None) -> AnalysisResult:
-    """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
-
-    Stage 1 runs on every log before the registry is written. With one job, streamed
-    (``analysis.stages_together``), stage 2 (clustering) runs beside it, from the system's
-    clusters and pending guard-zone patterns as read before; ONE short write transaction
-    then checks the registry still holds those (else another process wrote meanwhile: stage 1
-    runs again and stage 2 in the transaction) and writes clusters, runs, segments and
-    pending patterns. Otherwise (``jobs`` > 1, ``arrays``, or runs --force replaces) stage 2
-    runs inside that transaction, on the stretches of ``analysis.stage1_of``. Any failure
-    before the commit leaves the registry as it was.
-
-    A log whose sha256 the system already has is not counted again: its stored run is
-    reported (its log is only read; ``LogResult.stored``), if it was analysed with the same
-    selectors and config (else a RegistryError). With ``force`` the stored run is replaced: its patterns
-    are first taken out of their clusters (``repository.remove_run``: exact counts and
-    means, covariance by the pooled-statistics inverse, re-floored), then the log is
-    clustered afresh. ``hashes``: the logs' sha256 being computed ahead, if started;
-    ``head``: stage 1 of ``paths[0]`` begun ahead (``head_start``), used if that log is the
-    first to analyse with stage 2 beside stage 1, else cancelled (also on any error)."""
-    try:
-        return _analyze_with_registry(paths, config, registry, system, selectors, force, progress, jobs,
-                                      arrays, hashes, head)
-    except BaseException:
-        if head is not None:
-            head.cancel()
-        raise
 
 
 def check_names(paths: list[str], system: str) -> None:
@@ -68,78 +32,71 @@ def check_names(paths: list[str], system: str) -> None:
         repo.check_text(path, f"log path {shown(path)}", PATH_LENGTH, "rename the file (or link it under a UTF-8 name)")
 
 
-def _analyze_with_registry(paths, config, registry, system, selectors, force, progress, jobs, arrays,
-                           hashes, head) -> AnalysisResult:
+def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
+                          selectors: Selectors = Selectors(), force: bool = False,
+                          progress: Callable[[str], None] | None = None,
+                          arrays: bool = False) -> AnalysisResult:
+    """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
+
+    Each log goes through ``analysis.analyse_log`` (stage 1, stage 2 beside it) from the
+    system's clusters and pending guard-zone patterns as read before; nothing is written
+    meanwhile. ONE short write transaction then checks the registry still holds those; if
+    it does not (another process wrote meanwhile, a stored run is replaced, a log is
+    reported as stored), stage 2 runs again there over the kept stretches (not stage 1).
+    It writes clusters, runs, segments and pending patterns. Any failure before the commit
+    leaves the registry as it was.
+
+    A log whose sha256 the system already has is not counted again: its stored run is
+    reported (``LogResult.stored``), if it was analysed with the same selectors and config
+    (else a RegistryError). With ``force`` the stored run is replaced: its patterns are
+    first taken out of their clusters (``repository.remove_run``: exact counts and means,
+    covariance by the pooled-statistics inverse, re-floored), then the log is clustered
+    afresh. ``arrays``: keep the logs' samples (plots, annotations)."""
     check_names(paths, system)
     how = asdict(selectors), config.as_dict()  # stored with each run; a stored run must match them
-    shas = [content_sha256(p, hashes.sha256(p) if hashes else None) for p in paths]
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
         if stored_system is not None and paths:  # the model now; sample times once read
             repo.check_system(stored_system, config.model, stored_system.sample_time, paths[0])
-        stored_runs = repo.runs_by_sha(session, stored_system.id, shas) if stored_system else {}
-        known = set(stored_runs)
-        if not force:
-            for path, sha in zip(paths, shas):
-                if sha in stored_runs:
-                    repo.refuse_other_analysis(stored_runs[sha], path, *how)
-        todo: dict[str, str] = {}  # sha256 -> the path that analyses it (once per content)
-        for path, sha in zip(paths, shas):
-            if sha not in todo and (sha not in known or force):
-                todo[sha] = path
-        # stage 2 beside stage 1 needs the clusters now; a run --force replaces changes them first
-        together = jobs <= 1 and not arrays and not (known & set(todo))
-        start, start_state = None, None  # the clusterer and the registry's state now
-        if together:  # (not its rows: they belong to this session)
-            start, *_, start_state = registry_clusterer(session, stored_system, config)
-    if head is not None and not (together and todo and next(iter(todo.values())) == head.path):
-        head.cancel()
-        head = None
-    for path in todo.values():
+        start, *_, start_state = registry_clusterer(session, stored_system, config)
+    classifier = Classifier(start, keep_thetas=True)
+    analysed = []
+    for path in paths:
         if progress:
             progress(path)
-    if together:
-        logs, classifier = stages_together(list(todo.values()), selectors, config, start, list(todo),
-                                           keep_thetas=True, head=head)
-        fresh = {sha: LogResult(log, []) for sha, log in zip(todo, logs)}
-    else:
-        classifier = None
-        fresh = {sha: LogResult(log, stretches) for sha, (log, stretches)
-                 in zip(todo, stage1_of(list(todo.values()), selectors, config, jobs, arrays,
-                                        list(todo)))}
-    results = [fresh.get(sha) or LogResult(scan_log(path, selectors, sha), [],
-                                           stored=True)
-               for path, sha in zip(paths, shas)]
-    logs = [r.log for r in results]
-    ref_ts = stored_system.sample_time if stored_system else (logs[0].sample_time if logs else None)
-    for log in logs:
+        log, stretches, classifier = analyse_log(path, selectors, config, classifier, arrays)
+        analysed.append(LogResult(log, stretches))
+    ref_ts = stored_system.sample_time if stored_system else (analysed[0].log.sample_time if analysed else None)
+    for result in analysed:
+        log = result.log
         if stored_system is None and abs(log.sample_time - ref_ts) > repo.SAMPLE_TIME_RTOL * ref_ts:
             raise RegistryError(f"{log.path}: sample time {log.sample_time:g} s differs from "
-                                f"{logs[0].path} ({ref_ts:g} s); analyse logs of different rates "
+                                f"{analysed[0].log.path} ({ref_ts:g} s); analyse logs of different rates "
                                 f"under different --system NAMEs")
         repo.check_system(stored_system, config.model, log.sample_time, log.path)
 
     with registry.write() as session:
         sysrow = repo.get_system(session, system)
-        for log in logs:
-            repo.check_system(sysrow, config.model, log.sample_time, log.path)
+        for result in analysed:
+            repo.check_system(sysrow, config.model, result.log.sample_time, result.log.path)
         if sysrow is None:
             sysrow = repo.create_system(session, system, config.model, ref_ts, config.as_dict())
-        stored = repo.runs_by_sha(session, sysrow.id, [g.sha256 for g in logs])
-        for sha, result in list(fresh.items()):
-            if sha in stored and not force:  # analysed by another process meanwhile
+        stored = repo.runs_by_sha(session, sysrow.id, [r.log.sha256 for r in analysed])
+        fresh: dict[str, LogResult] = {}  # sha256 -> the first log of that content, to store
+        for result in analysed:
+            sha = result.log.sha256
+            if sha in fresh:  # the same content twice: reported as the first
+                continue
+            if sha in stored and not force:
                 repo.refuse_other_analysis(stored[sha], result.log.path, *how)
-                result.stored, result.stretches = True, []
-                del fresh[sha]
-            elif sha in stored:
+                result.stored = True
+                continue
+            if sha in stored:
                 repo.remove_run(session, stored.pop(sha), config.clustering.floor)
+            fresh[sha] = result
         clusterer, rows, pending_rows, now_state = registry_clusterer(session, sysrow, config)
         order = list(fresh.values())
-        if classifier is None or now_state != start_state or len(order) != len(todo):
-            if classifier is not None:  # another process changed the registry meanwhile
-                for result, (log, stretches) in zip(order, stage1_of([r.log.path for r in order], selectors,
-                                                                     config, shas=[r.log.sha256 for r in order])):
-                    result.log, result.stretches = log, stretches
+        if now_state != start_state or len(order) != len(analysed):
             classifier = feed_stage2([r.stretches for r in order], Classifier(clusterer, keep_thetas=True))
         clusterer = classifier.clusterer
         for result, segments in zip(order, classifier.finish()):
@@ -190,11 +147,12 @@ def _analyze_with_registry(paths, config, registry, system, selectors, force, pr
                                               cov=p.cov.tolist(), created_at=now))
         session.flush()
         final = [repo.to_state(r) for r in repo.clusters_of(session, sysrow.id)]
-        stored = repo.runs_by_sha(session, sysrow.id, [r.log.sha256 for r in results if r.stored])
-        for result in results:
+        stored = repo.runs_by_sha(session, sysrow.id, [r.log.sha256 for r in analysed if r.stored])
+        for result in analysed:
             if result.stored:
                 run = stored[result.log.sha256]
-                result.run_id, result.segments = run.id, repo.segments_of_run(run)
+                result.run_id, result.segments, result.stretches = run.id, repo.segments_of_run(run), []
+    results = [fresh.get(r.log.sha256, r) for r in analysed]
     return AnalysisResult(results, final, set(clusterer.founded) & {c.id for c in final}, config,
                           registry=registry.display, system=system)
 
