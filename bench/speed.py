@@ -3,10 +3,8 @@
     python bench/speed.py [--samples 1000000 10000000] [--reference 20000]
 
 - the reference Python ZoneTracker (on --reference samples, it is slow) and the compiled
-  numba stage 1 (default and paper presets) on simulated logs of --samples samples;
-- a plain C build (gcc -O2, via a temporary file and ctypes) of the same loop
-  (bench/stage1_advance.c, a line-by-line port of stage1.advance) driving the same
-  CompiledZoneTracker, with its results checked bit-identical to numba's;
+  stage 1 (the C extension fdi_audit.kernel._stage1; default and paper presets) on
+  simulated logs of --samples samples, CPU time, min of 3;
 - filterpy (KalmanFilter stepped per sample), padasip and statsmodels RecursiveLS if
   installed (skipped otherwise);
 - peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log;
@@ -22,7 +20,6 @@ samples, tiled to the requested length (every tile boundary is another change)."
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import os
 import resource
@@ -50,67 +47,19 @@ def rate(fn, samples: int, repeat: int = 1) -> float:
     return samples / best
 
 
-def c_tracker_class(tmp: str):
-    """A CompiledZoneTracker whose per-sample loop is bench/stage1_advance.c (a plain C port
-    of stage1.advance, gcc -O2, loaded with ctypes); None without gcc."""
-    if shutil.which("gcc") is None:
-        return None
-    from fdi_audit.kernel.tracker import CompiledZoneTracker
-
-    lib = os.path.join(tmp, "stage1_advance.so")
-    src = os.path.join(os.path.dirname(os.path.abspath(__file__)), "stage1_advance.c")
-    subprocess.run(["gcc", "-O2", "-ffp-contract=off", "-shared", "-fPIC", "-o", lib, src, "-lm"], check=True)
-    so = ctypes.CDLL(lib)
-    so.advance.restype = so.advance_least_squares.restype = ctypes.c_int64
-    code = np.zeros(1, np.int64)
-
-    class CTracker(CompiledZoneTracker):
-        def run_loop(self, u, y, start, st, shared):
-            ptr = lambda a: ctypes.c_void_p(a.ctypes.data)  # noqa: E731
-            i64 = ctypes.c_int64
-            args = [ptr(u), ptr(y), i64(len(u)), i64(start)] + [ptr(a) for a in st[:8]]
-            args += [ptr(self.u_hist), i64(len(self.u_hist)), ptr(self.y_hist), i64(len(self.y_hist))]
-            args += [ptr(a) for a in (self.aux, self.x_hist, self.xf_hist, self.yf_hist, self.uf_hist)]
-            args += [i64(len(self.uf_hist)), ptr(self.rawbuf), i64(len(self.rawbuf))]
-            args += [ptr(a) for a in st[16:]] + [ctypes.c_int(len(self.theta)), ptr(code)]
-            return int((so.advance_least_squares if shared else so.advance)(*args)), int(code[0])
-
-    return CTracker
-
-
-def same_stretches(a, b) -> bool:
-    """Identical stretches and pattern estimates, to the last bit."""
-    key = lambda s: (s.kind, s.start, s.end, s.detected_at, s.test, len(s.patterns))  # noqa: E731
-    return [key(s) for s in a] == [key(s) for s in b] and all(
-        np.array_equal(p.theta, q.theta) and np.array_equal(p.cov, q.cov)
-        for s, t in zip(a, b) for p, q in zip(s.patterns, t.patterns))
-
-
-def bench_kernel_vs_c(u, y, preset: str, c_tracker) -> list[tuple]:
-    """Rows (what, samples, samples/s) for the numba stage 1 and the C port on (u, y), and
-    whether their stretches are bit-identical."""
+def bench_compiled(u, y, preset: str, repeat: int = 3) -> tuple:
+    """(what, samples, samples/s) of the compiled stage 1 on (u, y): the CPU time of this
+    process, min of ``repeat`` (fairer than wall time on a loaded machine)."""
     from fdi_audit.config import load_config
-    from fdi_audit.kernel.tracker import CompiledZoneTracker
+    from fdi_audit.pipeline import make_tracker
 
     cfg = load_config(preset=preset)
-    CompiledZoneTracker(cfg).feed(u[:5000], y[:5000])  # load the cached kernel
-    out = {}
-    rows = []
-    for name, cls in (("numba", CompiledZoneTracker), ("C", c_tracker)):
-        if cls is None:
-            rows.append((f"stage 1 {name}, {preset} preset", len(u), None))
-            continue
-        best = np.inf
-        for _ in range(2):  # CPU time of this process: fairer than wall time on a loaded machine
-            t = time.process_time()
-            out[name] = cls(cfg).feed(u, y).finish()
-            best = min(best, time.process_time() - t)
-        rows.append((f"stage 1 {name}, {preset} preset", len(u), len(u) / best))
-    if "C" in out:
-        ratio = rows[0][2] / rows[1][2]
-        rows.append((f"  numba / C = {ratio:.0%}, bit-identical: {same_stretches(out['numba'], out['C'])}",
-                     len(u), None))
-    return rows
+    best = np.inf
+    for _ in range(repeat):
+        t = time.process_time()
+        make_tracker(cfg, 0, "compiled").feed(u, y).finish()
+        best = min(best, time.process_time() - t)
+    return f"stage 1 compiled, {preset} preset", len(u), len(u) / best
 
 
 def bench_filterpy(u, y) -> float | None:
@@ -161,7 +110,6 @@ def child_rss(samples: int, preset: str) -> dict:
 
     u, y = make_log(samples)
     cfg = load_config(preset=preset)
-    run_stage1(u[:5000], y[:5000], cfg, kernel="compiled")  # load the cached kernel
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     sps = rate(lambda: run_stage1(u, y, cfg, kernel="compiled"), samples)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -324,13 +272,11 @@ def main() -> None:
                      ("statsmodels RecursiveLS.filter", bench_statsmodels)):
         r = fn(small_u, small_y)
         rows.append((name, args.reference, r))
-    with tempfile.TemporaryDirectory() as tmp:
-        c_tracker = c_tracker_class(tmp)
-        for n in args.samples:
-            u, y = make_log(n)
-            for preset in ("default", "paper"):
-                rows += bench_kernel_vs_c(u, y, preset, c_tracker)
-            del u, y
+    for n in args.samples:
+        u, y = make_log(n)
+        for preset in ("default", "paper"):
+            rows.append(bench_compiled(u, y, preset))
+        del u, y
     print(f"{'what':55s} {'samples':>10s} {'samples/s':>12s}")
     for name, n, r in rows:
         print(f"{name:55s} {n:>10d} {'' if r is None else f'{r:12,.0f}':>12s}")

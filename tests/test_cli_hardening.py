@@ -317,7 +317,7 @@ def as_nobody():
 def test_defect_12_numba_modules_load_for_a_user_who_cannot_write_the_cache(as_nobody):
     """numba refused to load any ``cache=True`` module: 'cannot cache function '_dot': no
     locator available'. Importing them compiles nothing, so this is quick."""
-    out = as_nobody("import os, fdi_audit.kernel.stage1, fdi_audit.logs.csv_kernels, "
+    out = as_nobody("import os, fdi_audit.kernel._stage1, fdi_audit.logs.csv_kernels, "
                     "fdi_audit.logs.mcap_kernels; print(os.environ['NUMBA_CACHE_DIR'])")
     assert out.returncode == 0, out.stderr[-2000:]
     chosen = Path(out.stdout.strip())
@@ -327,16 +327,15 @@ def test_defect_12_numba_modules_load_for_a_user_who_cannot_write_the_cache(as_n
 
 @pytest.mark.slow
 def test_defect_12_analyze_works_for_a_user_who_cannot_write_the_numba_cache(as_nobody):
-    """As user nobody (no writable HOME, site-packages or source tree) analyze runs, and
-    numba caches into the user's private temp folder (the first run compiles: minutes)."""
-    out = as_nobody("import sys; sys.argv = ['fdi-audit', 'analyze', 'paper.csv', '--registry', 'sqlite://', "
-                    "'--json']; from fdi_audit.cli import main; main()")
+    """As user nobody (no writable HOME, site-packages or source tree) analyze runs: stage 1
+    in the compiled extension (nothing to cache; FDI_AUDIT_KERNEL=compiled fails if it cannot
+    load), the numba modules left caching into the user's private temp folder."""
+    out = as_nobody("import os, sys; os.environ['FDI_AUDIT_KERNEL'] = 'compiled'; sys.argv = ['fdi-audit', "
+                    "'analyze', 'paper.csv', '--registry', 'sqlite://', '--json']; from fdi_audit.cli import main; "
+                    "main()")
     assert out.returncode == 0, out.stderr[-2000:]
     assert '"schema": "fdi-audit/analysis-1"' in out.stdout
     assert "no locator" not in out.stderr and "internal error" not in out.stderr
-    nobody = pwd.getpwnam("nobody").pw_uid
-    caches = [p for p in SHARED_TMP.glob("fdi-audit-numba-*") if p.stat().st_uid == nobody]
-    assert any(any(p.rglob("stage1.*.nbi")) for p in caches)
 
 
 # ---- defect 21: --debug on every command -----------------------------------------------

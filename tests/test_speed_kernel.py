@@ -1,20 +1,29 @@
-"""The compiled stage 1 (numba kernel) against the readable reference ZoneTracker: the
-same stretches, and the same pattern thetas and covariances to the last bit."""
+"""The compiled stage 1 (the C extension ``fdi_audit.kernel._stage1``) against the readable
+reference ZoneTracker: the same stretches, and the same pattern thetas and covariances to
+the last bit; the extension is what ``make_tracker`` uses, checks what it is given and lets
+other threads run."""
 
+import glob
 import os
 import subprocess
 import sys
+import sysconfig
+import threading
+import time
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import fdi_audit
 from fdi_audit.config import load_config
+from fdi_audit.kernel import _stage1
+from fdi_audit.kernel.tracker import CompiledZoneTracker
 from fdi_audit.pipeline import ZoneTracker, make_tracker, run_stage1
 from fdi_audit.sim import parse_schedule, simulate
 
-pytestmark = pytest.mark.slow  # minutes of compiled-against-reference runs; CI runs them (-m slow)
-
-pytest.importorskip("numba")
+ROOT = Path(__file__).resolve().parents[1]
 
 SCHEDULE = parse_schedule("nominal:30,a:30,b:30,c:30")
 NOISES = {"40dB": dict(snr_db=40), "30dB": dict(snr_db=30), "equation": dict(equation_noise_std=0.002)}
@@ -36,6 +45,7 @@ def assert_identical(u, y, cfg):
     return ref
 
 
+@pytest.mark.slow  # seconds of the reference tracker
 @pytest.mark.parametrize("noise", sorted(NOISES))
 @pytest.mark.parametrize("estimator", ["rls", "iv", "sriv", "auto"])
 def test_compiled_equals_reference(estimator, noise):
@@ -44,6 +54,14 @@ def test_compiled_equals_reference(estimator, noise):
     assert sum(len(s.patterns) for s in ref) > 0 or estimator == "sriv"
 
 
+def test_a_short_log_identical():
+    """The fast run's check: a few changes, every pattern bit for bit."""
+    r = simulate(parse_schedule("nominal:15,a:15,nominal:15"), seed=3, snr_db=40)
+    ref = assert_identical(r.u, r.y, load_config())
+    assert sum(len(s.patterns) for s in ref) > 0
+
+
+@pytest.mark.slow  # seconds of the reference tracker
 def test_stuck_start_up_refresh_identical():
     """The mass-spring-damper's biased least-squares start-up never converges: the zone is
     refreshed after 4 N samples (ZoneTracker.stuck), in both paths alike."""
@@ -56,6 +74,7 @@ def test_stuck_start_up_refresh_identical():
     assert [s.kind for s in ref] == ["transition", "converged", "transition", "converged"]
 
 
+@pytest.mark.slow  # seconds of the reference tracker
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_preset_identical(seed):
     r = simulate(SCHEDULE, seed=seed, snr_db=40 if seed else None)
@@ -63,6 +82,7 @@ def test_paper_preset_identical(seed):
     assert len(ref) > 1
 
 
+@pytest.mark.slow  # seconds of the reference tracker
 @pytest.mark.parametrize("tests", [("whiteness", "mean", "energy", "trace"), ("energy", "parameter"),
                                    ("mean", "parameter", "trace")])
 def test_every_residual_test_identical(tests):
@@ -71,6 +91,7 @@ def test_every_residual_test_identical(tests):
     assert_identical(r.u, r.y, cfg)
 
 
+@pytest.mark.slow  # seconds of the reference tracker
 @pytest.mark.parametrize("na, nb, nk", [(1, 3, 2), (2, 1, 1)])  # the kernel for 4 parameters, the general one
 def test_model_orders_and_forgetting_identical(na, nb, nk):
     r = simulate(parse_schedule("nominal:30,b:30"), seed=7, snr_db=40)
@@ -80,6 +101,7 @@ def test_model_orders_and_forgetting_identical(na, nb, nk):
     assert_identical(r.u, r.y, cfg)
 
 
+@pytest.mark.slow  # seconds of the reference tracker
 def test_blocks_equal_whole_and_tile_buffer_refills():
     r = simulate(SCHEDULE, seed=4, snr_db=40)
     cfg = load_config()
@@ -112,25 +134,6 @@ def test_help_does_not_import_numba():
     assert out.returncode == 0, out.stderr
 
 
-def test_map_stage1_over_logdata_equals_sequential(tmp_path):
-    from fdi_audit.analysis import Selectors, read_logs, stage1
-    from fdi_audit.pipeline import map_stage1
-
-    paths = []
-    for seed in range(3):
-        r = simulate(parse_schedule("nominal:20,a:20"), seed=seed, snr_db=40)
-        path = tmp_path / f"log{seed}.csv"
-        np.savetxt(path, np.column_stack([np.arange(len(r.y)) * 0.02, r.u, r.y]), delimiter=",",
-                   header="t,u,y", comments="")
-        paths.append(str(path))
-    logs = read_logs(paths, Selectors())
-    cfg = load_config()
-    parallel, sequential = map_stage1(stage1, logs, cfg, 2), map_stage1(stage1, logs, cfg, 1)
-    assert [flat(s) for s in parallel] == [flat(s) for s in sequential]
-    assert all(np.array_equal(p.theta, q.theta) for a, b in zip(parallel, sequential)
-               for x, w in zip(a, b) for p, q in zip(x.patterns, w.patterns))
-
-
 def test_sequential_arithmetic_matches_numpy_within_rounding():
     """The reference's fixed-order sums are ordinary linear algebra (to rounding)."""
     from fdi_audit import sequential as sq
@@ -154,14 +157,139 @@ def test_sequential_arithmetic_matches_numpy_within_rounding():
     assert sq.dot(np.array([0.1, 0.2, 0.3]), np.ones(3)) == (0.1 + 0.2) + 0.3  # left to right
 
 
-def test_first_compile_is_detected(tmp_path):
-    """An empty numba cache means analyze announces the compile; a filled one does not."""
-    r = simulate(SCHEDULE, seed=1, snr_db=40)
-    run_stage1(r.u[:2000], r.y[:2000], load_config(), kernel="compiled")
-    from fdi_audit.kernel import needs_compile
+def test_make_tracker_runs_the_built_extension_by_default():
+    """No FDI_AUDIT_KERNEL: stage 1 runs in the extension built for this interpreter, inside
+    this fdi_audit, and imports no numba (nothing is compiled at run time)."""
+    code = ("import sys; from fdi_audit.config import load_config; from fdi_audit.pipeline import make_tracker\n"
+            "from fdi_audit.sim import parse_schedule, simulate\n"
+            "r = simulate(parse_schedule('nominal:20,a:20'), seed=1, snr_db=40)\n"
+            "t = make_tracker(load_config()); t.feed(r.u, r.y).finish()\n"
+            "m = sys.modules['fdi_audit.kernel._stage1']\n"
+            "print(type(t).__name__, m.__file__, 'numba' in sys.modules)")
+    env = {k: v for k, v in os.environ.items() if k != "FDI_AUDIT_KERNEL"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT.parent)
+    assert out.returncode == 0, out.stderr
+    name, path, numba = out.stdout.split()
+    assert name == "CompiledZoneTracker" and numba == "False"
+    assert Path(path) == Path(fdi_audit.__file__).parent / "kernel" / ("_stage1" + sysconfig.get_config_var("EXT_SUFFIX"))
 
-    assert not needs_compile()
-    out = subprocess.run([sys.executable, "-c", "from fdi_audit.kernel import needs_compile; print(needs_compile())"],
-                         capture_output=True, text=True, check=True,
-                         env={**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)})
-    assert out.stdout.strip() == "True"
+
+def test_the_environment_chooses_the_kernel(monkeypatch):
+    for kernel, cls in (("reference", ZoneTracker), ("compiled", CompiledZoneTracker), ("auto", CompiledZoneTracker)):
+        monkeypatch.setenv("FDI_AUDIT_KERNEL", kernel)
+        assert type(make_tracker(load_config())) is cls
+
+
+def packed_state(preset: str = "default"):
+    tracker = CompiledZoneTracker(load_config(preset=preset))
+    tracker.pack()
+    return tracker, list(tracker.state_arrays())
+
+
+def test_advance_refuses_arrays_that_do_not_fit_the_state():
+    """A wrong type, layout or length is a ValueError naming it, never a write out of bounds."""
+    tracker, state = packed_state()
+    u = y = np.zeros(500)
+
+    def changed(slot, value):
+        bad = list(state)
+        bad[slot] = value
+        return tuple(bad)
+
+    def with_icfg(index, value):
+        icfg = state[0].copy()
+        icfg[index] = value
+        return changed(0, icfg)
+
+    readonly = state[4].copy()
+    readonly.flags.writeable = False
+    istate_full = state[4].copy()
+    istate_full[_stage1.NTILES] = len(tracker.tile_end)
+    wcount = state[18].copy()
+    wcount[0] = -1
+    cases = {
+        "theta": changed(6, np.zeros(3)),
+        "theta int": changed(6, np.zeros(4, np.int64)),
+        "weps float32": changed(22, state[22].astype(np.float32)),
+        "wy strided": changed(21, np.zeros(2 * len(state[21]))[::2]),
+        "istate read-only": changed(4, readonly),
+        "icfg int32": changed(0, state[0].astype(np.int32)),
+        "P a list": changed(7, [0.0] * 16),
+        "tile buffer full": changed(4, istate_full),
+        "wcount negative": changed(18, wcount),
+        "lags of the whole window": with_icfg(_stage1.LAGS, len(tracker.weps) + 1),
+        "more scales than windows": with_icfg(_stage1.NSCALES, len(state[17]) + 1),
+        "na + nb is not d": with_icfg(_stage1.NA, 3),
+        "no tile buffer": with_icfg(_stage1.TILE_CAP, 0),
+        "window zero": with_icfg(_stage1.WINDOW, 0),
+    }
+    for name, bad in cases.items():
+        with pytest.raises(ValueError, match="stage-1"):
+            _stage1.advance(u, y, 0, bad)
+        assert tracker.istate[_stage1.K] == 0, name  # nothing ran
+    with pytest.raises(ValueError):
+        _stage1.advance(u, y[:-1], 0, tuple(state))
+    with pytest.raises(ValueError):
+        _stage1.advance(u, y, 501, tuple(state))
+    with pytest.raises(ValueError):
+        _stage1.advance(u, y, 0, tuple(state[:-1]))
+    u_ro = np.zeros(500)
+    u_ro.flags.writeable = False  # the block itself is only read
+    assert _stage1.advance(u_ro, u_ro, 0, tuple(state)) == (500, _stage1.BLOCK_END)
+    assert tracker.istate[_stage1.K] == 500
+
+
+def test_advance_lets_other_threads_run():
+    """The loop runs without the GIL (stage 2 runs in a thread beside stage 1): another thread
+    keeps running while one call advances over a block. On zeros no zone ever converges, so
+    the call runs the whole block."""
+    tracker, state = packed_state()
+    z = np.zeros(2_000_000)
+    stamps, stop = [], threading.Event()
+
+    def beside():
+        while not stop.is_set():
+            stamps.append(time.perf_counter())
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=beside)
+    thread.start()
+    time.sleep(0.01)
+    t0 = time.perf_counter()
+    out = _stage1.advance(z, z, 0, tuple(state))
+    t1 = time.perf_counter()
+    stop.set()
+    thread.join()
+    assert out == (len(z), _stage1.BLOCK_END)
+    inside = [t for t in stamps if t0 + 0.2 * (t1 - t0) < t < t1 - 0.2 * (t1 - t0)]
+    assert inside, f"no step of the other thread during the {t1 - t0:.2f} s call"
+
+
+@pytest.mark.slow
+def test_the_wheel_is_platform_tagged_and_its_extension_runs(tmp_path):
+    """``pip wheel`` compiles the extension into a wheel tagged for this platform (no C sources,
+    no editable build's module); installed from it, stage 1 runs in it, as in this tree."""
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                    str(ROOT), "-w", str(tmp_path)], check=True)
+    (wheel,) = glob.glob(str(tmp_path / "*.whl"))
+    assert not wheel.endswith("-none-any.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert [n for n in names if n.endswith((".so", ".pyd", ".c", ".h"))] == [
+        "fdi_audit/kernel/_stage1" + sysconfig.get_config_var("EXT_SUFFIX")]
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), wheel],
+                   check=True)
+    code = ("import sys; from fdi_audit.config import load_config; from fdi_audit.pipeline import run_stage1\n"
+            "from fdi_audit.sim import parse_schedule, simulate\n"
+            "r = simulate(parse_schedule('nominal:20,a:20'), seed=1, snr_db=40)\n"
+            "s = run_stage1(r.u, r.y, load_config(), kernel='compiled')\n"
+            "print(sys.modules['fdi_audit.kernel._stage1'].__file__)\n"
+            "print(repr([(x.kind, x.start, x.end, [p.theta.tolist() for p in x.patterns]) for x in s]))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                         env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"})
+    assert out.returncode == 0, out.stderr
+    where, stretches = out.stdout.splitlines()
+    assert Path(where).is_relative_to(target)
+    r = simulate(parse_schedule("nominal:20,a:20"), seed=1, snr_db=40)
+    here = run_stage1(r.u, r.y, load_config(), kernel="compiled")
+    assert stretches == repr([(x.kind, x.start, x.end, [p.theta.tolist() for p in x.patterns]) for x in here])

@@ -1,8 +1,10 @@
-"""Compiled (numba) stage 1. Nothing here imports numba until ``compiled_tracker`` is
-called, so the CLI's ``--help`` and the commands that analyse nothing stay fast.
+"""Compiled stage 1: the per-sample loop in C (``_stage1``, an extension module built when the
+package is installed, see hatch_build.py), driven by ``tracker.CompiledZoneTracker``. Nothing
+is compiled at run time and nothing is cached.
 
-``prepare_numba_cache`` decides, for every numba module of fdi_audit, where numba caches
-what it compiles; ``fdi_audit/__init__.py`` calls it before anything imports numba."""
+``prepare_numba_cache`` decides, for the numba modules left in fdi_audit (clustering, logs),
+where numba caches what it compiles; ``fdi_audit/__init__.py`` calls it before anything
+imports numba."""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from pathlib import Path
 
 COMPILED_ESTIMATORS = ("rls", "iv", "sriv", "auto")
 #: the folders of fdi_audit's modules with ``@njit(cache=True)`` functions
-NUMBA_PACKAGES = ("kernel", "clustering", "logs")
+NUMBA_PACKAGES = ("logs",)
 
 
 def _can_create(path: Path) -> bool:
@@ -74,9 +76,9 @@ def prepare_numba_cache() -> str | None:
 
 
 def available() -> bool:
-    """True if numba can be imported."""
+    """True if the C extension imports (it is missing only from a source tree nobody built)."""
     try:
-        import numba  # noqa: F401
+        from fdi_audit.kernel import _stage1  # noqa: F401
     except ImportError:
         return False
     return True
@@ -87,27 +89,8 @@ def covers(config) -> bool:
     return config.estimator.name in COMPILED_ESTIMATORS
 
 
-def needs_compile(dim: int = 4) -> bool:
-    """True if the compiled stage 1 for models of ``dim`` parameters is not in numba's
-    on-disk cache yet (first run after an install or upgrade: compiling takes about half a
-    minute). Imports numba."""
-    try:
-        from fdi_audit.kernel import stage1
-
-        index = stage1.kernel_for(dim)._cache._cache_file._index_path  # numba internals: may change
-    except (ImportError, AttributeError):
-        return False
-    return not os.path.exists(index)
-
-
-def will_compile(config) -> bool:
-    """True if analysing with ``config`` will first compile the stage-1 kernel."""
-    return (os.environ.get("FDI_AUDIT_KERNEL", "auto") != "reference" and covers(config)
-            and available() and needs_compile(config.model.dim))
-
-
 def compiled_tracker(config):
-    """A ``CompiledZoneTracker`` for ``config`` (imports numba and the cached kernel)."""
+    """A ``CompiledZoneTracker`` for ``config``."""
     from fdi_audit.kernel.tracker import CompiledZoneTracker
 
     return CompiledZoneTracker(config)

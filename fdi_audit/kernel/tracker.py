@@ -1,13 +1,12 @@
-"""``CompiledZoneTracker``: stage 1 with the per-sample work in the numba kernel.
+"""``CompiledZoneTracker``: stage 1 with the per-sample work in C (``_stage1``, built from
+``_stage1.c`` and ``stage1_loop.h`` when the package is installed).
 
 The tracker is a ``ZoneTracker`` whose numeric state (estimator, windows, raw samples,
 detector state) lives in flat arrays the kernel advances in place. The kernel returns at
 the rare events (the zone converges or a transition begins) and Python then runs the
 reference ``ZoneTracker.step_zones`` unchanged on the same state, synchronised into the
 reference objects; tiles are buffered by the kernel and turned into ``Pattern`` objects in
-bulk. Memory is fixed (windows, 4 N raw samples, a tile buffer) plus the output stretches.
-
-Importing this module imports numba (about 0.15 s, plus the cached compile on first use)."""
+bulk. Memory is fixed (windows, 4 N raw samples, a tile buffer) plus the output stretches."""
 
 from __future__ import annotations
 
@@ -16,7 +15,7 @@ import numpy as np
 from fdi_audit.config import RESIDUAL_TESTS, Config
 from fdi_audit.detection.window import WindowFit
 from fdi_audit.estimation import RLS, RecursiveIV
-from fdi_audit.kernel import stage1 as K
+from fdi_audit.kernel import _stage1 as K
 from fdi_audit.pipeline import Pattern, ZoneTracker
 
 
@@ -127,35 +126,18 @@ class CompiledZoneTracker(ZoneTracker):
             self.uncommitted.append((end + lag, Pattern(end - n, end, thetas[j], covs[j])))
         self.istate[K.NTILES] = 0
 
-    def state_arrays(self, shared: bool = False) -> tuple:
-        """The packed state in the argument order of ``stage1.advance`` after (u, y, start);
-        ``shared``: R, r, R in place of Rzp, rz, Rzz (see ``least_squares``)."""
-        Rzp, rz, Rzz = (self.R, self.r, self.R) if shared else (self.Rzp, self.rz, self.Rzz)
+    def state_arrays(self) -> tuple:
+        """The packed state in the argument order of ``_stage1.advance`` after (u, y, start)."""
         return (self.icfg, self.fcfg, self.tests, self.fthr, self.istate, self.fstate,
                 self.theta, self.P, self.u_hist, self.y_hist, self.aux, self.x_hist, self.xf_hist,
                 self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
-                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, Rzp, rz, Rzz,
-                self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end, self.tile_theta,
+                self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
+                self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end, self.tile_theta,
                 self.tile_cov)
 
-    def least_squares(self) -> bool:
-        """True when the windows' instrument is the regressor (``stage1.least_squares``)."""
-        return K.least_squares(self.icfg, self.istate, self.wz, self.wphi, self.R, self.r,
-                               self.Rzp, self.rz, self.Rzz)
-
     def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
-        """Run the loop from ``start`` to the next event: (next index, return code). Least
-        squares runs on one set of window sums, copied back into Rzp, rz, Rzz after."""
-        shared = self.least_squares()
-        out = self.run_loop(u, y, start, self.state_arrays(shared), shared)
-        if shared:
-            self.Rzp[:], self.Rzz[:], self.rz[:] = self.R, self.R, self.r
-        return out
-
-    def run_loop(self, u: np.ndarray, y: np.ndarray, start: int, state: tuple,
-                 shared: bool) -> tuple[int, int]:
-        """The per-sample loop on ``state`` (``state_arrays(shared)``): the numba kernel."""
-        return K.kernel_for(len(self.theta))(u, y, start, state, shared)
+        """Run the loop from ``start`` to the next event: (next index, return code)."""
+        return K.advance(u, y, start, self.state_arrays())
 
     def feed(self, u: np.ndarray, y: np.ndarray) -> "CompiledZoneTracker":
         u = np.ascontiguousarray(u, dtype=float)

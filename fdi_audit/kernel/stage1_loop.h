@@ -1,7 +1,14 @@
-/* Stage 1's per-sample loop in plain C: a line-by-line port of fdi_audit/kernel/stage1.py
-   `advance` (same state arrays, same operations in the same order), so that bench/speed.py
-   can drive the same CompiledZoneTracker with it and compare speed on identical work; the
-   bench checks the results are bit-identical. Build: gcc -O2 -ffp-contract=off -shared -fPIC. */
+/* Stage 1's per-sample loop: estimator update (rls_step / iv_step), moving-window sums and
+   the enabled window tests, sample by sample, over a block of (u, y), on the numeric state of
+   a ZoneTracker packed into flat arrays (fdi_audit/kernel/tracker.py). It returns at the first
+   sample where something rare happens (the zone state changes, a zone is stuck for another
+   4 N samples, the tile buffer is full) or at the end of the block.
+
+   Every operation follows the order of the reference (pipeline.ZoneTracker with MovingWindow,
+   ZoneDetector and the estimators' *_step kernels, whose sums are those of
+   fdi_audit/sequential.py), so the results are the same to the last bit: compile without FMA
+   contraction (-ffp-contract=off) or fast-math. No allocation, no BLAS, no Python: the caller
+   (_stage1.c) checks every length once per call. Matrices are row-major, d x d. */
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -12,7 +19,7 @@ enum { WHITENESS, MEAN, ENERGY, TRACE, PARAMETER };
 enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT };
 enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED };
 enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR };
-#define DMAX 16
+#define DMAX 20  /* config.ModelConfig: na + nb <= 20 */
 /* every helper inlined, so the d = 4 copy of the loop has them unrolled (as numba's) */
 #define INLINE static inline __attribute__((always_inline))
 
@@ -278,22 +285,40 @@ INLINE int ensure_fit(int level, Fit *f) {
     return 1;
 }
 
-/* returns the next index; *code_out the return code (as stage1.advance / advance_least_squares) */
-INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,
-            const i64 *tests, const double *fthr, i64 *istate, double *fstate, double *theta, double *P,
-            double *u_hist, i64 nu, double *y_hist, i64 ny, const double *aux, double *x_hist,
-            double *xf_hist, double *yf_hist, double *uf_hist, i64 nuf, double *raw, i64 raw_size,
-            const i64 *offsets, const i64 *sizes, i64 *wcount, double *wphi, double *wz, double *wy,
-            double *weps, double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz,
-            double *fit_theta, double *fit_cov, double *fit_inv, i64 *tile_end, double *tile_theta,
-            double *tile_cov, int d, i64 *code_out, const int zphi) {
+/* The state arrays (CompiledZoneTracker.state_arrays) and their lengths. */
+typedef struct {
+    const i64 *icfg; const double *fcfg; const i64 *tests; const double *fthr;
+    i64 *istate; double *fstate; double *theta, *P;
+    double *u_hist; i64 nu; double *y_hist; i64 ny;
+    const double *aux; double *x_hist, *xf_hist, *yf_hist, *uf_hist; i64 nuf;
+    double *raw; i64 raw_size;  /* (raw_size, 2): (y, u) */
+    const i64 *offsets, *sizes; i64 *wcount;
+    double *wphi, *wz, *wy, *weps, *R, *r, *yy, *Rzp, *rz, *Rzz;
+    double *fit_theta, *fit_cov, *fit_inv; i64 *tile_end; double *tile_theta, *tile_cov;
+} State;
+
+/* Advance from sample index start of (u, y) (n samples each); returns the next index and sets
+   *code_out (BLOCK_END at the end of the block). eps_t: sizes[0] doubles of work. zphi (a
+   constant where this is inlined): z is phi in every sample, and the caller passes R, r, R for
+   Rzp, rz, Rzz. d is a constant in the d = 4 copy. */
+INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, const State *st, double *eps_t,
+                        int d, i64 *code_out, const int zphi) {
+    const i64 *icfg = st->icfg, *tests = st->tests, *offsets = st->offsets, *sizes = st->sizes;
+    const double *fcfg = st->fcfg, *fthr = st->fthr, *aux = st->aux;
+    i64 *istate = st->istate, *wcount = st->wcount, *tile_end = st->tile_end;
+    i64 nu = st->nu, ny = st->ny, nuf = st->nuf, raw_size = st->raw_size;
+    double *fstate = st->fstate, *theta = st->theta, *P = st->P, *u_hist = st->u_hist, *y_hist = st->y_hist;
+    double *x_hist = st->x_hist, *xf_hist = st->xf_hist, *yf_hist = st->yf_hist, *uf_hist = st->uf_hist;
+    double *raw = st->raw, *wphi = st->wphi, *wz = st->wz, *wy = st->wy, *weps = st->weps;
+    double *R = st->R, *r = st->r, *yy = st->yy, *Rzp = st->Rzp, *rz = st->rz, *Rzz = st->Rzz;
+    double *fit_theta = st->fit_theta, *fit_cov = st->fit_cov, *fit_inv = st->fit_inv;
+    double *tile_theta = st->tile_theta, *tile_cov = st->tile_cov;
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], first = icfg[FIRST];
     i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
     i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
     double forget = fcfg[FORGET];
     double phi[DMAX], z[DMAX], phi_w[DMAX], g[DMAX], h[DMAX], wtheta[DMAX];
     i64 size0 = sizes[0], off0 = offsets[0];
-    static double eps_t[1 << 20];  /* window 0 residuals in time order (N <= 2^20) */
     double sqrt_n0 = sqrt((double)size0);
     Fit fit = {istate, fstate, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, d};
     for (i64 idx = start; idx < n; idx++) {
@@ -446,27 +471,44 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     return n;
 }
 
-#define ADVANCE_PARAMS                                                                              \
-    const double *u, const double *y, i64 n, i64 start, const i64 *icfg, const double *fcfg,        \
-    const i64 *tests, const double *fthr, i64 *istate, double *fstate, double *theta, double *P,    \
-    double *u_hist, i64 nu, double *y_hist, i64 ny, const double *aux, double *x_hist,              \
-    double *xf_hist, double *yf_hist, double *uf_hist, i64 nuf, double *raw, i64 raw_size,          \
-    const i64 *offsets, const i64 *sizes, i64 *wcount, double *wphi, double *wz, double *wy,        \
-    double *weps, double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz,           \
-    double *fit_theta, double *fit_cov, double *fit_inv, i64 *tile_end, double *tile_theta,         \
-    double *tile_cov, int d, i64 *code_out
-#define ADVANCE_ARGS(dd)                                                                            \
-    u, y, n, start, icfg, fcfg, tests, fthr, istate, fstate, theta, P, u_hist, nu, y_hist, ny, aux, \
-    x_hist, xf_hist, yf_hist, uf_hist, nuf, raw, raw_size, offsets, sizes, wcount, wphi, wz, wy,    \
-    weps, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, tile_end, tile_theta, tile_cov, dd,  \
-    code_out
 
-/* as stage1.advance / advance4: a copy compiled for d = 4 (the presets' na = nb = 2) */
-i64 advance(ADVANCE_PARAMS) {
-    return d == 4 ? advance_impl(ADVANCE_ARGS(4), 0) : advance_impl(ADVANCE_ARGS(d), 0);
+/* stage1.advance: the d = 4 copy (the presets' na = nb = 2) has its small loops unrolled */
+static i64 advance(const double *u, const double *y, i64 n, i64 start, const State *st, double *eps_t,
+                   int d, i64 *code_out, int zphi) {
+    if (d == 4)
+        return zphi ? advance_impl(u, y, n, start, st, eps_t, 4, code_out, 1)
+                    : advance_impl(u, y, n, start, st, eps_t, 4, code_out, 0);
+    return zphi ? advance_impl(u, y, n, start, st, eps_t, d, code_out, 1)
+                : advance_impl(u, y, n, start, st, eps_t, d, code_out, 0);
 }
 
-/* the caller passes R, r, R for Rzp, rz, Rzz (stage1.advance with zphi) */
-i64 advance_least_squares(ADVANCE_PARAMS) {
-    return d == 4 ? advance_impl(ADVANCE_ARGS(4), 1) : advance_impl(ADVANCE_ARGS(d), 1);
+/* a[:n] and b[:n] hold the same doubles, bit for bit (a nan is never the same) */
+static int same_bits(const double *a, const double *b, i64 n) {
+    for (i64 i = 0; i < n; i++)
+        if (!(a[i] == b[i] && signbit(a[i]) == signbit(b[i]))) return 0;
+    return 1;
+}
+
+/* True when z is phi in every sample of the windows and will be in this call (least squares,
+   or IV before its auxiliary model, which only Python sets between calls): then Rzp = Rzz = R
+   and rz = r bit for bit, and the loop may keep one set of sums. total: the window rows. */
+static int least_squares(const State *st, i64 total, i64 scales, int d) {
+    i64 dd = scales * d * d;
+    return (st->icfg[KIND] == 0 || st->istate[HAS_AUX] == 0) && same_bits(st->wz, st->wphi, total * d) &&
+           same_bits(st->Rzp, st->R, dd) && same_bits(st->Rzz, st->R, dd) && same_bits(st->rz, st->r, scales * d);
+}
+
+/* advance on one set of sums when least_squares holds (copied into Rzp, rz, Rzz after) */
+static i64 advance_state(const double *u, const double *y, i64 n, i64 start, State *st, double *eps_t,
+                         i64 total, i64 scales, int d, i64 *code_out) {
+    if (!least_squares(st, total, scales, d)) return advance(u, y, n, start, st, eps_t, d, code_out, 0);
+    State one = *st;
+    one.Rzp = one.Rzz = st->R;
+    one.rz = st->r;
+    i64 next = advance(u, y, n, start, &one, eps_t, d, code_out, 1);
+    size_t dd = (size_t)(scales * d * d) * sizeof(double);
+    memcpy(st->Rzp, st->R, dd);
+    memcpy(st->Rzz, st->R, dd);
+    memcpy(st->rz, st->r, (size_t)(scales * d) * sizeof(double));
+    return next;
 }

@@ -1,0 +1,159 @@
+/* fdi_audit.kernel._stage1: stage 1's per-sample loop (stage1_loop.h) as a CPython extension,
+   built when the package is installed (hatch_build.py).
+
+   advance(u, y, start, state) takes the arrays through the buffer protocol, checks their
+   types and every length once per call (a wrong state is a ValueError, never a write out of
+   bounds), and runs the loop without the GIL: stage 2 runs in another thread meanwhile. */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include "stage1_loop.h"
+
+/* the state tuple (CompiledZoneTracker.state_arrays): name, 'f' float64 or 'i' int64, written */
+enum {
+    ICFG, FCFG, TESTS, FTHR, ISTATE, FSTATE, THETA, PMAT, U_HIST, Y_HIST, AUX, X_HIST, XF_HIST,
+    YF_HIST, UF_HIST, RAW, OFFSETS, SIZES, WCOUNT, WPHI, WZ, WY, WEPS, RSUM, RVEC, YY, RZP, RZ, RZZ,
+    FIT_THETA, FIT_COV, FIT_INV, TILE_END, TILE_THETA, TILE_COV, NSTATE
+};
+static const struct { const char *name; char kind; int written; } SLOTS[NSTATE] = {
+    {"icfg", 'i', 0}, {"fcfg", 'f', 0}, {"tests", 'i', 0}, {"fthr", 'f', 0}, {"istate", 'i', 1},
+    {"fstate", 'f', 1}, {"theta", 'f', 1}, {"P", 'f', 1}, {"u_hist", 'f', 1}, {"y_hist", 'f', 1},
+    {"aux", 'f', 0}, {"x_hist", 'f', 1}, {"xf_hist", 'f', 1}, {"yf_hist", 'f', 1}, {"uf_hist", 'f', 1},
+    {"raw", 'f', 1}, {"offsets", 'i', 0}, {"sizes", 'i', 0}, {"wcount", 'i', 1}, {"wphi", 'f', 1},
+    {"wz", 'f', 1}, {"wy", 'f', 1}, {"weps", 'f', 1}, {"R", 'f', 1}, {"r", 'f', 1}, {"yy", 'f', 1},
+    {"Rzp", 'f', 1}, {"rz", 'f', 1}, {"Rzz", 'f', 1}, {"fit_theta", 'f', 1}, {"fit_cov", 'f', 1},
+    {"fit_inv", 'f', 1}, {"tile_end", 'i', 1}, {"tile_theta", 'f', 1}, {"tile_cov", 'f', 1},
+};
+
+/* a C-contiguous buffer of 8-byte float64 ('f') or int64 ('i') items */
+static int get_array(PyObject *obj, Py_buffer *view, char kind, int written, const char *name) {
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (written ? PyBUF_WRITABLE : 0)) < 0) {
+        PyErr_Format(PyExc_ValueError, "stage-1 %s: not a C-contiguous%s array", name, written ? " writable" : "");
+        return -1;
+    }
+    const char *f = view->format ? view->format : "B";
+    int ok = view->itemsize == 8 && (kind == 'f' ? strcmp(f, "d") == 0
+                                                 : strcmp(f, "l") == 0 || strcmp(f, "q") == 0);
+    if (!ok) {
+        PyErr_Format(PyExc_ValueError, "stage-1 %s: must be %s, not format '%s'", name,
+                     kind == 'f' ? "float64" : "int64", f);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+#define LEN(i) ((i64)(v[i].len / 8))
+#define F64(i) ((double *)v[i].buf)
+#define I64(i) ((i64 *)v[i].buf)
+#define NEED(cond, what)                                                              \
+    do {                                                                              \
+        if (!(cond)) {                                                                \
+            PyErr_SetString(PyExc_ValueError, "stage-1 state does not fit: " what);   \
+            goto done;                                                                \
+        }                                                                             \
+    } while (0)
+
+static PyObject *py_advance(PyObject *self, PyObject *args) {
+    PyObject *u_obj, *y_obj, *state, *result = NULL;
+    Py_ssize_t start;
+    if (!PyArg_ParseTuple(args, "OOnO!:advance", &u_obj, &y_obj, &start, &PyTuple_Type, &state)) return NULL;
+    if (PyTuple_GET_SIZE(state) != NSTATE)
+        return PyErr_Format(PyExc_ValueError, "stage-1 state: %d arrays, not %zd", NSTATE, PyTuple_GET_SIZE(state));
+    Py_buffer v[NSTATE], bu, by;
+    int got = 0, got_u = 0, got_y = 0;
+    double *eps_t = NULL;
+    for (; got < NSTATE; got++)
+        if (get_array(PyTuple_GET_ITEM(state, got), &v[got], SLOTS[got].kind, SLOTS[got].written, SLOTS[got].name) < 0)
+            goto done;
+    if (get_array(u_obj, &bu, 'f', 0, "u") < 0) goto done;
+    got_u = 1;
+    if (get_array(y_obj, &by, 'f', 0, "y") < 0) goto done;
+    got_y = 1;
+
+    i64 n = (i64)(bu.len / 8), d = LEN(THETA);
+    NEED((i64)(by.len / 8) == n && 0 <= start && start <= n, "u and y differ in length or start is outside them");
+    NEED(1 <= d && d <= DMAX, "theta must hold 1 to 20 parameters");
+    NEED(LEN(ICFG) == 14 && LEN(FCFG) == 6 && LEN(ISTATE) == 11 && LEN(FSTATE) == 1, "icfg, fcfg, istate, fstate");
+    const i64 *icfg = I64(ICFG), *istate = I64(ISTATE);
+    i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], S = icfg[NSCALES], cap = icfg[TILE_CAP];
+    NEED(na >= 0 && nb >= 0 && nk >= 0 && na + nb == d, "na + nb must be the number of parameters");
+    NEED(LEN(PMAT) == d * d && LEN(FIT_COV) == d * d && LEN(FIT_INV) == d * d && LEN(FIT_THETA) == d &&
+         LEN(AUX) == d, "P, fit_cov, fit_inv, fit_theta, aux");
+    NEED(LEN(U_HIST) >= 1 && LEN(U_HIST) >= nk + nb && LEN(Y_HIST) >= 1 && LEN(Y_HIST) >= na, "u_hist, y_hist");
+    NEED(LEN(X_HIST) >= na && LEN(XF_HIST) >= na && LEN(YF_HIST) >= na && LEN(UF_HIST) >= na &&
+         LEN(UF_HIST) >= nb, "x_hist, xf_hist, yf_hist, uf_hist");
+    NEED(LEN(RAW) >= 2 && LEN(RAW) % 2 == 0 && istate[RAW_COUNT] >= 0, "raw");
+    NEED(S >= 1 && LEN(OFFSETS) == S && LEN(SIZES) == S && LEN(WCOUNT) == S && LEN(FTHR) == S && LEN(YY) == S &&
+         LEN(RSUM) == S * d * d && LEN(RZP) == S * d * d && LEN(RZZ) == S * d * d && LEN(RVEC) == S * d &&
+         LEN(RZ) == S * d, "the window sums");
+    i64 total = LEN(WY);
+    NEED(LEN(WEPS) == total && LEN(WPHI) == total * d && LEN(WZ) == total * d, "the window rows");
+    for (i64 s = 0; s < S; s++)
+        NEED(I64(SIZES)[s] >= 1 && I64(OFFSETS)[s] >= 0 && I64(OFFSETS)[s] <= total - I64(SIZES)[s] &&
+             I64(WCOUNT)[s] >= 0, "a window outside the window rows");
+    NEED(LEN(TESTS) == icfg[NTESTS], "tests");
+    NEED(icfg[WINDOW] >= 1 && 0 <= icfg[LAGS] && icfg[LAGS] < I64(SIZES)[0], "window, lags");
+    NEED(cap >= 1 && LEN(TILE_END) == cap && LEN(TILE_THETA) == cap * d && LEN(TILE_COV) == cap * d * d &&
+         0 <= istate[NTILES] && istate[NTILES] < cap, "the tile buffer");
+
+    eps_t = PyMem_RawMalloc((size_t)I64(SIZES)[0] * sizeof(double));
+    if (eps_t == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    State st = {
+        I64(ICFG), F64(FCFG), I64(TESTS), F64(FTHR), I64(ISTATE), F64(FSTATE), F64(THETA), F64(PMAT),
+        F64(U_HIST), LEN(U_HIST), F64(Y_HIST), LEN(Y_HIST), F64(AUX), F64(X_HIST), F64(XF_HIST), F64(YF_HIST),
+        F64(UF_HIST), LEN(UF_HIST), F64(RAW), LEN(RAW) / 2, I64(OFFSETS), I64(SIZES), I64(WCOUNT), F64(WPHI),
+        F64(WZ), F64(WY), F64(WEPS), F64(RSUM), F64(RVEC), F64(YY), F64(RZP), F64(RZ), F64(RZZ), F64(FIT_THETA),
+        F64(FIT_COV), F64(FIT_INV), I64(TILE_END), F64(TILE_THETA), F64(TILE_COV),
+    };
+    i64 next, code;
+    Py_BEGIN_ALLOW_THREADS
+    next = advance_state((const double *)bu.buf, (const double *)by.buf, n, start, &st, eps_t, total, S, (int)d, &code);
+    Py_END_ALLOW_THREADS
+    result = Py_BuildValue("(LL)", (long long)next, (long long)code);
+done:
+    PyMem_RawFree(eps_t);
+    for (int i = 0; i < got; i++) PyBuffer_Release(&v[i]);
+    if (got_u) PyBuffer_Release(&bu);
+    if (got_y) PyBuffer_Release(&by);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"advance", py_advance, METH_VARARGS,
+     "advance(u, y, start, state) -> (next index, return code)\n\n"
+     "Run stage 1 from sample index start of the block (u, y) (float64, shape (n,)) to the next\n"
+     "event or the end of the block, updating state (the tuple of arrays of\n"
+     "CompiledZoneTracker.state_arrays) in place. Mirrors ZoneTracker.update + ZoneDetector.update\n"
+     "+ the tile branch of ZoneTracker.step_zones, bit for bit. Releases the GIL."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_stage1",
+                                    "Stage 1's per-sample loop in C; the slot and return-code constants "
+                                    "of its state arrays.", -1, methods};
+
+PyMODINIT_FUNC PyInit__stage1(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL) return NULL;
+    static const struct { const char *name; long value; } constants[] = {
+        {"BLOCK_END", BLOCK_END}, {"CONVERGED", CONVERGED}, {"ENTERED", ENTERED}, {"TILES_FULL", TILES_FULL},
+        {"STUCK", STUCK}, {"K", K}, {"STATE", STATE}, {"TILE_ORIGIN", TILE_ORIGIN}, {"RAW_COUNT", RAW_COUNT},
+        {"HAS_AUX", HAS_AUX}, {"EVENT_K", EVENT_K}, {"FAILED", FAILED}, {"NTILES", NTILES}, {"FIT_OK", FIT_OK},
+        {"FIT_LEVEL", FIT_LEVEL}, {"RESET_AT", RESET_AT}, {"NA", NA}, {"NB", NB}, {"NK", NK}, {"FIRST", FIRST},
+        {"KIND", KIND}, {"PREFILTER", PREFILTER}, {"WINDOW", WINDOW}, {"LAGS", LAGS}, {"NSCALES", NSCALES},
+        {"ENERGY_ABS", ENERGY_ABS}, {"TRACE_ABS", TRACE_ABS}, {"NTESTS", NTESTS}, {"TILE_CAP", TILE_CAP},
+        {"FIT_NEED", FIT_NEED}, {"FORGET", FORGET}, {"WHITE_Z", WHITE_Z}, {"MEAN_Z", MEAN_Z},
+        {"ENERGY_THR", ENERGY_THR}, {"TRACE_THR", TRACE_THR}, {"ENERGY_FACTOR", ENERGY_FACTOR},
+        {"MAX_DIM", DMAX},
+    };
+    for (size_t i = 0; i < sizeof constants / sizeof constants[0]; i++)
+        if (PyModule_AddIntConstant(m, constants[i].name, constants[i].value) < 0) {
+            Py_DECREF(m);
+            return NULL;
+        }
+    return m;
+}

@@ -1,0 +1,57 @@
+"""Hatchling build hook: compile stage 1's C loop (fdi_audit/kernel/_stage1.c) into the
+extension module ``fdi_audit.kernel._stage1`` when the wheel is built, so nothing compiles
+when fdi-audit runs. setuptools' build_ext finds this Python's compiler, flags and headers.
+
+A wheel gets the module from a temporary folder and a platform tag; an editable install
+gets it next to the sources (renamed into place: a running process keeps the file it has)."""
+
+import os
+import shutil
+import sysconfig
+import tempfile
+
+from hatchling.builders.hooks.plugin.interface import BuildHookInterface
+
+NAME = "fdi_audit.kernel._stage1"
+SOURCE = os.path.join("fdi_audit", "kernel", "_stage1.c")
+DEPENDS = [os.path.join("fdi_audit", "kernel", "stage1_loop.h")]
+# -ffp-contract=off: no fused multiply-add, so every product and sum is rounded as in numpy's
+# reference tracker (bit-identical results); -O2 after Python's own -O3 wins
+FLAGS = ["-O2", "-ffp-contract=off"]
+
+
+def build_extension(root: str, out: str) -> str:
+    """Compile the module into ``out``; returns the path of the built file."""
+    from setuptools import Distribution, Extension
+
+    ext = Extension(NAME, [SOURCE], depends=DEPENDS, extra_compile_args=FLAGS)
+    dist = Distribution({"name": "fdi-audit", "ext_modules": [ext], "script_name": "hatch_build.py"})
+    cmd = dist.get_command_obj("build_ext")
+    cmd.build_lib, cmd.build_temp, cmd.force = out, os.path.join(out, "temp"), True
+    cwd = os.getcwd()
+    os.chdir(root)  # build_ext takes the sources relative to the project
+    try:
+        cmd.ensure_finalized()
+        cmd.run()
+    finally:
+        os.chdir(cwd)
+    return cmd.get_ext_fullpath(NAME)
+
+
+class CustomBuildHook(BuildHookInterface):
+    def initialize(self, version: str, build_data: dict) -> None:
+        self.tmp = tempfile.mkdtemp(prefix="fdi-audit-build-")
+        built = build_extension(self.root, self.tmp)
+        relative = "fdi_audit/kernel/_stage1" + sysconfig.get_config_var("EXT_SUFFIX")
+        if version == "editable":
+            target = os.path.join(self.root, *relative.split("/"))
+            shutil.copyfile(built, target + ".new")
+            os.chmod(target + ".new", 0o755)
+            os.replace(target + ".new", target)
+        else:
+            build_data["force_include"][built] = relative
+        build_data["pure_python"] = False
+        build_data["infer_tag"] = True  # cp311-cp311-linux_x86_64, not py3-none-any
+
+    def finalize(self, version: str, build_data: dict, artifact_path: str) -> None:
+        shutil.rmtree(self.tmp, ignore_errors=True)
