@@ -2,10 +2,33 @@
 
 Implements and extends Srinivasan & Batur (1994): recursive ARX identification,
 moving-window transition-zone detection and decision-directed clustering.
+
+    from fdi_audit import Config, analyze, read_log
+
+See ``fdi_audit.api`` for ``analyze`` and its result objects. The names below load on
+first use, so ``fdi-audit --help`` imports none of numpy, scipy or sqlalchemy.
 """
+
+import importlib
 
 __version__ = "0.1.0"
 
 from fdi_audit.kernel import prepare_numba_cache as _prepare_numba_cache
 
 _prepare_numba_cache()  # before any module of ours imports numba (issue 14, defect 12)
+
+#: public name -> the module that defines it
+_API = {"analyze": "fdi_audit.api", "Config": "fdi_audit.config", "load_config": "fdi_audit.config",
+        "read_log": "fdi_audit.logs", "LogData": "fdi_audit.logs",
+        "AnalysisResult": "fdi_audit.analysis", "LogResult": "fdi_audit.analysis",
+        "Segment": "fdi_audit.stage2", "ClusterState": "fdi_audit.clustering",
+        "Registry": "fdi_audit.registry", "simulate": "fdi_audit.sim", "parse_schedule": "fdi_audit.sim",
+        "FdiAuditError": "fdi_audit.errors"}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    if name in _API:
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module 'fdi_audit' has no attribute {name!r}")

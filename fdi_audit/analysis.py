@@ -12,7 +12,7 @@ from typing import Callable
 
 from fdi_audit.clustering import ClusterState, DecisionDirectedClusterer
 from fdi_audit.config import Config
-from fdi_audit.errors import LogDataError
+from fdi_audit.errors import LogDataError, SelectorError
 from fdi_audit.logs import LogData, feed_log, read_log, stream_log
 from fdi_audit.pipeline import Segment, Stretch, check_samples, excitation_monitor, make_tracker, min_samples, unexcited_reach
 from fdi_audit.settling import Collector, Settler
@@ -29,6 +29,11 @@ class Selectors:
     output: str = "y"
     time_unit: str = "s"
     sample_time: float | None = None
+
+    def __post_init__(self):
+        if self.input.strip() == self.output.strip():
+            raise SelectorError(f"--input and --output both pick {self.input!r}; the input u and output y must "
+                                "be different columns or fields (see `fdi-audit inspect`)")
 
 
 @dataclass

@@ -9,6 +9,7 @@ import inspect
 import json
 import os
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -40,11 +41,7 @@ StartPresetOption = Annotated[str, typer.Option(help="Starting configuration: de
 
 def selectors_of(time: str, input_: str, output_: str, time_unit: str, sample_time: float | None):
     from fdi_audit.analysis import Selectors
-    from fdi_audit.errors import SelectorError
 
-    if input_.strip() == output_.strip():
-        raise SelectorError(f"--input and --output both pick {input_!r}; the input u and output y must be "
-                            "different columns or fields (see `fdi-audit inspect`)")
     return Selectors(None if time.lower() == "none" else time, input_, output_, time_unit, sample_time)
 
 
@@ -240,16 +237,16 @@ def analyze(
     cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests)
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
+    from fdi_audit.api import analyze as analyze_logs
     from fdi_audit.registry import Registry
-    from fdi_audit.registry.persist import analyze_with_registry
     from fdi_audit.report.json_report import analysis_to_json
     from fdi_audit.report.outputs import write_with_progress
     from fdi_audit.report.tables import cluster_seen, console, log_callback, print_summary, progress_bar
 
     with progress_bar(quiet) as bar, Registry(registry) as reg:
-        result = analyze_with_registry([str(p) for p in logs], cfg, reg, system, selectors, force=force,
-                                       progress=log_callback(bar, len(logs)),
-                                       arrays=plot is not None or annotate is not None)
+        result = analyze_logs(logs, cfg, registry=reg, system=system, force=force, **asdict(selectors),
+                              keep_samples=plot is not None or annotate is not None,
+                              progress=log_callback(bar, len(logs)))
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:
             typer.echo(f"fdi-audit: warning: {w}", err=True)
