@@ -11,7 +11,7 @@
 - with --end-to-end N: a CSV of N samples (the same tiled log, t = k 0.02 s, floats in
   repr form), numpy.loadtxt on it, reading it alone (the streamed reader into a sink that
   drops the samples), and `fdi-audit analyze FILE --json` as a subprocess with a fresh
-  --registry (default and paper preset; two logs with --jobs 1 and 2): wall time and peak
+  --registry (default and paper preset; and two logs): wall time and peak
   RSS of the child (/usr/bin/time -v: the largest process of the tree).
 
 The logs: the servo simulator's four conditions (nominal, a, b, c; 40 dB SNR), 80 000
@@ -118,26 +118,6 @@ def child_rss(samples: int, preset: str) -> dict:
             "input_arrays_mb": (u.nbytes + y.nbytes) / 2**20}
 
 
-def _stage1_of(log, config):
-    from fdi_audit.pipeline import run_stage1
-
-    return run_stage1(log[0], log[1], config)
-
-
-def bench_jobs(samples: int) -> None:
-    """How ``map_stage1`` (the stage 1 of ``analyze --jobs N``) scales: 4 logs."""
-    from fdi_audit.config import load_config
-    from fdi_audit.pipeline import map_stage1
-
-    cfg = load_config(preset="paper")
-    logs = [make_log(samples) for _ in range(4)]
-    total = sum(len(y) for _, y in logs)
-    for jobs in (1, 2, 4):
-        print(f"map_stage1, 4 logs x {samples} samples, paper preset, jobs={jobs}: "
-              f"{rate(lambda: map_stage1(_stage1_of, logs, cfg, jobs), total):,.0f} samples/s "
-              f"({os.cpu_count()} CPUs; includes process start and pickling)")
-
-
 def write_big_csv(path: str, samples: int) -> None:
     """The tiled simulated log as a CSV with header t,u,y (``logs.write_csv``'s format)."""
     u, y = make_log(samples)
@@ -164,7 +144,7 @@ def timed_child(argv: list[str]) -> tuple[float, float, str]:
 
 def read_only(path: str) -> None:
     """Stream ``path`` through the CSV reader into a sink that drops the samples."""
-    from fdi_audit.logs.csv_stream import stream_csv
+    from fdi_audit.logs.csv_reader import stream_csv
     from fdi_audit.logs.stream_align import NullSink
 
     stream_csv(path, NullSink)
@@ -173,19 +153,20 @@ def read_only(path: str) -> None:
 def stages(path: str, preset: str) -> None:
     """Print the seconds of: streamed read + stage 1 alone, stage 2 alone on its stretches,
     and both together as ``analyze`` runs them (stage 2 in a thread beside stage 1), JSON."""
-    from fdi_audit.analysis import Selectors, stage1_of, stages_together
+    from fdi_audit.analysis import PieceStage1, analyze
     from fdi_audit.clustering import DecisionDirectedClusterer
     from fdi_audit.config import load_config
+    from fdi_audit.logs import stream_log
     from fdi_audit.pipeline import classify
 
     cfg = load_config(preset=preset)
     t = time.perf_counter()
-    (log, stretches), = stage1_of([path], Selectors(), cfg)
+    stretches = stream_log(path, lambda: PieceStage1(cfg, path))[1].finish().stretches
     t1 = time.perf_counter()
     classify([stretches], DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
     t2 = time.perf_counter()
     del stretches
-    stages_together([path], Selectors(), cfg, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[1].finish()
+    analyze([path], cfg)
     t3 = time.perf_counter()
     print(json.dumps({"stage1": t1 - t, "stage2": t2 - t1, "together": t3 - t2}))
 
@@ -225,11 +206,9 @@ def bench_end_to_end(samples: int, repeat: int = 3) -> None:
             runs[f"  in-process, {preset}: read + stage 1 alone"] = [(info["stage1"], None)]
             runs[f"  in-process, {preset}: stage 2 alone"] = [(info["stage2"], None)]
             runs[f"  in-process, {preset}: both, stage 2 beside stage 1"] = [(info["together"], None)]
-        for jobs in (1, 2):
-            reg = os.path.join(tmp, f"jobs{jobs}.sqlite")
-            runs[f"fdi-audit analyze 2 logs --jobs {jobs}, paper preset"] = [
-                timed_child([*cli, "analyze", *paths, "--json", "--registry", reg,
-                             "--preset", "paper", "--jobs", str(jobs)])[:2]]
+        runs["fdi-audit analyze 2 logs, paper preset"] = [
+            timed_child([*cli, "analyze", *paths, "--json", "--registry", os.path.join(tmp, "two.sqlite"),
+                         "--preset", "paper"])[:2]]
     print(f"end to end, CSV of {samples} samples ({size:.0f} MB), {os.cpu_count()} CPUs; "
           f"median (min-max) of {repeat} alternating runs where there are several")
     print(f"{'what':62s} {'seconds':>18s} {'peak RSS MB':>12s}")
@@ -245,7 +224,6 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, nargs="+", default=[1_000_000, 10_000_000])
     ap.add_argument("--reference", type=int, default=20_000, help="samples for the slow reference")
-    ap.add_argument("--jobs-only", action="store_true", help="only the --jobs scaling")
     ap.add_argument("--end-to-end", type=int, metavar="SAMPLES",
                     help="only the end-to-end CSV analyze against numpy.loadtxt, on SAMPLES")
     ap.add_argument("--child", nargs=2, metavar=("SAMPLES", "PRESET"), help=argparse.SUPPRESS)
@@ -256,9 +234,6 @@ def main() -> None:
     from fdi_audit.config import load_config
     from fdi_audit.pipeline import run_stage1
 
-    if args.jobs_only:
-        bench_jobs(min(args.samples))
-        return
     if args.end_to_end:
         bench_end_to_end(args.end_to_end)
         return
@@ -280,7 +255,6 @@ def main() -> None:
     print(f"{'what':55s} {'samples':>10s} {'samples/s':>12s}")
     for name, n, r in rows:
         print(f"{name:55s} {n:>10d} {'' if r is None else f'{r:12,.0f}':>12s}")
-    bench_jobs(min(args.samples))
     biggest = max(args.samples)
     for preset in ("paper", "default"):
         out = subprocess.run([sys.executable, __file__, "--child", str(biggest), preset],
