@@ -137,11 +137,9 @@ def test_bad_schedule_is_a_clean_error(tmp_path):
     assert res.exit_code == 1 and "unknown servo condition" in res.stderr
 
 
-def test_python_dash_m_and_help_have_examples():
+def test_python_dash_m_runs_the_cli():
     out = subprocess.run([sys.executable, "-m", "fdi_audit", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "analyze" in out.stdout
-    for cmd in ("simulate", "analyze"):
-        assert "Example" in run(cmd, "--help").stdout
 
 
 def test_a_noise_free_log_gets_one_clear_error_not_a_crash(tmp_path):

@@ -317,7 +317,7 @@ def as_nobody():
 def test_defect_12_numba_modules_load_for_a_user_who_cannot_write_the_cache(as_nobody):
     """numba refused to load any ``cache=True`` module: 'cannot cache function '_dot': no
     locator available'. Importing them compiles nothing, so this is quick."""
-    out = as_nobody("import os, fdi_audit.kernel._stage1, fdi_audit.logs.csv_kernels, "
+    out = as_nobody("import os, fdi_audit.kernel._stage1, "
                     "fdi_audit.logs.mcap_kernels; print(os.environ['NUMBA_CACHE_DIR'])")
     assert out.returncode == 0, out.stderr[-2000:]
     chosen = Path(out.stdout.strip())
@@ -420,8 +420,8 @@ def test_defect_23_clustering_loads_from_several_threads_at_once():
 
 
 def test_defect_23_help_imports_neither_clustering_nor_numba():
-    code = ("import sys; from fdi_audit.cli import app; "
-            "print(sorted(m for m in ('numba', 'fdi_audit.clustering', 'rich', 'numpy') if m in sys.modules))")
+    code = ("import sys; from fdi_audit.cli import app; print(sorted(m for m in ('numba', 'fdi_audit.clustering', "
+            "'rich', 'numpy', 'scipy', 'sqlalchemy', 'pyarrow') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
 

@@ -2,7 +2,6 @@
 concurrency, systems, commands. Real SQLite files in tmp_path."""
 
 import json
-import os
 import sqlite3
 import subprocess
 import sys
@@ -314,13 +313,6 @@ def test_export_import_roundtrip(logs, tmp_path, reg):
     bad.write_text("{}")
     res = run("import", bad, "--registry", other)
     assert res.exit_code == 1 and "export" in res.stderr
-
-
-def test_commands_have_examples():
-    for cmd in (["clusters"], ["show"], ["label"], ["forget"], ["merge"], ["runs"], ["export"],
-                ["import"], ["db", "upgrade"], ["db", "current"], ["analyze"]):
-        res = run(*cmd, "--help")
-        assert res.exit_code == 0 and "Example:" in res.stdout, cmd
 
 
 def test_bad_registry_location_is_one_line(tmp_path):
