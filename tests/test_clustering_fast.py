@@ -262,3 +262,27 @@ def test_factors_planned_ahead_are_the_factors_of_each_r0_alone(stage1, monkeypa
     assert_same_clusterers(fast, ref)
     joins = sum(c.count - 1 for c in fast.clusters)
     assert checked and len(single) < joins / 5, (len(single), joins)
+
+
+def test_stacked_excess_over_clusters_of_other_logs_equals_the_reference(monkeypatch):
+    """Q to clusters with no member from the pattern's log adds the excess of its covariance
+    over each cluster's R0, for all such clusters at once; bit for bit the reference's, also
+    where the excess has zero eigenvalues (a cluster whose R0 is the pattern's covariance:
+    those are made one by one)."""
+    from fdi_audit.clustering import ClusterState, ddc
+
+    rng = np.random.default_rng(8)
+    covs = random_covariances(rng, 40) + 1e-3 * np.eye(4)
+    clusters = [ClusterState(k + 1, rng.normal(size=4), covs[k] * rng.uniform(0.5, 2), covs[k + 20], 3)
+                for k in range(9)]
+    one_by_one = []
+    original = ddc.excess
+    monkeypatch.setattr(ddc, "excess", lambda *a: one_by_one.append(1) or original(*a))
+    fast = DecisionDirectedClusterer(ClusteringConfig(), 4, clusters)
+    ref = ReferenceClusterer(ClusteringConfig(), 4, clusters)
+    for i in range(20):
+        x, cov = rng.normal(size=4), covs[20 + i % 12]  # some are a cluster's R0 exactly
+        fast.set_source(("log", 0)), ref.set_source(("log", 0))
+        (a, q), (b, r) = fast.nearest(x, cov), ref.nearest(x, cov)
+        assert a.id == b.id and same_bits(q, r)
+    assert 0 < len(one_by_one) < 20

@@ -163,11 +163,37 @@ class DecisionDirectedClusterer:
         """The clusters' covariances ``metrics`` (K, d, d) with ``metric``'s excess of
         ``cov`` added in the ``missing_rows`` (in a copy if ``copy`` and there are any)."""
         missing = self.missing_rows()
-        if missing and copy:
+        if not missing:
+            return metrics
+        if copy:
             metrics = metrics.copy()
-        for i in missing:
-            metrics[i] = self.metric(self.clusters[i], cov)
+        metrics[missing] += self.excesses(missing, cov)
         return metrics
+
+    def excesses(self, rows: list[int], cov: np.ndarray) -> np.ndarray:
+        """``excess`` of ``cov`` (d, d) over the R0 of each cluster in the stacked ``rows``
+        (n, d, d), by stacked products and one stacked eigh: the same BLAS and LAPACK calls
+        per matrix as one by one. Where an eigenvalue is zero, np.maximum's choice between
+        -0.0 and 0.0 may differ between a stack and a vector, so those are made one by one."""
+        r0, L, Linv = self.stacked_factors(rows)
+        W = Linv @ (cov - r0) @ Linv.transpose(0, 2, 1)
+        w, V = np.linalg.eigh((W + W.transpose(0, 2, 1)) / 2)
+        out = L @ ((V * np.maximum(w, 0.0)[:, None, :]) @ V.transpose(0, 2, 1)) @ L.transpose(0, 2, 1)
+        for i in np.flatnonzero((w == 0).any(axis=1)).tolist():
+            out[i] = excess(cov, r0[i], (L[i], Linv[i]))
+        return out
+
+    def stacked_factors(self, rows: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """R0, L and L^-1 (n, d, d) of the clusters in the stacked ``rows`` (``factors_of``),
+        kept while their R0s stay."""
+        clusters = [self.clusters[i] for i in rows]
+        kept = self.stack.factors.get(tuple(rows))
+        if kept is None or any(c.r0 is not r for c, r in zip(clusters, kept[0])):
+            factors = [self.factors_of(c) for c in clusters]
+            kept = ([c.r0 for c in clusters], np.array([c.r0 for c in clusters]),
+                    np.array([f[0] for f in factors]), np.array([f[1] for f in factors]))
+            self.stack.factors[tuple(rows)] = kept
+        return kept[1:]
 
     def smallest(self, q: list[float]) -> tuple[ClusterState | None, float]:
         """The cluster with the smallest of the distances ``q`` (one per cluster) and that
@@ -399,13 +425,15 @@ class DecisionDirectedClusterer:
 class StackedClusters:
     """The clusters' means (K, d) and covariances (K, d, d) as rows of two arrays, for the
     batched search of ``nearest``. ``missing``: per source, the rows of clusters that have no
-    member from it yet (kept by the clusterer)."""
+    member from it yet; ``factors``: see ``DecisionDirectedClusterer.stacked_factors`` (both
+    kept by the clusterer)."""
 
     def __init__(self, clusters: list[ClusterState]):
         self.row = {c.id: i for i, c in enumerate(clusters)}
         self.means = np.array([c.mean for c in clusters])
         self.covariances = np.array([c.covariance for c in clusters])
         self.missing: dict[Hashable, list[int]] = {}
+        self.factors: dict[tuple, tuple] = {}  # rows -> their R0s, stacked with L and L^-1
 
     def update(self, cluster: ClusterState) -> None:
         """Copy a changed cluster's mean and covariance into its rows."""
