@@ -1,8 +1,8 @@
-"""CSV fast-path reading speed, alone and beside a GIL-holding thread (by hand, never in the tests):
+"""CSV source reading speed, alone and beside a GIL-holding thread (by hand, never in the tests):
 
     PYTHONPATH=$PWD python bench/csv_parse.py [FILE] [--block-bytes N] [--busy-only | --alone-only]
 
-Times ``list(csv_fast.blocks(p, csv_fast.sniff(p, "t", "u", "y", None)))`` on FILE (default
+Times every block of ``csv_source.CsvSource(FILE).blocks()`` (pyarrow parses, checks, sha256) on FILE (default
 /tmp/big10m.csv, header t,u,y): once alone, then once in a thread while the main thread runs
 a pure-Python busy loop (``sum(range(1000))`` until the read is done), which holds the GIL
 except at the interpreter's switch interval (5 ms). A reader that needs the GIL often per
@@ -18,12 +18,11 @@ import threading
 import time
 from pathlib import Path
 
-from fdi_audit.logs import csv_fast
+from fdi_audit.logs.csv_source import BLOCK_BYTES, CsvSource
 
 
 def read(path: Path, block_bytes: int) -> int:
-    layout = csv_fast.sniff(path, "t", "u", "y", None)
-    return sum(len(y) for _, _, y in csv_fast.blocks(path, layout, block_bytes))
+    return sum(len(y) for _, _, y in CsvSource(path, block_bytes=block_bytes).blocks())
 
 
 def timed(path: Path, block_bytes: int) -> tuple[float, float, int]:
@@ -54,7 +53,7 @@ def beside_busy_thread(path: Path, block_bytes: int) -> tuple[float, float, int,
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("file", nargs="?", default="/tmp/big10m.csv", type=Path)
-    ap.add_argument("--block-bytes", type=int, default=csv_fast.BLOCK_BYTES)
+    ap.add_argument("--block-bytes", type=int, default=BLOCK_BYTES)
     ap.add_argument("--busy-only", action="store_true")
     ap.add_argument("--alone-only", action="store_true")
     a = ap.parse_args()

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fdi_audit.errors import FdiAuditError, LogReadError
-from fdi_audit.logs import csv_reader, read_log
+from fdi_audit.logs import csv_source, read_log
 
 
 def write(tmp_path, text, name="run.csv", encoding="utf-8"):
@@ -64,11 +64,12 @@ def test_no_header_column_numbers(tmp_path):
 def test_block_parsing_matches(tmp_path, monkeypatch):
     p = write(tmp_path, "t,u,y\n" + rows(1000))
     whole = read_log(p)
-    monkeypatch.setattr(csv_reader, "BLOCK", 7)
+    monkeypatch.setattr(csv_source, "BLOCK_BYTES", 64)
     blocks = read_log(p)
     assert np.array_equal(whole.u, blocks.u) and np.array_equal(whole.y, blocks.y)
-    bad = write(tmp_path, "t,u,y\n" + rows(30) + "0.6,x,1\n", "bad.csv")
-    with pytest.raises(FdiAuditError, match="data row 31"):
+    assert np.array_equal(whole.t, blocks.t)
+    bad = write(tmp_path, "t,u,y\n" + rows(30) + "# a comment\n\n0.6,x,1\n", "bad.csv")
+    with pytest.raises(FdiAuditError, match=r"data row 31 \(line 34\)"):
         read_log(bad)
 
 

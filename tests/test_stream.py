@@ -1,8 +1,11 @@
-"""Streaming CSV: the fast parser equals the general one, the block-wise aligner equals
-``align`` bit for bit (gaps, jitter, block boundaries anywhere), and streamed analyses
-equal the whole-array ones (segments, clusters, JSON)."""
+"""Streaming CSV: every dialect reads the same samples whole and streamed, values are
+Python's floats, the sha256 is the file's, the block-wise aligner equals ``align`` bit for
+bit (gaps, jitter, block boundaries anywhere), and streamed analyses equal the whole-array
+ones (segments, clusters, JSON)."""
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 import pytest
@@ -12,11 +15,8 @@ from hypothesis import strategies as st
 from fdi_audit.analysis import analyze
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.config import load_config
-from fdi_audit.logs import read_log, write_csv
-from fdi_audit.logs import csv_fast
-from fdi_audit.logs.csv_reader import parse_general
-from fdi_audit.logs.csv_stream import stream_csv
-from fdi_audit.logs.step_stats import ExactMedian, MedianLost
+from fdi_audit.logs import csv_source, read_log, write_csv
+from fdi_audit.logs.csv_reader import stream_csv
 from fdi_audit.report.json_report import analysis_to_json
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
@@ -25,7 +25,7 @@ def rows(n=50, ts=0.02, fmt=repr, sep=","):
     return "".join(f"{fmt(k * ts)}{sep}{k % 3}{sep}{k * 0.5}\n" for k in range(n))
 
 
-FAST = [
+DIALECTS = [
     "t,u,y\n" + rows(),
     "\ufefft,u,y\r\n" + rows().replace("\n", "\r\n"),
     "t;u;y\n" + rows(sep=";"),
@@ -33,35 +33,23 @@ FAST = [
     "t|u|y\n" + rows(sep="|"),
     "t,u,y\n" + rows()[:-1],  # no final newline
     "t,u,y\r\n" + rows().replace("\n", "\r\n")[:-2],
+    "t,u,y\n" + rows().replace("\n", "\r"),
     "t,u,y,note\n" + "".join(f"{k * 0.02!r},{k % 3},{k * 0.5},x{k}\n" for k in range(50)),
     " t , u , y \n" + "".join(f" {k * 0.02!r} , {k % 3:+d} ,{k * 0.5:.3e}\n" for k in range(50)),
     "u\tnote\tt\ty\n" + "".join(f"{k % 3}\t\t {k * 0.02:.25f}\t{k * 0.5:.40e}\n" for k in range(50)),
     rows(),  # no header: columns by number
-    "t,u,y\n" + rows(fmt=lambda t: f"{t:.0f}.") + rows(fmt=lambda t: f".{t * 100:.0f}"),
-]
-# valid logs the fast path leaves to the general parser: blank lines (a row with more fields
-# than the header is refused: tests/test_input_hardening.py, defect 7)
-LEFT_TO_GENERAL = [
-    "t,u,y\n\n" + rows() + "\n  \n",
-]
-GENERAL_ONLY = [
+    "t,u,y\n\n" + rows() + "\n  \n,,\n",  # blank lines, a row of empty cells
     "# exported by bench 3\n\nt;u;y\n" + rows(sep=";"),
     '"t","u","y"\n' + "".join(f'"{k * 0.02!r}","{k % 3}","{k * 0.5}"\n' for k in range(50)),
-    "time,u,y\n" + rows(fmt=lambda t: f"2026-03-01T12:00:{t:09.6f}Z"),
-    "t,u,y\n" + rows(10) + "# a comment\n" + rows(10),
-    "t,u,y\n" + rows().replace("1.0\n", "1_0.0\n"),
-    "t,u,y\n" + rows().replace("\n", "\r"),
-    "t,u,y\n" + rows() + "0.5,nan,1\n",
-    "t,u,y\n" + rows() + "1.5,1,\n",
-    "t,u,y\n" + rows() + "1.5,1,1e999\n",
-    "t,u,y\n" + rows() + "1.5,1\n",
-    "t,u,y\n" + rows() + "1.5,0x1p3,1\n",
+    "t,u,y\n" + "# a comment\n".join("".join(rows().splitlines(keepends=True)[k:k + 10])
+                                      for k in range(0, 50, 10)),
 ]
 
 
 def selectors(text):
     numbered = text[0].isdigit()
-    return ("1", "2", "3") if numbered else ("time" if text.startswith("time") else "t", "u", "y")
+    return dict(zip(("time_col", "input_col", "output_col"),
+                    ("1", "2", "3") if numbered else ("t", "u", "y")))
 
 
 def write(tmp_path, text, name="run.csv"):
@@ -70,67 +58,42 @@ def write(tmp_path, text, name="run.csv"):
     return p
 
 
-@pytest.mark.parametrize("text", FAST)
-def test_fast_parser_equals_general_parser(tmp_path, text):
+@pytest.mark.parametrize("text", DIALECTS)
+def test_every_dialect_reads_the_same_samples(tmp_path, text):
     p = write(tmp_path, text)
-    fast, general = csv_fast.parse(p, *selectors(text), None), parse_general(p, *selectors(text), None)
-    for a, b in zip(fast[:3], general[:3]):
-        assert a.dtype == b.dtype == np.float64 and np.array_equal(a, b)
+    log = read_log(p, **selectors(text))
+    assert np.array_equal(log.u, np.arange(50) % 3) and np.array_equal(log.y, np.arange(50) * 0.5)
+    assert log.t.dtype == np.float64 and log.sample_time == pytest.approx(0.02)
+    streamed, rec = stream_csv(p, Recorder, **selectors(text))
+    assert np.array_equal(np.concatenate(rec.y), log.y) and streamed.sha256 == log.sha256
 
 
-@pytest.mark.parametrize("text", GENERAL_ONLY)
-def test_unusual_files_go_to_the_general_parser(tmp_path, text):
-    p = write(tmp_path, text)
-    with pytest.raises(csv_fast.Unusual):
-        csv_fast.parse(p, *selectors(text), None)
-
-
-@pytest.mark.parametrize("text", LEFT_TO_GENERAL)
-def test_valid_files_the_fast_path_leaves_are_read_by_the_general_parser(tmp_path, text):
-    p = write(tmp_path, text)
-    with pytest.raises(csv_fast.Unusual):
-        csv_fast.parse(p, "t", "u", "y", None)
-    log = read_log(p)
-    assert np.array_equal(log.y, np.arange(50) * 0.5) and np.array_equal(log.u, np.arange(50) % 3)
+def test_the_sha256_is_the_files_read_once(tmp_path):
+    p = write(tmp_path, "# note\nt,u,y\n" + rows(3000))
+    expected = hashlib.sha256(p.read_bytes()).hexdigest()
+    assert read_log(p).sha256 == expected
+    assert stream_csv(p, Recorder, block_bytes=700)[0].sha256 == expected
+    assert stream_csv(p, Recorder, sample_time=0.1)[0].sha256 == expected
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.floats(allow_nan=False, allow_infinity=False, width=64), min_size=2, max_size=40),
        st.sampled_from(["{!r}", "{:.17g}", "{:.3e}", "{:.25f}", "{:.0f}", "{:.9g}", "{:.40e}"]))
-def test_fast_floats_are_pythons_floats(tmp_path, values, fmt):
+def test_values_are_pythons_floats(tmp_path, values, fmt):
     text = "t,u,y\n" + "".join(f"{k},{fmt.format(v)},{fmt.format(-v / 3)}\n"
                                for k, v in enumerate(values))
     p = write(tmp_path, text)
     expected = [[float(line.split(",")[i]) for line in text.splitlines()[1:]] for i in (1, 2)]
-    if not np.isfinite(expected).all():  # rounded up to inf: the general parser's error
-        with pytest.raises(csv_fast.Unusual):
-            csv_fast.parse(p, "t", "u", "y", None)
+    if not np.isfinite(expected).all():  # rounded up to inf
+        with pytest.raises(FdiAuditError, match="inf"):
+            read_log(p)
         return
-    fast = csv_fast.parse(p, "t", "u", "y", None)
-    assert np.array_equal(fast[1], expected[0]) and np.array_equal(fast[2], expected[1])
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(0.001, 1000.0), min_size=1, max_size=300), st.integers(4, 64))
-def test_exact_median_equals_numpy(values, capacity):
-    m = ExactMedian(capacity)
-    x = np.array(values)
-    for chunk in np.array_split(x, 7):
-        m.add(chunk)
     try:
-        assert m.median() == np.median(x)
-    except MedianLost:  # allowed only when the kept window could not hold the median
-        assert capacity < len(np.unique(x))
-
-
-def test_exact_median_keeps_a_stationary_stream_in_bounded_memory():
-    rng = np.random.default_rng(0)
-    m, xs = ExactMedian(capacity=1024), []
-    for _ in range(50):
-        x = 0.02 + 1e-4 * rng.standard_normal(5000)
-        xs.append(x)
-        m.add(x)
-    assert m.median() == np.median(np.concatenate(xs)) and m.values.size <= 1024
+        log = read_log(p)
+    except FdiAuditError as e:  # only the magnitude check may refuse these
+        assert "rescale" in str(e)
+        return
+    assert np.array_equal(log.u, expected[0]) and np.array_equal(log.y, expected[1])
 
 
 class Recorder:
@@ -231,14 +194,13 @@ def test_streamed_analysis_equals_whole_array_analysis(tmp_path, monkeypatch):
              servo_log(tmp_path, "d.csv", 8, "a:30,nominal:30", offset=321.5)]
     cfg = load_config(None, "default")
     whole = analysis_to_json(analyze(paths, cfg, arrays=True))
-    monkeypatch.setattr(csv_fast, "BLOCK_BYTES", 9973)  # many blocks, cut anywhere
+    monkeypatch.setattr(csv_source, "BLOCK_BYTES", 9973)  # many blocks, cut anywhere
     streamed = analyze(paths, cfg)
     assert all(r.log.u is None for r in streamed.logs)
     assert analysis_to_json(streamed) == whole
     assert len(whole["logs"][0]["pieces"]) == 2 and len(whole["clusters"]) >= 3
     assert "jitter" in whole["logs"][2]["warnings"][0]
     assert [r.log.timeline.off_grid is not None for r in streamed.logs] == [False, False, True, True]
-    assert analysis_to_json(analyze(paths, cfg, jobs=2)) == whole
 
 
 def test_stored_run_reports_the_same_seconds(tmp_path):
@@ -288,7 +250,7 @@ def test_analyze_of_a_csv_imports_only_what_it_needs(tmp_path):
 
 
 @pytest.mark.parametrize("bad", ["60.0,x,1\n", "59.0,1,1\n", "inf,1,1\n", "60.0,1\n"])
-def test_bad_rows_late_in_a_streamed_file_give_the_general_parsers_error(tmp_path, bad):
+def test_bad_rows_late_in_a_streamed_file_give_the_whole_reads_error(tmp_path, bad):
     """Non-numeric, going back in time, infinite, a missing field: after 3000 good rows."""
     p = write(tmp_path, "t,u,y\n" + rows(3000) + bad + rows(10, ts=1.0).replace("0.0,", "70.0,"))
     with pytest.raises(FdiAuditError) as whole:

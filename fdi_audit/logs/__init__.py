@@ -3,9 +3,9 @@
 import importlib
 
 from fdi_audit.logs.align import align
-from fdi_audit.logs.csv_stream import feed_log
 from fdi_audit.logs.data import TIME_UNITS, LogData
 from fdi_audit.logs.reader import content_sha256, read_log, stream_log
+from fdi_audit.logs.shared_stream import feed_log
 
 # loaded on first use: the MCAP libraries (writer, zstd, lz4) are not needed to analyse a CSV
 _LAZY = {"format_inspect": "inspect", "inspect_log": "inspect", "write_csv": "writers",

@@ -9,13 +9,15 @@ the dict as text (without its ``warnings``, which go to stderr); the dict itself
 
 from __future__ import annotations
 
-import csv
-import itertools
 import os
 from pathlib import Path
 
-from fdi_audit.errors import FdiAuditError, LogReadError
-from fdi_audit.logs.data import open_log_file
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError
+from fdi_audit.logs.csv_source import is_number, read_head, sniff
+from fdi_audit.logs.data import one_line, open_log_file
 from fdi_audit.logs.fields import numeric_paths
 from fdi_audit.logs.mcap_decode import Decoders
 from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, ScanState, scan, survey
@@ -103,45 +105,61 @@ def _span(starts, ends) -> dict | None:
     return {"start": a, "end": b, "duration": b - a}
 
 
-def _num(s: str) -> float | None:
-    try:
-        return float(s)
-    except ValueError:
-        return None
-
-
 def _csv(p: Path) -> dict:
-    try:
-        with open(p, encoding="utf-8-sig", newline="") as f:
-            lines = (ln for ln in f if ln.strip() and not ln.lstrip().startswith("#"))
-            first = next(lines, None)
-            if first is None:
-                raise LogReadError(f"{p.name} is empty; nothing to inspect")
-            delim = max((",", "\t", ";"), key=first.count)
-            rows = csv.reader(itertools.chain([first], lines), delimiter=delim)
-            header = [h.strip() for h in next(rows)]
-            n, firstrow, lastrow = 0, None, None
-            for row in rows:
-                if len(row) >= len(header):
-                    n += 1
-                    firstrow = firstrow or row
-                    lastrow = row
-    except (UnicodeDecodeError, csv.Error, OSError) as e:
-        raise LogReadError(f"{p.name} is not a readable CSV or MCAP log ({type(e).__name__}); "
-                           f"pass a CSV with a header row or an MCAP file") from None
+    """Columns, rows and the time span of a CSV, sniffed as the reader sniffs it
+    (``csv_source.sniff``: it refuses what the reader refuses) and counted by pyarrow."""
+    with open_log_file(p, "pass a CSV or MCAP log file") as f:
+        try:
+            head, ended = read_head(f, p.name)
+        except OSError as e:
+            raise LogReadError(f"cannot read {p}: {e.strerror or e}; check the path") from None
+        try:
+            d = sniff(head, ended, p.suffix.lower(), p.name)
+        except LogDataError:  # no header row
+            raise LogReadError(f"{p.name} is empty; nothing to inspect") from None
+        f.seek(d.offset)
+        n, first, last = _rows(f, d, p.name)
+    header = d.header
     numeric = [h for i, h in enumerate(header)
-               if firstrow is not None and _num(firstrow[i]) is not None]
-    doc = {"path": str(p), "format": "csv", "delimiter": delim, "columns": header,
+               if first is not None and i < len(first) and is_number(first[i])]
+    doc = {"path": str(p), "format": "csv", "delimiter": d.delimiter, "columns": header,
            "numeric_columns": numeric, "rows": n, "time_column": None, "time_span": None,
            "rate_hz": None, "warnings": []}
     tcol = next((h for h in header if h.lower() in TIME_NAMES and h in numeric), None)
-    if tcol and lastrow is not None:
+    if tcol and last is not None:
         i = header.index(tcol)
-        a, b = _num(firstrow[i]), _num(lastrow[i])
-        if a is not None and b is not None:
+        a, b = float(first[i]), (float(last[i]) if is_number(last[i]) else None)
+        if b is not None:
             doc["time_column"], doc["time_span"] = tcol, _span([a], [b])
             doc["rate_hz"] = (n - 1) / (b - a) if b > a else None
     return doc
+
+
+def _rows(f, d, source: str) -> tuple[int, list[str] | None, list[str] | None]:
+    """(rows with the header's number of fields, the first one's and the last one's cells
+    as text) of the data rows from ``f``'s position, read by pyarrow; other rows are left
+    out, as blank and comment lines."""
+    names = [f"c{i}" for i in range(len(d.header))]
+    try:
+        reader = pacsv.open_csv(
+            f, read_options=pacsv.ReadOptions(use_threads=False, column_names=names),
+            parse_options=pacsv.ParseOptions(delimiter=d.delimiter,
+                                             invalid_row_handler=lambda row: "skip"),
+            convert_options=pacsv.ConvertOptions(column_types={c: pa.string() for c in names},
+                                                 strings_can_be_null=False))
+        n, first, last = 0, None, None
+        for batch in reader:
+            if batch.num_rows:
+                n += batch.num_rows
+                if first is None:
+                    first = [c[0].as_py().strip() for c in batch.columns]
+                last = [c[-1].as_py().strip() for c in batch.columns]
+        return n, first, last
+    except pa.ArrowInvalid as e:
+        if "Empty CSV file" in str(e):
+            return 0, None, None
+        raise LogReadError(f"{source} is not a readable CSV or MCAP log ({one_line(e, 120)}); "
+                           f"pass a CSV with a header row or an MCAP file") from None
 
 
 def format_inspect(doc: dict) -> str:

@@ -27,13 +27,12 @@ from typing import Callable
 import numpy as np
 
 from fdi_audit.errors import FdiAuditError
-from fdi_audit.logs.csv_fast import prefetched
-from fdi_audit.logs.csv_stream import _log, feed_log
 from fdi_audit.logs.data import LogData, sha256_file
 from fdi_audit.logs import mcap_reader
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
 from fdi_audit.logs.pair_align import stream_pair
-from fdi_audit.logs.shared_stream import NotShared, Unusual, paired, stream_shared
+from fdi_audit.logs.shared_stream import (NotShared, Unusual, feed_log, log_of as _log, paired,
+                                          prefetched, stream_shared)
 from fdi_audit.logs.step_stats import Plan
 
 BLOCK = 1 << 16        #: samples per block handed to the aligner (at least; the last fewer)

@@ -5,8 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fdi_audit.errors import LogReadError
-from fdi_audit.logs.csv_reader import read_csv
-from fdi_audit.logs.csv_stream import stream_csv
+from fdi_audit.logs.csv_reader import read_csv, stream_csv
 from fdi_audit.logs.data import LogData, open_log_file, sha256_file
 from fdi_audit.logs.validate import MagnitudeGuard, check_magnitude, largest
 
@@ -22,7 +21,7 @@ def stream_log(path: str | Path, sink_factory, sha256=None, **selectors):
     (``validate.MagnitudeGuard``). CSV logs and the large MCAP logs the bulk
     path can prove (``mcap_stream``) are streamed in blocks and the LogData keeps no arrays;
     other MCAP logs are read whole (``read_log``). ``sha256``: the file's, if known (or a
-    Future of it);
+    Future of it; a CSV's is taken from the bytes read);
     ``selectors``: the keyword arguments of ``read_log``."""
     p = Path(path)
     kind = log_format(p)

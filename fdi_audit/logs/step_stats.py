@@ -1,17 +1,25 @@
-"""Statistics of a log's time steps, accumulated block by block in bounded memory: what
-``align`` computes from the whole array of steps (median, mean within runs, jitter).
+"""Statistics of a log's time steps: what ``align`` computes from the whole array of steps
+(median, mean within runs, jitter), for a stream.
 
-The median is exact: the values near the running median are kept (at most ``capacity``
-distinct ones), those far below or above are only counted. A stream whose median leaves
-the kept values (its rate changes a lot part-way) raises ``MedianLost``."""
+``Steps`` keeps every time of shared timestamps (exactly, in a few bytes each) and derives
+the plan from all their steps at the end of a pass (the CSV and the one-topic MCAP
+streams). ``StepStats`` accumulates them in bounded memory for input and output at their
+own times (``pair_align``): the median is exact while the values near the running median
+are kept (at most ``capacity`` distinct ones), those far below or above are only counted;
+a stream whose median leaves the kept values (its rate changes a lot part-way) raises
+``MedianLost``."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 
 from fdi_audit.logs.align import GAP_FACTOR, REGULAR
+from fdi_audit.logs.timeline import decode, encode
+
+_BINS = 16  #: log2 of the bins of a histogram of the steps' bit patterns (``Steps``)
 
 
 class MedianLost(Exception):
@@ -187,3 +195,121 @@ class Plan:
         """True if both plans put the samples on the same grid (given steps the limits of
         both classify alike, see ``StepStats.exact``)."""
         return (self.regular, self.ts) == (other.regular, other.ts)
+
+
+class Steps:
+    """The recorded times of shared timestamps (``add``: blocks of t [s since the first
+    sample], strictly increasing, shape (m,), and their steps), kept exactly and compactly:
+    each block ``encode``d against the line from its first to its last time (a byte or two a
+    sample for regular times written in decimal, 8 at most). ``n`` steps; ``plan()``,
+    ``jitter()`` and ``cuts_alike`` are ``align``'s, from all of them, computed in pieces
+    (each piece of steps made again from the times: a few passes at the end)."""
+
+    def __init__(self) -> None:
+        self.blocks: list[tuple[float, float, int, np.ndarray | None]] = []
+        self.n = 0
+        self.lo, self.hi = np.inf, -np.inf  # the smallest and largest step
+        self._median: float | None = None
+
+    def add(self, t: np.ndarray, d: np.ndarray) -> None:
+        """Times ``t`` and the steps ``d`` up to them (shape (m,), or (m - 1,) for the
+        first block)."""
+        if not len(t):
+            return
+        self.n += d.size
+        if d.size:
+            self.lo, self.hi = min(self.lo, float(d.min())), max(self.hi, float(d.max()))
+        step = (float(t[-1]) - float(t[0])) / max(len(t) - 1, 1)
+        self.blocks.append((float(t[0]), step, len(t), encode(t, _line(float(t[0]), step, len(t)))))
+        self._median = None
+
+    @property
+    def nbytes(self) -> int:
+        return sum(0 if b[3] is None else b[3].nbytes for b in self.blocks)
+
+    def steps(self) -> Iterator[np.ndarray]:
+        """The steps [s], block by block."""
+        last = None
+        for first, step, m, stored in self.blocks:
+            t = decode(stored, _line(first, step, m))
+            d = np.diff(t) if last is None else np.diff(np.concatenate(([last], t)))
+            last = t[-1]
+            if d.size:
+                yield d
+
+    def median(self) -> float:
+        """``numpy.median`` of the steps: histograms of their bit patterns (ordered as the
+        steps, all > 0) narrowed to the bin of the middle rank, then exact."""
+        if self._median is not None:
+            return self._median
+        k = (self.n - 1) // 2
+        lo, hi = (int(np.float64(v).view(np.int64)) for v in (self.lo, self.hi))
+        hi += 1
+        below = 0  # steps under lo
+        while True:
+            shift = max(0, (hi - lo).bit_length() - _BINS)
+            counts = np.zeros(((hi - lo - 1) >> shift) + 1, dtype=np.int64)
+            for d in self.steps():
+                bits = d.view(np.int64)
+                bits = bits[(bits >= lo) & (bits < hi)]
+                counts += np.bincount((bits - lo) >> shift, minlength=counts.size)
+            cum = np.cumsum(counts)
+            j = int(np.searchsorted(cum, k - below, side="right"))
+            if shift == 0:
+                break
+            below += int(cum[j - 1]) if j else 0
+            lo, hi = lo + (j << shift), min(hi, lo + ((j + 1) << shift))
+        value = lambda i: float(np.int64(lo + i).view(np.float64))  # noqa: E731
+        a = value(j)
+        if self.n % 2:
+            self._median = a
+        else:  # the next rank: the same step, the next one in the bin, or the next above
+            nxt = int(np.searchsorted(cum, k + 1 - below, side="right"))
+            b = value(nxt) if nxt < cum.size else self._above(value(cum.size - 1))
+            self._median = float(np.mean(np.array([a, b])))
+        return self._median
+
+    def _above(self, x: float) -> float:
+        return min((float(d[d > x].min()) for d in self.steps() if (d > x).any()), default=x)
+
+    def plan(self) -> Plan:
+        """``align``'s alignment of the whole log."""
+        median = self.median()
+        ts0 = float(f"{median:.9g}")
+        limits = limits_of(median)
+        if abs(self.lo - ts0) <= REGULAR * ts0 and abs(self.hi - ts0) <= REGULAR * ts0:
+            return Plan(True, ts0, limits)
+        below = Below(GAP_FACTOR * ts0)
+        for d in self.steps():
+            below.add(d)
+        return Plan(False, float(f"{below.sum / below.n:.9g}") if below.n else ts0, limits)
+
+    def cuts_alike(self, a: Limits, b: Limits) -> bool:
+        """True if limits ``a`` and ``b`` split the log at the same steps (a step splits where
+        it exceeds either limit)."""
+        lo, hi = sorted((min(a.output, a.input), min(b.output, b.input)))
+        if lo == hi or hi < self.lo or lo >= self.hi:
+            return True
+        return not any(np.any((d > lo) & (d <= hi)) for d in self.steps())
+
+    def jitter(self) -> dict:
+        """``align.jitter_of`` of the steps: median_step, std, max_dev [s]."""
+        median = self.median()
+        below = Below(GAP_FACTOR * max(float(f"{median:.9g}"), median))
+        for d in self.steps():
+            below.add(d)
+        if not below.n:
+            return {"median_step": median, "std": 0.0, "max_dev": 0.0}
+        mean = below.mean
+        return {"median_step": median, "std": float(np.sqrt(below.m2 / below.n)),
+                "max_dev": max(abs(below.max - mean), abs(below.min - mean))}
+
+
+_ARANGE = [np.arange(1 << 16, dtype=np.float64)]
+
+
+def _line(first: float, step: float, m: int) -> np.ndarray:
+    """The reference a block of times is encoded against: first + step * arange(m)."""
+    if _ARANGE[0].size < m:
+        _ARANGE[0] = np.arange(max(m, 2 * _ARANGE[0].size), dtype=np.float64)
+    return first + step * _ARANGE[0][:m]

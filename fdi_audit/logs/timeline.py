@@ -1,5 +1,6 @@
 """Seconds of every sample of a log from a few numbers per gap-free piece and the recorded
-times of the samples off the grid (no per-sample array for samples on the grid)."""
+times of the samples off the grid, kept exactly and compactly (``encode``: a few bytes a
+sample, none for samples on the grid): every sample index has its time."""
 
 from __future__ import annotations
 
@@ -8,9 +9,34 @@ from typing import Callable
 
 import numpy as np
 
-#: a block keeps the positions (uint32) and times of its off-grid samples while that takes
-#: fewer bytes than the times of all its samples (float64 each)
-_SPARSE_BYTES, _DENSE_BYTES = 12, 8
+_DELTAS = (np.int8, np.int16, np.int32)
+
+
+def encode(values: np.ndarray, ref: np.ndarray) -> np.ndarray | None:
+    """``values`` (float64, shape (m,)) exactly and compactly, given ``ref`` (same shape)
+    that ``decode`` is given again: None if they are equal bit for bit, the differences of
+    their bit patterns in the smallest of int8, int16, int32 that holds them (both >= 0:
+    the patterns of non-negative doubles are ordered as the doubles), else a copy."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    ref = np.ascontiguousarray(ref, dtype=np.float64)
+    if values.size and values.min() >= 0 and ref.min() >= 0 and np.isfinite(ref).all():
+        delta = values.view(np.int64) - ref.view(np.int64)
+        lo, hi = int(delta.min()), int(delta.max())
+        if lo == hi == 0:
+            return None
+        for dtype in _DELTAS:
+            if np.iinfo(dtype).min <= lo and hi <= np.iinfo(dtype).max:
+                return delta.astype(dtype)
+    return values.copy()
+
+
+def decode(stored: np.ndarray | None, ref: np.ndarray) -> np.ndarray:
+    """The values ``encode`` gave ``stored`` for, from the same ``ref``."""
+    if stored is None:
+        return ref
+    if stored.dtype == np.float64:
+        return stored
+    return (np.ascontiguousarray(ref, dtype=np.float64).view(np.int64) + stored).view(np.float64)
 
 
 def seconds_of(at: Callable, n: int, sample_time: float, k):
@@ -25,33 +51,31 @@ def seconds_of(at: Callable, n: int, sample_time: float, k):
 class OffGrid:
     """The recorded times [s since the first sample] of the samples used as recorded that
     are not exactly on the grid, exact, block by block as they were fed (``add``): a block
-    keeps nothing if all its samples are on the grid, the positions and times of the few
-    that are not, or the times of all its samples: at most 8 bytes per sample."""
+    keeps nothing if all its samples are on the grid, else its times ``encode``d against
+    their grid times (1, 2 or 4 bytes a sample when they are a few ulps off the grid, as
+    times written in decimal are; 8 at most)."""
 
     def __init__(self) -> None:
         self.starts: list[int] = []      # first sample index of each kept block
         self.sizes: list[int] = []       # its number of samples
-        self.where: list[np.ndarray | None] = []  # positions in it (uint32), None: all
-        self.times: list[np.ndarray] = []
+        self.stored: list[np.ndarray] = []
 
     def add(self, start: int, times: np.ndarray, on_grid: np.ndarray) -> None:
         """The samples ``start`` .. ``start + len(times) - 1`` at ``times`` (shape (m,)),
         whose grid times are ``on_grid`` (shape (m,))."""
-        off = np.flatnonzero(times != on_grid)
-        if not off.size:
+        stored = encode(times, on_grid)
+        if stored is None:
             return
-        sparse = off.size * _SPARSE_BYTES < len(times) * _DENSE_BYTES
         self.starts.append(start)
         self.sizes.append(len(times))
-        self.where.append(off.astype(np.uint32) if sparse else None)
-        self.times.append(times[off] if sparse else np.array(times, dtype=np.float64))
+        self.stored.append(stored)
 
     def __bool__(self) -> bool:
         return bool(self.starts)
 
     @property
     def nbytes(self) -> int:
-        return sum(t.nbytes + (0 if w is None else w.nbytes) for w, t in zip(self.where, self.times))
+        return sum(s.nbytes for s in self.stored)
 
     def apply(self, k: np.ndarray, on_grid: np.ndarray) -> np.ndarray:
         """``on_grid`` (the grid times of the sample indices ``k``, same shape) with the
@@ -60,16 +84,8 @@ class OffGrid:
         b = np.searchsorted(np.asarray(self.starts), k, side="right") - 1
         for j in np.unique(b[b >= 0]).tolist():
             mask = (b == j) & (k < self.starts[j] + self.sizes[j])
-            local = k[mask] - self.starts[j]
-            where, times = self.where[j], self.times[j]
-            if where is None:
-                out[mask] = times[local]
-                continue
-            i = np.minimum(np.searchsorted(where, local), len(where) - 1)
-            hit = where[i] == local
-            sub = out[mask]
-            sub[hit] = times[i[hit]]
-            out[mask] = sub
+            stored = self.stored[j][k[mask] - self.starts[j]]
+            out[mask] = decode(stored, out[mask])
         return out
 
 
