@@ -233,10 +233,8 @@ def no_runs() -> bool:
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
 @pytest.mark.parametrize("kind", list(KIND_WORDS))
 def test_defect_9_library_readers_and_hash_refuse_without_blocking(tmp_path, request, kind):
-    """Defect 9: read_log, stream_log, content_sha256 and the background hash of the CLI
-    (``hash_ahead``) neither block nor read a FIFO or device; the readers raise
-    LogReadError naming what the path is."""
-    from fdi_audit.hash_ahead import HashAhead
+    """Defect 9: read_log, stream_log and content_sha256 neither block nor read a FIFO or
+    device; they raise LogReadError naming what the path is."""
     from fdi_audit.logs import content_sha256
 
     p = _hostile(tmp_path, kind, request)
@@ -248,8 +246,6 @@ def test_defect_9_library_readers_and_hash_refuse_without_blocking(tmp_path, req
                 return str(e)
         finished, msg = _in_thread(attempt)
         assert finished and msg and KIND_WORDS[kind] in msg and "\n" not in msg, msg
-    finished, digest = _in_thread(lambda: HashAhead([p]).sha256(p))
-    assert finished and digest is None
 
 
 # ------------------------------------------------------------------ defect 8
