@@ -17,6 +17,7 @@ from fdi_audit.errors import FdiAuditError
 from fdi_audit.config import load_config
 from fdi_audit.logs import csv_source, read_log, write_csv
 from fdi_audit.logs.csv_reader import stream_csv
+from fdi_audit.logs.timeline import decode, encode
 from fdi_audit.report.json_report import analysis_to_json
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
@@ -94,6 +95,23 @@ def test_values_are_pythons_floats(tmp_path, values, fmt):
         assert "rescale" in str(e)
         return
     assert np.array_equal(log.u, expected[0]) and np.array_equal(log.y, expected[1])
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(0, 1e12), min_size=1, max_size=50), st.integers(-2**40, 2**40),
+       st.sampled_from([1, 100, 40_000, 2**31 + 5]))
+def test_times_are_kept_exactly_in_few_bytes(values, shift, spread):
+    """The encoding every kept time goes through (timeline.encode): exact, any values;
+    times a few ulps off their grid take a byte each."""
+    t = np.array(values)
+    ref = np.abs(t + shift * 1e-3)
+    near = (t.view(np.int64) + np.arange(len(t)) % spread - spread // 2).view(np.float64)
+    for x, r in ((t, ref), (np.abs(near), t), (t, t)):
+        stored = encode(x, r)
+        assert np.array_equal(decode(stored, r).view(np.int64), x.view(np.int64))
+    grid = 0.02 * np.arange(3000)
+    written = np.array([float(f"{v:.9g}") for v in grid])
+    assert encode(written, grid).dtype == np.int8
 
 
 class Recorder:
