@@ -2,9 +2,12 @@
 extension module ``fdi_audit.kernel._stage1`` when the wheel is built, so nothing compiles
 when fdi-audit runs. setuptools' build_ext finds this Python's compiler, flags and headers.
 
-A wheel gets the module from a temporary folder and a platform tag; an editable install
-gets it next to the sources (renamed into place: a running process keeps the file it has)."""
+A wheel gets the module from a temporary folder and a platform tag. The source tree gets it
+too, next to the sources (renamed into place: a running process keeps the file it has): an
+editable install imports it there, and so do `python -m pytest` and `python -m fdi_audit`
+run in a checkout after `pip install .` (the current folder comes first on sys.path)."""
 
+import hashlib
 import os
 import shutil
 import sysconfig
@@ -20,11 +23,29 @@ DEPENDS = [os.path.join("fdi_audit", "kernel", "stage1_loop.h")]
 FLAGS = ["-O2", "-ffp-contract=off"]
 
 
+def source_digest(root: str, files: list[str]) -> str:
+    """sha256 of the files' bytes in this order: the extension holds it as SOURCE_SHA256, and
+    fdi_audit/kernel/tracker.py refuses a module whose sources beside it differ (edited since)."""
+    digest = hashlib.sha256()
+    for name in files:
+        with open(os.path.join(root, name), "rb") as f:
+            digest.update(f.read())
+    return digest.hexdigest()
+
+
+def replace_file(built: str, target: str) -> None:
+    """Copy ``built`` to ``target`` through a rename: a running process keeps the file it has."""
+    shutil.copyfile(built, target + ".new")
+    os.chmod(target + ".new", 0o755)
+    os.replace(target + ".new", target)
+
+
 def build_extension(root: str, out: str) -> str:
     """Compile the module into ``out``; returns the path of the built file."""
     from setuptools import Distribution, Extension
 
-    ext = Extension(NAME, [SOURCE], depends=DEPENDS, extra_compile_args=FLAGS)
+    ext = Extension(NAME, [SOURCE], depends=DEPENDS, extra_compile_args=FLAGS,
+                    define_macros=[("SOURCE_SHA256", f'"{source_digest(root, [SOURCE, *DEPENDS])}"')])
     dist = Distribution({"name": "fdi-audit", "ext_modules": [ext], "script_name": "hatch_build.py"})
     cmd = dist.get_command_obj("build_ext")
     cmd.build_lib, cmd.build_temp, cmd.force = out, os.path.join(out, "temp"), True
@@ -43,13 +64,15 @@ class CustomBuildHook(BuildHookInterface):
         self.tmp = tempfile.mkdtemp(prefix="fdi-audit-build-")
         built = build_extension(self.root, self.tmp)
         relative = "fdi_audit/kernel/_stage1" + sysconfig.get_config_var("EXT_SUFFIX")
+        target = os.path.join(self.root, *relative.split("/"))
         if version == "editable":
-            target = os.path.join(self.root, *relative.split("/"))
-            shutil.copyfile(built, target + ".new")
-            os.chmod(target + ".new", 0o755)
-            os.replace(target + ".new", target)
+            replace_file(built, target)
         else:
             build_data["force_include"][built] = relative
+            try:
+                replace_file(built, target)
+            except OSError:  # a read-only source tree: only the wheel has the module
+                pass
         build_data["pure_python"] = False
         build_data["infer_tag"] = True  # cp311-cp311-linux_x86_64, not py3-none-any
 

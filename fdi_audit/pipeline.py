@@ -13,6 +13,7 @@ they settle, so stage 2 can run beside a streaming stage 1."""
 from __future__ import annotations
 
 import os
+import warnings
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -252,6 +253,10 @@ def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None
 
     if kernel == "compiled" or (compiled.covers(config) and compiled.available()):
         return compiled.compiled_tracker(config)
+    if compiled.covers(config):
+        warnings.warn("the compiled stage 1 (fdi_audit.kernel._stage1) is not built here or is older than "
+                      "its sources, so stage 1 runs in the reference tracker, hundreds of times slower: "
+                      "reinstall (pip install . or pip install -e .)", RuntimeWarning, stacklevel=2)
     return ZoneTracker(config, trace_every)
 
 

@@ -5,6 +5,7 @@ other threads run."""
 
 import glob
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -157,21 +158,52 @@ def test_sequential_arithmetic_matches_numpy_within_rounding():
     assert sq.dot(np.array([0.1, 0.2, 0.3]), np.ones(3)) == (0.1 + 0.2) + 0.3  # left to right
 
 
-def test_make_tracker_runs_the_built_extension_by_default():
+def run_python(code: str, cwd, package_parent=None) -> subprocess.CompletedProcess:
+    """``python -c code`` importing the fdi_audit under ``package_parent`` (default: this
+    test's), with FDI_AUDIT_KERNEL unset."""
+    env = {k: v for k, v in os.environ.items() if k != "FDI_AUDIT_KERNEL"}
+    env["PYTHONPATH"] = str(package_parent or Path(fdi_audit.__file__).parents[1])
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+WHICH_TRACKER = ("import sys, warnings; from fdi_audit.config import load_config\n"
+                 "from fdi_audit.pipeline import make_tracker\n"
+                 "with warnings.catch_warnings(record=True) as seen:\n"
+                 "    warnings.simplefilter('always')\n"
+                 "    t = make_tracker(load_config())\n"
+                 "try:\n"
+                 "    make_tracker(load_config(), kernel='compiled'); refused = '-'\n"
+                 "except ImportError as e:\n"
+                 "    refused = str(e)\n"
+                 "print(type(t).__name__); print('numba' in sys.modules); print([str(w.message) for w in seen])\n"
+                 "print(refused); m = sys.modules.get('fdi_audit.kernel._stage1'); print(m and m.__file__)\n")
+
+
+def test_make_tracker_runs_the_built_extension_by_default(tmp_path):
     """No FDI_AUDIT_KERNEL: stage 1 runs in the extension built for this interpreter, inside
     this fdi_audit, and imports no numba (nothing is compiled at run time)."""
-    code = ("import sys; from fdi_audit.config import load_config; from fdi_audit.pipeline import make_tracker\n"
-            "from fdi_audit.sim import parse_schedule, simulate\n"
-            "r = simulate(parse_schedule('nominal:20,a:20'), seed=1, snr_db=40)\n"
-            "t = make_tracker(load_config()); t.feed(r.u, r.y).finish()\n"
-            "m = sys.modules['fdi_audit.kernel._stage1']\n"
-            "print(type(t).__name__, m.__file__, 'numba' in sys.modules)")
-    env = {k: v for k, v in os.environ.items() if k != "FDI_AUDIT_KERNEL"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT.parent)
+    out = run_python(WHICH_TRACKER, tmp_path)
     assert out.returncode == 0, out.stderr
-    name, path, numba = out.stdout.split()
-    assert name == "CompiledZoneTracker" and numba == "False"
+    name, numba, warned, refused, path = out.stdout.splitlines()
+    assert (name, numba, warned, refused) == ("CompiledZoneTracker", "False", "[]", "-")
     assert Path(path) == Path(fdi_audit.__file__).parent / "kernel" / ("_stage1" + sysconfig.get_config_var("EXT_SUFFIX"))
+
+
+@pytest.mark.slow
+def test_an_extension_older_than_its_sources_is_not_used(tmp_path):
+    """C sources edited since the build (a source tree, an editable install): "auto" warns
+    and runs the reference tracker, "compiled" refuses; nothing runs stale code."""
+    here = Path(fdi_audit.__file__).parent
+    if not (here / "kernel" / "_stage1.c").is_file():
+        pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
+    shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
+    with open(tmp_path / "fdi_audit" / "kernel" / "stage1_loop.h", "a") as f:
+        f.write("/* edited */\n")
+    out = run_python(WHICH_TRACKER, tmp_path, tmp_path)
+    assert out.returncode == 0, out.stderr
+    name, _, warned, refused, _ = out.stdout.splitlines()
+    assert name == "ZoneTracker" and "older than its sources" in warned
+    assert "built from other sources" in refused
 
 
 def test_the_environment_chooses_the_kernel(monkeypatch):
@@ -266,16 +298,25 @@ def test_advance_lets_other_threads_run():
 
 
 @pytest.mark.slow
-def test_the_wheel_is_platform_tagged_and_its_extension_runs(tmp_path):
-    """``pip wheel`` compiles the extension into a wheel tagged for this platform (no C sources,
-    no editable build's module); installed from it, stage 1 runs in it, as in this tree."""
+def test_a_wheel_is_platform_tagged_and_the_built_tree_runs_its_extension(tmp_path):
+    """``pip wheel`` of a clean copy of the project compiles the extension into a wheel tagged
+    for this platform (no C sources, no editable build's module) and into the copy itself (a
+    checkout runs it after ``pip install .``); installed from the wheel, stage 1 runs in it
+    and gives this tree's stretches."""
+    tree = tmp_path / "tree"
+    shutil.copytree(ROOT, tree, ignore=shutil.ignore_patterns(".git", "__pycache__", "*.so", "*.pyd", "build", "dist",
+                                                            ".venv", "venv", ".hypothesis", ".pytest_cache"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-                    str(ROOT), "-w", str(tmp_path)], check=True)
+                    str(tree), "-w", str(tmp_path)], check=True)
     (wheel,) = glob.glob(str(tmp_path / "*.whl"))
     assert not wheel.endswith("-none-any.whl")
-    names = zipfile.ZipFile(wheel).namelist()
-    assert [n for n in names if n.endswith((".so", ".pyd", ".c", ".h"))] == [
-        "fdi_audit/kernel/_stage1" + sysconfig.get_config_var("EXT_SUFFIX")]
+    suffix = sysconfig.get_config_var("EXT_SUFFIX")
+    built = [n for n in zipfile.ZipFile(wheel).namelist() if n.endswith((".so", ".pyd", ".c", ".h"))]
+    assert "fdi_audit/kernel/_stage1" + suffix in built and all(n.endswith(suffix) for n in built)
+    out = run_python(WHICH_TRACKER, tmp_path, tree)  # the copy, built in place
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[0] == "CompiledZoneTracker"
+    assert Path(out.stdout.splitlines()[-1]).parent == tree / "fdi_audit" / "kernel"
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), wheel],
                    check=True)
@@ -285,8 +326,7 @@ def test_the_wheel_is_platform_tagged_and_its_extension_runs(tmp_path):
             "s = run_stage1(r.u, r.y, load_config(), kernel='compiled')\n"
             "print(sys.modules['fdi_audit.kernel._stage1'].__file__)\n"
             "print(repr([(x.kind, x.start, x.end, [p.theta.tolist() for p in x.patterns]) for x in s]))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
-                         env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"})
+    out = run_python(code, tmp_path, target)
     assert out.returncode == 0, out.stderr
     where, stretches = out.stdout.splitlines()
     assert Path(where).is_relative_to(target)

@@ -76,9 +76,10 @@ def prepare_numba_cache() -> str | None:
 
 
 def available() -> bool:
-    """True if the C extension imports (it is missing only from a source tree nobody built)."""
+    """True if the C extension imports and was built from the sources beside it, if any
+    (see ``tracker.check_built``); False in a source tree nobody built or rebuilt."""
     try:
-        from fdi_audit.kernel import _stage1  # noqa: F401
+        from fdi_audit.kernel import tracker  # noqa: F401
     except ImportError:
         return False
     return True

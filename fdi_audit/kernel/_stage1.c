@@ -9,6 +9,10 @@
 
 #include "stage1_loop.h"
 
+#ifndef SOURCE_SHA256  /* hatch_build.py: the sha256 of _stage1.c and stage1_loop.h, for tracker.py */
+#define SOURCE_SHA256 ""
+#endif
+
 /* the state tuple (CompiledZoneTracker.state_arrays): name, 'f' float64 or 'i' int64, written */
 enum {
     ICFG, FCFG, TESTS, FTHR, ISTATE, FSTATE, THETA, PMAT, U_HIST, Y_HIST, AUX, X_HIST, XF_HIST,
@@ -155,5 +159,9 @@ PyMODINIT_FUNC PyInit__stage1(void) {
             Py_DECREF(m);
             return NULL;
         }
+    if (PyModule_AddStringConstant(m, "SOURCE_SHA256", SOURCE_SHA256) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
     return m;
 }

@@ -6,9 +6,15 @@ detector state) lives in flat arrays the kernel advances in place. The kernel re
 the rare events (the zone converges or a transition begins) and Python then runs the
 reference ``ZoneTracker.step_zones`` unchanged on the same state, synchronised into the
 reference objects; tiles are buffered by the kernel and turned into ``Pattern`` objects in
-bulk. Memory is fixed (windows, 4 N raw samples, a tile buffer) plus the output stretches."""
+bulk. Memory is fixed (windows, 4 N raw samples, a tile buffer) plus the output stretches.
+
+Importing this module raises ImportError when the extension is missing, or when its C
+sources sit beside it (an editable install, a source tree) and it was built from others."""
 
 from __future__ import annotations
+
+import hashlib
+from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +23,21 @@ from fdi_audit.detection.window import WindowFit
 from fdi_audit.estimation import RLS, RecursiveIV
 from fdi_audit.kernel import _stage1 as K
 from fdi_audit.pipeline import Pattern, ZoneTracker
+
+#: the files hatch_build.py hashes, in this order, into ``_stage1.SOURCE_SHA256``
+SOURCES = ("_stage1.c", "stage1_loop.h")
+
+
+def check_built() -> None:
+    """Refuse an extension built from other sources than those beside it (edited since)."""
+    paths = [Path(K.__file__).with_name(name) for name in SOURCES]
+    if all(p.is_file() for p in paths):
+        if hashlib.sha256(b"".join(p.read_bytes() for p in paths)).hexdigest() != K.SOURCE_SHA256:
+            raise ImportError(f"{K.__file__} was built from other sources than the ones beside it: "
+                              "rebuild it (pip install -e . in a source tree)")
+
+
+check_built()
 
 
 class CompiledZoneTracker(ZoneTracker):
