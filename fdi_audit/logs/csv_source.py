@@ -5,11 +5,11 @@ strictly increasing time) and the file's sha256 taken from the bytes the reader 
 
 Dialect: a UTF-8 BOM, CRLF or CR line ends, quoted fields, '#' comment lines and blank lines
 before the header, the delimiter the most frequent of , tab ; | in the header line. After it,
-pyarrow reads the rows: blank lines, whitespace or comment lines and rows whose selected cells
-are all empty are skipped; a row with too few or too many fields is refused (a comment line
-with exactly a row's number of fields is read as a row, and refused for its '#' cell). A
-header of numbers is data (columns selected by number). Time values are in ``time_unit`` or
-ISO-8601 datetimes (naive ones are UTC)."""
+pyarrow reads the rows: blank lines, whitespace or comment lines and rows whose selected
+cells are all empty are skipped (a cell of blanks is refused as empty); a row with too few
+or too many fields is refused (a comment line with exactly a row's number of fields is read
+as a row, and refused for its '#' cell). A header of numbers is data (columns selected by
+number). Time values are in ``time_unit`` or ISO-8601 datetimes (naive ones are UTC)."""
 
 from __future__ import annotations
 
@@ -89,7 +89,7 @@ def _looks_iso(s: str) -> bool:
         return False
 
 
-def read_head(f, source: str) -> tuple[bytes, bool]:
+def read_head(f) -> tuple[bytes, bool]:
     """(the first bytes of ``f``, whole lines unless the file ends, True if it ended)."""
     head = f.read(HEAD_BYTES)
     ended = len(head) < HEAD_BYTES
@@ -125,7 +125,7 @@ def sniff(head: bytes, ended: bool, suffix: str, source: str) -> Dialect:
         before += len(raw)
     if not rows:
         if not ended:
-            raise LogReadError(f"{source} has no line break in its first "
+            raise LogReadError(f"{source} has no header or data row in its first "
                                f"{len(head) // 1024} kB; pass a CSV log with one row per line")
         raise LogDataError(f"{source} is empty; a CSV log needs a header row such as 't,u,y' "
                            f"and one row per sample")
@@ -213,7 +213,7 @@ class CsvSource:
         self.block_bytes = block_bytes or BLOCK_BYTES
         self.names = (time_col, input_col, output_col)
         with self._file() as f:
-            head, ended = self._read(lambda: read_head(f, self.source))
+            head, ended = self._read(lambda: read_head(f))
             self.size = f.seek(0, io.SEEK_END)
         self.dialect = d = sniff(head, ended, self.path.suffix.lower(), self.source)
         self.ti, self.ui, self.yi = columns_of(d, self.source, *self.names, self.sample_time)
@@ -455,8 +455,8 @@ class _Rows:
         got = _CONVERSION.search(message)
         if "straddling object" in message:
             return LogReadError(f"{src.source} has a row longer than {src.block_bytes} bytes "
-                                f"after data row {self.data}; check its quoting and line ends "
-                                f"or re-export it")
+                                f"(after {self.data} data rows); check its quoting and line "
+                                f"ends or re-export it")
         if got is None:
             return LogReadError(f"{src.source} is not a CSV pyarrow can read "
                                 f"({one_line(message, 120)}); check quoting and delimiters or "

@@ -110,7 +110,7 @@ def _csv(p: Path) -> dict:
     (``csv_source.sniff``: it refuses what the reader refuses) and counted by pyarrow."""
     with open_log_file(p, "pass a CSV or MCAP log file") as f:
         try:
-            head, ended = read_head(f, p.name)
+            head, ended = read_head(f)
         except OSError as e:
             raise LogReadError(f"cannot read {p}: {e.strerror or e}; check the path") from None
         try:
@@ -158,6 +158,9 @@ def _rows(f, d, source: str) -> tuple[int, list[str] | None, list[str] | None]:
     except pa.ArrowInvalid as e:
         if "Empty CSV file" in str(e):
             return 0, None, None
+        if "straddling object" in str(e):
+            raise LogReadError(f"{source} has a row longer than 1 MB; check its quoting and "
+                               f"line ends or re-export it") from None
         raise LogReadError(f"{source} is not a readable CSV or MCAP log ({one_line(e, 120)}); "
                            f"pass a CSV with a header row or an MCAP file") from None
 
