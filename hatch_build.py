@@ -1,10 +1,11 @@
-"""Hatchling build hook: compile stage 1's C loop (fdi_audit/kernel/_stage1.c) into the
-extension module ``fdi_audit.kernel._stage1`` when the wheel is built, so nothing compiles
-when fdi-audit runs. setuptools' build_ext finds this Python's compiler, flags and headers.
+"""Hatchling build hook: compile the C extension modules (``EXTENSIONS``: stage 1's loop,
+``fdi_audit.kernel._stage1``, and the bulk MCAP path's, ``fdi_audit.logs._mcap``) when the
+wheel is built, so nothing compiles when fdi-audit runs. setuptools' build_ext finds this
+Python's compiler, flags and headers.
 
-A wheel gets the module from a temporary folder and a platform tag. The source tree gets it
+A wheel gets the modules from a temporary folder and a platform tag. The source tree gets them
 too, next to the sources (renamed into place: a running process keeps the file it has): an
-editable install imports it there, and so do `python -m pytest` and `python -m fdi_audit`
+editable install imports them there, and so do `python -m pytest` and `python -m fdi_audit`
 run in a checkout after `pip install .` (the current folder comes first on sys.path)."""
 
 import hashlib
@@ -15,9 +16,11 @@ import tempfile
 
 from hatchling.builders.hooks.plugin.interface import BuildHookInterface
 
-NAME = "fdi_audit.kernel._stage1"
-SOURCE = os.path.join("fdi_audit", "kernel", "_stage1.c")
-DEPENDS = [os.path.join("fdi_audit", "kernel", "stage1_loop.h")]
+#: module name: (source, headers it includes)
+EXTENSIONS = {
+    "fdi_audit.kernel._stage1": ("fdi_audit/kernel/_stage1.c", ["fdi_audit/kernel/stage1_loop.h"]),
+    "fdi_audit.logs._mcap": ("fdi_audit/logs/_mcap.c", []),
+}
 # -ffp-contract=off: no fused multiply-add, so every product and sum is rounded as in numpy's
 # reference tracker (bit-identical results); -O2 after Python's own -O3 wins
 FLAGS = ["-O2", "-ffp-contract=off"]
@@ -40,13 +43,14 @@ def replace_file(built: str, target: str) -> None:
     os.replace(target + ".new", target)
 
 
-def build_extension(root: str, out: str) -> str:
-    """Compile the module into ``out``; returns the path of the built file."""
+def build_extensions(root: str, out: str) -> dict[str, str]:
+    """Compile the modules into ``out``; returns {module name: path of the built file}."""
     from setuptools import Distribution, Extension
 
-    ext = Extension(NAME, [SOURCE], depends=DEPENDS, extra_compile_args=FLAGS,
-                    define_macros=[("SOURCE_SHA256", f'"{source_digest(root, [SOURCE, *DEPENDS])}"')])
-    dist = Distribution({"name": "fdi-audit", "ext_modules": [ext], "script_name": "hatch_build.py"})
+    exts = [Extension(name, [src], depends=deps, extra_compile_args=FLAGS,
+                      define_macros=[("SOURCE_SHA256", f'"{source_digest(root, [src, *deps])}"')])
+            for name, (src, deps) in EXTENSIONS.items()]
+    dist = Distribution({"name": "fdi-audit", "ext_modules": exts, "script_name": "hatch_build.py"})
     cmd = dist.get_command_obj("build_ext")
     cmd.build_lib, cmd.build_temp, cmd.force = out, os.path.join(out, "temp"), True
     cwd = os.getcwd()
@@ -56,18 +60,18 @@ def build_extension(root: str, out: str) -> str:
         cmd.run()
     finally:
         os.chdir(cwd)
-    return cmd.get_ext_fullpath(NAME)
+    return {name: cmd.get_ext_fullpath(name) for name in EXTENSIONS}
 
 
 class CustomBuildHook(BuildHookInterface):
     def initialize(self, version: str, build_data: dict) -> None:
         self.tmp = tempfile.mkdtemp(prefix="fdi-audit-build-")
-        built = build_extension(self.root, self.tmp)
-        relative = "fdi_audit/kernel/_stage1" + sysconfig.get_config_var("EXT_SUFFIX")
-        target = os.path.join(self.root, *relative.split("/"))
-        if version == "editable":
-            replace_file(built, target)
-        else:
+        for name, built in build_extensions(self.root, self.tmp).items():
+            relative = name.replace(".", "/") + sysconfig.get_config_var("EXT_SUFFIX")
+            target = os.path.join(self.root, *relative.split("/"))
+            if version == "editable":
+                replace_file(built, target)
+                continue
             build_data["force_include"][built] = relative
             try:
                 replace_file(built, target)

@@ -12,7 +12,7 @@ samples are bench/speed.py's tiled servo log. Files are kept in --dir and reused
 
 Measured, per format:
 - the bulk path alone (``mcap_bulk.collect_bulk``), then ``read_mcap`` whole (bulk walk +
-  sorting, alignment of the two topics, sha256), in a process whose numba kernels are loaded;
+  sorting, alignment of the two topics, sha256), in a process whose MCAP modules are loaded;
 - on a --compare-pairs prefix log: the message-by-message path and the stock mcap reader
   (``iter_decoded_messages``, the same fields);
 - ``fdi-audit analyze FILE --input /u:data --output /y:data --json`` in a fresh process
@@ -181,7 +181,7 @@ def analyze(path: Path, pairs: int, preset: str | None, whole: bool = False) -> 
 
 
 def warm_up(directory: Path) -> None:
-    """Load the numba kernels once (a small log of each format), off the clock."""
+    """Load the MCAP modules once (a small log of each format), off the clock."""
     from fdi_audit.logs.mcap_reader import read_mcap
     for kind in ("ros2", "json"):
         read_mcap(log_file(directory, kind, 20_000), input_col="/u:data", output_col="/y:data",

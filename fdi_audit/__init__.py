@@ -13,10 +13,6 @@ import importlib
 
 __version__ = "0.1.0"
 
-from fdi_audit.kernel import prepare_numba_cache as _prepare_numba_cache
-
-_prepare_numba_cache()  # before any module of ours imports numba (issue 14, defect 12)
-
 #: public name -> the module that defines it
 _API = {"analyze": "fdi_audit.api", "Config": "fdi_audit.config", "load_config": "fdi_audit.config",
         "read_log": "fdi_audit.logs", "LogData": "fdi_audit.logs",

@@ -1,12 +1,11 @@
 """Issue 14 (hardening) defects of the CLI and the configuration: config validation (10), a
-user who cannot write numba's cache (12), --debug on every command (21), help text in
+user who cannot write the install or a home (12), --debug on every command (21), help text in
 square brackets (22), the lazy-import race (23), and careless arguments to every command."""
 
 import os
 import pwd
 import re
 import shutil
-import stat
 import subprocess
 import sys
 import sysconfig
@@ -18,7 +17,6 @@ import pytest
 from typer.testing import CliRunner
 
 import fdi_audit
-from fdi_audit import kernel
 from fdi_audit.cli import app
 from fdi_audit.config import ESTIMATOR_NAMES, Config, load_config
 from fdi_audit.errors import ConfigError, LogReadError
@@ -239,25 +237,7 @@ def test_defect_10_estimator_names_are_the_registered_ones():
     assert set(ESTIMATOR_NAMES) == set(ESTIMATORS)
 
 
-# ---- defect 12: a user who cannot write numba's cache ----------------------------------
-
-def test_defect_12_private_cache_dir_is_never_one_someone_else_planted(tmp_path, monkeypatch):
-    """numba's cache holds pickles: a world-writable folder of the expected name is not used."""
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    planted = tmp_path / f"fdi-audit-numba-{os.getuid()}"
-    planted.mkdir()
-    planted.chmod(0o777)
-    chosen = Path(kernel._private_dir())
-    assert chosen != planted and chosen.parent == tmp_path
-    assert stat.S_IMODE(chosen.stat().st_mode) == 0o700
-    shutil.rmtree(planted)
-    assert Path(kernel._private_dir()) == planted and stat.S_IMODE(planted.stat().st_mode) == 0o700
-
-
-def test_defect_12_numba_cache_dir_set_by_the_user_is_kept(monkeypatch, tmp_path):
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
-    assert kernel.prepare_numba_cache() is None and os.environ["NUMBA_CACHE_DIR"] == str(tmp_path)
-
+# ---- defect 12: a user who cannot write the install or a home -------------------------
 
 def runs_as_nobody(python: str, code: str, cwd: Path, env: dict) -> subprocess.CompletedProcess:
     return subprocess.run(["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups", python, "-c", code],
@@ -279,7 +259,7 @@ def python_for_nobody(site: str, cwd: Path, env: dict) -> str | None:
     return None
 
 
-SHARED_TMP = Path("/tmp")  # nobody's temp dir: the cache stays there for the next run, as for a user
+SHARED_TMP = Path("/tmp")  # nobody's temp dir
 
 
 @pytest.fixture
@@ -314,23 +294,12 @@ def as_nobody():
 
 
 @pytest.mark.slow
-def test_defect_12_numba_modules_load_for_a_user_who_cannot_write_the_cache(as_nobody):
-    """numba refused to load any ``cache=True`` module: 'cannot cache function '_dot': no
-    locator available'. Importing them compiles nothing, so this is quick."""
-    out = as_nobody("import os, fdi_audit.kernel._stage1, "
-                    "fdi_audit.logs.mcap_kernels; print(os.environ['NUMBA_CACHE_DIR'])")
-    assert out.returncode == 0, out.stderr[-2000:]
-    chosen = Path(out.stdout.strip())
-    assert chosen.parent == SHARED_TMP and chosen.name.startswith("fdi-audit-numba-")
-    assert chosen.stat().st_uid == pwd.getpwnam("nobody").pw_uid and stat.S_IMODE(chosen.stat().st_mode) == 0o700
-
-
-@pytest.mark.slow
-def test_defect_12_analyze_works_for_a_user_who_cannot_write_the_numba_cache(as_nobody):
-    """As user nobody (no writable HOME, site-packages or source tree) analyze runs: stage 1
-    in the compiled extension (nothing to cache; FDI_AUDIT_KERNEL=compiled fails if it cannot
-    load), the numba modules left caching into the user's private temp folder."""
-    out = as_nobody("import os, sys; os.environ['FDI_AUDIT_KERNEL'] = 'compiled'; sys.argv = ['fdi-audit', "
+def test_defect_12_analyze_works_for_a_user_who_cannot_write_the_install_or_home(as_nobody):
+    """As user nobody (no writable HOME, site-packages or source tree) the C extensions load
+    and analyze runs: nothing is compiled or cached at run time (FDI_AUDIT_KERNEL=compiled
+    fails if stage 1's extension cannot load)."""
+    out = as_nobody("import os, sys, fdi_audit.logs._mcap; os.environ['FDI_AUDIT_KERNEL'] = 'compiled'; "
+                    "sys.argv = ['fdi-audit', "
                     "'analyze', 'paper.csv', '--registry', 'sqlite://', '--json']; from fdi_audit.cli import main; "
                     "main()")
     assert out.returncode == 0, out.stderr[-2000:]
@@ -419,8 +388,8 @@ def test_defect_23_clustering_loads_from_several_threads_at_once():
         assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
-def test_defect_23_help_imports_neither_clustering_nor_numba():
-    code = ("import sys; from fdi_audit.cli import app; print(sorted(m for m in ('numba', 'fdi_audit.clustering', "
+def test_defect_23_help_imports_neither_clustering_nor_numpy():
+    code = ("import sys; from fdi_audit.cli import app; print(sorted(m for m in ('fdi_audit.clustering', "
             "'rich', 'numpy', 'scipy', 'sqlalchemy', 'pyarrow') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

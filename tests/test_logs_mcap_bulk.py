@@ -310,11 +310,12 @@ def _beyond_kernel(token: str) -> bool:
     return len((whole + (frac or "")).lstrip("0")) > 19 or len(exp or "") > 4
 
 
-def test_eisel_lemire_is_float_of_the_text():
+def test_json_floats_are_float_of_the_text():
     """Random doubles as repr / %.17e / %.10g, exact halfway points between neighbouring
-    doubles (round half to even), subnormals, overflow: the bits of float(text)."""
-
-    from fdi_audit.logs.mcap_decimal import POW5_HI, POW5_LO, eisel_lemire
+    doubles (round half to even), subnormals, overflow: the bulk path gives the bits of
+    float(text) for every one of <= 19 significant digits."""
+    from fdi_audit.logs.mcap_layout import layout_of
+    from mcap.records import Channel
     rng = np.random.default_rng(5)
     x = rng.integers(0, 2**63, 20_000, dtype=np.int64).view(np.float64)
     x = np.concatenate([x[np.isfinite(x)], rng.standard_normal(5000), rng.uniform(0, 2e-308, 3000)])
@@ -324,15 +325,13 @@ def test_eisel_lemire_is_float_of_the_text():
          for k, e in zip(rng.integers(0, 2**52, 3000), rng.integers(-3, 11, 3000))] + \
         ["5e-324", "2.4703282292062327e-324", "2.4703282292062328e-324", "1e-400", "1e308",
          "1.7976931348623157e308", "1.7976931348623159e308", "9007199254740993", "1e23"]
-    checked = 0
-    for text in texts:
-        m = re.fullmatch(r"(-?)(\d+)(?:\.(\d+))?(?:[eE]([-+]?\d+))?", text)
-        neg, whole, frac, exp = m.groups()
-        digits = (whole + (frac or "")).lstrip("0") or "0"
-        if len(digits) > 19:
-            continue
-        q = int(exp or 0) - len(frac or "")
-        bits = eisel_lemire(np.uint64(int(digits)), q, neg == "-", POW5_HI, POW5_LO)
-        assert int(bits) == int(np.array(float(text)).view(np.uint64)), text
-        checked += 1
-    assert checked > 0.9 * len(texts)
+    texts = [t + "e0" if re.fullmatch(r"-?\d+", t) else t for t in texts]  # floats, not ints
+    texts = [t for t in texts if not _beyond_kernel(t)]
+    assert len(texts) > 30_000
+    msgs = [f'{{"v": {t}}}'.encode() for t in ["1.5"] + texts]
+    ch = Channel(id=1, topic="/j", message_encoding="json", metadata={}, schema_id=0)
+    layout, tapped = layout_of(ch, None, msgs[0])
+    ends = np.cumsum([len(m) for m in msgs])
+    got = layout.extract(b"".join(msgs), ends - [len(m) for m in msgs], ends, [tapped["v"].place])
+    want = np.array([1.5] + [float(t) for t in texts])
+    assert got[0].view(np.uint64).tolist() == want.view(np.uint64).tolist()

@@ -166,7 +166,7 @@ def test_defect_2_large_chunk_is_read_in_pieces(tmp_path, monkeypatch, compressi
     monkeypatch.setattr(mcap_bulk, "BULK_CHUNK", 2 * MIB, raising=False)
     monkeypatch.setattr(mcap_bulk, "BLOCK", MIB, raising=False)
     p = _big_chunk_file(tmp_path, compression)
-    read_mcap(small_log(tmp_path), bulk=True)  # the numba kernels, loaded untraced
+    read_mcap(small_log(tmp_path), bulk=True)  # the modules of the bulk path, loaded untraced
     limits = {"inspect": 6 * MIB, "single": 6 * MIB, "bulk": 12 * MIB}
     logs = {}
     for name, call in {"inspect": lambda: inspect_log(p),

@@ -1,8 +1,8 @@
 """The bulk path of the MCAP reader: whole chunks at a time instead of message by message.
 
 ``collect_bulk(f, size, collector)`` walks the file forward like ``mcap_scan.scan``, but
-decompresses each chunk once, finds its message records in one numba pass
-(``mcap_kernels.walk_records``) and, for every selected channel whose first message gave a
+decompresses each chunk once, finds its message records in one C pass
+(``_mcap.walk_records``) and, for every selected channel whose first message gave a
 layout (``mcap_layout``), checks and extracts the selected numbers of all its messages in
 the chunk at once. The collector's own ``message`` (the one-by-one path) still decodes:
 
@@ -28,7 +28,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Chunk
 
-from fdi_audit.logs import mcap_kernels as K
+from fdi_audit.logs import _mcap as K
 from fdi_audit.logs.fields import resolve
 from fdi_audit.logs.mcap_layout import ITok, layout_of, place_of
 from fdi_audit.logs.mcap_reader import header_stamp
@@ -132,19 +132,17 @@ class _Walk:
     def walk(self, data: bytes, last: bool) -> int:
         """The records of ``data`` (``last``: the end of its chunk), ``WINDOW`` at a time;
         returns where the first record that runs past ``data`` starts."""
-        buf, pos = np.frombuffer(data, dtype=np.uint8), 0
-        while pos < len(buf):
-            op, cid, log, pub, start, end = self.out
-            n, pos = K.walk_records(buf, pos, last, op, cid, log.view(np.uint64),
-                                    pub.view(np.uint64), start, end)
+        pos = 0
+        while pos < len(data):
+            n, pos = K.walk_records(data, pos, last, self.out)
             if n == K.MALFORMED:
                 raise _Unusual
             if n == 0:
                 break  # a record runs past the block
-            self.window(data, buf, n)
+            self.window(data, n)
         return pos
 
-    def window(self, data: bytes, buf: np.ndarray, n: int) -> None:
+    def window(self, data: bytes, n: int) -> None:
         """The ``n`` records in ``self.out``: one by one up to the last schema/channel record
         and first message of a channel, the rest in bulk."""
         op, cid, log, pub, start, end = self.out[:, :n]
@@ -155,7 +153,7 @@ class _Walk:
         for k in range(split):
             self.record(data, int(op[k]), int(start[k]), int(end[k]))
         cid, start, end = cid[split:], start[split:], end[split:]  # cid -1: not a message
-        slow = self.bulk_topics(buf, cid, log[split:].view(np.int64),
+        slow = self.bulk_topics(data, cid, log[split:].view(np.int64),
                                 pub[split:].view(np.int64), start, end)
         if slow:
             for k in np.flatnonzero(np.isin(cid, slow)).tolist():

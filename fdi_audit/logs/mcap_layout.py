@@ -9,7 +9,9 @@ so a selector resolved on it (``fields.resolve``) names the place of the selecte
   lengths, strings, padding) is layout: a later payload of the same length with the same
   layout bytes is read by the decoder through exactly the same offsets.
 - JSON: the place is the index of the number token. A later message with the same bytes
-  outside its number tokens (``mcap_kernels.json_template``) parses to the same structure.
+  outside its number tokens (``_mcap.json_template``) parses to the same structure; its
+  numbers are converted as json.loads does: ints exactly, floats correctly rounded (the
+  Eisel-Lemire algorithm on <= 19 significant digits; longer numbers go one by one).
 
 Anything else (protobuf, big-endian ``>i8``-like times, an unparsable schema) has no layout:
 those channels are decoded message by message."""
@@ -22,8 +24,36 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fdi_audit.logs import mcap_kernels as K
+from fdi_audit.logs import _mcap as K
 from fdi_audit.logs.mcap_decode import MAX_JSON, quiet
+
+
+def _pow5_table() -> np.ndarray:
+    """The 128-bit truncated powers of five 5**q, q = Q_MIN..Q_MAX, as Eisel-Lemire needs
+    them: high uint64 words, then low words, shape (2 * (Q_MAX - Q_MIN + 1),)."""
+    hi, lo = [], []
+    for q in range(K.Q_MIN, K.Q_MAX + 1):
+        if q < 0:
+            p5 = 5 ** -q
+            z = p5.bit_length()  # 2**z > p5 (no power of five is a power of two)
+            if q >= -27:
+                c = 2 ** (z + 127) // p5 + 1
+            else:
+                c = 2 ** (2 * z + 128) // p5 + 1
+                while c >= 1 << 128:
+                    c //= 2
+        else:
+            c = 5 ** q
+            while c < 1 << 127:
+                c *= 2
+            while c >= 1 << 128:
+                c //= 2
+        hi.append(c >> 64)
+        lo.append(c & (2**64 - 1))
+    return np.array(hi + lo, dtype=np.uint64)
+
+
+POW5 = _pow5_table()
 
 
 class ITok(int):
@@ -57,7 +87,12 @@ class CdrLayout:
         shape (n,) each; None if a payload does not have this layout."""
         if K.first_mismatch(buf, start, end, self.size, self.positions, self.expected) >= 0:
             return None
-        return [K.gather(buf, start, off, dt.itemsize).view(dt)[:, 0] for off, dt in places]
+        out = []
+        for off, dt in places:
+            field = np.empty((len(start), dt.itemsize), dtype=np.uint8)
+            K.gather(buf, start, off, field)
+            out.append(field.view(dt)[:, 0])
+        return out
 
 
 @dataclass(frozen=True)
@@ -78,7 +113,7 @@ class JsonLayout:
         kind = np.empty((n, w), dtype=np.int64)
         want = np.array(places, dtype=np.int64)
         if K.json_match(buf, start, end, self.template, self.slots, want, ival, fbits,
-                        kind) >= 0:
+                        kind, POW5) >= 0:
             return None
         out = []
         for c in range(w):
@@ -114,10 +149,9 @@ def _json_layout(data: bytes):
         return hook
 
     tapped = json.loads(data, parse_int=number(int), parse_float=number(float))
-    buf = np.frombuffer(data, dtype=np.uint8)
-    template = np.empty(len(buf), dtype=np.uint8)
-    slots = np.empty(len(buf), dtype=np.int64)
-    nt, ns = K.json_template(buf, 0, len(buf), template, slots)
+    template = np.empty(len(data), dtype=np.uint8)
+    slots = np.empty(len(data), dtype=np.int64)
+    nt, ns = K.json_template(data, 0, len(data), template, slots, POW5)
     if ns != count[0]:
         return None
     return JsonLayout(template[:nt].copy(), slots[:ns].copy()), tapped

@@ -33,8 +33,7 @@ from fdi_audit.logs.validate import check_finite
 
 _MAX_LISTED = 20
 #: smallest file read in bulk by default [bytes; a compressed file: what it decompresses to]:
-#: below it, loading the numba kernels (~1 s in a fresh process) costs more than decoding
-#: message by message (~0.05-0.2 M/s)
+#: below it, a file is decoded message by message (~0.05-0.2 M/s)
 BULK_MIN_BYTES = 4 * 2**20
 _STAMPS = (("header", "stamp"), ("timestamp",))
 _LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)

@@ -1,7 +1,7 @@
 """Stream an MCAP log into a sink while it is read, in memory bounded by a few chunks.
 
-A background thread walks the file with the bulk path (``mcap_bulk.walk_steps``: numba
-kernels without the GIL, zstd/lz4 release it too) and, after every chunk, takes the values
+A background thread walks the file with the bulk path (``mcap_bulk.walk_steps``: C loops
+without the GIL, zstd/lz4 release it too) and, after every chunk, takes the values
 the two signals collected (``_Signal.drain``). Each signal is put in time order with a lag
 of one chunk (``_Order``); blocks of (tu, u, ty, y), times in seconds since the first
 sample, go to the calling thread, which aligns them as ``align`` does and feeds the sink
