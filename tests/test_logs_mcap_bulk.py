@@ -335,3 +335,61 @@ def test_json_floats_are_float_of_the_text():
     got = layout.extract(b"".join(msgs), ends - [len(m) for m in msgs], ends, [tapped["v"].place])
     want = np.array([1.5] + [float(t) for t in texts])
     assert got[0].view(np.uint64).tolist() == want.view(np.uint64).tolist()
+
+
+def test_the_c_loops_refuse_arguments_that_do_not_fit():
+    """A range, offset, position or token outside its buffer is a ValueError naming it,
+    never a read or write out of bounds."""
+    from fdi_audit.logs import _mcap as K
+    from fdi_audit.logs.mcap_layout import POW5
+    buf, i8 = bytes(64), lambda *v: np.array(v, dtype=np.int64)
+    out = np.zeros((6, 4), dtype=np.int64)
+    calls = {
+        "pos lies outside": lambda: K.walk_records(buf, 65, True, out),
+        "not a C-contiguous writable": lambda: K.walk_records(buf, 0, True, out.T.copy().T),
+        "items of 4 bytes": lambda: K.walk_records(buf, 0, True, out.astype(np.int32)),
+        "payload range lies outside": lambda: K.first_mismatch(buf, i8(60), i8(70), 10, i8(0),
+                                                               np.zeros(1, np.uint8)),
+        "position lies outside": lambda: K.first_mismatch(buf, i8(0), i8(10), 10, i8(10),
+                                                          np.zeros(1, np.uint8)),
+        "fewer than 1": lambda: K.first_mismatch(buf, i8(0), i8(), 10, i8(), np.zeros(0, np.uint8)),
+        "field lies outside": lambda: K.gather(buf, i8(60), 2, np.zeros((1, 4), np.uint8)),
+        "message lies outside": lambda: K.json_template(buf, 0, 65, np.zeros(65, np.uint8),
+                                                        np.zeros(65, np.int64), POW5),
+        "pow5": lambda: K.json_template(buf, 0, 1, np.zeros(1, np.uint8), np.zeros(1, np.int64),
+                                        POW5[:10]),
+        "want names a token": lambda: K.json_match(b"[1]", i8(0), i8(3), b"[]", i8(1), i8(1),
+                                                   *(np.zeros((1, 1), t) for t in "qQq"), POW5),
+    }
+    for what, call in calls.items():
+        with pytest.raises(ValueError, match=what):
+            call()
+    assert K.walk_records(buf, 0, True, out) == (4, 36)  # records of 0 bytes, 4 fill ``out``
+    short = bytes([K.OP_MESSAGE]) + (10).to_bytes(8, "little") + bytes(10)
+    assert K.walk_records(short, 0, False, out) == (K.MALFORMED, 0)
+    assert K.walk_records(short[:-1], 0, False, out) == (0, 0)  # runs past a block: stops
+    assert K.json_match(b"[12]", i8(0), i8(4), b"[]", i8(1), i8(0),
+                        *(np.zeros((1, 1), t) for t in "qQq"), POW5) == -1
+
+
+@pytest.mark.slow
+def test_an_mcap_extension_older_than_its_source_is_not_used(tmp_path):
+    """_mcap.c edited since the build (a source tree, an editable install): the bulk path
+    refuses to load the stale module."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import fdi_audit
+    here = Path(fdi_audit.__file__).parent
+    if not (here / "logs" / "_mcap.c").is_file():
+        pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
+    shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import fdi_audit.logs.mcap_bulk"
+    ok = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    with open(tmp_path / "fdi_audit" / "logs" / "_mcap.c", "a") as f:
+        f.write("/* edited */\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode != 0 and "built from another _mcap.c" in out.stderr, out.stderr

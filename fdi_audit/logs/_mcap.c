@@ -13,6 +13,10 @@
 #include <stdint.h>
 #include <string.h>
 
+#ifndef SOURCE_SHA256 /* hatch_build.py: the sha256 of this file, for mcap_layout.py */
+#define SOURCE_SHA256 ""
+#endif
+
 typedef int64_t i64;
 typedef uint64_t u64;
 
@@ -459,5 +463,9 @@ PyMODINIT_FUNC PyInit__mcap(void) {
             Py_DECREF(m);
             return NULL;
         }
+    if (PyModule_AddStringConstant(m, "SOURCE_SHA256", SOURCE_SHA256) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
     return m;
 }
