@@ -253,19 +253,45 @@ def test_later_odd_message_same_error(tmp_path, odd, why):
 
 
 @pytest.mark.parametrize("cut", [0.3, 0.77, 0.999])
-def test_damaged_files_take_the_salvage_path(tmp_path, cut):
+def test_damaged_files_are_salvaged_in_the_same_pass(tmp_path, cut):
+    """A truncated file, a chunk whose CRC fails, a malformed record inside a chunk, a
+    message on a channel only the summary defines: the one pass gives the log, warnings
+    included, of the salvage scan message by message, and reads the sound chunks in bulk."""
     data = relayout(json_source(), chunk_size=2048)
     p = tmp_path / "cut.mcap"
     p.write_bytes(data[: int(cut * len(data))])
-    assert bulk_collect(p, JSON_SEL)[1] is None
     log, stats = read_both(p, JSON_SEL)
-    assert stats is None and any("truncated" in w or "footer" in w for w in log.warnings)
+    assert stats["bulk"] > 0.2 * cut * N
+    assert any("truncated" in w or "footer" in w for w in log.warnings)
     bad = bytearray(relayout(json_source(), chunk_size=2048, compression="none"))
     i = bad.index(b'"u": ', len(bad) // 2)
     bad[i + 7] ^= 0x10  # a digit changes: that chunk's CRC fails
     p.write_bytes(bytes(bad))
     log, stats = read_both(p, JSON_SEL)
-    assert stats is None and any("corrupt" in w for w in log.warnings)
+    assert stats["bulk"] > 0.9 * N and any("corrupt" in w for w in log.warnings)
+    bad = bytearray(relayout(json_source(), chunk_size=2048, compression="none"))
+    _no_crc_malformed(bad, int(min(cut, 0.6) * len(bad)))
+    p.write_bytes(bytes(bad))
+    log, stats = read_both(p, JSON_SEL)
+    assert stats["bulk"] > 0.8 * N and any("rest of it skipped" in w for w in log.warnings)
+
+
+def _no_crc_malformed(data: bytearray, near: int) -> None:
+    """Zero the CRC of the first uncompressed chunk from byte ``near`` on and make the length
+    of its third record overrun the chunk."""
+    u64 = lambda at: int.from_bytes(data[at:at + 8], "little")  # noqa: E731
+    chunk = near
+    while True:
+        chunk = data.index(b"\x06", chunk + 1)  # a chunk record (opcode 6)? its body:
+        body = chunk + 9  # start, end time, uncompressed size, crc, "" (no compression), size
+        if u64(body + 16) == u64(body + 32) > 0 and data[body + 28:body + 32] == bytes(4) and \
+                u64(chunk + 1) == 40 + u64(body + 32):
+            break
+    data[body + 24:body + 28] = bytes(4)  # uncompressed_crc 0: not checked
+    at = body + 40  # the records
+    for _ in range(2):
+        at += 9 + u64(at + 1)
+    data[at + 1:at + 9] = (2**40).to_bytes(8, "little")
 
 
 NUMBERS = st.one_of(

@@ -233,8 +233,8 @@ def test_damaged_files_and_late_errors_as_the_whole_read(tmp_path, cut):
     data = relayout(json_source(), chunk_size=2048)
     p = tmp_path / "cut.mcap"
     p.write_bytes(data[: int(cut * len(data))])
-    log, _ = same_as_whole(p, JSON_SEL)
-    assert log.u is not None and any("truncated" in w or "footer" in w for w in log.warnings)
+    log, _ = same_as_whole(p, JSON_SEL)  # streamed in the one pass that salvages it
+    assert log.u is None and any("truncated" in w or "footer" in w for w in log.warnings)
 
     def payload(k, u, y):  # message 1201 holds a string: an error after streamed blocks
         return json.dumps({"u": u, "y": y if k != 1200 else "x"}).encode()
@@ -251,7 +251,7 @@ def test_small_files_are_read_whole_unless_asked(tmp_path):
     p = tmp_path / "s.mcap"
     write_mcap(p, np.arange(500) * 0.02, np.arange(500) % 3, np.arange(500) * 0.5)
     log, rec = stream_log(p, Recorder)
-    assert log.u is not None  # under BULK_MIN_BYTES: loading the kernels costs more
+    assert log.u is not None  # under BULK_MIN_BYTES: read whole
     log, passes = same_as_whole(p, JSON_SEL)
     assert log.u is None
 

@@ -72,10 +72,17 @@ static int in_bounds(const i64 *start, const i64 *end, Py_ssize_t m, Py_ssize_t 
     return 1;
 }
 
-static u64 le64(const uint8_t *p, int n) {
-    u64 v = 0;
-    for (int k = 0; k < n; k++) v |= (u64)p[k] << (8 * k);
+/* the little-endian uint64 at p */
+static inline u64 le64(const uint8_t *p) {
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__
+    u64 v;
+    memcpy(&v, p, 8);
     return v;
+#else
+    u64 v = 0;
+    for (int k = 0; k < 8; k++) v |= (u64)p[k] << (8 * k);
+    return v;
+#endif
 }
 
 /* ---- records -------------------------------------------------------------------------- */
@@ -103,7 +110,7 @@ static PyObject *py_walk_records(PyObject *self, PyObject *args) {
             k = last ? MALFORMED : k;
             break;
         }
-        u64 length = le64(buf + pos + 1, 8);
+        u64 length = le64(buf + pos + 1);
         if (length > (u64)(n - pos - 9)) {
             k = last ? MALFORMED : k;
             break;
@@ -117,9 +124,9 @@ static PyObject *py_walk_records(PyObject *self, PyObject *args) {
                 k = MALFORMED;
                 break;
             }
-            cid[k] = (i64)le64(buf + pos, 2);
-            log[k] = (i64)le64(buf + pos + 6, 8);
-            pub[k] = (i64)le64(buf + pos + 14, 8);
+            cid[k] = buf[pos] | (i64)buf[pos + 1] << 8;
+            log[k] = (i64)le64(buf + pos + 6);
+            pub[k] = (i64)le64(buf + pos + 14);
             start[k] = pos + 22;
         }
         k++;

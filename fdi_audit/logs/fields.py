@@ -140,3 +140,30 @@ def _is_str_list(v) -> bool:
     except TypeError:
         return False
     return bool(seq) and all(isinstance(s, str) for s in seq)
+
+
+_STAMPS = (("header", "stamp"), ("timestamp",))
+_LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
+
+
+def header_stamp_ns(msg) -> int:
+    """header.stamp (sec, nanosec) or protobuf timestamp (seconds, nanos) as int ns."""
+    sec, nsec = header_stamp(msg)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def header_stamp(msg) -> tuple:
+    """The (seconds, nanoseconds) numbers of header.stamp or a protobuf timestamp."""
+    for path in _STAMPS:
+        try:
+            st = resolve(msg, tuple(("key", p) for p in path))
+        except _LOOKUP:
+            continue
+        for s, n in (("sec", "nanosec"), ("seconds", "nanos"), ("sec", "nsec")):
+            try:
+                sec, nsec = resolve(st, (("key", s),)), resolve(st, (("key", n),))
+            except _LOOKUP:
+                continue
+            if is_number(sec) and is_number(nsec):
+                return sec, nsec
+    raise KeyError("header.stamp")

@@ -7,10 +7,11 @@ grid (``align``). Time base (``time_col``): ``"header"`` = the message's header.
 ``TOPIC:PATH`` read in ``time_unit``; the default ``"t"`` falls back to log_time when no
 such field exists. Each signal is put in time order; timestamps that restart (a
 multi-episode recording) split the log into episodes, one piece each (``mcap_time``).
-Damaged files are salvaged as far as they can be read (``mcap_scan``); undamaged files
-that are (or decompress to) ``BULK_MIN_BYTES`` or more are read in bulk (``mcap_bulk``),
-with the same result. A file whose chunks decompress to more than its budget (a
-decompression bomb, ``mcap_scan.ScanState.budget``) is refused before it is decompressed.
+Files are read in one pass (``mcap_bulk``): whole chunks at a time where a channel's layout
+allows it, message by message otherwise, with the same result; damaged files are salvaged as
+far as they can be read, as ``mcap_scan`` does. A file whose chunks decompress to more than
+its budget (a decompression bomb, ``mcap_scan.ScanState.budget``) is refused before it is
+decompressed.
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ import numpy as np
 from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError, SelectorError
 from fdi_audit.logs.align import GAP_FACTOR, align
 from fdi_audit.logs.data import LogData, check_sample_time, listing, sha256_file, time_divisor
-from fdi_audit.logs.fields import is_number, numeric_paths, parse_selector, resolve
+from fdi_audit.logs.fields import (header_stamp_ns, is_number, numeric_paths, parse_selector,
+                                   resolve)
+from fdi_audit.logs.mcap_bulk import collect_bulk
 from fdi_audit.logs.mcap_decode import Decoders
 from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, ScanState, scan, survey
 from fdi_audit.logs.mcap_time import (Series, episodes, fix_hint, restart_warning,
@@ -32,34 +35,10 @@ from fdi_audit.logs.mcap_time import (Series, episodes, fix_hint, restart_warnin
 from fdi_audit.logs.validate import check_finite
 
 _MAX_LISTED = 20
-#: smallest file read in bulk by default [bytes; a compressed file: what it decompresses to]:
-#: below it, a file is decoded message by message (~0.05-0.2 M/s)
+#: smallest file ``mcap_stream`` streams by default [bytes; a compressed file: what it
+#: decompresses to]; smaller ones are read whole
 BULK_MIN_BYTES = 4 * 2**20
-_STAMPS = (("header", "stamp"), ("timestamp",))
 _LOOKUP = (KeyError, IndexError, TypeError, ValueError, AttributeError)
-
-
-def header_stamp_ns(msg) -> int:
-    """header.stamp (sec, nanosec) or protobuf timestamp (seconds, nanos) as int ns."""
-    sec, nsec = header_stamp(msg)
-    return int(sec) * 1_000_000_000 + int(nsec)
-
-
-def header_stamp(msg) -> tuple:
-    """The (seconds, nanoseconds) numbers of header.stamp or a protobuf timestamp."""
-    for path in _STAMPS:
-        try:
-            st = resolve(msg, tuple(("key", p) for p in path))
-        except _LOOKUP:
-            continue
-        for s, n in (("sec", "nanosec"), ("seconds", "nanos"), ("sec", "nsec")):
-            try:
-                sec, nsec = resolve(st, (("key", s),)), resolve(st, (("key", n),))
-            except _LOOKUP:
-                continue
-            if is_number(sec) and is_number(nsec):
-                return sec, nsec
-    raise KeyError("header.stamp")
 
 
 class _Signal:
@@ -108,9 +87,9 @@ class _Signal:
 def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = "u",
               output_col: str = "y", time_unit: str = "s",
               sample_time: float | None = None, bulk: bool | None = None) -> LogData:
-    """Read an MCAP log; see the module docstring for selectors and time base. ``bulk``:
-    decode the fixed-layout channels of an undamaged file in bulk (``mcap_bulk``), with the
-    same result as message by message (False); None: in bulk from ``BULK_MIN_BYTES`` on."""
+    """Read an MCAP log; see the module docstring for selectors and time base. ``bulk``
+    False: every message one by one through ``mcap_scan.scan`` (the reference the bulk path
+    is tested against); True or None: the fixed-layout channels in bulk (``mcap_bulk``)."""
     return _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk)[0]
 
 
@@ -119,21 +98,17 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     file was read message by message only)."""
     path = Path(path)
     source = path.name
-    f, size, collector, sample_time, extent = open_log(path, time_col, input_col, output_col,
-                                                       time_unit, sample_time)
+    f, size, collector, sample_time, _ = open_log(path, time_col, input_col, output_col,
+                                                  time_unit, sample_time)
     stats = None
     with f:
         try:
             c = collector()
-            if bulk or (bulk is None and extent >= BULK_MIN_BYTES):
-                from fdi_audit.logs.mcap_bulk import collect_bulk
-                stats = collect_bulk(f, size, c)
-                if stats is None:  # damaged or unusual: start again
-                    f.seek(0)
-                    c = collector()
-            if stats is None:  # message by message, salvaging what a damaged file holds
+            if bulk is False:
                 for ch, msg in scan(f, size, None, c.warnings, c.state, source, c.wants):
                     c.message(ch, msg)
+            else:
+                stats = collect_bulk(f, size, c)
             fields, tdiv = c.finish()
         except FdiAuditError:
             raise

@@ -123,7 +123,7 @@ class ScanState:
 def decompress(chunk: Chunk) -> bytes:
     """The records bytes of ``chunk`` in one piece, within the limits; raises on any
     failure."""
-    data = b"".join(_inflate(chunk))
+    data = b"".join(inflate(chunk))
     if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
         raise ValueError("chunk CRC mismatch")
     return data
@@ -138,7 +138,7 @@ def _check_claim(chunk: Chunk) -> int:
     return n
 
 
-def _inflate(chunk: Chunk) -> Iterator[bytes]:
+def inflate(chunk: Chunk) -> Iterator[bytes]:
     """The records bytes of ``chunk`` in pieces of at most ``PIECE`` bytes, exactly its
     declared size in all; raises when it decompresses to fewer or more bytes."""
     n = _check_claim(chunk)
@@ -255,16 +255,16 @@ def open_chunk(chunk: Chunk) -> ChunkBytes:
 
 
 def verified_pieces(chunk: Chunk) -> Iterator[bytes]:
-    """The records bytes of ``chunk`` in pieces (``_inflate``); a chunk with a CRC is
+    """The records bytes of ``chunk`` in pieces (``inflate``); a chunk with a CRC is
     decompressed twice, first to check the CRC, so that none of its records is used before
     the whole chunk is known good."""
     if chunk.uncompressed_crc:
         crc = 0
-        for p in _inflate(chunk):
+        for p in inflate(chunk):
             crc = zlib.crc32(p, crc)
         if crc != chunk.uncompressed_crc:
             raise ValueError("chunk CRC mismatch")
-    return _inflate(chunk)
+    return inflate(chunk)
 
 
 def message(data: bytes, pos: int, end: int) -> Msg:
@@ -516,27 +516,42 @@ def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: Scan
         except StopIteration:
             break
         except (Truncated, *CORRUPT) as e:
-            _cut(e, state, size, warnings, source)
+            cut(e, state, size, warnings, source)
             return
         k += 1
-        routed = 0
-        channels = state.channels
-        try:
-            for r in _batch(op, body, k, state, want, source):
-                routed += 1
-                ch = channels.get(r.channel_id) if type(r) is Msg else None
-                if ch is not None:
-                    state.messages += 1
-                else:
-                    ch = route(r, state)
-                if ch is not None and (topics is None or ch.topic in topics):
-                    yield ch, r
-        except _BadChunk as bad:
-            _skipped(bad, k, routed, state, warnings, source)
-        except CORRUPT as e:
-            state.lose(f"{source}: record {k} at byte {state.good_bytes} is malformed "
-                       f"({type(e).__name__}); skipped", warnings)
+        for ch, r in salvaged(op, body, k, state, want, source, warnings):
+            if topics is None or ch.topic in topics:
+                yield ch, r
         state.good_bytes = f.tell()
+    scan_end(state, size, warnings, source)
+
+
+def salvaged(op: int, body: bytes, k: int, state: ScanState, want: Want, source: str,
+             warnings: list[str]):
+    """Yield (channel, message) of top-level record number ``k`` (opcode ``op``, ``body``),
+    routing its schema and channel records; a corrupt chunk or malformed record is noted
+    (one warning line) and what follows it in the record skipped."""
+    routed = 0
+    channels = state.channels
+    try:
+        for r in _batch(op, body, k, state, want, source):
+            routed += 1
+            ch = channels.get(r.channel_id) if type(r) is Msg else None
+            if ch is not None:
+                state.messages += 1
+            else:
+                ch = route(r, state)
+            if ch is not None:
+                yield ch, r
+    except _BadChunk as bad:
+        _skipped(bad, k, routed, state, warnings, source)
+    except CORRUPT as e:
+        state.lose(f"{source}: record {k} at byte {state.good_bytes} is malformed "
+                   f"({type(e).__name__}); skipped", warnings)
+
+
+def scan_end(state: ScanState, size: int, warnings: list[str], source: str) -> None:
+    """The damage lines of a scan that read to the end of the file or its footer."""
     if not state.complete:
         state.lose(f"{source} ends without a footer after byte {state.good_bytes} of {size}"
                    f" ({state.messages} messages read); the recording may be cut short",
@@ -546,7 +561,8 @@ def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: Scan
                    f"define were dropped", warnings)
 
 
-def _cut(e: Exception, state: ScanState, size: int, warnings: list[str], source: str) -> None:
+def cut(e: Exception, state: ScanState, size: int, warnings: list[str], source: str) -> None:
+    """Note where the file became unreadable (raises if nothing before it was)."""
     why = str(e)[:60] or type(e).__name__
     if state.good_bytes <= 8 and not state.channels:
         if isinstance(e, Truncated):

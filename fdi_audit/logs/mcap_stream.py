@@ -10,10 +10,10 @@ topic, or two stamped alike) through ``shared_stream`` in one pass (two if the f
 block's plan does not hold); at their own times through ``pair_align``: one pass until
 they differ, one that only reads (the exact plan), one that aligns.
 
-What this path proves, it streams; anything else raises ``Unusual`` and the log is read whole
-by ``read_mcap`` (its samples, warnings and errors exactly): a damaged or unusual file (the
-bulk path's salvage cases), a sample older than one already handed on (chunks out of time
-order, disorder beyond a chunk), more than ``LOOKAHEAD`` samples of one signal waiting for
+What this path proves, it streams (a damaged file too: the walk salvages it as the whole read
+does, with the same warnings); anything else raises ``Unusual`` and the log is read whole by
+``read_mcap`` (its samples, warnings and errors exactly): a sample older than one already
+handed on (chunks out of time order, disorder beyond a chunk), more than ``LOOKAHEAD`` samples of one signal waiting for
 order or for the other signal, a signal whose topic changes after its first values, times
 that switch from int to float, non-finite values, any error (the whole read raises it),
 a given ``sample_time``."""
@@ -29,7 +29,9 @@ import numpy as np
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs.data import LogData, sha256_file
 from fdi_audit.logs import mcap_reader
+from fdi_audit.logs.mcap_bulk import walk_steps
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
+from fdi_audit.logs.mcap_scan import CORRUPT
 from fdi_audit.logs.pair_align import stream_pair
 from fdi_audit.logs.shared_stream import (NotShared, Unusual, feed_log, log_of as _log, paired,
                                           prefetched, stream_shared)
@@ -109,11 +111,9 @@ def _blocks(path: Path, size: int, c, got: _Got):
 
 
 def _walk(f, size: int, c, got: _Got):
-    from fdi_audit.logs.mcap_bulk import FAILURES, walk_steps
-
     orders, out = (_Order(), _Order()), _Blocks(c, got)
     steps = walk_steps(f, size, c)
-    while _advance(steps, FAILURES):
+    while _advance(steps):
         if c.sig_u.lost or c.sig_y.lost:
             raise Unusual  # a selector moved to another topic after values were handed on
         done = out.add(*(o.add(*s.drain()) for o, s in zip(orders, c.sigs)))
@@ -124,7 +124,7 @@ def _walk(f, size: int, c, got: _Got):
         fields, tdiv = c.finish()
     except FdiAuditError:
         raise Unusual from None
-    if not c.state.complete or tdiv != out.tdiv or any(
+    if tdiv != out.tdiv or any(
             s.topic is None or s.topic not in fields or s.lost for s in c.sigs):
         raise Unusual
     got.warnings = list(c.warnings)
@@ -133,11 +133,12 @@ def _walk(f, size: int, c, got: _Got):
             yield block
 
 
-def _advance(steps, failures) -> bool:
-    """Walk one more chunk; False at the end; Unusual for what the whole read must handle."""
+def _advance(steps) -> bool:
+    """Walk one more chunk; False at the end; Unusual for what the whole read must handle
+    (it raises the error the collector met, in its words)."""
     try:
         return next(steps, None) is not None
-    except (*failures, FdiAuditError):
+    except (*CORRUPT, FdiAuditError):
         raise Unusual from None
 
 
