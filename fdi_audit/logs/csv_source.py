@@ -417,11 +417,9 @@ class _Rows:
 
     def _numbers(self, m: int) -> np.ndarray:
         """pyarrow's row numbers of the next ``m`` rows (the skipped ones left out)."""
-        out = np.arange(self.next_row, self.next_row + m, dtype=np.int64)
-        skips = [s for s in self.skipped if s >= self.next_row]
-        for s in skips:  # few: comment and blank lines
-            out[out >= s] += 1
-        return out
+        self.skipped = [s for s in self.skipped if s >= self.next_row]
+        rows = np.arange(self.next_row, self.next_row + m + len(self.skipped), dtype=np.int64)
+        return rows[~np.isin(rows, self.skipped)][:m]
 
     def _iso(self, values: list[str]) -> np.ndarray:
         try:
