@@ -419,3 +419,32 @@ def test_an_mcap_extension_older_than_its_source_is_not_used(tmp_path):
         f.write("/* edited */\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert out.returncode != 0 and "built from another _mcap.c" in out.stderr, out.stderr
+
+
+def _bytes_read() -> int:
+    with open("/proc/self/io") as f:
+        return int(next(line for line in f if line.startswith("rchar:")).split()[1])
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/proc/self/io"), reason="Linux's /proc")
+def test_each_byte_is_read_once_and_hashed(tmp_path):
+    """The sha256 is taken from the bytes the one pass reads (skipped records, a damaged
+    file's tail included): read_mcap and stream_log read the file about once, not twice."""
+    import hashlib
+
+    from fdi_audit.logs import stream_log
+    from test_stream import Recorder
+    data = relayout(json_source(4 * N), chunk_size=64 * 1024, compression="none", junk=True)
+    cases = {"whole": data, "cut": data[:len(data) * 2 // 3] + b"\x05" * 100}
+    for name, content in cases.items():
+        p = tmp_path / f"{name}.mcap"
+        p.write_bytes(content)
+        want = hashlib.sha256(content).hexdigest()
+        for bulk in (True, False):
+            assert _read(p, "t", *JSON_SEL, "s", None, bulk)[0].sha256 == want, (name, bulk)
+        before = _bytes_read()
+        log, _ = _read(p, "t", *JSON_SEL, "s", None, True)
+        assert _bytes_read() - before < 1.15 * len(content), name
+        before = _bytes_read()
+        log, _ = stream_log(p, Recorder, input_col=JSON_SEL[0], output_col=JSON_SEL[1])
+        assert _bytes_read() - before < 1.15 * len(content) and log.sha256 == want, name

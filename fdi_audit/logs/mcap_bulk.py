@@ -38,8 +38,7 @@ from fdi_audit.logs import _mcap as K
 from fdi_audit.logs.fields import header_stamp, resolve
 from fdi_audit.logs.mcap_layout import ITok, layout_of, place_of
 from fdi_audit.logs.mcap_scan import (CORRUPT, MAX_PAYLOAD, Msg, Truncated, cut, decompress,
-                                      records, route, salvaged, scan_end, small,
-                                      summary_records, inflate)
+                                      inflate, records, route, salvaged, scan_end, small)
 
 _BATCH = 1 << 16          #: top-level messages of an unchunked file walked at once
 WINDOW = 1 << 16          #: records of a chunk walked at once
@@ -79,7 +78,7 @@ class _Walk:
 
     def steps(self, f, size: int):
         c, state = self.c, self.c.state
-        state.spare_schemas, state.spare_channels = summary_records(f, size)
+        state.summary_from(f)
         stream = records(f, size)
         k, pending = 0, []  # pending: top-level messages (record number, body, end byte)
         while not state.complete:
@@ -243,8 +242,8 @@ class _Walk:
         split = int(other[-1]) + 1 if len(other) else 0
         state = self.c.state
         for i in _ids(cid):
-            known = i in state.channels or i in state.spare_channels
-            if i not in self.first and (len(other) or known):
+            if i not in self.first and (len(other) or i in state.channels
+                                        or i in state.spare_channels):  # (reads the summary)
                 split = max(split, int(np.argmax(cid == i)) + 1)
         return split
 

@@ -24,12 +24,12 @@ import numpy as np
 
 from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError, SelectorError
 from fdi_audit.logs.align import GAP_FACTOR, align
-from fdi_audit.logs.data import LogData, check_sample_time, listing, sha256_file, time_divisor
+from fdi_audit.logs.data import LogData, check_sample_time, listing, time_divisor
 from fdi_audit.logs.fields import (header_stamp_ns, is_number, numeric_paths, parse_selector,
                                    resolve)
 from fdi_audit.logs.mcap_bulk import collect_bulk
 from fdi_audit.logs.mcap_decode import Decoders
-from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, ScanState, scan, survey
+from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, HashedFile, ScanState, scan, survey
 from fdi_audit.logs.mcap_time import (Series, episodes, fix_hint, restart_warning,
                                       sorted_part)
 from fdi_audit.logs.validate import check_finite
@@ -100,16 +100,17 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     source = path.name
     f, size, collector, sample_time, _ = open_log(path, time_col, input_col, output_col,
                                                   time_unit, sample_time)
-    stats = None
+    stats, hashed = None, HashedFile(f)
     with f:
         try:
             c = collector()
             if bulk is False:
-                for ch, msg in scan(f, size, None, c.warnings, c.state, source, c.wants):
+                for ch, msg in scan(hashed, size, None, c.warnings, c.state, source, c.wants):
                     c.message(ch, msg)
             else:
-                stats = collect_bulk(f, size, c)
+                stats = collect_bulk(hashed, size, c)
             fields, tdiv = c.finish()
+            sha256 = hashed.hexdigest()
         except FdiAuditError:
             raise
         except CORRUPT as e:
@@ -122,7 +123,7 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     name = {"field": f"time field {tsel.text if tsel else ''!r}", "header": "header.stamp"
             }.get(mode, mode) if tdiv != 1e9 or mode != "field" else "log_time"
     return _finish(path, c.sig_u, c.sig_y, tdiv, sample_time, c.warnings, source, name,
-                   c.state.damage), stats
+                   c.state.damage, sha256), stats
 
 
 def open_log(path: Path, time_col, input_col, output_col, time_unit, sample_time):
@@ -393,12 +394,13 @@ def _seconds(raw: np.ndarray, base, tdiv: float, source: str) -> np.ndarray:
     return t
 
 
-def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name, damage) -> LogData:
+def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name, damage,
+            sha256: str) -> LogData:
     su, sy = _series(sig_u, source, damage), _series(sig_y, source, damage)
     shared = sig_u.topic == sig_y.topic
     eu, ey = episodes(su.raw), episodes(sy.raw)
     if sample_time is not None and shared:  # rows uniformly spaced
-        return _uniform(path, su, sy, ey, tdiv, sample_time, warnings, source, name)
+        return _uniform(path, su, sy, ey, tdiv, sample_time, warnings, source, name, sha256)
     if len(eu) != len(ey):
         raise LogDataError(f"the timestamps of {source} restart {len(eu) - 1} time(s) on "
                            f"{sig_u.topic} (--input) but {len(ey) - 1} time(s) on {sig_y.topic} "
@@ -418,7 +420,7 @@ def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name, damag
         a = align(tu, u, ty, y, sample_time, source=source, breaks=len(parts) - 1)
         more = [restart_warning(source, sy, ey, gap, None)]
     t0 += float(a.t[0])
-    return LogData(str(path), a.t - a.t[0], a.u, a.y, a.sample_time, t0, sha256_file(path),
+    return LogData(str(path), a.t - a.t[0], a.u, a.y, a.sample_time, t0, sha256,
                    pieces=a.pieces, jitter=a.jitter, warnings=warnings + more + a.warnings)
 
 
@@ -441,7 +443,8 @@ def _laid_out(parts, tdiv, sample_time, source):
     return tu, u, ty, y, float(min(ru[0], ry[0])) / tdiv, gap
 
 
-def _uniform(path, su, sy, spans, tdiv, sample_time, warnings, source, name) -> LogData:
+def _uniform(path, su, sy, spans, tdiv, sample_time, warnings, source, name,
+             sha256: str) -> LogData:
     """Input and output on one topic with --sample-time: the messages in time order (in file
     order, one piece per episode, if their timestamps restart or repeat), uniformly spaced."""
     order = None
@@ -453,7 +456,7 @@ def _uniform(path, su, sy, spans, tdiv, sample_time, warnings, source, name) -> 
     n = len(sy.v)
     if order is not None:
         return LogData(str(path), np.arange(n, dtype=np.float64) * sample_time, su.v[order],
-                       sy.v[order], sample_time, float(sy.raw.min()) / tdiv, sha256_file(path),
+                       sy.v[order], sample_time, float(sy.raw.min()) / tdiv, sha256,
                        warnings=warnings)
     kept = [(int(a), int(b)) for a, b in spans if b - a >= 2]
     if not kept:
@@ -473,5 +476,5 @@ def _uniform(path, su, sy, spans, tdiv, sample_time, warnings, source, name) -> 
     if len(kept) < len(spans):
         line += f"; {len(spans) - len(kept)} episode(s) of one message dropped"
     t = np.concatenate(t)
-    return LogData(str(path), t, su.v[idx], sy.v[idx], sample_time, t0, sha256_file(path),
+    return LogData(str(path), t, su.v[idx], sy.v[idx], sample_time, t0, sha256,
                    pieces=pieces, warnings=warnings + [line])

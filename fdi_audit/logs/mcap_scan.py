@@ -19,7 +19,9 @@ before the chunk that would exceed it is decompressed.
 
 from __future__ import annotations
 
+import hashlib
 import io
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -70,7 +72,8 @@ class Msg:
 class ScanState:
     """What the scan saw: schemas and channels by id, bytes read, chunks skipped, the damage
     found (warning lines), bytes the chunks declared so far (``inflated``), and the schemas
-    and channels of the summary section (``spare_*``, used only for ids the data lacks)."""
+    and channels of the summary section (``spare_*``, used only for ids the data lacks: read
+    from the file given to ``summary_from`` when first needed)."""
 
     size: int
     schemas: dict[int, Schema] = field(default_factory=dict)
@@ -82,8 +85,31 @@ class ScanState:
     orphans: int = 0
     inflated: int = 0
     damage: list[str] = field(default_factory=list)
-    spare_schemas: dict[int, Schema] = field(default_factory=dict)
-    spare_channels: dict[int, Channel] = field(default_factory=dict)
+    spares: tuple[dict, dict] | None = None  # (schemas, channels) of the summary, once read
+    summary_file: object = None
+
+    def summary_from(self, f) -> None:
+        """Take ``spare_*`` from the summary of open file ``f`` when first needed."""
+        self.spares, self.summary_file = None, f
+
+    @property
+    def spare_schemas(self) -> dict[int, Schema]:
+        return self._spares()[0]
+
+    @property
+    def spare_channels(self) -> dict[int, Channel]:
+        return self._spares()[1]
+
+    def _spares(self) -> tuple[dict, dict]:
+        if self.spares is None:
+            f = self.summary_file
+            if f is None:
+                self.spares = ({}, {})
+            else:
+                at = f.tell()
+                self.spares = summary_records(f, self.size)
+                f.seek(at)
+        return self.spares
 
     @property
     def budget(self) -> int:
@@ -118,6 +144,41 @@ class ScanState:
         """Note damage: one warning line."""
         self.damage.append(line)
         warnings.append(line)
+
+
+class HashedFile:
+    """Binary file ``f`` (at offset 0), whose sha256 is taken from the bytes its reader reads
+    front to back: a forward skip (``seek(n, 1)``) reads what it passes, bytes read ahead of
+    the front (the summary, read first) are hashed when the front reaches them, and
+    ``hexdigest`` reads what the reader left (a truncated or damaged file's tail)."""
+
+    def __init__(self, f):
+        self.f, self.sha, self.front = f, hashlib.sha256(), 0
+
+    def read(self, n: int = -1) -> bytes:
+        at = self.f.tell()
+        data = self.f.read(n)
+        if at <= self.front < at + len(data):
+            self.sha.update(memoryview(data)[self.front - at:])
+            self.front = at + len(data)
+        return data
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        if whence == 1 and offset > 0 and self.f.tell() == self.front:
+            while offset > 0 and (got := len(self.read(min(offset, PIECE)))):
+                offset -= got
+            return self.f.tell()
+        return self.f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self.f.tell()
+
+    def hexdigest(self) -> str:
+        """The file's sha256 (reads the bytes not read yet)."""
+        self.f.seek(self.front)
+        while self.read(PIECE):
+            pass
+        return self.sha.hexdigest()
 
 
 def decompress(chunk: Chunk) -> bytes:
@@ -387,23 +448,23 @@ def records(f, size: int):
 
 def survey(f, size: int, source: str, records_max: int = 1 << 16) -> int:
     """The bytes the chunks of open file ``f`` (``size`` bytes) declare they decompress to,
-    from the top-level record headers alone (at most ``records_max`` records; it stops at
-    the first damage); raises Bomb when that is over the budget, before anything is
-    decompressed. Leaves ``f`` at offset 0."""
-    state, total = ScanState(size), 0
+    from the top-level record headers alone (at most ``records_max`` records, read with
+    ``os.pread``: no buffer fills; it stops at the first damage); raises Bomb when that is over
+    the budget, before anything is decompressed. Leaves ``f`` at offset 0."""
+    state, total, at = ScanState(size), 0, len(MAGIC)
     try:
-        f.seek(len(MAGIC))
+        fd = f.fileno()
         for _ in range(records_max):
-            head = f.read(9)
+            head = os.pread(fd, 9, at)
             if len(head) < 9:
                 break
             op, length = _HEAD.unpack(head)
-            if length > size - f.tell() or op == Opcode.FOOTER:
+            at += 9
+            if length > size - at or op == Opcode.FOOTER:
                 break
             if op == Opcode.CHUNK and length >= 24:
-                total += _DECLARED.unpack(f.read(24))[2]
-                length -= 24
-            f.seek(length, 1)
+                total += _DECLARED.unpack(os.pread(fd, 24, at))[2]
+            at += length
     except CORRUPT:
         pass
     f.seek(0)
@@ -506,7 +567,7 @@ def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: Scan
     """Yield (channel, message) for messages on ``topics`` (None: all) of open file ``f``;
     ``want(channel id)``: whether a message's payload is needed (default: always; else its
     ``data`` is None)."""
-    state.spare_schemas, state.spare_channels = summary_records(f, size)
+    state.summary_from(f)
     want = want or _all
     stream = records(f, size)
     k = 0

@@ -20,18 +20,18 @@ a given ``sample_time``."""
 
 from __future__ import annotations
 
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from fdi_audit.errors import FdiAuditError
-from fdi_audit.logs.data import LogData, sha256_file
+from fdi_audit.logs.data import LogData
 from fdi_audit.logs import mcap_reader
 from fdi_audit.logs.mcap_bulk import walk_steps
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
-from fdi_audit.logs.mcap_scan import CORRUPT
+from fdi_audit.logs.mcap_scan import CORRUPT, HashedFile
 from fdi_audit.logs.pair_align import stream_pair
 from fdi_audit.logs.shared_stream import (NotShared, Unusual, feed_log, log_of as _log, paired,
                                           prefetched, stream_shared)
@@ -67,39 +67,37 @@ def stream_mcap(path: str | Path, sink_factory: Callable, *, time_col: str | Non
 
 def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
     """(LogData, sink) streamed, or None if this path cannot prove the result."""
-    with ThreadPoolExecutor(1) as pool:
-        sha = pool.submit(sha256_file, path) if sha256 is None else sha256
-        got = _Got()
+    got = _Got(sha256)
 
-        def blocks():
-            return prefetched(_blocks(path, size, collector(), got))
+    def blocks():
+        return prefetched(_blocks(path, size, collector(), got))
 
+    try:
         try:
-            try:
-                plan, stats, aligner, timeline, sink = stream_shared(
-                    lambda: paired(blocks(), LOOKAHEAD), sink_factory)
-                jitter = None
-            except NotShared:
-                ts, stats, aligner, timeline, sink = stream_pair(blocks, sink_factory)
-                plan, jitter = Plan(False, ts, None), stats.jitter()
-        except Unusual:
-            if sha256 is None:
-                sha.cancel()
-            return None
-        log: LogData = _log(path, plan, stats, aligner, timeline, got.t0)
-        log.jitter = jitter or log.jitter
-        log.warnings = got.warnings + log.warnings
-        log.sha256 = sha if isinstance(sha, str) else sha.result()
-        return log, sink
+            plan, stats, aligner, timeline, sink = stream_shared(
+                lambda: paired(blocks(), LOOKAHEAD), sink_factory)
+            jitter = None
+        except NotShared:
+            ts, stats, aligner, timeline, sink = stream_pair(blocks, sink_factory)
+            plan, jitter = Plan(False, ts, None), stats.jitter()
+    except Unusual:
+        return None
+    log: LogData = _log(path, plan, stats, aligner, timeline, got.t0)
+    log.jitter = jitter or log.jitter
+    log.warnings = got.warnings + log.warnings
+    log.sha256 = got.sha256 if isinstance(got.sha256, str) else got.sha256.result()
+    return log, sink
 
 
 class _Got:
     """What a pass learnt besides the samples: ``t0`` (absolute time of the first sample
-    [s]) and the collector's ``warnings``."""
+    [s]), the collector's ``warnings`` and the file's ``sha256`` (given, or taken from the
+    bytes of the first pass that reads the whole file)."""
 
-    def __init__(self):
+    def __init__(self, sha256: str | Future | None):
         self.t0 = 0.0
         self.warnings: list[str] = []
+        self.sha256 = sha256
 
 
 def _blocks(path: Path, size: int, c, got: _Got):
@@ -107,7 +105,7 @@ def _blocks(path: Path, size: int, c, got: _Got):
     order) of the MCAP file at ``path`` (``size`` bytes) read by collector ``c``; raises
     Unusual where the whole read is needed. Runs in the prefetch thread."""
     with open(path, "rb") as f:
-        yield from _walk(f, size, c, got)
+        yield from _walk(f if got.sha256 is not None else HashedFile(f), size, c, got)
 
 
 def _walk(f, size: int, c, got: _Got):
@@ -128,6 +126,8 @@ def _walk(f, size: int, c, got: _Got):
             s.topic is None or s.topic not in fields or s.lost for s in c.sigs):
         raise Unusual
     got.warnings = list(c.warnings)
+    if got.sha256 is None:
+        got.sha256 = f.hexdigest()
     for block in (last, out.rest()):
         if block is not None:
             yield block
