@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import asdict
 
 import numpy as np
-from scipy.stats import chi2, f as f_dist
 
 from fdi_audit.config import Config
 from fdi_audit.detection.excitation import ExcitationMonitor
@@ -14,6 +13,7 @@ from fdi_audit.estimation import estimator_class
 from fdi_audit.estimation.refine import noise_structure, refine_iv
 from fdi_audit.estimation.regressor import regressor_matrix
 from fdi_audit.pipeline import check_samples
+from fdi_audit.quantiles import chi2_isf, f_isf
 
 
 def slowest_time_constant(theta: np.ndarray, na: int, sample_time: float) -> float:
@@ -23,6 +23,28 @@ def slowest_time_constant(theta: np.ndarray, na: int, sample_time: float) -> flo
     if radius >= 1.0:
         return np.inf
     return -sample_time / np.log(radius) if radius > 0 else sample_time
+
+
+#: samples handled at a time: memory stays bounded on logs of any length
+BLOCK = 1 << 16
+
+
+def window_traces(u: np.ndarray, y: np.ndarray, config: Config) -> list[float]:
+    """trace(R^-1) of every full window of N regressors (R = Phi' Phi over the window; u, y
+    shape (n,)) whose R has full rank, in order, computed BLOCK samples at a time."""
+    m, n_win = config.model, config.detection.window
+    first = max(m.na, m.nk + m.nb - 1)
+    per_block = max(1, BLOCK // n_win)
+    traces = []
+    for j in range(0, (len(y) - first) // n_win, per_block):
+        rows = min(per_block, (len(y) - first) // n_win - j) * n_win
+        Phi = regressor_matrix(u[j * n_win:j * n_win + first + rows], y[j * n_win:j * n_win + first + rows],
+                               m.na, m.nb, m.nk)[0]
+        for Pw in Phi.reshape(-1, n_win, m.dim):
+            R = Pw.T @ Pw
+            if np.linalg.matrix_rank(R) == m.dim:
+                traces.append(float(np.trace(np.linalg.inv(R))))
+    return traces
 
 
 def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) -> dict:
@@ -48,13 +70,10 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     noise_var = float(residual @ residual / max(len(Y) - m.dim, 1))
     tau = slowest_time_constant(theta, m.na, sample_time)
     window = int(np.clip(np.ceil(6 * tau / sample_time), 50, 2000)) if np.isfinite(tau) else d.window
-    Phi_all, _, _ = regressor_matrix(u, y, m.na, m.nb, m.nk)
-    traces = []
-    for start in range(0, len(Phi_all) - d.window + 1, d.window):
-        R = Phi_all[start:start + d.window].T @ Phi_all[start:start + d.window]
-        if np.linalg.matrix_rank(R) == m.dim:
-            traces.append(float(np.trace(np.linalg.inv(R))))
-    excitation = ExcitationMonitor(m.dim, d.window).feed(u)
+    traces = window_traces(u, y, config)
+    excitation = ExcitationMonitor(m.dim, d.window)
+    for start in range(0, len(u), BLOCK):
+        excitation.feed(u[start:start + BLOCK])
     alpha = d.parameter_alpha / len(d.parameter_scales)
     c = config.clustering
     estimator = config.estimator.name
@@ -76,11 +95,11 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
             "unexcited_s": [[a * sample_time, b * sample_time] for a, b in excitation.spans()],
         },
         "thresholds": {
-            "accept_A": c.accept if c.accept is not None else float(chi2.isf(c.accept_alpha, m.dim)),
-            "new_B": c.new if c.new is not None else float(chi2.isf(c.new_alpha, m.dim)),
-            "parameter_F": [float(f_dist.isf(alpha, m.dim, s * d.window - m.dim)) for s in d.parameter_scales],
+            "accept_A": c.accept if c.accept is not None else chi2_isf(c.accept_alpha, m.dim),
+            "new_B": c.new if c.new is not None else chi2_isf(c.new_alpha, m.dim),
+            "parameter_F": [f_isf(alpha, m.dim, s * d.window - m.dim) for s in d.parameter_scales],
             "energy_aT": d.energy_threshold if d.energy_threshold is not None
-            else noise_var * float(chi2.isf(d.energy_alpha, d.window)),
+            else noise_var * chi2_isf(d.energy_alpha, d.window),
             "trace_aP": d.trace_threshold if d.trace_threshold is not None
             else (float(np.median(traces)) if traces else None),
         },

@@ -292,7 +292,7 @@ def cases(ctx, inp) -> list[Case]:
         out.append(Case(f"csv/{name}/analyze", AREA, ["analyze", log, "--json", *extra], expect, inputs,
                         check=check, smoke=smoke, timeout=slow_timeout))
         out.append(Case(f"csv/{name}/inspect", AREA, ["inspect", log], expect_inspect, inputs, readonly=True,
-                        timeout=slow_timeout))
+                        timeout=slow_timeout, smoke=name == "20k-columns"))
         if name in CALIBRATED:  # calibrate may derive from a log too short to analyse (50 rows)
             cexpect = "either" if name == "million-column-header" else expect
             out.append(Case(f"csv/{name}/calibrate", AREA, ["calibrate", log, *extra], cexpect, inputs,

@@ -131,7 +131,7 @@ def sniff(head: bytes, ended: bool, suffix: str, source: str) -> Dialect:
                            f"and one row per sample")
     first = rows[0][2]
     delimiter = delimiter_of(first, suffix)
-    cells = [[c.strip() for c in _cells(text, delimiter, source)] for _, _, text in rows]
+    cells = [[c.strip() for c in split_cells(text, delimiter, source)] for _, _, text in rows]
     headerless = all(is_number(h) for h in cells[0])
     if headerless:
         header = [str(i + 1) for i in range(len(cells[0]))]
@@ -144,7 +144,7 @@ def sniff(head: bytes, ended: bool, suffix: str, source: str) -> Dialect:
     return Dialect(delimiter, header, headerless, first, data_at, lines_before, sample)
 
 
-def _cells(text: str, delimiter: str, source: str) -> list[str]:
+def split_cells(text: str, delimiter: str, source: str) -> list[str]:
     try:
         return next(csv.reader([text.rstrip("\r\n")], delimiter=delimiter), [])
     except csv.Error as e:

@@ -16,7 +16,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError
-from fdi_audit.logs.csv_source import is_number, read_head, sniff
+from fdi_audit.logs.csv_source import MAX_LINE, split_cells, is_number, read_head, sniff
 from fdi_audit.logs.data import one_line, open_log_file
 from fdi_audit.logs.fields import numeric_paths
 from fdi_audit.logs.mcap_decode import Decoders
@@ -117,47 +117,54 @@ def _csv(p: Path) -> dict:
             d = sniff(head, ended, p.suffix.lower(), p.name)
         except LogDataError:  # no header row
             raise LogReadError(f"{p.name} is empty; nothing to inspect") from None
+        header = d.header
+        first = d.sample if d.sample is not None else _first_row(f, d, p.name)
+        numeric = [h for i, h in enumerate(header) if first is not None and i < len(first) and is_number(first[i])]
+        tcol = next((h for h in header if h.lower() in TIME_NAMES and h in numeric), None)
         f.seek(d.offset)
-        n, first, last = _rows(f, d, p.name)
-    header = d.header
-    numeric = [h for i, h in enumerate(header)
-               if first is not None and i < len(first) and is_number(first[i])]
+        n, last = _rows(f, d, header.index(tcol) if tcol else 0, p.name)
     doc = {"path": str(p), "format": "csv", "delimiter": d.delimiter, "columns": header,
            "numeric_columns": numeric, "rows": n, "time_column": None, "time_span": None,
            "rate_hz": None, "warnings": []}
-    tcol = next((h for h in header if h.lower() in TIME_NAMES and h in numeric), None)
-    if tcol and last is not None:
-        i = header.index(tcol)
-        a, b = float(first[i]), (float(last[i]) if is_number(last[i]) else None)
+    if tcol and last is not None and n:
+        a, b = float(first[header.index(tcol)]), (float(last) if is_number(last) else None)
         if b is not None:
             doc["time_column"], doc["time_span"] = tcol, _span([a], [b])
             doc["rate_hz"] = (n - 1) / (b - a) if b > a else None
     return doc
 
 
-def _rows(f, d, source: str) -> tuple[int, list[str] | None, list[str] | None]:
-    """(rows with the header's number of fields, the first one's and the last one's cells
-    as text) of the data rows from ``f``'s position, read by pyarrow; other rows are left
-    out, as blank and comment lines."""
+def _first_row(f, d, source: str) -> list[str] | None:
+    """The cells of the first data row (at ``d.offset``) when the head was too short to hold
+    it: one line, at most ``MAX_LINE`` bytes."""
+    f.seek(d.offset)
+    line = f.readline(MAX_LINE).decode("utf-8", "replace")
+    return [c.strip() for c in split_cells(line, d.delimiter, source)] if line.strip() else None
+
+
+def _rows(f, d, column: int, source: str) -> tuple[int, str | None]:
+    """(rows with the header's number of fields, the text of the last one's cell in
+    ``column``) of the data rows from ``f``'s position, read by pyarrow, which converts that
+    column only (a wide file stays small); other rows are left out, as blank and comment
+    lines."""
     names = [f"c{i}" for i in range(len(d.header))]
     try:
         reader = pacsv.open_csv(
             f, read_options=pacsv.ReadOptions(use_threads=False, column_names=names),
             parse_options=pacsv.ParseOptions(delimiter=d.delimiter,
                                              invalid_row_handler=lambda row: "skip"),
-            convert_options=pacsv.ConvertOptions(column_types={c: pa.string() for c in names},
+            convert_options=pacsv.ConvertOptions(include_columns=[names[column]],
+                                                 column_types={names[column]: pa.string()},
                                                  strings_can_be_null=False))
-        n, first, last = 0, None, None
+        n, last = 0, None
         for batch in reader:
             if batch.num_rows:
                 n += batch.num_rows
-                if first is None:
-                    first = [c[0].as_py().strip() for c in batch.columns]
-                last = [c[-1].as_py().strip() for c in batch.columns]
-        return n, first, last
+                last = batch.column(0)[-1].as_py().strip()
+        return n, last
     except pa.ArrowInvalid as e:
         if "Empty CSV file" in str(e):
-            return 0, None, None
+            return 0, None
         if "straddling object" in str(e):
             raise LogReadError(f"{source} has a row longer than 1 MB; check its quoting and "
                                f"line ends or re-export it") from None
