@@ -14,7 +14,8 @@ from fdi_audit.clustering import ClusterState, DecisionDirectedClusterer
 from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError, SelectorError
 from fdi_audit.logs import LogData, feed_log, read_log, stream_log
-from fdi_audit.pipeline import Segment, Stretch, check_samples, excitation_monitor, make_tracker, min_samples, unexcited_reach
+from fdi_audit.pipeline import (Segment, Stretch, Trace, check_samples, default_every, excitation_monitor, make_tracker,
+                                min_samples, unexcited_reach)
 from fdi_audit.settling import Collector, Settler
 from fdi_audit.stage2 import Classifier
 from fdi_audit.stage2_thread import Stage2Thread, quick_handover
@@ -39,13 +40,15 @@ class Selectors:
 @dataclass
 class LogResult:
     """``run_id``: the registry run (None without a registry); ``stored``: True when the
-    log had been analysed before and its stored run is reported instead."""
+    log had been analysed before and its stored run is reported instead; ``trace``: stage 1's
+    per-sample history (``pipeline.Trace``, log indices) when it was asked for."""
 
     log: LogData
     stretches: list[Stretch]
     segments: list[Segment] = field(default_factory=list)
     run_id: int | None = None
     stored: bool = False
+    trace: Trace | None = None
 
 
 @dataclass
@@ -66,31 +69,35 @@ class AnalysisResult:
 
 def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors(),
             clusters: list[ClusterState] | None = None,
-            progress: Callable[[str], None] | None = None, arrays: bool = False) -> AnalysisResult:
+            progress: Callable[[str], None] | None = None, arrays: bool = False,
+            trace_every: int | None = 0) -> AnalysisResult:
     """Analyse the logs at ``paths`` in order (``analyse_log``), clustering from
     ``clusters`` (default: none known). ``arrays``: keep each log's samples (``LogData.t``,
-    ``u``, ``y``; for plots and annotations)."""
+    ``u``, ``y``; for plots and annotations); ``trace_every``: see ``analyse_log``."""
     classifier = Classifier(DecisionDirectedClusterer(config.clustering, config.model.dim, clusters))
     results = []
     for path in paths:
         if progress:
             progress(path)
-        log, stretches, classifier = analyse_log(path, selectors, config, classifier, arrays)
-        results.append(LogResult(log, stretches))
+        log, stretches, classifier, trace = analyse_log(path, selectors, config, classifier, arrays, trace_every)
+        results.append(LogResult(log, stretches, trace=trace))
     for result, segments in zip(results, classifier.finish()):
         result.segments = segments
     return AnalysisResult(results, classifier.clusterer.clusters, classifier.clusterer.founded, config)
 
 
-def analyse_log(path: str, selectors: Selectors, config: Config, before: Classifier, arrays: bool = False
-                ) -> tuple[LogData, list[Stretch], Classifier]:
+def analyse_log(path: str, selectors: Selectors, config: Config, before: Classifier, arrays: bool = False,
+                trace_every: int | None = 0) -> tuple[LogData, list[Stretch], Classifier, Trace | None]:
     """One log in one pass: (its LogData, its stretches with their patterns, the Classifier
-    after it). Stage 1 reads the log block by block (``logs.stream_log``; whole with
-    ``arrays``); stage 2 clusters the stretches as they settle, in a thread, from a copy of
+    after it, stage 1's ``Trace`` or None). Stage 1 reads the log block by block
+    (``logs.stream_log``; whole with ``arrays``); stage 2 clusters the stretches as they settle, in a thread, from a copy of
     ``before`` (left as it was). The stretches are kept so that stage 2 can run again
     without stage 1 (``pipeline.feed_stage2``: the registry changed meanwhile). A stream
-    pass that does not hold (``stream_log`` may read an MCAP twice) starts stage 2 afresh."""
+    pass that does not hold (``stream_log`` may read an MCAP twice) starts stage 2 afresh.
+    ``trace_every``: 0 keeps no trace, n > 0 one point every n samples of each piece (in the
+    same pass), None at most ``pipeline.MAX_POINTS`` points (needs ``arrays``)."""
     passes: list[tuple[Collector, Stage2Thread]] = []
+    stage1s: list[PieceStage1] = []
 
     def begun() -> Classifier:
         classifier = copy.deepcopy(before)
@@ -101,12 +108,17 @@ def analyse_log(path: str, selectors: Selectors, config: Config, before: Classif
         if passes:
             passes[-1][1].cancel()
         passes.append((Collector(), Stage2Thread(begun)))
-        return PieceStage1(config, str(path), Both(*passes[-1]))
+        stage1s.append(PieceStage1(config, str(path), Both(*passes[-1]), every))
+        return stage1s[-1]
 
+    if trace_every is None and not arrays:
+        raise ValueError("trace_every=None (at most MAX_POINTS points) needs arrays=True: the length is not known ahead")
+    every = trace_every or 0
     try:
         with quick_handover():
             if arrays:
                 log = read_log(path, **_read_args(selectors))
+                every = default_every(len(log.y)) if trace_every is None else every
                 runner = feed_log(log, sink())
             else:
                 log, runner = stream_log(path, sink, **_read_args(selectors))
@@ -118,7 +130,7 @@ def analyse_log(path: str, selectors: Selectors, config: Config, before: Classif
     kept, beside = passes[-1]
     after = beside.join()
     after.end_log()
-    return log, kept.stretches, after
+    return log, kept.stretches, after, stage1s[-1].trace
 
 
 class Both:
@@ -149,10 +161,12 @@ class PieceStage1:
     nothing is estimated across a gap and no stretch spans one. The stretches, in log
     indices, go to ``target`` as they settle (``settling.Settler``; default a
     ``settling.Collector`` that keeps them). A piece too short for the detector is one
-    transition stretch (test "gap"); a log with no piece long enough fails like a short log."""
+    transition stretch (test "gap"); a log with no piece long enough fails like a short log.
+    With ``trace_every`` > 0 the pieces' traces are joined in ``trace`` (log indices)."""
 
-    def __init__(self, config: Config, path: str, target=None):
-        self.config, self.path = config, path
+    def __init__(self, config: Config, path: str, target=None, trace_every: int = 0):
+        self.config, self.path, self.trace_every = config, path, trace_every
+        self.trace = Trace(trace_every) if trace_every > 0 else None
         self.target = Collector() if target is None else target
         self.beside = getattr(self.target, "beside", nullcontext)  # see ``stage2_thread``
         self.short: LogDataError | None = None
@@ -160,7 +174,7 @@ class PieceStage1:
 
     def start_piece(self, start: int) -> None:
         self.start, self.samples = start, 0
-        self.tracker = make_tracker(self.config)
+        self.tracker = make_tracker(self.config, self.trace_every)
         self.monitor = excitation_monitor(self.config)
         self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
 
@@ -174,6 +188,8 @@ class PieceStage1:
 
     def end_piece(self) -> None:
         self.pieces += 1
+        if self.trace is not None:
+            self.trace.append(self.tracker.trace, self.start)
         try:
             check_samples(self.samples, self.config)
         except LogDataError as e:  # too short for two windows

@@ -26,7 +26,7 @@ from fdi_audit.registry.persist import analyze_with_registry
 def analyze(paths: str | os.PathLike | Iterable[str | os.PathLike], config: Config | None = None, *,
             registry: Registry | str | None = None, system: str = "default", time: str | None = "t",
             input: str = "u", output: str = "y", time_unit: str = "s", sample_time: float | None = None,
-            force: bool = False, keep_samples: bool = False,
+            force: bool = False, keep_samples: bool = False, trace_every: int | None = 0,
             progress: Callable[[str], None] | None = None) -> AnalysisResult:
     """Analyse the logs at ``paths`` (CSV or MCAP) in order with ``config`` (default:
     ``Config()``, the default preset); they share their clusters.
@@ -37,6 +37,8 @@ def analyze(paths: str | os.PathLike | Iterable[str | os.PathLike], config: Conf
     ``force``). ``time``, ``input``, ``output``: the columns (CSV) or ``TOPIC:FIELD`` (MCAP)
     of the signals; ``time_unit``: s, ms, us or ns; ``sample_time`` [s]: rows taken as
     uniformly sampled. ``keep_samples``: keep each log's t, u, y arrays (``LogData``);
+    ``trace_every``: keep stage 1's per-sample trace in ``LogResult.trace`` (plots), one
+    point every that many samples; None: at most 50 000 points a log (needs keep_samples);
     ``progress(path)`` is called as each log begins. Raises ``FdiAuditError`` subclasses
     with a message that says how to fix the input."""
     if isinstance(paths, (str, os.PathLike)):
@@ -45,8 +47,10 @@ def analyze(paths: str | os.PathLike | Iterable[str | os.PathLike], config: Conf
     config = Config() if config is None else config
     selectors = Selectors(time, input, output, time_unit, sample_time)
     if registry is None:
-        return analyze_logs(paths, config, selectors, progress=progress, arrays=keep_samples)
+        return analyze_logs(paths, config, selectors, progress=progress, arrays=keep_samples, trace_every=trace_every)
     if isinstance(registry, Registry):
-        return analyze_with_registry(paths, config, registry, system, selectors, force, progress, keep_samples)
+        return analyze_with_registry(paths, config, registry, system, selectors, force, progress, keep_samples,
+                                     trace_every)
     with Registry(os.fspath(registry)) as reg:
-        return analyze_with_registry(paths, config, reg, system, selectors, force, progress, keep_samples)
+        return analyze_with_registry(paths, config, reg, system, selectors, force, progress, keep_samples,
+                                     trace_every)

@@ -246,6 +246,7 @@ def analyze(
     with progress_bar(quiet) as bar, Registry(registry) as reg:
         result = analyze_logs(logs, cfg, registry=reg, system=system, force=force, **asdict(selectors),
                               keep_samples=plot is not None or annotate is not None,
+                              trace_every=None if plot is not None or annotate is not None else 0,
                               progress=log_callback(bar, len(logs)))
     for r in result.logs if not quiet else []:
         for w in r.log.warnings:

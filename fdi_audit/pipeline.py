@@ -26,6 +26,7 @@ from fdi_audit.detection.excitation import ExcitationMonitor
 from fdi_audit.detection.tests import parameter_statistic
 from fdi_audit.estimation import make_estimator
 from fdi_audit.estimation.regressor import push
+from fdi_audit.sequential import dot
 from fdi_audit.errors import LogDataError
 from fdi_audit.stage2 import Classifier, Segment
 from fdi_audit.unexcited import mark_unexcited
@@ -76,10 +77,26 @@ class Trace:
         fit = detector.fit
         self.k.append(k)
         self.theta.append(theta.copy())
-        self.energy.append(float(eps @ eps) if window.full else np.nan)
+        self.energy.append(dot(eps, eps) if window.full else np.nan)
         self.statistic.append(np.nan if fit is None else
                               parameter_statistic(theta, fit.theta, fit.noise_var, window.Rzp, window.Rzz))
         self.converged.append(detector.state == "converged")
+
+    def extend(self, k: np.ndarray, values: np.ndarray) -> None:
+        """Rows the compiled loop recorded: k (m,), values (m, d + 3) = theta, energy,
+        statistic, converged (0.0 or 1.0)."""
+        d = values.shape[1] - 3
+        self.k.extend(k.tolist())
+        self.theta.extend(values[:, :d].copy())
+        self.energy.extend(values[:, d].tolist())
+        self.statistic.extend(values[:, d + 1].tolist())
+        self.converged.extend((values[:, d + 2] == 1.0).tolist())
+
+    def append(self, other: "Trace", offset: int) -> None:
+        """Append ``other``'s rows, its sample indices shifted by ``offset`` (a later piece)."""
+        self.k.extend(k + offset for k in other.k)
+        for name in ("theta", "energy", "statistic", "converged"):
+            getattr(self, name).extend(getattr(other, name))
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {name: np.asarray(getattr(self, name))
@@ -235,24 +252,33 @@ class ZoneTracker:
         return self.stretches
 
 
+#: at most this many trace points per log unless ``every`` is given
+MAX_POINTS = 50_000
+
+
+def default_every(samples: int) -> int:
+    """The trace interval [samples] that keeps a log of ``samples`` under MAX_POINTS points."""
+    return max(1, -(-samples // MAX_POINTS))
+
+
 KERNELS = ("auto", "compiled", "reference")
 
 
 def make_tracker(config: Config, trace_every: int = 0, kernel: str | None = None) -> ZoneTracker:
     """The stage-1 tracker for ``config``. ``kernel``: "reference" (the readable Python
     ``ZoneTracker``), "compiled" (the C extension ``kernel._stage1``; raises if it does not
-    cover the configuration or was not built) or "auto" (compiled when the extension imports,
-    the estimator is covered and no trace is kept). None reads the environment variable
+    cover the configuration or was not built) or "auto" (compiled when the extension imports
+    and covers the estimator). None reads the environment variable
     FDI_AUDIT_KERNEL (default "auto")."""
     kernel = kernel or os.environ.get("FDI_AUDIT_KERNEL", "auto")
     if kernel not in KERNELS:
         raise ValueError(f"unknown stage-1 kernel {kernel!r}; choose from {', '.join(KERNELS)}")
-    if kernel == "reference" or trace_every > 0:
+    if kernel == "reference":
         return ZoneTracker(config, trace_every)
     from fdi_audit import kernel as compiled
 
     if kernel == "compiled" or (compiled.covers(config) and compiled.available()):
-        return compiled.compiled_tracker(config)
+        return compiled.compiled_tracker(config, trace_every)
     if compiled.covers(config):
         warnings.warn("the compiled stage 1 (fdi_audit.kernel._stage1) is not built here or is older than "
                       "its sources, so stage 1 runs in the reference tracker, hundreds of times slower: "
@@ -304,7 +330,7 @@ def traced_stage1(u: np.ndarray, y: np.ndarray, config: Config,
     """Stage 1 that also keeps the per-sample ``Trace`` every ``trace_every`` samples
     (0 = none): (stretches, trace or None)."""
     check_samples(len(y), config)
-    tracker = ZoneTracker(config, trace_every).feed(u, y)
+    tracker = make_tracker(config, trace_every).feed(u, y)
     return finish_stage1(tracker, excitation_monitor(config).feed(u), config), tracker.trace
 
 

@@ -14,7 +14,7 @@ from fdi_audit.errors import ConfigError
 from fdi_audit.estimation import ELS, RLS, make_estimator
 from fdi_audit.estimation.kernels import is_stable
 from fdi_audit.estimation.regressor import regressor_matrix
-from fdi_audit.pipeline import ZoneTracker, make_tracker
+from fdi_audit.pipeline import ZoneTracker
 
 A, B, C = np.array([1.5, -0.7]), np.array([1.0, 0.5]), np.array([0.7, 0.2])
 TRUE = np.concatenate([A, B, C])
@@ -142,14 +142,6 @@ def test_nc_is_a_validated_config_field(tmp_path):
     path = tmp_path / "fdi.toml"
     path.write_text('[estimator]\nname = "els"\nnc = 3\n')
     assert load_config(path).estimator == EstimatorConfig(name="els", nc=3)
-
-
-def test_the_compiled_kernel_does_not_cover_els_and_falls_back_to_the_reference():
-    from fdi_audit import kernel
-
-    cfg = Config(estimator=EstimatorConfig(name="els"))
-    assert not kernel.covers(cfg)
-    assert type(make_tracker(cfg, kernel="auto")) is ZoneTracker
 
 
 def analyze_json(runner, log, registry, *extra):

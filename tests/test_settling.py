@@ -16,7 +16,7 @@ from fdi_audit.analysis import AnalysisResult, LogResult
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.errors import RegistryError
 from fdi_audit.logs import csv_source, write_csv
-from fdi_audit.pipeline import classify, run_stage1
+from fdi_audit.pipeline import classify, run_stage1, traced_stage1
 from fdi_audit.registry import Registry
 from fdi_audit.registry import persist
 from fdi_audit.registry.persist import analyze_with_registry
@@ -216,3 +216,26 @@ def test_a_log_the_registry_refuses_leaves_it_unchanged(tmp_path):
     with Registry(reg_path) as reg, pytest.raises(RegistryError):
         analyze_with_registry(paths[1:2], other, reg)
     assert registry_contents(reg_path) == before
+
+
+def test_the_analysis_keeps_the_trace_of_each_piece_in_its_one_pass(tmp_path):
+    """analyse_log(trace_every=n): stage 1's trace from the analysis' own pass, each piece of a
+    log with a gap traced afresh (as stage 1 runs it), in log indices."""
+    r = servo("nominal:30,a:30", 4)
+    t, cut = r.t.copy(), len(r.t) // 2
+    t[cut:] += 5.0  # a recording gap of 5 s
+    path = str(tmp_path / "gap.csv")
+    write_csv(path, t, r.u, r.y)
+    cfg = load_config()
+    result = analyze([path], cfg, arrays=True, trace_every=4)
+    log, trace = result.logs[0].log, result.logs[0].trace.arrays()
+    assert log.pieces == [(0, cut), (cut, len(t))]
+    for a, b in log.pieces:
+        _, piece = traced_stage1(log.u[a:b], log.y[a:b], cfg, 4)
+        rows = (trace["k"] >= a) & (trace["k"] < b)
+        assert np.array_equal(trace["k"][rows], piece.arrays()["k"] + a)
+        assert np.array_equal(trace["theta"][rows], piece.arrays()["theta"])
+    assert analysis_to_json(result) == analysis_to_json(analyze([path], cfg))  # the trace changes nothing
+    assert analyze([path], cfg).logs[0].trace is None
+    with pytest.raises(ValueError, match="arrays"):
+        analyze([path], cfg, trace_every=None)  # at most MAX_POINTS points: the length must be known

@@ -48,8 +48,10 @@ def assert_identical(u, y, cfg):
 
 @pytest.mark.slow  # seconds of the reference tracker
 @pytest.mark.parametrize("noise", sorted(NOISES))
-@pytest.mark.parametrize("estimator", ["rls", "iv", "sriv", "auto"])
+@pytest.mark.parametrize("estimator", ["rls", "els", "iv", "sriv", "auto", "kalman"])
 def test_compiled_equals_reference(estimator, noise):
+    """Every pattern bit for bit; for kalman too: patterns are window fits of the data, and the
+    decisions that place them (made on its estimate, which rounds differently) are the same."""
     r = simulate(SCHEDULE, seed=3, **NOISES[noise])
     ref = assert_identical(r.u, r.y, load_config().with_overrides("estimator", name=estimator))
     assert sum(len(s.patterns) for s in ref) > 0 or estimator == "sriv"
@@ -103,6 +105,13 @@ def test_model_orders_and_forgetting_identical(na, nb, nk):
 
 
 @pytest.mark.slow  # seconds of the reference tracker
+@pytest.mark.parametrize("nc", [0, 3])
+def test_els_noise_orders_identical(nc):
+    r = simulate(parse_schedule("nominal:30,b:30"), seed=7, snr_db=30)
+    assert_identical(r.u, r.y, load_config().with_overrides("estimator", name="els", nc=nc))
+
+
+@pytest.mark.slow  # seconds of the reference tracker
 def test_blocks_equal_whole_and_tile_buffer_refills():
     r = simulate(SCHEDULE, seed=4, snr_db=40)
     cfg = load_config()
@@ -118,14 +127,53 @@ def test_blocks_equal_whole_and_tile_buffer_refills():
                for p, q in zip(a.patterns, b.patterns))
 
 
-def test_kalman_and_trace_fall_back_to_reference():
-    cfg = load_config().with_overrides("estimator", name="kalman")
-    assert type(make_tracker(cfg)) is ZoneTracker
-    assert type(make_tracker(load_config(), trace_every=5)) is ZoneTracker
+@pytest.mark.parametrize("process_noise", [0.0, 1e-6])
+def test_kalman_estimate_equals_filterpy_to_rounding(process_noise):
+    """The C loop's kalman (P + q I, then the RLS update) against filterpy's KalmanFilter (its
+    Joseph-form update rounds differently): the same estimate and covariance to rounding."""
+    r = simulate(parse_schedule("nominal:20,a:20"), seed=3, snr_db=40)
+    cfg = load_config().with_overrides("estimator", name="kalman", process_noise=process_noise)
+    ref = make_tracker(cfg, kernel="reference").feed(r.u, r.y)
+    fast = make_tracker(cfg, kernel="compiled").feed(r.u, r.y)
+    assert type(fast) is CompiledZoneTracker
+    assert flat(fast.finish()) == flat(ref.finish())
+    assert np.allclose(fast.estimator.theta, ref.estimator.theta, rtol=1e-9, atol=0)
+    assert np.allclose(fast.estimator.P, ref.estimator.P, rtol=1e-7, atol=1e-12 * np.abs(ref.estimator.P).max())
+    assert not np.array_equal(fast.estimator.P, ref.estimator.P)  # two computations, not one
+
+
+def test_every_estimator_and_every_trace_compiled():
+    for name in ("rls", "els", "iv", "sriv", "auto", "kalman"):
+        assert type(make_tracker(load_config().with_overrides("estimator", name=name))) is CompiledZoneTracker
+    assert type(make_tracker(load_config(), trace_every=5)) is CompiledZoneTracker
     assert type(make_tracker(load_config(), kernel="reference")) is ZoneTracker
     assert type(make_tracker(load_config())) is not ZoneTracker
     with pytest.raises(ValueError):
         make_tracker(load_config(), kernel="fast")
+
+
+@pytest.mark.slow  # seconds of the reference tracker
+@pytest.mark.parametrize("estimator", ["rls", "els", "auto", "kalman"])
+def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
+    """The loop's trace (every 7 samples, in blocks, through a trace buffer that refills)
+    equals the reference's bit for bit (kalman: to rounding, its estimate rounds differently);
+    it includes the points at the zone events, which Python records after the zone logic."""
+    r = simulate(parse_schedule("nominal:20,a:20,nominal:20"), seed=3, snr_db=40)
+    cfg = load_config().with_overrides("estimator", name=estimator)
+    ref = make_tracker(cfg, 7, kernel="reference").feed(r.u, r.y)
+    fast = CompiledZoneTracker(cfg, 7, trace_capacity=5)
+    for i in range(0, len(r.y), 1999):
+        fast.feed(r.u[i:i + 1999], r.y[i:i + 1999])
+    assert flat(fast.finish()) == flat(ref.finish())
+    a, b = ref.trace.arrays(), fast.trace.arrays()
+    assert np.array_equal(a["k"], b["k"]) and np.array_equal(a["converged"], b["converged"])
+    assert a["converged"].any() and not a["converged"].all()
+    for name in ("theta", "energy", "statistic"):
+        assert np.array_equal(np.isfinite(a[name]), np.isfinite(b[name])), name
+        if estimator == "kalman":
+            assert np.allclose(a[name], b[name], rtol=1e-9, atol=0, equal_nan=True), name
+        else:
+            assert np.array_equal(a[name], b[name], equal_nan=True), name
 
 
 def test_help_does_not_import_numba():
@@ -254,6 +302,9 @@ def test_advance_refuses_arrays_that_do_not_fit_the_state():
         "na + nb is not d": with_icfg(_stage1.NA, 3),
         "no tile buffer": with_icfg(_stage1.TILE_CAP, 0),
         "window zero": with_icfg(_stage1.WINDOW, 0),
+        "noise parameters without els": with_icfg(_stage1.NC, 2),
+        "a trace without a buffer": with_icfg(_stage1.TRACE_EVERY, 3),
+        "an unknown estimator": with_icfg(_stage1.KIND, 9),
     }
     for name, bad in cases.items():
         with pytest.raises(ValueError, match="stage-1"):

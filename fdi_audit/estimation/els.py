@@ -16,6 +16,7 @@ import numpy as np
 
 from fdi_audit.estimation.kernels import rls_step
 from fdi_audit.estimation.regressor import push
+from fdi_audit.sequential import dot
 
 
 class ELS:
@@ -53,11 +54,11 @@ class ELS:
     def update(self, phi: np.ndarray, y: float) -> "ELS":
         self.z = self.phi_w = np.asarray(phi, float)
         y = float(y)
-        self.y_w = y - float(self.c @ self.residuals)
+        self.y_w = y - dot(self.c, self.residuals)
         phi_ext = np.concatenate([self.phi_w, self.residuals])
         self.theta_ext, self.P_ext, self.eps = rls_step(self.theta_ext, self.P_ext, phi_ext, y,
                                                         self.forgetting)
-        self.residuals = push(self.residuals, y - phi_ext @ self.theta_ext)
+        self.residuals = push(self.residuals, y - dot(phi_ext, self.theta_ext))
         return self
 
     def refresh(self, cov, threshold, u, y) -> str:

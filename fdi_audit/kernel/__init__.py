@@ -4,7 +4,7 @@ is compiled at run time and nothing is cached."""
 
 from __future__ import annotations
 
-COMPILED_ESTIMATORS = ("rls", "iv", "sriv", "auto")
+COMPILED_ESTIMATORS = ("rls", "els", "iv", "sriv", "auto", "kalman")
 
 
 def available() -> bool:
@@ -18,12 +18,12 @@ def available() -> bool:
 
 
 def covers(config) -> bool:
-    """True if the compiled stage 1 covers this configuration (kalman and els do not)."""
+    """True if the compiled stage 1 covers this configuration (every estimator)."""
     return config.estimator.name in COMPILED_ESTIMATORS
 
 
-def compiled_tracker(config):
-    """A ``CompiledZoneTracker`` for ``config``."""
+def compiled_tracker(config, trace_every: int = 0):
+    """A ``CompiledZoneTracker`` for ``config`` (with a trace every ``trace_every`` samples if > 0)."""
     from fdi_audit.kernel.tracker import CompiledZoneTracker
 
-    return CompiledZoneTracker(config)
+    return CompiledZoneTracker(config, trace_every)

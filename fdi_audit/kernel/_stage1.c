@@ -17,7 +17,7 @@
 enum {
     ICFG, FCFG, TESTS, FTHR, ISTATE, FSTATE, THETA, PMAT, U_HIST, Y_HIST, AUX, X_HIST, XF_HIST,
     YF_HIST, UF_HIST, RAW, OFFSETS, SIZES, WCOUNT, WPHI, WZ, WY, WEPS, RSUM, RVEC, YY, RZP, RZ, RZZ,
-    FIT_THETA, FIT_COV, FIT_INV, TILE_END, TILE_THETA, TILE_COV, NSTATE
+    FIT_THETA, FIT_COV, FIT_INV, TILE_END, TILE_THETA, TILE_COV, THETA_EXT, P_EXT, RESID, TRACE_K, TRACE_VAL, NSTATE
 };
 static const struct { const char *name; char kind; int written; } SLOTS[NSTATE] = {
     {"icfg", 'i', 0}, {"fcfg", 'f', 0}, {"tests", 'i', 0}, {"fthr", 'f', 0}, {"istate", 'i', 1},
@@ -27,6 +27,8 @@ static const struct { const char *name; char kind; int written; } SLOTS[NSTATE] 
     {"wz", 'f', 1}, {"wy", 'f', 1}, {"weps", 'f', 1}, {"R", 'f', 1}, {"r", 'f', 1}, {"yy", 'f', 1},
     {"Rzp", 'f', 1}, {"rz", 'f', 1}, {"Rzz", 'f', 1}, {"fit_theta", 'f', 1}, {"fit_cov", 'f', 1},
     {"fit_inv", 'f', 1}, {"tile_end", 'i', 1}, {"tile_theta", 'f', 1}, {"tile_cov", 'f', 1},
+    {"theta_ext", 'f', 1}, {"P_ext", 'f', 1}, {"resid", 'f', 1},
+    {"trace_k", 'i', 1}, {"trace_val", 'f', 1},
 };
 
 /* a C-contiguous buffer of 8-byte float64 ('f') or int64 ('i') items */
@@ -78,12 +80,15 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     i64 n = (i64)(bu.len / 8), d = LEN(THETA);
     NEED((i64)(by.len / 8) == n && 0 <= start && start <= n, "u and y differ in length or start is outside them");
     NEED(1 <= d && d <= DMAX, "theta must hold 1 to 20 parameters");
-    NEED(LEN(ICFG) == 14 && LEN(FCFG) == 6 && LEN(ISTATE) == 11 && LEN(FSTATE) == 1, "icfg, fcfg, istate, fstate");
+    NEED(LEN(ICFG) == 16 && LEN(FCFG) == 7 && LEN(ISTATE) == 12 && LEN(FSTATE) == 1, "icfg, fcfg, istate, fstate");
     const i64 *icfg = I64(ICFG), *istate = I64(ISTATE);
-    i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], S = icfg[NSCALES], cap = icfg[TILE_CAP];
+    i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], S = icfg[NSCALES], cap = icfg[TILE_CAP], nc = icfg[NC];
     NEED(na >= 0 && nb >= 0 && nk >= 0 && na + nb == d, "na + nb must be the number of parameters");
     NEED(LEN(PMAT) == d * d && LEN(FIT_COV) == d * d && LEN(FIT_INV) == d * d && LEN(FIT_THETA) == d &&
          LEN(AUX) == d, "P, fit_cov, fit_inv, fit_theta, aux");
+    NEED(0 <= icfg[KIND] && icfg[KIND] <= KIND_KALMAN, "kind");
+    NEED(0 <= nc && nc <= NCMAX && (icfg[KIND] == KIND_ELS || nc == 0) && LEN(THETA_EXT) == d + nc &&
+         LEN(P_EXT) == (d + nc) * (d + nc) && LEN(RESID) == nc, "nc, theta_ext, P_ext, resid");
     NEED(LEN(U_HIST) >= 1 && LEN(U_HIST) >= nk + nb && LEN(Y_HIST) >= 1 && LEN(Y_HIST) >= na, "u_hist, y_hist");
     NEED(LEN(X_HIST) >= na && LEN(XF_HIST) >= na && LEN(YF_HIST) >= na && LEN(UF_HIST) >= na &&
          LEN(UF_HIST) >= nb, "x_hist, xf_hist, yf_hist, uf_hist");
@@ -101,6 +106,10 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     NEED(cap >= 1 && LEN(TILE_END) == cap && LEN(TILE_THETA) == cap * d && LEN(TILE_COV) == cap * d * d &&
          0 <= istate[NTILES] && istate[NTILES] < cap, "the tile buffer");
 
+    i64 tcap = LEN(TRACE_K);
+    NEED(icfg[TRACE_EVERY] >= 0 && LEN(TRACE_VAL) == tcap * (d + 3) &&
+         (icfg[TRACE_EVERY] == 0 || (0 <= istate[NTRACE] && istate[NTRACE] < tcap)), "the trace buffer");
+
     eps_t = PyMem_RawMalloc((size_t)I64(SIZES)[0] * sizeof(double));
     if (eps_t == NULL) {
         PyErr_NoMemory();
@@ -109,9 +118,9 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     State st = {
         I64(ICFG), F64(FCFG), I64(TESTS), F64(FTHR), I64(ISTATE), F64(FSTATE), F64(THETA), F64(PMAT),
         F64(U_HIST), LEN(U_HIST), F64(Y_HIST), LEN(Y_HIST), F64(AUX), F64(X_HIST), F64(XF_HIST), F64(YF_HIST),
-        F64(UF_HIST), LEN(UF_HIST), F64(RAW), LEN(RAW) / 2, I64(OFFSETS), I64(SIZES), I64(WCOUNT), F64(WPHI),
+        F64(UF_HIST), LEN(UF_HIST), F64(THETA_EXT), F64(P_EXT), F64(RESID), F64(RAW), LEN(RAW) / 2, I64(OFFSETS), I64(SIZES), I64(WCOUNT), F64(WPHI),
         F64(WZ), F64(WY), F64(WEPS), F64(RSUM), F64(RVEC), F64(YY), F64(RZP), F64(RZ), F64(RZZ), F64(FIT_THETA),
-        F64(FIT_COV), F64(FIT_INV), I64(TILE_END), F64(TILE_THETA), F64(TILE_COV),
+        F64(FIT_COV), F64(FIT_INV), I64(TILE_END), F64(TILE_THETA), F64(TILE_COV), I64(TRACE_K), F64(TRACE_VAL), tcap,
     };
     i64 next, code;
     Py_BEGIN_ALLOW_THREADS
@@ -145,12 +154,13 @@ PyMODINIT_FUNC PyInit__stage1(void) {
     if (m == NULL) return NULL;
     static const struct { const char *name; long value; } constants[] = {
         {"BLOCK_END", BLOCK_END}, {"CONVERGED", CONVERGED}, {"ENTERED", ENTERED}, {"TILES_FULL", TILES_FULL},
-        {"STUCK", STUCK}, {"K", K}, {"STATE", STATE}, {"TILE_ORIGIN", TILE_ORIGIN}, {"RAW_COUNT", RAW_COUNT},
+        {"STUCK", STUCK}, {"TRACE_FULL", TRACE_FULL}, {"NTRACE", NTRACE}, {"TRACE_EVERY", TRACE_EVERY}, {"K", K}, {"STATE", STATE}, {"TILE_ORIGIN", TILE_ORIGIN}, {"RAW_COUNT", RAW_COUNT},
         {"HAS_AUX", HAS_AUX}, {"EVENT_K", EVENT_K}, {"FAILED", FAILED}, {"NTILES", NTILES}, {"FIT_OK", FIT_OK},
         {"FIT_LEVEL", FIT_LEVEL}, {"RESET_AT", RESET_AT}, {"NA", NA}, {"NB", NB}, {"NK", NK}, {"FIRST", FIRST},
         {"KIND", KIND}, {"PREFILTER", PREFILTER}, {"WINDOW", WINDOW}, {"LAGS", LAGS}, {"NSCALES", NSCALES},
         {"ENERGY_ABS", ENERGY_ABS}, {"TRACE_ABS", TRACE_ABS}, {"NTESTS", NTESTS}, {"TILE_CAP", TILE_CAP},
-        {"FIT_NEED", FIT_NEED}, {"FORGET", FORGET}, {"WHITE_Z", WHITE_Z}, {"MEAN_Z", MEAN_Z},
+        {"FIT_NEED", FIT_NEED}, {"NC", NC}, {"PROCESS_NOISE", PROCESS_NOISE},
+        {"KIND_RLS", KIND_RLS}, {"KIND_IV", KIND_IV}, {"KIND_ELS", KIND_ELS}, {"KIND_KALMAN", KIND_KALMAN}, {"FORGET", FORGET}, {"WHITE_Z", WHITE_Z}, {"MEAN_Z", MEAN_Z},
         {"ENERGY_THR", ENERGY_THR}, {"TRACE_THR", TRACE_THR}, {"ENERGY_FACTOR", ENERGY_FACTOR},
         {"MAX_DIM", DMAX},
     };

@@ -1,12 +1,16 @@
-/* Stage 1's per-sample loop: estimator update (rls_step / iv_step), moving-window sums and
+/* Stage 1's per-sample loop: estimator update (rls, iv/sriv/auto, els on its extended
+   regressor, kalman as P + q I then the RLS update), moving-window sums and
    the enabled window tests, sample by sample, over a block of (u, y), on the numeric state of
    a ZoneTracker packed into flat arrays (fdi_audit/kernel/tracker.py). It returns at the first
    sample where something rare happens (the zone state changes, a zone is stuck for another
-   4 N samples, the tile buffer is full) or at the end of the block.
+   4 N samples, the tile or trace buffer is full) or at the end of the block. With icfg[TRACE_EVERY]
+   > 0 it also records the plots' trace every that many samples.
 
    Every operation follows the order of the reference (pipeline.ZoneTracker with MovingWindow,
    ZoneDetector and the estimators' *_step kernels, whose sums are those of
-   fdi_audit/sequential.py), so the results are the same to the last bit: compile without FMA
+   fdi_audit/sequential.py), so the results are the same to the last bit (kalman: to rounding,
+   the reference's filterpy uses BLAS and the Joseph form; its decisions, hence its patterns,
+   which are window fits of the data, are the same on the tests' logs): compile without FMA
    contraction (-ffp-contract=off) or fast-math. No allocation, no BLAS, no Python: the caller
    (_stage1.c) checks every length once per call. Matrices are row-major, d x d. */
 #include <math.h>
@@ -14,12 +18,14 @@
 #include <string.h>
 
 typedef int64_t i64;
-enum { BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK };
+enum { BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK, TRACE_FULL };
 enum { WHITENESS, MEAN, ENERGY, TRACE, PARAMETER };
-enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT };
-enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED };
-enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR };
+enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT, NTRACE };
+enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED, NC, TRACE_EVERY };
+enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR, PROCESS_NOISE };
+enum { KIND_RLS, KIND_IV, KIND_ELS, KIND_KALMAN };  /* icfg[KIND] */
 #define DMAX 20  /* config.ModelConfig: na + nb <= 20 */
+#define NCMAX 10  /* config.EstimatorConfig: els nc <= 10 */
 /* every helper inlined, so the d = 4 copy of the loop has them unrolled (as numba's) */
 #define INLINE static inline __attribute__((always_inline))
 
@@ -291,10 +297,12 @@ typedef struct {
     i64 *istate; double *fstate; double *theta, *P;
     double *u_hist; i64 nu; double *y_hist; i64 ny;
     const double *aux; double *x_hist, *xf_hist, *yf_hist, *uf_hist; i64 nuf;
+    double *theta_ext, *P_ext, *resid;  /* ELS: [a, b, c] (d + nc,), (d + nc)^2, e^(t-1..t-nc) */
     double *raw; i64 raw_size;  /* (raw_size, 2): (y, u) */
     const i64 *offsets, *sizes; i64 *wcount;
     double *wphi, *wz, *wy, *weps, *R, *r, *yy, *Rzp, *rz, *Rzz;
     double *fit_theta, *fit_cov, *fit_inv; i64 *tile_end; double *tile_theta, *tile_cov;
+    i64 *trace_k; double *trace_val; i64 trace_cap;  /* (trace_cap,), (trace_cap, d + 3) */
 } State;
 
 /* Advance from sample index start of (u, y) (n samples each); returns the next index and sets
@@ -312,11 +320,17 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     double *raw = st->raw, *wphi = st->wphi, *wz = st->wz, *wy = st->wy, *weps = st->weps;
     double *R = st->R, *r = st->r, *yy = st->yy, *Rzp = st->Rzp, *rz = st->rz, *Rzz = st->Rzz;
     double *fit_theta = st->fit_theta, *fit_cov = st->fit_cov, *fit_inv = st->fit_inv;
+    double *theta_ext = st->theta_ext, *P_ext = st->P_ext, *resid = st->resid;
     double *tile_theta = st->tile_theta, *tile_cov = st->tile_cov;
+    i64 *trace_k = st->trace_k, every = icfg[TRACE_EVERY];
+    double *trace_val = st->trace_val;
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], first = icfg[FIRST];
     i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
     i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
-    double forget = fcfg[FORGET];
+    double forget = fcfg[FORGET], process_noise = fcfg[PROCESS_NOISE];
+    i64 nc = icfg[NC];
+    int de = d + (int)nc;
+    double phi_e[DMAX + NCMAX], g_e[DMAX + NCMAX];
     double phi[DMAX], z[DMAX], phi_w[DMAX], g[DMAX], h[DMAX], wtheta[DMAX];
     i64 size0 = sizes[0], off0 = offsets[0];
     double sqrt_n0 = sqrt((double)size0);
@@ -335,7 +349,11 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
             for (i64 j = 0; j < na; j++) phi[j] = y_hist[j];
             for (i64 j = 0; j < nb; j++) phi[na + j] = u_hist[nk + j];
             double yw = yk;
-            if (kind == 1 && istate[HAS_AUX] == 1) {
+            if (kind == KIND_ELS) {  /* estimation/els.py: rls_step on [phi, e^], P its (d, d) block */
+                for (int j = 0; j < d; j++) { phi_w[j] = phi[j]; z[j] = phi[j]; phi_e[j] = phi[j]; }
+                for (i64 j = 0; j < nc; j++) phi_e[d + j] = resid[j];
+                yw = yk - dot(theta_ext + d, resid, nc);
+            } else if (kind == KIND_IV && istate[HAS_AUX] == 1) {
                 double val = phi[na];
                 if (prefilter == 1) val = val + dot(aux, uf_hist, na);
                 for (i64 j = nuf - 1; j > 0; j--) uf_hist[j] = uf_hist[j - 1];
@@ -359,18 +377,41 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 if (na > 0) { xf_hist[0] = xfv; x_hist[0] = xv; yf_hist[0] = yw; }
             } else
                 for (int j = 0; j < d; j++) { phi_w[j] = phi[j]; z[j] = phi[j]; }
-            matvec(P, z, g, d);
-            double den = forget + dot(phi_w, g, d);
-            double eps = yw - dot(phi_w, theta, d);
-            double q = eps / den;
-            for (int a = 0; a < d; a++) theta[a] = theta[a] + g[a] * q;
-            if (kind == 0) {
-                for (int a = 0; a < d; a++)
-                    for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * g[b]) / den) / forget;
+            double eps;
+            if (kind == KIND_ELS) {
+                matvec(P_ext, phi_e, g_e, de);
+                double den = forget + dot(phi_e, g_e, de);
+                eps = yk - dot(phi_e, theta_ext, de);
+                double q = eps / den;
+                for (int a = 0; a < de; a++) theta_ext[a] = theta_ext[a] + g_e[a] * q;
+                for (int a = 0; a < de; a++)
+                    for (int b = 0; b < de; b++)
+                        P_ext[a * de + b] = (P_ext[a * de + b] - (g_e[a] * g_e[b]) / den) / forget;
+                double post = yk - dot(phi_e, theta_ext, de);
+                for (i64 j = nc - 1; j > 0; j--) resid[j] = resid[j - 1];
+                if (nc > 0) resid[0] = post;
+                for (int a = 0; a < d; a++) {
+                    theta[a] = theta_ext[a];
+                    for (int b = 0; b < d; b++) P[a * d + b] = P_ext[a * de + b];
+                }
             } else {
-                vecmat(phi_w, P, h, d);
-                for (int a = 0; a < d; a++)
-                    for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * h[b]) / den) / forget;
+                /* kalman (filterpy, F = I, R = 1): the prediction P + q I, then the RLS update
+                   (the reference's Joseph form rounds differently) */
+                if (kind == KIND_KALMAN)
+                    for (int a = 0; a < d; a++) P[a * d + a] = P[a * d + a] + process_noise;
+                matvec(P, z, g, d);
+                double den = forget + dot(phi_w, g, d);
+                eps = yw - dot(phi_w, theta, d);
+                double q = eps / den;
+                for (int a = 0; a < d; a++) theta[a] = theta[a] + g[a] * q;
+                if (kind != KIND_IV) {
+                    for (int a = 0; a < d; a++)
+                        for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * g[b]) / den) / forget;
+                } else {
+                    vecmat(phi_w, P, h, d);
+                    for (int a = 0; a < d; a++)
+                        for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * h[b]) / den) / forget;
+                }
             }
             for (int s = 0; s < nscales; s++)
                 window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
@@ -457,6 +498,23 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 }
             } else
                 istate[FIT_OK] = 0;
+            /* report/trace.py's Trace.record, but at events, where Python records it after
+               ZoneTracker.step_zones */
+            if (every > 0 && k % every == 0 && (code == BLOCK_END || code == TILES_FULL)) {
+                i64 nt = istate[NTRACE];
+                double *row = trace_val + nt * (d + 3), energy = NAN, stat = NAN;
+                memcpy(row, theta, d * sizeof(double));
+                if (wcount[0] >= size0) {
+                    energy = ring_sumsq(weps, off0, wcount[0] % size0, size0);
+                    if (ensure_fit(2, &fit)) stat = statistic(theta, fit_theta, fstate[0], Rzp, Rzz, d);
+                }
+                row[d] = energy;
+                row[d + 1] = stat;
+                row[d + 2] = (double)istate[STATE];
+                trace_k[nt] = k;
+                istate[NTRACE] = nt + 1;
+                if (nt + 1 >= st->trace_cap && code == BLOCK_END) code = TRACE_FULL;
+            }
         }
         for (i64 j = ny - 1; j > 0; j--) y_hist[j] = y_hist[j - 1];
         y_hist[0] = yk;
@@ -490,11 +548,11 @@ static int same_bits(const double *a, const double *b, i64 n) {
 }
 
 /* True when z is phi in every sample of the windows and will be in this call (least squares,
-   or IV before its auxiliary model, which only Python sets between calls): then Rzp = Rzz = R
+   ELS, kalman, or IV before its auxiliary model, which only Python sets between calls): then Rzp = Rzz = R
    and rz = r bit for bit, and the loop may keep one set of sums. total: the window rows. */
 static int least_squares(const State *st, i64 total, i64 scales, int d) {
     i64 dd = scales * d * d;
-    return (st->icfg[KIND] == 0 || st->istate[HAS_AUX] == 0) && same_bits(st->wz, st->wphi, total * d) &&
+    return (st->icfg[KIND] != KIND_IV || st->istate[HAS_AUX] == 0) && same_bits(st->wz, st->wphi, total * d) &&
            same_bits(st->Rzp, st->R, dd) && same_bits(st->Rzz, st->R, dd) && same_bits(st->rz, st->r, scales * d);
 }
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from fdi_audit.config import RESIDUAL_TESTS, Config
 from fdi_audit.detection.window import WindowFit
-from fdi_audit.estimation import RLS, RecursiveIV
+from fdi_audit.estimation import ELS, RLS, KalmanTracker, RecursiveIV
 from fdi_audit.kernel import _stage1 as K
 from fdi_audit.pipeline import Pattern, ZoneTracker
 
@@ -41,20 +41,26 @@ check_built()
 
 
 class CompiledZoneTracker(ZoneTracker):
-    """Drop-in ``ZoneTracker`` (no ``trace``) for the rls, iv, sriv and auto estimators."""
+    """Drop-in ``ZoneTracker`` for every estimator (rls, els, iv, sriv, auto, kalman), its
+    ``trace`` recorded by the loop in the same pass when ``trace_every`` > 0."""
 
-    def __init__(self, config: Config, tile_capacity: int = 4096):
-        super().__init__(config, 0)
+    def __init__(self, config: Config, trace_every: int = 0, tile_capacity: int = 4096,
+                 trace_capacity: int = 4096):
+        super().__init__(config, trace_every)
         est = self.estimator
-        if not isinstance(est, (RLS, RecursiveIV)):
+        kinds = {RLS: K.KIND_RLS, RecursiveIV: K.KIND_IV, ELS: K.KIND_ELS, KalmanTracker: K.KIND_KALMAN}
+        kind = next((v for c, v in kinds.items() if isinstance(est, c)), None)
+        if kind is None:
             raise TypeError(f"the compiled stage 1 does not cover {type(est).__name__}")
         m, d = config.model, config.detection
         dim = m.dim
-        self.is_iv = isinstance(est, RecursiveIV)
-        self.icfg = np.zeros(14, np.int64)
+        self.is_iv, self.is_els, self.is_kalman = kind == K.KIND_IV, kind == K.KIND_ELS, kind == K.KIND_KALMAN
+        nc = est.nc if self.is_els else 0
+        self.icfg = np.zeros(16, np.int64)
+        self.icfg[K.TRACE_EVERY] = trace_every
         self.icfg[K.NA], self.icfg[K.NB], self.icfg[K.NK] = m.na, m.nb, m.nk
         self.icfg[K.FIRST] = self.first
-        self.icfg[K.KIND] = 1 if self.is_iv else 0
+        self.icfg[K.KIND], self.icfg[K.NC] = kind, nc
         self.icfg[K.PREFILTER] = 1 if self.is_iv and est.prefilter else 0
         self.icfg[K.WINDOW] = d.window
         self.icfg[K.LAGS] = d.lags
@@ -65,19 +71,21 @@ class CompiledZoneTracker(ZoneTracker):
         self.icfg[K.TILE_CAP] = tile_capacity
         self.icfg[K.FIT_NEED] = max([2 if t == "parameter" or (t == "energy" and d.energy_threshold is None) else
                                      1 if t == "trace" and d.trace_threshold is None else 0 for t in d.tests])
-        self.fcfg = np.zeros(6)
-        self.fcfg[K.FORGET] = config.estimator.forgetting
+        self.fcfg = np.zeros(7)
+        self.fcfg[K.FORGET] = 1.0 if self.is_kalman else config.estimator.forgetting  # filterpy has none
+        self.fcfg[K.PROCESS_NOISE] = config.estimator.process_noise if self.is_kalman else 0.0
         self.fcfg[K.WHITE_Z], self.fcfg[K.MEAN_Z] = d.whiteness_z, d.mean_z
         self.fcfg[K.ENERGY_THR] = d.energy_threshold or 0.0
         self.fcfg[K.TRACE_THR] = d.trace_threshold or 0.0
         self.fcfg[K.ENERGY_FACTOR] = self.detector.energy_factor
         self.tests = np.array([RESIDUAL_TESTS.index(t) for t in d.tests], np.int64)
         self.fthr = np.array(self.detector.f_thresholds, float)
-        self.istate = np.zeros(11, np.int64)
+        self.istate = np.zeros(12, np.int64)
         self.fstate = np.zeros(1)
         self.theta = np.zeros(dim)
         self.P = np.zeros((dim, dim))
         self.aux = np.zeros(dim)
+        self.theta_ext, self.P_ext, self.resid = np.zeros(dim + nc), np.zeros((dim + nc) ** 2), np.zeros(nc)
         na = m.na
         self.x_hist, self.xf_hist, self.yf_hist = np.zeros(na), np.zeros(na), np.zeros(na)
         self.uf_hist = np.zeros(max(na, m.nb))
@@ -100,6 +108,8 @@ class CompiledZoneTracker(ZoneTracker):
         self.tile_end = np.zeros(tile_capacity, np.int64)
         self.tile_theta = np.zeros((tile_capacity, dim))
         self.tile_cov = np.zeros((tile_capacity, dim, dim))
+        cap = trace_capacity if trace_every > 0 else 0
+        self.trace_k, self.trace_val = np.zeros(cap, np.int64), np.zeros((cap, dim + 3))
 
     # ---- state: reference objects <-> packed arrays
     def pack(self) -> None:
@@ -112,6 +122,8 @@ class CompiledZoneTracker(ZoneTracker):
         st[K.NTILES] = 0
         self.theta[:] = est.theta
         self.P[:] = est.P
+        if self.is_els:
+            self.theta_ext[:], self.P_ext[:], self.resid[:] = est.theta_ext, est.P_ext.ravel(), est.residuals
         if self.is_iv:
             st[K.HAS_AUX] = est.auxiliary is not None
             if est.auxiliary is not None:
@@ -128,8 +140,15 @@ class CompiledZoneTracker(ZoneTracker):
         self.k = int(st[K.K])
         self.raw.count = int(st[K.RAW_COUNT])
         det.state = "converged" if st[K.STATE] else "transition"
-        est.theta = self.theta.copy()
-        est.P = self.P.copy()
+        if self.is_els:
+            de = len(self.theta_ext)
+            est.theta_ext, est.P_ext = self.theta_ext.copy(), self.P_ext.reshape(de, de).copy()
+            est.residuals = self.resid.copy()
+        elif self.is_kalman:
+            est.kf.x, est.kf.P = self.theta[:, None].copy(), self.P.copy()
+        else:
+            est.theta = self.theta.copy()
+            est.P = self.P.copy()
         if self.is_iv and est.auxiliary is not None:
             est.x_hist, est.xf_hist = self.x_hist.copy(), self.xf_hist.copy()
             est.yf_hist, est.uf_hist = self.yf_hist.copy(), self.uf_hist.copy()
@@ -147,6 +166,12 @@ class CompiledZoneTracker(ZoneTracker):
             self.uncommitted.append((end + lag, Pattern(end - n, end, thetas[j], covs[j])))
         self.istate[K.NTILES] = 0
 
+    def flush_trace(self) -> None:
+        count = int(self.istate[K.NTRACE])
+        if count:
+            self.trace.extend(self.trace_k[:count], self.trace_val[:count])
+            self.istate[K.NTRACE] = 0
+
     def state_arrays(self) -> tuple:
         """The packed state in the argument order of ``_stage1.advance`` after (u, y, start)."""
         return (self.icfg, self.fcfg, self.tests, self.fthr, self.istate, self.fstate,
@@ -154,7 +179,7 @@ class CompiledZoneTracker(ZoneTracker):
                 self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
                 self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
                 self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end, self.tile_theta,
-                self.tile_cov)
+                self.tile_cov, self.theta_ext, self.P_ext, self.resid, self.trace_k, self.trace_val)
 
     def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
         """Run the loop from ``start`` to the next event: (next index, return code)."""
@@ -170,6 +195,8 @@ class CompiledZoneTracker(ZoneTracker):
             i, code = self.advance(u, y, i)
             self.unpack()
             self.flush_tiles()
+            if self.trace is not None:
+                self.flush_trace()
             if code in (K.CONVERGED, K.ENTERED, K.STUCK):
                 k = int(self.istate[K.EVENT_K])
                 self.commit(k)
@@ -180,6 +207,8 @@ class CompiledZoneTracker(ZoneTracker):
                                      self.fit_inv.copy()) if self.istate[K.FIT_OK] == 1 else None)
                 self.k = k
                 self.step_zones()
+                if self.trace is not None and k % self.trace.every == 0:  # after the zone logic, as the reference
+                    self.trace.record(k, self.estimator.theta, self.windows[0], det)
                 self.k = k + 1
             else:
                 self.commit(self.k)

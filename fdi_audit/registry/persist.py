@@ -35,7 +35,7 @@ def check_names(paths: list[str], system: str) -> None:
 def analyze_with_registry(paths: list[str], config: Config, registry, system: str = "default",
                           selectors: Selectors = Selectors(), force: bool = False,
                           progress: Callable[[str], None] | None = None,
-                          arrays: bool = False) -> AnalysisResult:
+                          arrays: bool = False, trace_every: int | None = 0) -> AnalysisResult:
     """``analyze`` against a persistent ``Registry`` (fdi_audit.registry.Registry).
 
     Each log goes through ``analysis.analyse_log`` (stage 1, stage 2 beside it) from the
@@ -51,7 +51,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     (else a RegistryError). With ``force`` the stored run is replaced: its patterns are
     first taken out of their clusters (``repository.remove_run``: exact counts and means,
     covariance by the pooled-statistics inverse, re-floored), then the log is clustered
-    afresh. ``arrays``: keep the logs' samples (plots, annotations)."""
+    afresh. ``arrays``: keep the logs' samples (plots, annotations); ``trace_every``: keep
+    stage 1's trace (``analysis.analyse_log``)."""
     check_names(paths, system)
     how = asdict(selectors), config.as_dict()  # stored with each run; a stored run must match them
     with registry.session() as session:
@@ -64,8 +65,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     for path in paths:
         if progress:
             progress(path)
-        log, stretches, classifier = analyse_log(path, selectors, config, classifier, arrays)
-        analysed.append(LogResult(log, stretches))
+        log, stretches, classifier, trace = analyse_log(path, selectors, config, classifier, arrays, trace_every)
+        analysed.append(LogResult(log, stretches, trace=trace))
     ref_ts = stored_system.sample_time if stored_system else (analysed[0].log.sample_time if analysed else None)
     for result in analysed:
         log = result.log

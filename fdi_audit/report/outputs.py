@@ -1,7 +1,8 @@
 """Write the visual outputs of an analysis: PNG plots, annotated MCAPs, the HTML page.
 
 The CLI calls ``write_outputs`` after an analysis (or on a run loaded from the registry);
-each log is traced once (stage 1 again, with a per-sample history) and shared by all three.
+each log's trace (stage 1's per-sample history: kept by the analysis when it was asked for,
+``LogResult.trace``, else from stage 1 run again) is shared by all three.
 With several logs, ``out.png`` becomes ``out.<log stem>.png`` (same for .mcap)."""
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from typing import Callable
 
 from fdi_audit.errors import ConfigError
 from fdi_audit.logs.output_file import check_target, replaced_whole
-from fdi_audit.report.trace import LogView, log_view
+from fdi_audit.report.trace import LogView, log_view, view_of
 
 FIGURES = ("overview", "residuals", "parameters", "ellipses")
 
@@ -67,6 +68,8 @@ def write_outputs(result, *, plot: Path | None = None, annotate: Path | None = N
     for i, r in enumerate(result.logs):
         if views is not None:
             view = views[i]
+        elif r.trace is not None and every is None:
+            view = view_of(r.log, r.trace, r.stretches, r.segments, result)
         else:
             cb = progress(f"tracing {Path(r.log.path).name}") if progress else None
             view = log_view(r.log, r.segments, result.clusters, result.config, every,

@@ -1,11 +1,12 @@
 """Per-sample data for plots and annotations: one log's trace, segments and clusters.
 
-``log_view`` re-runs stage 1 with a trace (deterministic, so the stretches equal the ones the
-analysis classified) and joins it with the analysis' segments and clusters."""
+An analysis asked for a trace (``analysis.analyse_log(trace_every=...)``) records it in its
+one stage-1 pass (``view_of``); ``log_view`` runs stage 1 with a trace for a run loaded from
+the registry (deterministic, so the stretches equal the ones the analysis classified) and
+joins it with the run's segments and clusters."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -14,11 +15,8 @@ import numpy as np
 from fdi_audit.clustering import ClusterState
 from fdi_audit.config import Config
 from fdi_audit.logs.timeline import seconds_of
-from fdi_audit.pipeline import (Segment, Stretch, ZoneTracker, excitation_monitor, finish_stage1,
+from fdi_audit.pipeline import (Segment, Stretch, default_every, excitation_monitor, finish_stage1, make_tracker,
                                 traced_stage1)
-
-#: at most this many trace points per log unless ``every`` is given
-MAX_POINTS = 50_000
 
 
 @dataclass
@@ -89,10 +87,6 @@ def parameter_names(config: Config) -> list[str]:
     return [f"a{i + 1}" for i in range(m.na)] + [f"b{i + 1}" for i in range(m.nb)]
 
 
-def default_every(samples: int) -> int:
-    return max(1, math.ceil(samples / MAX_POINTS))
-
-
 def traced(u: np.ndarray, y: np.ndarray, config: Config, every: int,
            progress: Callable[[int, int], None] | None = None, block: int = 2000):
     """``traced_stage1`` with an optional ``progress(done, total)`` callback per block."""
@@ -101,7 +95,7 @@ def traced(u: np.ndarray, y: np.ndarray, config: Config, every: int,
     n = len(y)
     if n < 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb):
         return traced_stage1(u, y, config, every)  # raises the pipeline's own error
-    tracker, monitor = ZoneTracker(config, every), excitation_monitor(config)
+    tracker, monitor = make_tracker(config, every), excitation_monitor(config)
     for i in range(0, n, block):
         tracker.feed(u[i:i + block], y[i:i + block])
         monitor.feed(u[i:i + block])
@@ -119,6 +113,7 @@ def log_view(log, segments: list[Segment], clusters: list[ClusterState], config:
 
 
 def view_of(log, trace, stretches, segments, result) -> LogView:
+    """The view of one log of an analysis ``result`` from its ``trace`` (``LogResult.trace``)."""
     return build_view(log, trace, stretches, segments, result.clusters, result.config, result.new_clusters)
 
 
@@ -143,20 +138,10 @@ def views_of(result, every: int | None = None, progress=None) -> list[LogView]:
                      result.new_clusters, progress) for r in result.logs]
 
 
-def analyze_traced(paths: list[str], config: Config, selectors=None, every: int | None = None,
-                   progress: Callable[[int, int], None] | None = None):
-    """``analysis.analyze`` (no registry) with ONE traced stage-1 pass per log:
+def analyze_traced(paths: list[str], config: Config, selectors=None, every: int | None = None):
+    """``analysis.analyze`` (no registry) keeping the trace of its one stage-1 pass per log:
     (AnalysisResult, [LogView per log])."""
-    from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, read_logs
-    from fdi_audit.clustering import DecisionDirectedClusterer
-    from fdi_audit.pipeline import classify
+    from fdi_audit.analysis import Selectors, analyze
 
-    logs = read_logs(paths, selectors or Selectors())
-    traced_logs = [(log, *traced(log.u, log.y, config, every or default_every(len(log.y)), progress))
-                   for log in logs]
-    clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim)
-    segments = classify([st for _, st, _ in traced_logs], clusterer)
-    result = AnalysisResult([LogResult(log, st, seg) for (log, st, _), seg in zip(traced_logs, segments)],
-                            clusterer.clusters, clusterer.founded, config)
-    views = [view_of(log, trace, st, seg, result) for (log, st, trace), seg in zip(traced_logs, segments)]
-    return result, views
+    result = analyze(paths, config, selectors or Selectors(), arrays=True, trace_every=every)
+    return result, [view_of(r.log, r.trace, r.stretches, r.segments, result) for r in result.logs]
