@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
-import os
 import tempfile
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -49,12 +48,6 @@ from fdi_audit.sim import PLANTS, SimResult, parse_schedule, simulate
 
 SECONDS = {"servo": 30.0, "msd": 90.0}  # per condition
 SECOND_LOG_SEED = 10_000  # the across-log pair's second log: the first seed from here on with another fault order
-
-
-def use_private_numba_cache() -> None:
-    """Point numba's cache at a private directory (unless NUMBA_CACHE_DIR is set): the shared
-    one can go stale while fdi_audit/kernel is being edited. Call before the first run."""
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "fdi-audit-bench-numba"))
 
 
 def faults_of(plant: str) -> list[str]:
@@ -233,7 +226,7 @@ def _run_task(task):
 
 def run_tasks(tasks: list, jobs: int) -> list:
     """Results of ``tasks`` in input order, in ``jobs`` spawned processes (forked workers
-    deadlock on the parent's BLAS / numba threads)."""
+    deadlock on the parent's BLAS threads)."""
     if jobs <= 1:
         return [_run_task(t) for t in tasks]
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
@@ -274,7 +267,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-across", action="store_true", help="skip the across-log recurrence")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = ap.parse_args(argv)
-    use_private_numba_cache()
     try:
         base = load_config(preset=args.preset).with_overrides("detection", window=args.window,
                                                               parameter_scales=args.scales)
@@ -284,7 +276,6 @@ def main(argv: list[str] | None = None) -> None:
     estimators = args.estimator or sorted(ESTIMATORS, key=lambda e: e != default)
     across = None if args.no_across else tuple(args.across)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    one_run(seeds[0], args.snr[0], base, estimators[0], args.plant[0])  # fill the numba cache once
     cells, recurrence = evaluate(args.plant, args.snr, seeds, estimators, across, base, args.jobs)
     for e in estimators:
         print(f"\n## estimator {e}{' (the default)' if e == default else ''}, "

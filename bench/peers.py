@@ -252,12 +252,10 @@ def main() -> None:
     ap.add_argument("--plants", nargs="+", default=["servo", "msd"], choices=sorted(PLANTS))
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args()
-    accuracy.use_private_numba_cache()
     tasks = [(p, s, seed) for p in args.plants for s in args.snr
              for seed in range(args.first_seed, args.first_seed + args.seeds)]
     t0 = time.perf_counter()
-    one_log((args.plants[0], args.snr[0], args.first_seed))  # fill the numba cache once
-    # spawn, not fork: forked workers deadlock on the parent's BLAS / numba threads
+    # spawn, not fork: forked workers deadlock on the parent's BLAS threads
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         results = pool.map(one_log, tasks, chunksize=1)
     elapsed = time.perf_counter() - t0

@@ -59,9 +59,6 @@ def test_second_log_at_30_db_recognises_every_condition_of_the_first_at_40_db(ev
 
 
 def test_bench_prints_one_table_set_per_estimator(accuracy, capsys, monkeypatch):
-    # the bench's private numba cache would leak into later tests' subprocesses (os.environ),
-    # which would then compile the kernels again (past the 60 s of test_registry's sigkill test)
-    monkeypatch.setattr(accuracy, "use_private_numba_cache", lambda: None)
     accuracy.main(["--plant", "servo", "--snr", "40", "--seeds", "1", "--first-seed", "900",
                    "--estimator", "sriv", "rls", "--no-across", "--jobs", "1"])
     out = capsys.readouterr().out

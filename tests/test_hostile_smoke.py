@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
-SMOKE_TIMEOUT_S = 120.0  # a case that compiles a numba kernel variant in a fresh venv takes a minute
+SMOKE_TIMEOUT_S = 120.0  # generous: CI runs it on a loaded machine
 
 
 def describe(results) -> str:

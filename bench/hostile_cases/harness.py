@@ -55,7 +55,6 @@ OK = ["ok-refused", "ok-usage", "ok-accepted"]
 
 ERROR_LINE = re.compile(r"^fdi-audit: error: \S")
 WARNING_LINE = re.compile(r"^fdi-audit: warning: ")
-COMPILING = "compiling the stage-1 kernel"
 
 
 @dataclass
@@ -440,8 +439,6 @@ def run_case(case: Case, ctx: Context, index: int) -> Result:
     argv = format_argv(case.argv, where)
     try:
         proc = run_process(argv, case_dir, env, case.timeout)
-        if COMPILING in proc.stderr:  # another helper changed the kernel: a compile, not the case
-            proc = run_process(argv, case_dir, env, case.timeout)
     finally:
         if callable(cleanup):
             cleanup()

@@ -33,8 +33,8 @@ T0_NS = 1_700_000_000_000_000_000
 
 
 def tool(ctx: Context, *argv: str, timeout: float = 900) -> None:
-    """Make an input with the tool itself; no memory guard (a fresh install's first analyze
-    compiles the numba kernels, over 1 GB for a moment) and a timeout for a loaded machine."""
+    """Make an input with the tool itself; no memory guard (it is not a case) and a timeout
+    for a loaded machine."""
     proc = run_process([str(FDI), *argv], ctx.inputs, child_env({"FDI_AUDIT_REGISTRY": str(ctx.inputs / "scratch.sqlite")}),
                        timeout, memory_kill_mb=float("inf"))
     if proc.exit != 0:
