@@ -3,8 +3,9 @@
     python bench/speed.py [--samples 1000000 10000000] [--reference 20000]
 
 - the reference Python ZoneTracker (on --reference samples, it is slow) and the compiled
-  stage 1 (the C extension fdi_audit.kernel._stage1; default and paper presets) on
-  simulated logs of --samples samples, CPU time, min of 3;
+  stage 1 (the C extension fdi_audit.kernel._stage1; default and paper presets; on the first
+  --samples size also the rls, els, sriv and kalman estimators and the default preset with
+  the plots' trace) on simulated logs of --samples samples, CPU time, min of 3;
 - filterpy (KalmanFilter stepped per sample), padasip and statsmodels RecursiveLS if
   installed (skipped otherwise);
 - peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log;
@@ -47,19 +48,24 @@ def rate(fn, samples: int, repeat: int = 1) -> float:
     return samples / best
 
 
-def bench_compiled(u, y, preset: str, repeat: int = 3) -> tuple:
-    """(what, samples, samples/s) of the compiled stage 1 on (u, y): the CPU time of this
-    process, min of ``repeat`` (fairer than wall time on a loaded machine)."""
+def bench_compiled(u, y, preset: str, repeat: int = 3, estimator: str | None = None, trace: bool = False) -> tuple:
+    """(what, samples, samples/s) of the compiled stage 1 on (u, y) (the preset's estimator
+    or ``estimator``; with the plots' trace when ``trace``): the CPU time of this process,
+    min of ``repeat`` (fairer than wall time on a loaded machine)."""
     from fdi_audit.config import load_config
-    from fdi_audit.pipeline import make_tracker
+    from fdi_audit.pipeline import default_every, make_tracker
 
     cfg = load_config(preset=preset)
+    if estimator:
+        cfg = cfg.with_overrides("estimator", name=estimator)
+    every = default_every(len(u)) if trace else 0
     best = np.inf
     for _ in range(repeat):
         t = time.process_time()
-        make_tracker(cfg, 0, "compiled").feed(u, y).finish()
+        make_tracker(cfg, every, "compiled").feed(u, y).finish()
         best = min(best, time.process_time() - t)
-    return f"stage 1 compiled, {preset} preset", len(u), len(u) / best
+    what = f"stage 1 compiled, {preset} preset" + (f", {estimator}" if estimator else "") + (", traced" if trace else "")
+    return what, len(u), len(u) / best
 
 
 def bench_filterpy(u, y) -> float | None:
@@ -251,6 +257,9 @@ def main() -> None:
         u, y = make_log(n)
         for preset in ("default", "paper"):
             rows.append(bench_compiled(u, y, preset))
+        if n == args.samples[0]:  # the other estimators and the plots' trace, on the first size
+            rows += [bench_compiled(u, y, "default", estimator=e) for e in ("rls", "els", "sriv", "kalman")]
+            rows.append(bench_compiled(u, y, "default", trace=True))
         del u, y
     print(f"{'what':55s} {'samples':>10s} {'samples/s':>12s}")
     for name, n, r in rows:
