@@ -398,6 +398,38 @@ def test_the_c_loops_refuse_arguments_that_do_not_fit():
                         *(np.zeros((1, 1), t) for t in "qQq"), POW5) == -1
 
 
+def test_the_c_loops_release_their_buffers():
+    """Each loop lets go of every buffer it was given, after a result and after an error: a
+    buffer kept by ``gather`` once kept every decompressed chunk of a streamed log alive
+    (1 M message pairs: 130 MB more RSS, growing with the log)."""
+    import sys
+    from fdi_audit.logs import _mcap as K
+    from fdi_audit.logs.mcap_layout import POW5
+    i8 = lambda *v: np.array(v, dtype=np.int64)  # noqa: E731
+    buf = bytes([K.OP_MESSAGE]) + (30).to_bytes(8, "little") + bytes(30)
+    calls = [
+        (K.walk_records, buf, 0, True, np.zeros((6, 4), dtype=np.int64)),
+        (K.walk_records, buf, 99, True, np.zeros((6, 4), dtype=np.int64)),
+        (K.first_mismatch, buf, i8(31), i8(39), 8, i8(0), np.zeros(1, np.uint8)),
+        (K.first_mismatch, buf, i8(31), i8(60), 8, i8(0), np.zeros(1, np.uint8)),
+        (K.gather, buf, i8(31, 35), 0, np.zeros((2, 4), np.uint8)),
+        (K.gather, buf, i8(60), 2, np.zeros((1, 4), np.uint8)),
+        (K.json_template, b"[1]", 0, 3, np.zeros(3, np.uint8), np.zeros(3, np.int64), POW5),
+        (K.json_template, buf, 0, 65, np.zeros(65, np.uint8), np.zeros(65, np.int64), POW5),
+        (K.json_match, b"[12]", i8(0), i8(4), b"[]", i8(1), i8(0),
+         *(np.zeros((1, 1), t) for t in "qQq"), POW5),
+        (K.json_match, b"[1]", i8(0), i8(3), b"[]", i8(1), i8(1),
+         *(np.zeros((1, 1), t) for t in "qQq"), POW5),
+    ]
+    for f, *args in calls:
+        before = [sys.getrefcount(a) for a in args]
+        try:
+            f(*args)
+        except ValueError:
+            pass
+        assert [sys.getrefcount(a) for a in args] == before, f.__name__
+
+
 @pytest.mark.slow
 def test_an_mcap_extension_older_than_its_source_is_not_used(tmp_path):
     """_mcap.c edited since the build (a source tree, an editable install): the bulk path

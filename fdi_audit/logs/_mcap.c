@@ -185,7 +185,7 @@ static PyObject *py_gather(PyObject *self, PyObject *args) {
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t i = 0; i < m; i++) memcpy(out + i * w, buf + start[i] + offset, (size_t)w);
     Py_END_ALLOW_THREADS
-    Py_RETURN_NONE;
+    return release(&a, Py_NewRef(Py_None));
 }
 
 /* ---- JSON numbers ------------------------------------------------------------------------ */
