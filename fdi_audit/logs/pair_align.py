@@ -2,10 +2,11 @@
 
 ``align`` puts such logs on a grid of step ``ts`` (the mean output step within runs), split
 where either signal has a gap: output steps above ``limits_y.output``, input steps above
-``limit_u`` (``PairPlan``). The plan needs statistics of the whole log (``PairStats``: exact medians,
-sums within the limits), so a caller streams once to learn it and once to align with it.
+``limit_u`` (``PairPlan``). The plan needs statistics of the whole log (``PairStats``: the
+steps of both signals, kept exactly), so a caller streams once to learn it and once to align
+with it.
 
-``stream_pair(blocks, sink_factory)`` runs those passes. ``PairAligner(plan, sink)``'s
+``stream_pair(blocks, sink_factory)`` runs those two passes. ``PairAligner(plan, sink)``'s
 ``push(tu, u, ty, y)`` takes blocks of each signal (seconds since the first sample,
 strictly increasing across blocks; either may be empty) and feeds the sink
 (``stream_align``) the grid samples ``align`` makes: a run's grid point is emitted once
@@ -21,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from fdi_audit.logs.align import GAP_FACTOR, grid, grid_count, sample_at
-from fdi_audit.logs.shared_stream import MAX_PASSES, Unusual
-from fdi_audit.logs.step_stats import Limits, MedianLost, StepStats, limits_of
+from fdi_audit.logs.shared_stream import Unusual
+from fdi_audit.logs.step_stats import Below, Limits, Steps, limits_of
 from fdi_audit.logs.timeline import Timeline
 
 _EMPTY = np.empty(0)
@@ -39,47 +40,31 @@ class PairPlan:
 
 
 class PairStats:
-    """What ``align`` derives from the steps of both signals (> 0, seconds), accumulated with
-    the limits of ``plan`` (None: guessed from the first steps of both); ``exact()`` says
-    whether they were the whole log's."""
+    """The steps of both signals, every time kept exactly and compactly (``Steps``): ``plan()``
+    and ``jitter()`` are ``align``'s of the whole log."""
 
-    def __init__(self, plan: PairPlan | None = None):
-        self.given = plan
-        self.y = self.u = None
-        self.waiting: tuple[list, list] = ([], [])  # steps before both signals had one
+    def __init__(self) -> None:
+        self.u, self.y = Steps(), Steps()
 
-    def add(self, du: np.ndarray, dy: np.ndarray) -> None:
-        if self.y is None:
-            self.waiting[0].append(du)
-            self.waiting[1].append(dy)
-            du, dy = (np.concatenate(w) for w in self.waiting)
-            if not (du.size and dy.size):
-                return
-            plan = self.given or _plan(float(np.median(dy)), float(np.median(du)), 0.0)
-            self.y, self.u = StepStats(plan.limits_y), StepStats(Limits(plan.limit_u,
-                                                                        plan.limit_u))
-            self.waiting = ([], [])
-        self.y.add(dy)
-        self.u.add(du)
+    def add(self, tu: np.ndarray, du: np.ndarray, ty: np.ndarray, dy: np.ndarray) -> None:
+        """Times of each signal and their steps (> 0, seconds), as ``Steps.add``."""
+        self.u.add(tu, du)
+        self.y.add(ty, dy)
 
     def plan(self) -> PairPlan:
-        """The plan of the whole log (valid when ``exact()``); raises MedianLost."""
-        if self.y is None:
-            raise MedianLost
-        out = self.y.output
-        return _plan(self.y.median.median(), self.u.median.median(),
-                     out.sum / out.n if out.n else 0.0)
-
-    def exact(self) -> bool:
-        """True if the limits used select the same steps as the whole log's."""
-        p = self.plan()
-        return (self.y.output.selects_same(p.limits_y.output)
-                and self.y.input.selects_same(p.limits_y.input)
-                and self.u.input.selects_same(p.limit_u))
+        """The plan of the whole log; Unusual if a signal has no step."""
+        if not (self.u.n and self.y.n):
+            raise Unusual  # under two samples of one signal: the whole read says what to do
+        median = self.y.median()
+        out = Below(limits_of(median).output)
+        for d in self.y.steps():
+            out.add(d)
+        return _plan(median, self.u.median(), out.sum / out.n if out.n else 0.0)
 
     def jitter(self) -> dict:
-        """``align``'s jitter of both signals (valid when ``exact()``)."""
-        return {"output": self.y.jitter(), "input": self.u.jitter()}
+        """``align``'s jitter of both signals (the input's about the output's step)."""
+        ts = float(f"{self.y.median():.9g}")
+        return {"output": self.y.jitter(), "input": self.u.jitter(ts)}
 
 
 def _plan(median_y: float, median_u: float, mean_y: float) -> PairPlan:
@@ -91,27 +76,21 @@ def _plan(median_y: float, median_u: float, mean_y: float) -> PairPlan:
 
 def stream_pair(blocks, sink_factory):
     """(grid step, PairStats, PairAligner, timeline, sink) of input and output at their own
-    times: passes that only read until the statistics are exact (limits guessed from the
-    first block, then the ones found), then the pass that aligns into a fresh sink."""
-    plan = None
-    for _ in range(MAX_PASSES):
-        stats = PairStats(plan)
-        _pair_pass(blocks(), stats, None)
-        plan = _checked(stats.plan)
-        if _checked(stats.exact):
-            break
-    else:
-        raise Unusual  # the limits did not settle
-    stats, sink = PairStats(plan), sink_factory()
+    times: one pass that only reads (its steps give the exact plan), then the pass that
+    aligns into a fresh sink."""
+    stats = PairStats()
+    _pair_pass(blocks(), stats, None)
+    plan = stats.plan()
+    sink = sink_factory()
     aligner = PairAligner(plan, sink)
-    timeline = _pair_pass(blocks(), stats, aligner)
-    if not aligner.pieces or _checked(stats.plan) != plan:
+    timeline = _pair_pass(blocks(), None, aligner)
+    if not aligner.pieces:
         raise Unusual
     return plan.ts, stats, aligner, timeline, sink
 
 
-def _pair_pass(items, stats: PairStats, aligner: PairAligner | None):
-    """Feed (tu, u, ty, y) blocks to ``stats`` (and ``aligner``); its timeline or None."""
+def _pair_pass(items, stats: PairStats | None, aligner: PairAligner | None):
+    """Feed (tu, u, ty, y) blocks to ``stats`` or ``aligner``; the aligner's timeline or None."""
     last = [None, None]
     with closing(items):
         for tu, u, ty, y in items:
@@ -122,18 +101,11 @@ def _pair_pass(items, stats: PairStats, aligner: PairAligner | None):
                     raise Unusual  # the whole read says what is wrong, and where
                 steps.append(d)
                 last[i] = t[-1] if len(t) else last[i]
-            stats.add(*steps)
+            if stats is not None:
+                stats.add(tu, steps[0], ty, steps[1])
             if aligner is not None:
                 aligner.push(tu, u, ty, y)
     return None if aligner is None else aligner.finish()
-
-
-def _checked(f):
-    """f(), with a lost median as Unusual."""
-    try:
-        return f()
-    except MedianLost:
-        raise Unusual from None
 
 
 class _Side:

@@ -26,7 +26,6 @@ from fdi_audit.logs.step_stats import Plan, Steps
 from fdi_audit.logs.stream_align import SharedTimeAligner
 from fdi_audit.logs.timeline import Timeline
 
-MAX_PASSES = 3  #: passes ``pair_align`` may take to learn its plan
 _NONE = np.empty(0)
 
 
