@@ -310,10 +310,10 @@ def calibrate(
     data = read_logs([str(log)], selectors_of(time, input_, output_, time_unit, sample_time))[0]
     report = run(data.u, data.y, data.sample_time, cfg)
     if write is not None:
-        try:
-            write.write_text(calibrated_config_toml(report, cfg), encoding="utf-8")
-        except OSError as err:
-            raise ConfigError(f"cannot write {write}: {err.strerror}; pass a writable --write path") from None
+        from fdi_audit.logs.output_file import replaced_whole
+
+        with replaced_whole(write, "w", "pass a writable --write path") as f:
+            f.write(calibrated_config_toml(report, cfg))
     if as_json:
         typer.echo(json.dumps(report, indent=2))
         return
@@ -557,7 +557,21 @@ def db_current(registry: RegistryOption = None):
 
 
 def main() -> None:
-    app()
+    """The console script: the app, then the end of the process without the interpreter's
+    teardown, where pyarrow's C++ thread pools can abort it after the work is done and
+    printed ("terminate called without an active exception", SIGABRT: apache/arrow#34314;
+    2 of 852 hostile-suite cases). Exit codes are the app's."""
+    try:
+        app()
+        code = 0
+    except SystemExit as end:
+        code = end.code
+    if isinstance(code, str):
+        print(code, file=sys.stderr)
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code or 0)
 
 
 if __name__ == "__main__":

@@ -137,9 +137,17 @@ def test_bad_schedule_is_a_clean_error(tmp_path):
     assert res.exit_code == 1 and "unknown servo condition" in res.stderr
 
 
-def test_python_dash_m_runs_the_cli():
-    out = subprocess.run([sys.executable, "-m", "fdi_audit", "--help"], capture_output=True, text=True)
+def test_python_dash_m_runs_the_cli_with_its_exit_codes(tmp_path):
+    """``main`` ends the process itself (os._exit, past pyarrow's teardown): the codes and
+    the output are still the app's."""
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "fdi_audit", *map(str, args)], capture_output=True, text=True)
+
+    out = cli("--help")
     assert out.returncode == 0 and "analyze" in out.stdout
+    out = cli("analyze", tmp_path / "missing.csv", "--registry", tmp_path / "r.sqlite")
+    assert out.returncode == 1 and out.stderr.startswith("fdi-audit: error:") and "missing.csv" in out.stderr
+    assert cli("analyze", "--no-such-option").returncode == 2
 
 
 def test_a_noise_free_log_gets_one_clear_error_not_a_crash(tmp_path):

@@ -17,6 +17,7 @@ import csv
 import hashlib
 import io
 import re
+from contextlib import closing
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -250,8 +251,8 @@ class CsvSource:
             digest.update(self._read(lambda: f.read(self.dialect.offset)))
             rows = _Rows(self)
             if self.size > self.dialect.offset:  # pyarrow refuses an empty stream
-                reader = self._read(lambda: rows.open(_Hashed(f, digest)))
-                yield from self._checked(rows, reader)
+                with closing(self._read(lambda: rows.open(_Hashed(f, digest)))) as reader:
+                    yield from self._checked(rows, reader)
             self._read(lambda: digest.update(f.read()))  # empty unless pyarrow stopped short
         if rows.data == 0:
             raise LogDataError(f"{self.source} has a header ({listing(self.dialect.header)}) "
@@ -350,16 +351,16 @@ class _Rows:
         data = 0
         with self.src._file() as f:
             f.seek(self.src.dialect.offset)
-            reader = again.open(f, text=True)
-            for batch in reader:
-                numbers = again._numbers(batch.num_rows)
-                blank = np.ones(batch.num_rows, dtype=bool)
-                for c in batch.columns:
-                    blank &= np.asarray(pa.compute.equal(c, ""))
-                data += int(np.count_nonzero(~blank & (numbers < number)))
-                if not batch.num_rows or numbers[-1] >= number:
-                    break
-                again.next_row = int(numbers[-1]) + 1
+            with closing(again.open(f, text=True)) as reader:
+                for batch in reader:
+                    numbers = again._numbers(batch.num_rows)
+                    blank = np.ones(batch.num_rows, dtype=bool)
+                    for c in batch.columns:
+                        blank &= np.asarray(pa.compute.equal(c, ""))
+                    data += int(np.count_nonzero(~blank & (numbers < number)))
+                    if not batch.num_rows or numbers[-1] >= number:
+                        break
+                    again.next_row = int(numbers[-1]) + 1
         return data
 
     def locate(self, i: int) -> str:

@@ -10,6 +10,7 @@ the dict as text (without its ``warnings``, which go to stderr); the dict itself
 from __future__ import annotations
 
 import os
+from contextlib import closing
 from pathlib import Path
 
 import pyarrow as pa
@@ -157,10 +158,11 @@ def _rows(f, d, column: int, source: str) -> tuple[int, str | None]:
                                                  column_types={names[column]: pa.string()},
                                                  strings_can_be_null=False))
         n, last = 0, None
-        for batch in reader:
-            if batch.num_rows:
-                n += batch.num_rows
-                last = batch.column(0)[-1].as_py().strip()
+        with closing(reader):
+            for batch in reader:
+                if batch.num_rows:
+                    n += batch.num_rows
+                    last = batch.column(0)[-1].as_py().strip()
         return n, last
     except pa.ArrowInvalid as e:
         if "Empty CSV file" in str(e):
