@@ -1,8 +1,8 @@
 """Small-matrix arithmetic with every sum taken left to right, one term at a time.
 
 Stage 1's reference (the estimators, ``MovingWindow`` and the window tests) does its sums
-here and the numba kernel (``fdi_audit.kernel.stage1``) does the same operations in the same
-order in scalar loops, so the two agree bit for bit without calling BLAS or LAPACK per sample
+here and the C loop (``fdi_audit/kernel/stage1_loop.h``, built with -ffp-contract=off) does
+the same operations in the same order in scalar loops, so the two agree bit for bit without calling BLAS or LAPACK per sample
 (BLAS kernels sum in blocks whose order depends on the machine). ``np.cumsum`` is a
 sequential sum; elementwise numpy operations round exactly as the scalar ones."""
 
