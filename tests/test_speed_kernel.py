@@ -177,8 +177,8 @@ def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
 
 
 def test_help_does_not_import_numba():
-    code = "import sys; from fdi_audit.cli import main; sys.argv=['fdi-audit','--help']\n" \
-           "try:\n    main()\nexcept SystemExit:\n    pass\nassert 'numba' not in sys.modules, 'numba imported'"
+    code = "import sys; from fdi_audit.cli import app; sys.argv=['fdi-audit','--help']\n" \
+           "try:\n    app()\nexcept SystemExit:\n    pass\nassert 'numba' not in sys.modules, 'numba imported'"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
 

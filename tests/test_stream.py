@@ -254,11 +254,11 @@ def test_analyze_of_a_csv_imports_only_what_it_needs(tmp_path):
     import sys
 
     path = servo_log(tmp_path, "a.csv", 5, "nominal:20")
-    code = ("import sys; from fdi_audit.cli import main\n"
+    code = ("import sys; from fdi_audit.cli import app\n"
             f"sys.argv = ['fdi-audit', 'analyze', {path!r}, '--json', '--preset', 'paper', "
             f"'--registry', {str(tmp_path / 'r.sqlite')!r}]\n"
             "for _ in range(2):\n"
-            "    try:\n        main()\n    except SystemExit:\n        pass\n"
+            "    try:\n        app()\n    except SystemExit:\n        pass\n"
             "heavy = ['scipy.stats', 'scipy.signal', 'alembic', 'matplotlib', 'mcap', 'filterpy']\n"
             "print([m for m in heavy if m in sys.modules])")
     subprocess.run([sys.executable, "-m", "fdi_audit", "db", "upgrade", "--registry",
