@@ -1,12 +1,11 @@
 """Opening the files the user names (logs, configs, exports, registries) without blocking
-and only if they are regular files (``open_regular``), and a file's sha256. Standard library
+and only if they are regular files (``open_regular``). Standard library
 only: the config and the CLI import it before anything heavy. (A CSV's sha256 comes from
 the bytes its reader reads, ``logs.csv_source``.)"""
 
 from __future__ import annotations
 
 import errno
-import hashlib
 import os
 import stat
 from pathlib import Path
@@ -42,8 +41,3 @@ def open_regular(path: str | Path, mode: str = "rb", **kwargs) -> IO:
         os.close(fd)
         raise
 
-
-def file_sha256(path: str | Path) -> str:
-    """Hex sha256 of the file's bytes; raises NotRegularFile as ``open_regular``."""
-    with open_regular(path) as f:
-        return hashlib.file_digest(f, "sha256").hexdigest()

@@ -233,12 +233,10 @@ def no_runs() -> bool:
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
 @pytest.mark.parametrize("kind", list(KIND_WORDS))
 def test_defect_9_library_readers_and_hash_refuse_without_blocking(tmp_path, request, kind):
-    """Defect 9: read_log, stream_log and content_sha256 neither block nor read a FIFO or
-    device; they raise LogReadError naming what the path is."""
-    from fdi_audit.logs import content_sha256
-
+    """Defect 9: read_log and stream_log (which hash what they read) neither block nor read
+    a FIFO or device; they raise LogReadError naming what the path is."""
     p = _hostile(tmp_path, kind, request)
-    for call in (lambda: read_log(p), lambda: stream_log(p, NullSink), lambda: content_sha256(p)):
+    for call in (lambda: read_log(p), lambda: stream_log(p, NullSink)):
         def attempt(call=call):
             try:
                 call()

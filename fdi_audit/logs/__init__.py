@@ -4,7 +4,7 @@ import importlib
 
 from fdi_audit.logs.align import align
 from fdi_audit.logs.data import TIME_UNITS, LogData
-from fdi_audit.logs.reader import content_sha256, read_log, stream_log
+from fdi_audit.logs.reader import read_log, stream_log
 from fdi_audit.logs.shared_stream import feed_log
 
 # loaded on first use: the MCAP libraries (writer, zstd, lz4) are not needed to analyse a CSV
@@ -18,6 +18,6 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["LogData", "TIME_UNITS", "align", "content_sha256", "feed_log", "format_inspect",
+__all__ = ["LogData", "TIME_UNITS", "align", "feed_log", "format_inspect",
            "inspect_log", "read_log", "stream_log", "write_csv", "write_log", "write_mcap",
            "write_truth"]

@@ -12,7 +12,6 @@ from typing import IO
 
 from fdi_audit.errors import LogReadError
 from fdi_audit.hash_ahead import NotRegularFile, open_regular
-from fdi_audit.hash_ahead import file_sha256 as sha256_file  # noqa: F401 - the logs' own name for it
 from fdi_audit.logs.timeline import Timeline, seconds_of
 
 #: divisor that turns a time value in this unit into seconds

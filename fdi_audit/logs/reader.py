@@ -6,7 +6,7 @@ from pathlib import Path
 
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.csv_reader import read_csv, stream_csv
-from fdi_audit.logs.data import LogData, open_log_file, sha256_file
+from fdi_audit.logs.data import LogData, open_log_file
 from fdi_audit.logs.validate import MagnitudeGuard, check_magnitude, largest
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -96,12 +96,3 @@ def log_format(p: Path) -> str:
         raise LogReadError(f"{p.name} is not an MCAP file (it does not start with the MCAP magic "
                            f"bytes); re-export it, or rename it if it is a CSV")
     raise LogReadError(f"{p.name}: unknown log format {suffix or '(no suffix)'!r}; {_SUPPORTED}")
-
-
-def content_sha256(path: str | Path, known: str | None = None) -> str:
-    """sha256 of a log file's bytes (the registry's identity of a log), ``known`` if it was
-    computed already (``hash_ahead``); raises like ``read_log`` for a missing file or an
-    unknown format."""
-    p = Path(path)
-    log_format(p)
-    return known or sha256_file(p)
