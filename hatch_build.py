@@ -1,5 +1,5 @@
 """Hatchling build hook: compile the C extension modules (``EXTENSIONS``: stage 1's loop,
-``fdi_audit.kernel._stage1``, and the bulk MCAP path's, ``fdi_audit.logs._mcap``) when the
+``fdi_audit.stage1._stage1``, and the bulk MCAP path's, ``fdi_audit.logs._mcap``) when the
 wheel is built, so nothing compiles when fdi-audit runs. setuptools' build_ext finds this
 Python's compiler, flags and headers.
 
@@ -18,7 +18,7 @@ from hatchling.builders.hooks.plugin.interface import BuildHookInterface
 
 #: module name: (source, headers it includes)
 EXTENSIONS = {
-    "fdi_audit.kernel._stage1": ("fdi_audit/kernel/_stage1.c", ["fdi_audit/kernel/stage1_loop.h"]),
+    "fdi_audit.stage1._stage1": ("fdi_audit/stage1/_stage1.c", ["fdi_audit/stage1/stage1_loop.h"]),
     "fdi_audit.logs._mcap": ("fdi_audit/logs/_mcap.c", []),
 }
 # -ffp-contract=off: no fused multiply-add, so every product and sum is rounded as in numpy's
@@ -28,7 +28,7 @@ FLAGS = ["-O2", "-ffp-contract=off"]
 
 def source_digest(root: str, files: list[str]) -> str:
     """sha256 of the files' bytes in this order: the extension holds it as SOURCE_SHA256, and
-    fdi_audit/kernel/tracker.py refuses a module whose sources beside it differ (edited since)."""
+    fdi_audit/stage1/tracker.py refuses a module whose sources beside it differ (edited since)."""
     digest = hashlib.sha256()
     for name in files:
         with open(os.path.join(root, name), "rb") as f:

@@ -37,12 +37,13 @@ import numpy as np
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.config import Config, load_config
 from fdi_audit.errors import FdiAuditError
-from fdi_audit.estimation import ESTIMATORS
+from fdi_audit.config import ESTIMATOR_NAMES as ESTIMATORS
 from fdi_audit.logs.writers import write_log
-from fdi_audit.pipeline import Segment, classify, run_stage1
+from fdi_audit.stage1 import run_stage1
+from fdi_audit.stage2 import Segment, classify
 from fdi_audit.registry import Registry
 from fdi_audit.registry.persist import analyze_with_registry
-from fdi_audit.scoring import (Confusion, Score, across_log_recurrence, confusion,
+from fdi_audit.sim.scoring import (Confusion, Score, across_log_recurrence, confusion,
                                match_clusters, score, within_log_recurrence)
 from fdi_audit.sim import PLANTS, SimResult, parse_schedule, simulate
 

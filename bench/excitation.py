@@ -19,9 +19,10 @@ import numpy as np
 
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.config import load_config
-from fdi_audit.detection.excitation import MIN_INFORMATION
-from fdi_audit.pipeline import classify, excitation_monitor, run_stage1
-from fdi_audit.scoring import score
+from fdi_audit.stage1.excitation import MIN_INFORMATION
+from fdi_audit.stage1 import excitation_monitor, run_stage1
+from fdi_audit.stage2 import classify
+from fdi_audit.sim.scoring import score
 from fdi_audit.sim import PLANTS, parse_schedule, simulate
 
 SECONDS = {"servo": 30, "msd": 90}

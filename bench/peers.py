@@ -58,9 +58,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import accuracy  # noqa: E402  (bench/accuracy.py: the schedule and its fault list)
 
 from fdi_audit.config import load_config  # noqa: E402
-from fdi_audit.estimation.kernels import rls_step  # noqa: E402
-from fdi_audit.estimation.regressor import regressor_matrix  # noqa: E402
-from fdi_audit.scoring import assignment  # noqa: E402
+from fdi_audit.stage1.regressor import regressor_matrix  # noqa: E402
+from fdi_audit.sim.scoring import assignment  # noqa: E402
 from fdi_audit.sim import PLANTS  # noqa: E402
 
 DETECT_WINDOW = 10.0  # s after a change in which the first alarm counts as its detection
@@ -88,7 +87,11 @@ def naive_residuals(phi: np.ndarray, y: np.ndarray) -> np.ndarray:
     theta, P = np.zeros(d), 1000.0 * np.eye(d)
     eps = np.empty(len(y))
     for i in range(len(y)):
-        theta, P, eps[i] = rls_step(theta, P, phi[i], y[i])
+        g = P @ phi[i]
+        den = 1.0 + phi[i] @ g
+        eps[i] = y[i] - phi[i] @ theta
+        theta = theta + g * (eps[i] / den)
+        P = P - np.outer(g, g) / den
     return eps
 
 

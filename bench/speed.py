@@ -53,7 +53,7 @@ def bench_compiled(u, y, preset: str, repeat: int = 3, estimator: str | None = N
     or ``estimator``; with the plots' trace when ``trace``): the CPU time of this process,
     min of ``repeat`` (fairer than wall time on a loaded machine)."""
     from fdi_audit.config import load_config
-    from fdi_audit.pipeline import default_every, make_tracker
+    from fdi_audit.stage1 import ZoneTracker, default_every
 
     cfg = load_config(preset=preset)
     if estimator:
@@ -62,7 +62,7 @@ def bench_compiled(u, y, preset: str, repeat: int = 3, estimator: str | None = N
     best = np.inf
     for _ in range(repeat):
         t = time.process_time()
-        make_tracker(cfg, every, "compiled").feed(u, y).finish()
+        ZoneTracker(cfg, every).feed(u, y).finish()
         best = min(best, time.process_time() - t)
     what = f"stage 1 compiled, {preset} preset" + (f", {estimator}" if estimator else "") + (", traced" if trace else "")
     return what, len(u), len(u) / best
@@ -73,7 +73,7 @@ def bench_filterpy(u, y) -> float | None:
         from filterpy.kalman import KalmanFilter
     except ImportError:
         return None
-    from fdi_audit.estimation.regressor import regressor_matrix
+    from fdi_audit.stage1.regressor import regressor_matrix
 
     Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
 
@@ -92,7 +92,7 @@ def bench_padasip(u, y) -> float | None:
         import padasip as pa
     except ImportError:
         return None
-    from fdi_audit.estimation.regressor import regressor_matrix
+    from fdi_audit.stage1.regressor import regressor_matrix
 
     Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
     return rate(lambda: pa.filters.FilterRLS(4, mu=1.0, w="zeros").run(Y, Phi), len(Y))
@@ -103,7 +103,7 @@ def bench_statsmodels(u, y) -> float | None:
         from statsmodels.regression.recursive_ls import RecursiveLS
     except ImportError:
         return None
-    from fdi_audit.estimation.regressor import regressor_matrix
+    from fdi_audit.stage1.regressor import regressor_matrix
 
     Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
     return rate(lambda: RecursiveLS(Y, Phi).fit(), len(Y))
@@ -112,12 +112,12 @@ def bench_statsmodels(u, y) -> float | None:
 def child_rss(samples: int, preset: str) -> dict:
     """Run the compiled stage 1 on a fresh log in this process; report rate and peak RSS."""
     from fdi_audit.config import load_config
-    from fdi_audit.pipeline import run_stage1
+    from fdi_audit.stage1 import run_stage1
 
     u, y = make_log(samples)
     cfg = load_config(preset=preset)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    sps = rate(lambda: run_stage1(u, y, cfg, kernel="compiled"), samples)
+    sps = rate(lambda: run_stage1(u, y, cfg), samples)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"samples": samples, "preset": preset, "samples_per_s": sps,
             "peak_rss_mb": peak / 1024, "rss_before_stage1_mb": before / 1024,
@@ -163,7 +163,7 @@ def stages(path: str, preset: str) -> None:
     from fdi_audit.clustering import DecisionDirectedClusterer
     from fdi_audit.config import load_config
     from fdi_audit.logs import stream_log
-    from fdi_audit.pipeline import classify
+    from fdi_audit.stage2 import classify
 
     cfg = load_config(preset=preset)
     t = time.perf_counter()
@@ -238,17 +238,13 @@ def main() -> None:
         print(json.dumps(child_rss(int(args.child[0]), args.child[1])))
         return
     from fdi_audit.config import load_config
-    from fdi_audit.pipeline import run_stage1
+    from fdi_audit.stage1 import run_stage1
 
     if args.end_to_end:
         bench_end_to_end(args.end_to_end)
         return
     rows = []
     small_u, small_y = make_log(args.reference)
-    for preset in ("default", "paper"):
-        cfg = load_config(preset=preset)
-        rows.append((f"reference ZoneTracker, {preset} preset", args.reference,
-                     rate(lambda: run_stage1(small_u, small_y, cfg, kernel="reference"), args.reference)))
     for name, fn in (("filterpy KalmanFilter per sample", bench_filterpy), ("padasip FilterRLS", bench_padasip),
                      ("statsmodels RecursiveLS.filter", bench_statsmodels)):
         r = fn(small_u, small_y)

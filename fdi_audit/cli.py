@@ -303,7 +303,7 @@ def calibrate(
     Example: fdi-audit calibrate run.csv --write fdi.toml && fdi-audit analyze run.csv --config fdi.toml
     """
     from fdi_audit.analysis import read_logs
-    from fdi_audit.calibration import calibrate as run, calibrated_config_toml
+    from fdi_audit.stage1.calibration import calibrate as run, calibrated_config_toml
     from fdi_audit.config import load_config
 
     cfg = with_options(load_config(config, preset), {"estimator": {"name": estimator}}, estimator=estimator)

@@ -13,10 +13,10 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from fdi_audit.errors import ConfigError
-from fdi_audit.hash_ahead import NotRegularFile, open_regular
+from fdi_audit.logs.regular_file import NotRegularFile, open_regular
 
 RESIDUAL_TESTS = ("whiteness", "mean", "energy", "trace", "parameter")
-#: the names ``fdi_audit.estimation.ESTIMATORS`` registers (tests/test_cli_hardening.py checks)
+#: the estimators stage 1 runs (``stage1.tracker.KINDS`` gives each its recursion in the C loop)
 ESTIMATOR_NAMES = ("auto", "rls", "els", "iv", "sriv", "kalman")
 #: the longest window [samples]: its buffers are allocated before the log's length is known
 MAX_WINDOW = 1_000_000
@@ -239,6 +239,12 @@ class Config:
         out["detection"]["tests"] = list(self.detection.tests)
         out["detection"]["parameter_scales"] = list(self.detection.parameter_scales)
         return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Config":
+        """Inverse of ``as_dict`` (a section missing from ``data`` keeps its defaults)."""
+        base = cls()
+        return replace(base, **{f.name: type(getattr(base, f.name))(**data[f.name]) for f in fields(cls) if f.name in data})
 
     def with_overrides(self, section: str, source: str | None = None, **values: Any) -> "Config":
         """Replace fields of one section, ignoring values that are None (``with_settings``)."""

@@ -4,7 +4,7 @@ stretches in order, and the segments they become. No I/O.
 ``Classifier`` takes, per log, the stretches in order, each as zero or more ``patterns``
 calls (its tiles, in order) and then ``stretch`` (the stretch is complete). It makes the
 same decisions and segments as running the clusterer over the whole stretches
-(``pipeline.classify`` is this fed at once): a converged stretch but a log's last is closed
+(``classify`` is this fed at once): a converged stretch but a log's last is closed
 (``DecisionDirectedClusterer.close_stretch``) when the log's next stretch begins, and from
 then on its decisions are final, so its segments are made and its patterns dropped. A log's
 last stretch waits for ``finish``: its guard-zone patterns may still be decided by later
@@ -95,7 +95,7 @@ class Classifier:
         self.open = None
 
     def patterns(self, patterns: list) -> None:
-        """More tiles of the log's current stretch (``pipeline.Pattern``: start, end, theta
+        """More tiles of the log's current stretch (``stage1.Pattern``: start, end, theta
         (d,), cov (d, d)), in order."""
         if not patterns:
             return
@@ -114,7 +114,7 @@ class Classifier:
         s.covs.append(stacked)
 
     def stretch(self, stretch) -> None:
-        """The log's current stretch is complete (``pipeline.Stretch``; its own ``patterns``
+        """The log's current stretch is complete (``stage1.Stretch``; its own ``patterns``
         are not read: they came through ``patterns``)."""
         self.next_event().header = stretch
 
@@ -193,3 +193,28 @@ def append_segments(segments: list[Segment], s, starts: list[int], ends: list[in
                            d.distance, patterns=1)
             segments.append(prev)
     segments[-1].end = s.end
+
+
+def feed_stage2(logs: list[list], classifier: Classifier) -> Classifier:
+    """Feed whole stretches (``stage1.Stretch``) of each log, in order, to ``classifier``;
+    returns it."""
+    for stretches in logs:
+        classifier.begin_log()
+        for stretch in stretches:
+            classifier.patterns(stretch.patterns)
+            classifier.stretch(stretch)
+        classifier.end_log()
+    return classifier
+
+
+def classify(logs: list[list], clusterer: DecisionDirectedClusterer) -> list[list[Segment]]:
+    """Stage 2 over whole logs: cluster the patterns of each log's stretches, in order;
+    the segments of each log."""
+    return feed_stage2(logs, Classifier(clusterer)).finish()
+
+
+def decide_patterns(logs: list[list], clusterer: DecisionDirectedClusterer) -> dict[tuple[int, int, int], Decision]:
+    """The clusterer's final decision on every pattern, keyed (log, stretch, pattern) index."""
+    decided: dict[tuple[int, int, int], Decision] = {}
+    feed_stage2(logs, Classifier(clusterer, decided)).finish()
+    return decided

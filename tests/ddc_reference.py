@@ -9,10 +9,10 @@ from dataclasses import dataclass
 from typing import Hashable
 
 import numpy as np
-from fdi_audit.quantiles import chi2_isf
+from fdi_audit.stage1.quantiles import chi2_isf
 
 from fdi_audit.clustering import ClusterState
-from fdi_audit.pipeline import Segment
+from fdi_audit.stage2 import Segment
 from fdi_audit.config import ClusteringConfig
 
 

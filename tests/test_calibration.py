@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fdi_audit.calibration import calibrate, calibrated_config_toml
+from fdi_audit.stage1.calibration import calibrate, calibrated_config_toml
 from fdi_audit.config import Config, load_config
 from fdi_audit.sim import parse_schedule, simulate
 

@@ -216,9 +216,8 @@ def test_defect_10_numbers_are_stored_as_their_type():
     presets and the round trip through as_dict pass the checks."""
     cfg = Config().with_settings({"estimator": {"p0": 100}, "detection": {"window": 200}})
     assert type(cfg.estimator.p0) is float and type(cfg.detection.window) is int
-    from fdi_audit.report.runs import config_from_dict
 
-    assert config_from_dict(cfg.as_dict()) == cfg
+    assert Config.from_dict(cfg.as_dict()) == cfg
     assert load_config(preset="paper").detection.window == 100
 
 
@@ -231,10 +230,10 @@ def test_defect_10_a_window_longer_than_the_log_says_so(tmp_path):
                     "the log has 200 samples", "two windows of N = 150", "--window")
 
 
-def test_defect_10_estimator_names_are_the_registered_ones():
-    from fdi_audit.estimation import ESTIMATORS
+def test_defect_10_estimator_names_are_the_ones_stage1_runs():
+    from fdi_audit.stage1.tracker import KINDS
 
-    assert set(ESTIMATOR_NAMES) == set(ESTIMATORS)
+    assert set(ESTIMATOR_NAMES) == set(KINDS)
 
 
 # ---- defect 12: a user who cannot write the install or a home -------------------------
@@ -296,9 +295,9 @@ def as_nobody():
 @pytest.mark.slow
 def test_defect_12_analyze_works_for_a_user_who_cannot_write_the_install_or_home(as_nobody):
     """As user nobody (no writable HOME, site-packages or source tree) the C extensions load
-    and analyze runs: nothing is compiled or cached at run time (FDI_AUDIT_KERNEL=compiled
-    fails if stage 1's extension cannot load)."""
-    out = as_nobody("import os, sys, fdi_audit.logs._mcap; os.environ['FDI_AUDIT_KERNEL'] = 'compiled'; "
+    and analyze runs: nothing is compiled or cached at run time (stage 1 has no other path
+    than its extension)."""
+    out = as_nobody("import os, sys, fdi_audit.logs._mcap, fdi_audit.stage1._stage1; "
                     "sys.argv = ['fdi-audit', "
                     "'analyze', 'paper.csv', '--registry', 'sqlite://', '--json']; from fdi_audit.cli import main; "
                     "main()")

@@ -7,7 +7,8 @@ from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, re
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import cap_condition, cap_conditions
 from fdi_audit.config import ClusteringConfig, load_config
-from fdi_audit.pipeline import Pattern, Stretch, classify, decide_patterns
+from fdi_audit.stage1 import Pattern, Stretch
+from fdi_audit.stage2 import classify, decide_patterns
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
 SERVO = "nominal:30,a:30,b:30,c:30,nominal:30,b:20,a:20"
@@ -26,7 +27,7 @@ CASES = {
 @pytest.fixture(scope="module")
 def stage1():
     """Stage-1 stretches of every log of every case, computed once."""
-    from fdi_audit.pipeline import run_stage1
+    from fdi_audit.stage1 import run_stage1
 
     cfg = load_config()
     out = {}

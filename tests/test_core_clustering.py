@@ -79,7 +79,8 @@ def test_floor_bounds_the_covariance_from_below():
 def test_only_the_segment_that_founds_a_cluster_is_marked_new():
     """One long converged stretch whose patterns go 1, 2, 1: the return to cluster 1 is not
     new (it was founded in the first segment of the same stretch)."""
-    from fdi_audit.pipeline import Pattern, Stretch, classify
+    from fdi_audit.stage1 import Pattern, Stretch
+    from fdi_audit.stage2 import classify
 
     cov = 1e-4 * np.eye(2)
     xs = [np.zeros(2)] * 3 + [np.ones(2)] * 3 + [np.zeros(2)] * 3
@@ -120,8 +121,9 @@ def test_servo_stray_tile_no_longer_splits_a_condition():
     """bench/accuracy.py seed 246 at 40 dB: the second tile of the no-speed-feedback stretch
     used to found a cluster of its own (Q = 198 from a one-tile cluster)."""
     from fdi_audit.config import load_config
-    from fdi_audit.pipeline import classify, run_stage1
-    from fdi_audit.scoring import score
+    from fdi_audit.stage1 import run_stage1
+    from fdi_audit.stage2 import classify
+    from fdi_audit.sim.scoring import score
     from fdi_audit.sim import parse_schedule, simulate
 
     order = ["nominal", "low-armature-resistance", "high-friction", "nominal", "no-speed-feedback",

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from fdi_audit.detection import MovingWindow
-from fdi_audit.detection import tests as t
+from oracle.detection import MovingWindow
+from oracle.detection import tests as t
 
 
 def test_moving_window_sums_equal_batch_over_a_long_stream():

@@ -11,10 +11,10 @@ from typer.testing import CliRunner
 from fdi_audit.cli import app
 from fdi_audit.config import Config, EstimatorConfig, load_config
 from fdi_audit.errors import ConfigError
-from fdi_audit.estimation import ELS, RLS, make_estimator
-from fdi_audit.estimation.kernels import is_stable
-from fdi_audit.estimation.regressor import regressor_matrix
-from fdi_audit.pipeline import ZoneTracker
+from oracle.estimation import ELS, RLS, make_estimator
+from fdi_audit.stage1.regressor import is_stable
+from fdi_audit.stage1.regressor import regressor_matrix
+from fdi_audit.stage1 import ZoneTracker
 
 A, B, C = np.array([1.5, -0.7]), np.array([1.0, 0.5]), np.array([0.7, 0.2])
 TRUE = np.concatenate([A, B, C])
@@ -134,8 +134,9 @@ def test_els_exposes_the_arx_block_and_resets_the_whole_covariance():
 
 
 def test_nc_is_a_validated_config_field(tmp_path):
-    assert ZoneTracker(Config(estimator=EstimatorConfig(name="els"))).estimator.nc == 2
-    assert ZoneTracker(Config(estimator=EstimatorConfig(name="els", nc=1))).estimator.nc == 1
+    # stage 1 keeps the last nc a-posteriori residuals of the ELS regressor
+    assert len(ZoneTracker(Config(estimator=EstimatorConfig(name="els"))).resid) == 2
+    assert len(ZoneTracker(Config(estimator=EstimatorConfig(name="els", nc=1))).resid) == 1
     for bad in (-1, 11, 1.5, True):
         with pytest.raises(ConfigError, match="nc"):
             EstimatorConfig(name="els", nc=bad)

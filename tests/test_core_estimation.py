@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from fdi_audit.estimation import ESTIMATORS, RLS, make_estimator
-from fdi_audit.estimation.kernels import rls_step
-from fdi_audit.estimation.regressor import regressor_matrix
+from oracle.estimation import ESTIMATORS, RLS, make_estimator
+from oracle.estimation.kernels import rls_step
+from fdi_audit.stage1.regressor import regressor_matrix
 from fdi_audit.errors import ConfigError
 
 
@@ -112,7 +112,7 @@ def test_regressor_matrix_layout_and_dead_time():
 
 def test_kalman_tracker_with_zero_process_noise_equals_rls():
     """The filterpy tracker is the oracle: with q = 0 it is RLS (Joseph form vs ours)."""
-    from fdi_audit.estimation import KalmanTracker
+    from oracle.estimation import KalmanTracker
 
     u, y = arx_data(500, 7)
     Phi, Y, _ = regressor_matrix(u, y, 2, 2, 1)
@@ -126,7 +126,7 @@ def test_kalman_tracker_with_zero_process_noise_equals_rls():
 
 
 def test_kalman_tracker_follows_a_drifting_parameter_that_rls_averages():
-    from fdi_audit.estimation import KalmanTracker
+    from oracle.estimation import KalmanTracker
 
     rng = np.random.default_rng(3)
     n = 4000

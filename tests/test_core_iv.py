@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from fdi_audit.config import Config, EstimatorConfig
-from fdi_audit.estimation.kernels import iv_step, rls_step
-from fdi_audit.estimation.refine import noise_structure, refine_iv
-from fdi_audit.estimation.regressor import regressor_matrix
-from fdi_audit.pipeline import run_stage1
+from oracle.estimation.kernels import iv_step, rls_step
+from fdi_audit.stage1.refine import noise_structure, refine_iv
+from fdi_audit.stage1.regressor import regressor_matrix
+from fdi_audit.stage1 import run_stage1
 from fdi_audit.sim import parse_schedule, simulate
 
 NOMINAL = np.array(simulate(parse_schedule("nominal:1")).truth["conditions"]["nominal"]["arx"]["theta"])
@@ -58,7 +58,7 @@ def test_hausman_statistic_is_chi_square_under_equation_error_and_large_under_se
     miss."""
     from scipy.stats import chi2
 
-    from fdi_audit.estimation.refine import hausman_statistic
+    from fdi_audit.stage1.refine import hausman_statistic
 
     def statistic(**noise):
         r = simulate(parse_schedule("nominal:20"), seed=noise.pop("seed"), **noise)

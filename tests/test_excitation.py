@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 from fdi_audit.cli import app
 from fdi_audit.config import load_config
-from fdi_audit.detection.excitation import MIN_INFORMATION, ExcitationMonitor, information, unexcited_spans
-from fdi_audit.pipeline import Pattern, Stretch, run_stage1
-from fdi_audit.scoring import score
+from fdi_audit.stage1.excitation import MIN_INFORMATION, ExcitationMonitor, information, unexcited_spans
+from fdi_audit.stage1 import Pattern, Stretch, run_stage1
+from fdi_audit.sim.scoring import score
 from fdi_audit.sim import get_plant, parse_schedule, simulate
-from fdi_audit.unexcited import mark_unexcited
+from fdi_audit.stage1.unexcited import mark_unexcited
 
 ORDER, N = 4, 150  # the default model (na = nb = 2) and window
 runner = CliRunner()

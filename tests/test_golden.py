@@ -5,8 +5,9 @@ import pytest
 
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.config import load_config
-from fdi_audit.pipeline import classify, run_stage1
-from fdi_audit.scoring import score
+from fdi_audit.stage1 import run_stage1
+from fdi_audit.stage2 import classify
+from fdi_audit.sim.scoring import score
 from fdi_audit.sim import parse_schedule, simulate
 
 FAULTS = ["no-speed-feedback", "low-armature-resistance", "high-friction"]

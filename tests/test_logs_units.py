@@ -9,7 +9,8 @@ import pytest
 from mcap.writer import Writer
 
 from fdi_audit.errors import LogDataError, LogReadError, SelectorError
-from fdi_audit.logs import align, format_inspect, inspect_log, write_csv
+from fdi_audit.logs import format_inspect, inspect_log, write_csv
+from fdi_audit.logs.align import align
 from fdi_audit.logs.fields import numeric_paths, parse_selector, resolve
 
 

@@ -42,7 +42,7 @@ def png_size(path):
 def test_progress_callback_gives_the_same_stretches(log):
     from fdi_audit.config import load_config
     from fdi_audit.logs import read_log
-    from fdi_audit.pipeline import traced_stage1
+    from fdi_audit.stage1 import traced_stage1
     from fdi_audit.report.trace import traced
 
     data, cfg = read_log(log), load_config(None, "default")

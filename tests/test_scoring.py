@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from fdi_audit.pipeline import Segment
-from fdi_audit.scoring import (NOT_CLASSIFIED, OTHER, across_log_recurrence, assignment, confusion,
+from fdi_audit.stage2 import Segment
+from fdi_audit.sim.scoring import (NOT_CLASSIFIED, OTHER, across_log_recurrence, assignment, confusion,
                                match_clusters, within_log_recurrence)
 
 NAMES = ["nominal", "a", "b"]

@@ -16,12 +16,13 @@ from fdi_audit.analysis import AnalysisResult, LogResult
 from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.errors import RegistryError
 from fdi_audit.logs import csv_source, write_csv
-from fdi_audit.pipeline import classify, run_stage1, traced_stage1
+from fdi_audit.stage1 import run_stage1, traced_stage1
+from fdi_audit.stage2 import classify
 from fdi_audit.registry import Registry
 from fdi_audit.registry import persist
 from fdi_audit.registry.persist import analyze_with_registry
 from fdi_audit.report.json_report import analysis_to_json
-from fdi_audit.settling import Collector
+from fdi_audit.stage1.settling import Collector
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
 # holds inside a converged stretch split it; a fault and a sinusoid make the rest
@@ -72,19 +73,14 @@ def same_stretches(a, b) -> bool:
 @pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(schedule=st.sampled_from(SCHEDULES), seed=st.integers(0, 50),
-       cuts=st.lists(st.integers(1, 9999), max_size=25), kernel=st.sampled_from(["compiled", "reference"]))
-def test_settled_stretches_equal_stage1_on_the_whole_log(schedule, seed, cuts, kernel):
+       cuts=st.lists(st.integers(1, 9999), max_size=25))
+def test_settled_stretches_equal_stage1_on_the_whole_log(schedule, seed, cuts):
     r = servo(schedule, seed)
     u, y = r.u[:10000], r.y[:10000]
-    if kernel == "reference":
-        u, y = u[:4000], y[:4000]
     cfg = load_config(preset="default")
-    whole = run_stage1(u, y, cfg, kernel=kernel)
     target = Watching()
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("FDI_AUDIT_KERNEL", kernel)
-        stretches, _ = settled(u, y, cfg, [c for c in cuts if c < len(y)], target)
-    assert same_stretches(stretches, whole)
+    stretches, _ = settled(u, y, cfg, [c for c in cuts if c < len(y)], target)
+    assert same_stretches(stretches, run_stage1(u, y, cfg))
 
 
 def test_tiles_leave_stage1_while_the_log_streams():

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fdi_audit.errors import ScheduleError
-from fdi_audit.estimation.regressor import regressor_matrix
+from fdi_audit.stage1.regressor import regressor_matrix
 from fdi_audit.sim import ServoParams, parse_schedule, simulate, true_arx
 from fdi_audit.sim.servo import state_space
 from fdi_audit.sim import PLANTS, MassSpringDamperParams

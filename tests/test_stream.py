@@ -239,7 +239,7 @@ def test_stored_run_reports_the_same_seconds(tmp_path):
 def test_quantiles_equal_scipy_stats_bit_for_bit():
     from scipy.stats import chi2, f
 
-    from fdi_audit.quantiles import chi2_isf, f_isf
+    from fdi_audit.stage1.quantiles import chi2_isf, f_isf
 
     for q in (1e-15, 1e-5, 1e-3, 0.05, 0.5):
         for d in (1, 2, 4, 7, 100, 150):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Hashable
 
 import numpy as np
-from fdi_audit.quantiles import chi2_isf
+from fdi_audit.stage1.quantiles import chi2_isf
 
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig

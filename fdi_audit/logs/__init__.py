@@ -1,15 +1,15 @@
-"""Log readers yielding uniform (t, u, y) arrays, and writers for CSV, MCAP and ground truth."""
+"""Log readers yielding uniform (t, u, y) arrays, and writers for CSV, MCAP and ground truth.
+
+Every name loads on first use: the config imports ``logs.regular_file`` before anything
+heavy, and the MCAP libraries (writer, zstd, lz4) are not needed to analyse a CSV."""
 
 import importlib
 
-from fdi_audit.logs.align import align
-from fdi_audit.logs.data import TIME_UNITS, LogData
-from fdi_audit.logs.reader import read_log, stream_log
-from fdi_audit.logs.shared_stream import feed_log
-
-# loaded on first use: the MCAP libraries (writer, zstd, lz4) are not needed to analyse a CSV
-_LAZY = {"format_inspect": "inspect", "inspect_log": "inspect", "write_csv": "writers",
-         "write_log": "writers", "write_mcap": "writers", "write_truth": "writers"}
+#: public name -> the module of this package that defines it
+_LAZY = {"TIME_UNITS": "data", "LogData": "data", "read_log": "reader",
+         "stream_log": "reader", "feed_log": "shared_stream", "format_inspect": "inspect",
+         "inspect_log": "inspect", "write_csv": "writers", "write_log": "writers", "write_mcap": "writers",
+         "write_truth": "writers"}
 
 
 def __getattr__(name: str):
@@ -18,6 +18,4 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["LogData", "TIME_UNITS", "align", "feed_log", "format_inspect",
-           "inspect_log", "read_log", "stream_log", "write_csv", "write_log", "write_mcap",
-           "write_truth"]
+__all__ = sorted(_LAZY)

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import IO
 
 from fdi_audit.errors import LogReadError
-from fdi_audit.hash_ahead import NotRegularFile, open_regular
+from fdi_audit.logs.regular_file import NotRegularFile, open_regular
 from fdi_audit.logs.timeline import Timeline, seconds_of
 
 #: divisor that turns a time value in this unit into seconds

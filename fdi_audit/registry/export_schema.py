@@ -37,6 +37,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from fdi_audit.config import Config
+from fdi_audit.errors import ConfigError
 from fdi_audit.registry.models import LABEL_LENGTH, PATH_LENGTH, SYSTEM_NAME_LENGTH
 
 SCHEMA = "fdi-audit/registry-1"
@@ -168,12 +170,9 @@ def brief(value) -> str:
 def config_check(na: int, nb: int, nk: int) -> Check:
     """A ``Config.as_dict()`` the Config classes accept, with the system's model."""
     def check(value, where):
-        from fdi_audit.errors import ConfigError
-        from fdi_audit.report.runs import config_from_dict
-
         record(value, where, {}, {k: section_check for k in ("model", "estimator", "detection", "clustering")})
         try:
-            config = config_from_dict(value)
+            config = Config.from_dict(value)
         except (ConfigError, TypeError, ValueError) as err:
             raise Invalid(where, f"is not a valid configuration ({err})") from None
         if (config.model.na, config.model.nb, config.model.nk) != (na, nb, nk):
@@ -202,8 +201,6 @@ def check_system(s, where: str, cluster_ids: set[int], run_ids: set[int], uids: 
                       "nk": integer(0, 10_000), "sample_time": number(positive=True), "config": lambda v, w: v,
                       "created_at": timestamp, "clusters": items, "runs": items, "pending": items})
     from fdi_audit.config import ModelConfig
-    from fdi_audit.errors import ConfigError
-
     try:
         ModelConfig(na=s["na"], nb=s["nb"], nk=s["nk"])
     except ConfigError as err:

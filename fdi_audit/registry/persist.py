@@ -13,13 +13,12 @@ from fdi_audit.clustering import DecisionDirectedClusterer
 from fdi_audit.clustering.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
-from fdi_audit.pipeline import feed_stage2
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.db import shown
 from fdi_audit.registry.models import (PATH_LENGTH, SYSTEM_NAME_LENGTH, Cluster, PendingPatternRow, Run, SegmentRow,
                                        utcnow)
 from fdi_audit.registry.stats import batch
-from fdi_audit.stage2 import Classifier, LogOutput
+from fdi_audit.stage2 import Classifier, LogOutput, feed_stage2
 from fdi_audit.report.json_report import finite
 
 

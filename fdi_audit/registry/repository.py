@@ -15,9 +15,9 @@ from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from fdi_audit.clustering import ClusterState, apply_floor
-from fdi_audit.config import ModelConfig
+from fdi_audit.config import Config, ModelConfig
 from fdi_audit.errors import RegistryError
-from fdi_audit.pipeline import Segment
+from fdi_audit.stage2 import Segment
 from fdi_audit.registry import stats
 from fdi_audit.registry.models import Cluster, Counter, MalformedRow, PendingPatternRow, Run, SegmentRow, System, utcnow
 
@@ -72,14 +72,13 @@ def analysis_differences(run: Run, selectors: dict, config: dict) -> list[str]:
     (``Selectors`` and ``Config.as_dict()`` as dicts), e.g. ["--input 'u' (now 'cmd')"].
     Runs stored before selectors were kept compare on the config only."""
     from fdi_audit.errors import ConfigError
-    from fdi_audit.report.runs import config_from_dict
 
     out = []
     if run.selectors is not None:
         out += [f"{SELECTOR_FLAGS.get(k, k)} {run.selectors.get(k)!r} (now {v!r})"
                 for k, v in plain(selectors).items() if run.selectors.get(k) != v]
     try:  # a field added since gets its default
-        stored = plain(config_from_dict(run.config).as_dict())
+        stored = plain(Config.from_dict(run.config).as_dict())
     except (ConfigError, TypeError, ValueError):
         stored = run.config or {}
     now = plain(config)

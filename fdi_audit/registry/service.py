@@ -12,7 +12,7 @@ from pathlib import Path
 from sqlalchemy import select
 
 from fdi_audit.errors import RegistryError
-from fdi_audit.hash_ahead import NotRegularFile, open_regular
+from fdi_audit.logs.regular_file import NotRegularFile, open_regular
 from fdi_audit.logs.output_file import replaced_whole
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.db import Registry, head_revision, shown

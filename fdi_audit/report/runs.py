@@ -3,21 +3,9 @@ stored segments, its system's clusters and the config it was analysed with."""
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
-
 from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, read_logs
 from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError, RegistryError
-
-
-def config_from_dict(data: dict) -> Config:
-    """Inverse of ``Config.as_dict``."""
-    base = Config()
-    sections = {}
-    for f in fields(Config):
-        section = getattr(base, f.name)
-        sections[f.name] = type(section)(**data.get(f.name, {})) if f.name in data else section
-    return replace(base, **sections)
 
 
 def load_run(registry: str | None, run_id: int, selectors: Selectors = Selectors()) -> AnalysisResult:
@@ -30,7 +18,7 @@ def load_run(registry: str | None, run_id: int, selectors: Selectors = Selectors
         run = s.get(Run, run_id) if 0 < run_id <= repo.MAX_ID else None
         if run is None:
             raise RegistryError(f"no run {run_id} in the registry {reg.display}; list them with `fdi-audit runs`")
-        config = config_from_dict(run.config)
+        config = Config.from_dict(run.config)
         segments = repo.segments_of_run(run)
         for seg, row in zip(segments, run.segments):
             seg.new_cluster = bool(row.new_cluster)

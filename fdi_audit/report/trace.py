@@ -15,8 +15,10 @@ import numpy as np
 from fdi_audit.clustering import ClusterState
 from fdi_audit.config import Config
 from fdi_audit.logs.timeline import seconds_of
-from fdi_audit.pipeline import (Segment, Stretch, default_every, excitation_monitor, finish_stage1, make_tracker,
-                                traced_stage1)
+from fdi_audit.stage1 import (Stretch, ZoneTracker, default_every, excitation_monitor, finish_stage1, min_samples,
+                              traced_stage1)
+from fdi_audit.stage1.tracker import f_thresholds
+from fdi_audit.stage2 import Segment
 
 
 @dataclass
@@ -93,9 +95,9 @@ def traced(u: np.ndarray, y: np.ndarray, config: Config, every: int,
     if progress is None:
         return traced_stage1(u, y, config, every)
     n = len(y)
-    if n < 2 * config.detection.window + max(config.model.na, config.model.nk + config.model.nb):
-        return traced_stage1(u, y, config, every)  # raises the pipeline's own error
-    tracker, monitor = make_tracker(config, every), excitation_monitor(config)
+    if n < min_samples(config):
+        return traced_stage1(u, y, config, every)  # raises stage 1's own error
+    tracker, monitor = ZoneTracker(config, every), excitation_monitor(config)
     for i in range(0, n, block):
         tracker.feed(u[i:i + block], y[i:i + block])
         monitor.feed(u[i:i + block])
@@ -121,10 +123,7 @@ def build_view(log, trace, stretches, segments, clusters, config, new_clusters) 
     """Join a stage-1 ``trace`` and ``stretches`` of ``log`` with its classification."""
     a = trace.arrays()
     d = config.detection
-    stat_threshold = None
-    if "parameter" in d.tests:
-        from fdi_audit.detection import ZoneDetector
-        stat_threshold = ZoneDetector(d, config.model.dim).f_thresholds[0]
+    stat_threshold = f_thresholds(d, config.model.dim)[0] if "parameter" in d.tests else None
     energy_threshold = d.energy_threshold if "energy" in d.tests else None
     return LogView(log.path, log.sample_time, len(log.y), a["k"], log.seconds(a["k"]), log.t,
                    a["theta"].reshape(len(a["k"]), config.model.dim), a["energy"], a["statistic"],

@@ -1,7 +1,6 @@
 """Opening the files the user names (logs, configs, exports, registries) without blocking
 and only if they are regular files (``open_regular``). Standard library
-only: the config and the CLI import it before anything heavy. (A CSV's sha256 comes from
-the bytes its reader reads, ``logs.csv_source``.)"""
+only: the config and the CLI import it before anything heavy."""
 
 from __future__ import annotations
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit.estimation.kernels import rls_step
-from fdi_audit.estimation.regressor import push
-from fdi_audit.sequential import dot
+from oracle.estimation.kernels import rls_step
+from oracle.estimation.regressor import push
+from oracle.sequential import dot
 
 
 class ELS:

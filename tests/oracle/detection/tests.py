@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit import sequential
-from fdi_audit.sequential import dot, matvec, solve, total
+from oracle import sequential
+from oracle.sequential import dot, matvec, solve, total
 
 
 def whiteness(eps: np.ndarray, lags: int, z: float = 1.96) -> bool:

@@ -3,10 +3,10 @@
 import inspect
 
 from fdi_audit.errors import ConfigError
-from fdi_audit.estimation.els import ELS
-from fdi_audit.estimation.iv import SRIV, AutoIV, RecursiveIV
-from fdi_audit.estimation.kalman import KalmanTracker
-from fdi_audit.estimation.rls import RLS
+from oracle.estimation.els import ELS
+from oracle.estimation.iv import SRIV, AutoIV, RecursiveIV
+from oracle.estimation.kalman import KalmanTracker
+from oracle.estimation.rls import RLS
 
 ESTIMATORS = {"rls": RLS, "els": ELS, "iv": RecursiveIV, "sriv": SRIV, "auto": AutoIV, "kalman": KalmanTracker}
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-from fdi_audit.quantiles import chi2_isf, f_isf
+from fdi_audit.stage1.quantiles import chi2_isf, f_isf
 
 from fdi_audit.config import DetectionConfig
-from fdi_audit.detection import tests
-from fdi_audit.detection.window import MovingWindow
-from fdi_audit import sequential
+from oracle.detection import tests
+from oracle.detection.window import MovingWindow
+from oracle import sequential
 
 
 class ZoneDetector:

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit.estimation.kernels import is_stable, iv_step
-from fdi_audit.estimation.refine import noise_structure, refine_iv
-from fdi_audit.estimation.regressor import push
-from fdi_audit.sequential import dot
+from fdi_audit.stage1.regressor import is_stable
+from oracle.estimation.kernels import iv_step
+from fdi_audit.stage1.refine import noise_structure, refine_iv
+from oracle.estimation.regressor import push
+from oracle.sequential import dot
 
 
 class RecursiveIV:

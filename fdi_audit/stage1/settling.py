@@ -2,7 +2,7 @@
 
 A ``Settler`` watches one gap-free piece's ``ZoneTracker`` and ``ExcitationMonitor`` (fed the
 same blocks) and hands a target (a ``stage2.Classifier``, or ``Collector``) the stretches of
-``pipeline.finish_stage1`` — unexcited spans marked, indices shifted to the log's — as soon
+``run.finish_stage1`` — unexcited spans marked, indices shifted to the log's — as soon
 as nothing fed later can change them:
 
 - a stretch is final once the next one exists and cannot be undone (a converged stretch
@@ -21,8 +21,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from fdi_audit.pipeline import Pattern, Stretch
-from fdi_audit.unexcited import mark_into
+from fdi_audit.stage1.stretches import Pattern, Stretch
+from fdi_audit.stage1.unexcited import mark_into
 
 
 class Settler:
@@ -110,7 +110,7 @@ def final(stretches: list[Stretch], i: int) -> bool:
 
 class Collector:
     """A target that keeps the settled stretches whole, with their patterns (the stretches
-    of ``pipeline.finish_stage1``, in log indices)."""
+    of ``run.finish_stage1``, in log indices)."""
 
     def __init__(self):
         self.stretches: list[Stretch] = []

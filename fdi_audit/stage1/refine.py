@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit.estimation.kernels import is_stable
-from fdi_audit.estimation.regressor import regressor_matrix
-from fdi_audit.quantiles import chi2_isf
+from fdi_audit.stage1.regressor import is_stable, regressor_matrix
+from fdi_audit.stage1.quantiles import chi2_isf
 
 
 def lfilter(b, a, x):

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fdi_audit.sequential import dot, gram, inverse, matmul, matvec, solve, vecmat
+from oracle.sequential import dot, gram, inverse, matmul, matvec, solve, vecmat
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit.sequential import dot, matvec, vecmat
+from oracle.sequential import dot, matvec, vecmat
 
 
 def rls_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, y: float,
@@ -34,11 +34,3 @@ def iv_step(theta: np.ndarray, P: np.ndarray, phi: np.ndarray, z: np.ndarray, y:
     theta = theta + g * (eps / den)
     P = (P - np.outer(g, vecmat(phi, P)) / den) / forgetting
     return theta, P, float(eps)
-
-
-def is_stable(a: np.ndarray, margin: float = 1e-6) -> bool:
-    """True if 1 - a1 z^-1 - ... - a_n z^-n has all roots inside the unit circle; a: (n,)."""
-    if len(a) == 0:
-        return True
-    roots = np.roots(np.concatenate([[1.0], -np.asarray(a, float)]))
-    return bool(np.all(np.abs(roots) < 1.0 - margin))

@@ -1,4 +1,4 @@
-"""The ARX regressor phi(t) = [y(t-1)..y(t-na), u(t-nk)..u(t-nk-nb+1)]."""
+"""The ARX regressor phi(t) = [y(t-1)..y(t-na), u(t-nk)..u(t-nk-nb+1)], and stability of A(q)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,9 @@ def regressor_matrix(u: np.ndarray, y: np.ndarray, na: int, nb: int, nk: int) ->
     return np.column_stack(cols), y[first:], first
 
 
-def push(history: np.ndarray, value: float) -> np.ndarray:
-    """Shift ``history`` (newest first) by one and put ``value`` in front."""
-    return np.concatenate([[value], history[:-1]]) if len(history) else history
+def is_stable(a: np.ndarray, margin: float = 1e-6) -> bool:
+    """True if 1 - a1 z^-1 - ... - a_n z^-n has all roots inside the unit circle; a: (n,)."""
+    if len(a) == 0:
+        return True
+    roots = np.roots(np.concatenate([[1.0], -np.asarray(a, float)]))
+    return bool(np.all(np.abs(roots) < 1.0 - margin))

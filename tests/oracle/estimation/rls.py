@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fdi_audit.estimation.kernels import rls_step
+from oracle.estimation.kernels import rls_step
 
 
 class RLS:

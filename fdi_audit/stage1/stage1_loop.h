@@ -20,7 +20,7 @@
 typedef int64_t i64;
 enum { BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK, TRACE_FULL };
 enum { WHITENESS, MEAN, ENERGY, TRACE, PARAMETER };
-enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT, NTRACE };
+enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT, NTRACE, TRACE_PENDING };
 enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED, NC, TRACE_EVERY };
 enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR, PROCESS_NOISE };
 enum { KIND_RLS, KIND_IV, KIND_ELS, KIND_KALMAN };  /* icfg[KIND] */
@@ -305,6 +305,22 @@ typedef struct {
     i64 *trace_k; double *trace_val; i64 trace_cap;  /* (trace_cap,), (trace_cap, d + 3) */
 } State;
 
+/* Append the trace row of sample k (theta, window energy, parameter statistic, converged) */
+INLINE void record_trace(const State *st, Fit *fit, i64 k, int d) {
+    i64 *istate = st->istate, size0 = st->sizes[0], nt = istate[NTRACE];
+    double *row = st->trace_val + nt * (d + 3), energy = NAN, stat = NAN;
+    memcpy(row, st->theta, d * sizeof(double));
+    if (st->wcount[0] >= size0) {
+        energy = ring_sumsq(st->weps, st->offsets[0], st->wcount[0] % size0, size0);
+        if (ensure_fit(2, fit)) stat = statistic(st->theta, st->fit_theta, st->fstate[0], fit->Rzp, fit->Rzz, d);
+    }
+    row[d] = energy;
+    row[d + 1] = stat;
+    row[d + 2] = (double)istate[STATE];
+    st->trace_k[nt] = k;
+    istate[NTRACE] = nt + 1;
+}
+
 /* Advance from sample index start of (u, y) (n samples each); returns the next index and sets
    *code_out (BLOCK_END at the end of the block). eps_t: sizes[0] doubles of work. zphi (a
    constant where this is inlined): z is phi in every sample, and the caller passes R, r, R for
@@ -322,8 +338,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     double *fit_theta = st->fit_theta, *fit_cov = st->fit_cov, *fit_inv = st->fit_inv;
     double *theta_ext = st->theta_ext, *P_ext = st->P_ext, *resid = st->resid;
     double *tile_theta = st->tile_theta, *tile_cov = st->tile_cov;
-    i64 *trace_k = st->trace_k, every = icfg[TRACE_EVERY];
-    double *trace_val = st->trace_val;
+    i64 every = icfg[TRACE_EVERY];
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], first = icfg[FIRST];
     i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
     i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
@@ -335,6 +350,14 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     i64 size0 = sizes[0], off0 = offsets[0];
     double sqrt_n0 = sqrt((double)size0);
     Fit fit = {istate, fstate, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, d};
+    if (istate[TRACE_PENDING] == 1) {  /* the row of the last call's event */
+        istate[TRACE_PENDING] = 0;
+        record_trace(st, &fit, istate[EVENT_K], d);
+        if (istate[NTRACE] >= st->trace_cap) {
+            *code_out = TRACE_FULL;
+            return start;
+        }
+    }
     for (i64 idx = start; idx < n; idx++) {
         double uk = u[idx], yk = y[idx];
         i64 k = istate[K];
@@ -498,22 +521,14 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 }
             } else
                 istate[FIT_OK] = 0;
-            /* report/trace.py's Trace.record, but at events, where Python records it after
-               ZoneTracker.step_zones */
-            if (every > 0 && k % every == 0 && (code == BLOCK_END || code == TILES_FULL)) {
-                i64 nt = istate[NTRACE];
-                double *row = trace_val + nt * (d + 3), energy = NAN, stat = NAN;
-                memcpy(row, theta, d * sizeof(double));
-                if (wcount[0] >= size0) {
-                    energy = ring_sumsq(weps, off0, wcount[0] % size0, size0);
-                    if (ensure_fit(2, &fit)) stat = statistic(theta, fit_theta, fstate[0], Rzp, Rzz, d);
-                }
-                row[d] = energy;
-                row[d + 1] = stat;
-                row[d + 2] = (double)istate[STATE];
-                trace_k[nt] = k;
-                istate[NTRACE] = nt + 1;
-                if (nt + 1 >= st->trace_cap && code == BLOCK_END) code = TRACE_FULL;
+            /* the plots' trace row of sample k; at an event, after the tracker's zone logic (it may
+               reset the covariance, clear the windows or move theta): at the next call's start */
+            if (every > 0 && k % every == 0) {
+                if (code == BLOCK_END || code == TILES_FULL) {
+                    record_trace(st, &fit, k, d);
+                    if (istate[NTRACE] >= st->trace_cap && code == BLOCK_END) code = TRACE_FULL;
+                } else
+                    istate[TRACE_PENDING] = 1;
             }
         }
         for (i64 j = ny - 1; j > 0; j--) y_hist[j] = y_hist[j - 1];

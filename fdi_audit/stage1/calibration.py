@@ -8,12 +8,11 @@ from dataclasses import asdict
 import numpy as np
 
 from fdi_audit.config import Config
-from fdi_audit.detection.excitation import ExcitationMonitor
-from fdi_audit.estimation import estimator_class
-from fdi_audit.estimation.refine import noise_structure, refine_iv
-from fdi_audit.estimation.regressor import regressor_matrix
-from fdi_audit.pipeline import check_samples
-from fdi_audit.quantiles import chi2_isf, f_isf
+from fdi_audit.stage1.excitation import ExcitationMonitor
+from fdi_audit.stage1.refine import noise_structure, refine_iv
+from fdi_audit.stage1.regressor import regressor_matrix
+from fdi_audit.stage1.run import check_samples
+from fdi_audit.stage1.quantiles import chi2_isf, f_isf
 
 
 def slowest_time_constant(theta: np.ndarray, na: int, sample_time: float) -> float:
@@ -79,7 +78,6 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     estimator = config.estimator.name
     if estimator == "auto":
         estimator = "sriv" if noise == "output-error" else "rls"
-    estimator_class(estimator)  # an unknown name fails here, not in a later analyze
     return {
         "noise": noise,
         "estimator": estimator,

@@ -80,7 +80,7 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     i64 n = (i64)(bu.len / 8), d = LEN(THETA);
     NEED((i64)(by.len / 8) == n && 0 <= start && start <= n, "u and y differ in length or start is outside them");
     NEED(1 <= d && d <= DMAX, "theta must hold 1 to 20 parameters");
-    NEED(LEN(ICFG) == 16 && LEN(FCFG) == 7 && LEN(ISTATE) == 12 && LEN(FSTATE) == 1, "icfg, fcfg, istate, fstate");
+    NEED(LEN(ICFG) == 16 && LEN(FCFG) == 7 && LEN(ISTATE) == 13 && LEN(FSTATE) == 1, "icfg, fcfg, istate, fstate");
     const i64 *icfg = I64(ICFG), *istate = I64(ISTATE);
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], S = icfg[NSCALES], cap = icfg[TILE_CAP], nc = icfg[NC];
     NEED(na >= 0 && nb >= 0 && nk >= 0 && na + nb == d, "na + nb must be the number of parameters");
@@ -154,7 +154,7 @@ PyMODINIT_FUNC PyInit__stage1(void) {
     if (m == NULL) return NULL;
     static const struct { const char *name; long value; } constants[] = {
         {"BLOCK_END", BLOCK_END}, {"CONVERGED", CONVERGED}, {"ENTERED", ENTERED}, {"TILES_FULL", TILES_FULL},
-        {"STUCK", STUCK}, {"TRACE_FULL", TRACE_FULL}, {"NTRACE", NTRACE}, {"TRACE_EVERY", TRACE_EVERY}, {"K", K}, {"STATE", STATE}, {"TILE_ORIGIN", TILE_ORIGIN}, {"RAW_COUNT", RAW_COUNT},
+        {"STUCK", STUCK}, {"TRACE_FULL", TRACE_FULL}, {"NTRACE", NTRACE}, {"TRACE_PENDING", TRACE_PENDING}, {"TRACE_EVERY", TRACE_EVERY}, {"K", K}, {"STATE", STATE}, {"TILE_ORIGIN", TILE_ORIGIN}, {"RAW_COUNT", RAW_COUNT},
         {"HAS_AUX", HAS_AUX}, {"EVENT_K", EVENT_K}, {"FAILED", FAILED}, {"NTILES", NTILES}, {"FIT_OK", FIT_OK},
         {"FIT_LEVEL", FIT_LEVEL}, {"RESET_AT", RESET_AT}, {"NA", NA}, {"NB", NB}, {"NK", NK}, {"FIRST", FIRST},
         {"KIND", KIND}, {"PREFILTER", PREFILTER}, {"WINDOW", WINDOW}, {"LAGS", LAGS}, {"NSCALES", NSCALES},

@@ -1,0 +1,41 @@
+"""What an analysis returns: per log its stretches and segments, and the clusters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fdi_audit.clustering import ClusterState
+from fdi_audit.config import Config
+from fdi_audit.logs import LogData
+from fdi_audit.stage1 import Stretch, Trace
+from fdi_audit.stage2 import Segment
+
+
+@dataclass
+class LogResult:
+    """``run_id``: the registry run (None without a registry); ``stored``: True when the
+    log had been analysed before and its stored run is reported instead; ``trace``: stage 1's
+    per-sample history (``stage1.Trace``, log indices) when it was asked for."""
+
+    log: LogData
+    stretches: list[Stretch]
+    segments: list[Segment] = field(default_factory=list)
+    run_id: int | None = None
+    stored: bool = False
+    trace: Trace | None = None
+
+
+@dataclass
+class AnalysisResult:
+    logs: list[LogResult]
+    clusters: list[ClusterState]
+    new_clusters: set[int]
+    config: Config
+    registry: str | None = None
+    system: str | None = None
+
+    def has_new_or_unlabelled(self) -> bool:
+        """True if any converged segment is in a cluster new in this run or without a label."""
+        labels = {c.id: c.label for c in self.clusters}
+        return any(s.kind == "converged" and (s.cluster in self.new_clusters or not labels.get(s.cluster))
+                   for r in self.logs for s in r.segments)
