@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from fdi_audit import analysis
+from fdi_audit.analysis import one_pass
 from fdi_audit.analysis import PieceStage1, Selectors, analyze
 from fdi_audit.config import load_config
 from fdi_audit.analysis import AnalysisResult, LogResult
@@ -119,7 +120,7 @@ def test_the_streamed_analysis_equals_stage1_on_whole_logs_then_stage2(tmp_path,
                            clusterer.clusters, clusterer.founded, cfg)
     monkeypatch.setattr(csv_source, "BLOCK_BYTES", 30011)
     passes = []
-    monkeypatch.setattr(analysis, "PieceStage1", lambda *a: passes.append(1) or PieceStage1(*a))
+    monkeypatch.setattr(one_pass, "PieceStage1", lambda *a: passes.append(1) or PieceStage1(*a))
     streamed = analysis_to_json(analyze(paths, cfg))
     assert streamed == analysis_to_json(whole)
     assert len(passes) > len(paths)  # a pass that did not hold was clustered, then dropped

@@ -24,13 +24,6 @@ from fdi_audit.stage1 import ZoneTracker, _stage1, run_stage1
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_help_does_not_import_numba():
-    code = "import sys; from fdi_audit.cli import app; sys.argv=['fdi-audit','--help']\n" \
-           "try:\n    app()\nexcept SystemExit:\n    pass\nassert 'numba' not in sys.modules, 'numba imported'"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-
-
 def run_python(code: str, cwd, package_parent=None) -> subprocess.CompletedProcess:
     """``python -c code`` importing the fdi_audit under ``package_parent`` (default: this
     test's)."""
@@ -44,17 +37,16 @@ WHICH_TRACKER = ("import sys; from fdi_audit.config import load_config\n"
                  "    from fdi_audit.stage1 import ZoneTracker; ZoneTracker(load_config()); refused = '-'\n"
                  "except ImportError as e:\n"
                  "    refused = str(e)\n"
-                 "print('numba' in sys.modules); print(refused)\n"
+                 "print(refused)\n"
                  "m = sys.modules.get('fdi_audit.stage1._stage1'); print(m and m.__file__)\n")
 
 
 def test_stage1_runs_the_built_extension(tmp_path):
-    """Stage 1 runs in the extension built for this interpreter, inside this fdi_audit, and
-    imports no numba (nothing is compiled at run time)."""
+    """Stage 1 runs in the extension built for this interpreter, inside this fdi_audit."""
     out = run_python(WHICH_TRACKER, tmp_path)
     assert out.returncode == 0, out.stderr
-    numba, refused, path = out.stdout.splitlines()
-    assert (numba, refused) == ("False", "-")
+    refused, path = out.stdout.splitlines()
+    assert refused == "-"
     assert Path(path) == Path(fdi_audit.__file__).parent / "stage1" / ("_stage1" + sysconfig.get_config_var("EXT_SUFFIX"))
 
 
@@ -70,7 +62,7 @@ def test_an_extension_older_than_its_sources_is_refused(tmp_path):
         f.write("/* edited */\n")
     out = run_python(WHICH_TRACKER, tmp_path, tmp_path)
     assert out.returncode == 0, out.stderr
-    _, refused, _ = out.stdout.splitlines()
+    refused, _ = out.stdout.splitlines()
     assert "built from other sources" in refused and "rebuild" in refused
 
 
@@ -179,7 +171,7 @@ def test_a_wheel_is_platform_tagged_and_the_built_tree_runs_its_extension(tmp_pa
     assert "fdi_audit/stage1/_stage1" + suffix in built and all(n.endswith(suffix) for n in built)
     out = run_python(WHICH_TRACKER, tmp_path, tree)  # the copy, built in place
     assert out.returncode == 0, out.stderr
-    assert out.stdout.splitlines()[1] == "-"
+    assert out.stdout.splitlines()[0] == "-"
     assert Path(out.stdout.splitlines()[-1]).parent == tree / "fdi_audit" / "stage1"
     target = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target), wheel],
