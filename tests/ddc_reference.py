@@ -1,6 +1,7 @@
 """Frozen copy of stage 2 as it was before the speed-up (fdi_audit/clustering/ddc.py, and
 pipeline.classify and segments_of at commit b204917): the oracle that tests/test_clustering_fast.py holds
-the fast code to, bit for bit. Readable and slow on purpose; do not optimise."""
+the fast code to (its decisions exactly, its numbers to rounding since ddc's linear algebra is
+the _ddc extension's). Readable and slow on purpose; do not optimise."""
 
 from __future__ import annotations
 

@@ -368,9 +368,9 @@ def work():
     barrier.wait()
     try:
         from fdi_audit.clustering import apply_floor
-        from fdi_audit.clustering.ddc import factor
+        from fdi_audit.clustering.ddc import cap_condition
         apply_floor(2 * np.eye(2), np.eye(2), 1.0)
-        factor(np.eye(3))
+        cap_condition(np.eye(3), 10.0)
     except Exception as err:
         errors.append(repr(err))
 threads = [threading.Thread(target=work) for _ in range(4)]

@@ -1,4 +1,9 @@
-"""The fast stage 2 equals the frozen reference (tests/ddc_reference.py) bit for bit."""
+"""The fast stage 2 decides as the frozen reference (tests/ddc_reference.py) does, with its
+numbers equal to rounding: ddc's d x d linear algebra is its own (the _ddc extension:
+Cholesky, LU and Jacobi), not numpy.linalg's LAPACK calls, so the last bits differ; the
+reference's own covariance cap (numpy) is still matched bit for bit."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -75,17 +80,33 @@ def same_bits(a, b) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
+#: relative difference allowed between ddc's numbers and the reference's: rounding (measured
+#: up to about 1e-12 on these logs: some hundred eps through the recursion of eq. 11)
+RTOL = 1e-10
+
+
+def close(a, b, rtol=RTOL) -> bool:
+    """Equal to rounding, relative to the larger of b's elements (inf and NaN where b's are)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or not np.array_equal(np.isfinite(a), np.isfinite(b)):
+        return False
+    if not np.isfinite(b).all():
+        return np.array_equal(a[~np.isfinite(b)], b[~np.isfinite(b)], equal_nan=True) and close(
+            a[np.isfinite(b)], b[np.isfinite(b)], rtol)
+    return a.size == 0 or bool(np.abs(a - b).max() <= rtol * np.abs(b).max())
+
+
 def assert_same_clusterers(fast, ref):
     assert [c.id for c in fast.clusters] == [c.id for c in ref.clusters]
     for f, r in zip(fast.clusters, ref.clusters):
         assert f.count == r.count
         for attr in ("mean", "covariance", "r0"):
-            assert same_bits(getattr(f, attr), getattr(r, attr)), (f.id, attr)
+            assert close(getattr(f, attr), getattr(r, attr)), (f.id, attr)
     assert fast.founded == ref.founded and fast.next_id == ref.next_id
     assert fast.sources == ref.sources and fast.founded_by == ref.founded_by
     assert [p.key for p in fast.pending] == [p.key for p in ref.pending]
     for f, r in zip(fast.pending, ref.pending):
-        assert same_bits(f.x, r.x) and same_bits(f.cov, r.cov)
+        assert same_bits(f.x, r.x) and same_bits(f.cov, r.cov)  # the patterns and their capped covariances
 
 
 def assert_same_decisions(fast, ref):
@@ -93,14 +114,14 @@ def assert_same_decisions(fast, ref):
     for key in ref:
         f, r = fast[key], ref[key]
         assert (f.action, f.cluster) == (r.action, r.cluster), key
-        assert same_bits(float(f.distance), float(r.distance)), (key, f.distance, r.distance)
+        assert close(f.distance, r.distance), (key, f.distance, r.distance)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("config", [ClusteringConfig(), ClusteringConfig(r0=1e-4, floor=0.5),
                                     ClusteringConfig(max_condition=30.0)], ids=["default", "fixed-r0", "capped"])
 @pytest.mark.parametrize("case", [*CASES, "synthetic", "long"])
-def test_stage2_is_bit_identical_to_the_reference(stage1, case, config):
+def test_stage2_decides_as_the_reference(stage1, case, config):
     logs = stage1[case]
     fast, ref = DecisionDirectedClusterer(config, 4), ReferenceClusterer(config, 4)
     decided, expected = decide_patterns(logs, fast), reference_classify(logs, ref)[1]
@@ -131,7 +152,7 @@ def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, fi
 
 @pytest.mark.slow
 def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
-    """The identities above cover the batched re-decision only if it ran, with patterns
+    """The comparisons above cover the batched re-decision only if it ran, with patterns
     leaving the guard zone inside a batch and rows that add the excess (patterns of a log
     the cluster has no member from: the registry case)."""
     from fdi_audit.clustering.ddc import PendingPattern
@@ -142,7 +163,7 @@ def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
     def counted(self, xs, covs, groups):
         q = original(self, xs, covs, groups)
         smallest = q.min(axis=1)
-        excess = any(self.set_source(g) or self.missing_rows() for g in dict.fromkeys(groups))
+        excess = any(self.missing(g[0]).any() for g in dict.fromkeys(groups))
         batches.append((len(xs), int(((smallest < self.accept) | (smallest >= self.new)).sum()), excess))
         return q
 
@@ -159,8 +180,30 @@ def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
     assert any(excess for *_, excess in batches)
 
 
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_clusterer_goes_on_as_the_original(stage1, how):
+    """analysis.analyse_log runs stage 2 on a deep copy of the classifier: the copy's clusters
+    must still be the ones its joins update (their arrays are views of the stacked rows,
+    which numpy's deepcopy copies apart), and the original must stay as it was."""
+    import copy
+    import pickle
+
+    logs = stage1["synthetic"]
+    original, ref = DecisionDirectedClusterer(ClusteringConfig(), 4), ReferenceClusterer(ClusteringConfig(), 4)
+    decide_patterns(logs[:1], original), reference_classify(logs[:1], ref)
+    before = [c.copy() for c in original.clusters]
+    copied = copy.deepcopy(original) if how == "deepcopy" else pickle.loads(pickle.dumps(original))
+    assert_same_decisions(decide_patterns(logs[1:], copied), reference_classify(logs[1:], ref)[1])
+    assert_same_clusterers(copied, ref)
+    for c in copied.clusters:
+        i = copied.stack.row[c.id]
+        assert same_bits(c.mean, copied.stack.means[i]) and same_bits(c.covariance, copied.stack.covariances[i])
+    assert len(original.clusters) == len(before) < len(copied.clusters)
+    assert all(same_bits(a.mean, b.mean) and a.count == b.count for a, b in zip(original.clusters, before))
+
+
 def test_the_synthetic_logs_exercise_guards_unification_and_other_logs(stage1):
-    """The identity above means something only if the rare paths ran."""
+    """The comparisons above mean something only if the rare paths ran."""
     ref = ReferenceClusterer(ClusteringConfig(), 4)
     initial, final = reference_classify(stage1["synthetic"], ref)
     changed = [(initial[k].action, final[k].action) for k in initial if initial[k] != final[k]]
@@ -177,8 +220,9 @@ def test_classify_gives_the_reference_segments(stage1, case):
     segments = classify(logs, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
     decided = reference_classify(logs, ReferenceClusterer(cfg.clustering, cfg.model.dim))[1]
     expected = [reference_segments(li, log, decided) for li, log in enumerate(logs)]
-    assert segments == expected
-    assert all(same_bits(float(a.distance or 0.0), float(b.distance or 0.0))
+    assert [[replace(a, distance=None) for a in got] for got in segments] == \
+        [[replace(b, distance=None) for b in want] for want in expected]
+    assert all(close(float(a.distance or 0.0), float(b.distance or 0.0))
                for got, want in zip(segments, expected) for a, b in zip(got, want))
 
 
@@ -201,15 +245,6 @@ def test_stacked_cap_equals_the_reference_per_matrix(max_condition):
         assert same_bits(cap_condition(cov, max_condition), expected)
         changed += expected is not cov
     assert 0 < changed or max_condition == 1e12
-
-
-def test_dot_and_matmul_give_the_same_bits():
-    """ddc uses np.dot for A @ B (cheaper call, the same BLAS routine)."""
-    rng = np.random.default_rng(4)
-    for _ in range(3000):
-        A, B = (rng.normal(size=(4, 4)) * 10.0 ** rng.uniform(-100, 100) for _ in range(2))
-        for b in (B, B.T, np.tril(B)):
-            assert same_bits(np.dot(A, b), A @ b)
 
 
 def test_a_singular_metric_raises_numpys_error_as_the_reference_does():
@@ -236,53 +271,110 @@ def test_a_singular_metric_raises_numpys_error_as_the_reference_does():
             c.add(np.full(4, 0.5), cov, group=("old", 0))
 
 
-def test_factors_planned_ahead_are_the_factors_of_each_r0_alone(stage1, monkeypatch):
-    """A join factors the R0s the next patterns of its batch would give, in one batched call;
-    the patterns then join from those. Identical to the reference (above) only if the
-    batched factors are each R0's own, and worth it only if joins take them."""
-    from fdi_audit.clustering import ddc
-
-    single = []
-    original = ddc.factor
-    monkeypatch.setattr(ddc, "factor", lambda r0: single.append(1) or original(r0))
-    checked = []
-    plan = DecisionDirectedClusterer.next_r0
-
-    def next_r0(self, cluster, cov, ahead):
-        r0 = plan(self, cluster, cov, ahead)
-        for *_, later, L, Linv in self.planned.get(cluster.id, [])[:3]:
-            assert all(same_bits(a, b) for a, b in zip((L, Linv), original(later)))
-            checked.append(1)
-        return r0
-
-    monkeypatch.setattr(DecisionDirectedClusterer, "next_r0", next_r0)
-    logs = stage1["msd-30"]
-    fast, ref = DecisionDirectedClusterer(ClusteringConfig(), 4), ReferenceClusterer(ClusteringConfig(), 4)
-    assert_same_decisions(decide_patterns(logs, fast), reference_classify(logs, ref)[1])
-    assert_same_clusterers(fast, ref)
-    joins = sum(c.count - 1 for c in fast.clusters)
-    assert checked and len(single) < joins / 5, (len(single), joins)
-
-
-def test_stacked_excess_over_clusters_of_other_logs_equals_the_reference(monkeypatch):
+def test_excess_over_clusters_of_other_logs_equals_the_reference():
     """Q to clusters with no member from the pattern's log adds the excess of its covariance
-    over each cluster's R0, for all such clusters at once; bit for bit the reference's, also
-    where the excess has zero eigenvalues (a cluster whose R0 is the pattern's covariance:
-    those are made one by one)."""
-    from fdi_audit.clustering import ClusterState, ddc
+    over each cluster's R0; equal to the reference's to rounding, also where the excess has
+    zero eigenvalues (a cluster whose R0 is the pattern's covariance)."""
+    from fdi_audit.clustering import ClusterState
 
     rng = np.random.default_rng(8)
     covs = random_covariances(rng, 40) + 1e-3 * np.eye(4)
     clusters = [ClusterState(k + 1, rng.normal(size=4), covs[k] * rng.uniform(0.5, 2), covs[k + 20], 3)
                 for k in range(9)]
-    one_by_one = []
-    original = ddc.excess
-    monkeypatch.setattr(ddc, "excess", lambda *a: one_by_one.append(1) or original(*a))
     fast = DecisionDirectedClusterer(ClusteringConfig(), 4, clusters)
     ref = ReferenceClusterer(ClusteringConfig(), 4, clusters)
+    fast.set_source(("log", 0)), ref.set_source(("log", 0))
+    assert fast.missing("log").all()
     for i in range(20):
         x, cov = rng.normal(size=4), covs[20 + i % 12]  # some are a cluster's R0 exactly
-        fast.set_source(("log", 0)), ref.set_source(("log", 0))
+        for c, r in zip(fast.clusters, ref.clusters):
+            assert close(fast.distance(c, x, cov), ref.distance(r, x, cov))
         (a, q), (b, r) = fast.nearest(x, cov), ref.nearest(x, cov)
-        assert a.id == b.id and same_bits(q, r)
-    assert 0 < len(one_by_one) < 20
+        assert a.id == b.id and close(q, r)
+
+
+@pytest.mark.parametrize("low", [0.0, 0.5, 1.0])
+def test_the_floor_equals_numpys_to_the_rounding_of_the_metric(low):
+    """apply_floor (the extension's Cholesky and Jacobi) against the reference's LAPACK calls,
+    d = 1..20, R0 condition numbers 1 .. 1e6: within 10 d eps cond(R0) of each other (a
+    backward-stable computation of either kind), and exactly (M + M') / 2 when no eigenvalue
+    is raised."""
+    from ddc_reference import apply_floor as reference_floor
+    from fdi_audit.clustering import apply_floor
+
+    rng = np.random.default_rng(int(10 * low) + 3)
+    raised = 0
+    for _ in range(500):
+        d = int(rng.integers(1, 21))
+        Q = np.linalg.qr(rng.normal(size=(d, d)))[0]
+        w = 10.0 ** rng.uniform(-6, 0, size=d)
+        r0 = (Q * w) @ Q.T
+        B = rng.normal(size=(d, d))
+        M = B @ B.T * 10.0 ** rng.uniform(-8, 1)
+        got, want = apply_floor(M, r0, low), reference_floor(M, r0, low)
+        assert close(got, want, 10 * d * np.finfo(float).eps * w.max() / w.min())
+        assert same_bits(got, got.T)
+        if same_bits(want, (M + M.T) / 2):
+            assert same_bits(got, want)
+        else:
+            raised += 1
+    assert raised > 100 or low == 0.0
+
+
+def test_the_extension_checks_every_length_and_type():
+    """A wrong array is a ValueError, never a read or write out of bounds."""
+    from fdi_audit.clustering import _ddc
+
+    d, f = 3, np.zeros
+    ok = (f((2, 3)), f((2, 3, 3)), f((4, 3)), f((4, 3, 3)), f((4, 3, 3)), f((2, 4), bool), f((2, 4)))
+    assert _ddc.distances(d, *ok) == 8  # zero metrics: all singular
+    for i, wrong in enumerate([f((2, 2)), f((2, 3, 2)), f((4, 2)), f((4, 3, 2)), f((3, 3, 3)), f((2, 3), bool),
+                               f((2, 3))]):
+        with pytest.raises(ValueError):
+            _ddc.distances(d, *ok[:i], wrong, *ok[i + 1:])
+    with pytest.raises(ValueError):
+        _ddc.distances(d, *ok[:5], f((2, 4)), ok[6])  # a float mask
+    with pytest.raises(ValueError):
+        _ddc.distances(d, *ok[:6], f((2, 4), np.float32))
+    with pytest.raises(ValueError):
+        _ddc.distances(d, *ok[:6], f((2, 8))[:, ::2])  # not contiguous
+    frozen = f((2, 4))
+    frozen.flags.writeable = False
+    with pytest.raises(ValueError):
+        _ddc.distances(d, *ok[:6], frozen)
+    with pytest.raises(ValueError):
+        _ddc.distances(_ddc.MAXD + 1, *ok)
+    eye = np.eye(3)
+    rows = (f((4, 3)), np.repeat(eye[None], 4, axis=0), np.repeat(eye[None], 4, axis=0))
+    assert _ddc.join(d, f(3), eye, 3, 1, 1.0, True, *rows) == 0
+    for row in (-1, 4):
+        with pytest.raises(ValueError):
+            _ddc.join(d, f(3), eye, row, 1, 1.0, True, *rows)
+    with pytest.raises(ValueError):
+        _ddc.join(d, f(3), eye, 0, 1, 1.0, True, rows[0], rows[1], rows[2][:3])
+    with pytest.raises(ValueError):
+        _ddc.raise_in_metric(d, eye, np.eye(2), 1.0, f((3, 3)))
+    assert _ddc.raise_in_metric(d, eye, -eye, 1.0, f((3, 3))) == 1  # not positive definite
+
+
+@pytest.mark.slow
+def test_a_ddc_extension_older_than_its_source_is_not_used(tmp_path):
+    """_ddc.c edited since the build (a source tree, an editable install): stage 2 refuses
+    to load the stale module."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import fdi_audit
+    here = Path(fdi_audit.__file__).parent
+    if not (here / "clustering" / "_ddc.c").is_file():
+        pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
+    shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
+    code = "import fdi_audit.clustering"
+    ok = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    with open(tmp_path / "fdi_audit" / "clustering" / "_ddc.c", "a") as f:
+        f.write("/* edited */\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
+    assert out.returncode != 0 and "built from other sources" in out.stderr, out.stderr

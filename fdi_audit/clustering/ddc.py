@@ -1,28 +1,40 @@
 """Decision-directed clustering (Young & Calvert 1974; paper eq. 8-13).
 
-numpy.linalg and numpy expressions only, computed as the frozen tests/ddc_reference.py
-computes them (a batched numpy.linalg call makes the same LAPACK call per matrix as one by
-one), so the bits are the reference's; tests/test_clustering_fast.py holds them to it. Per
-pattern the cost is numpy's per-call overhead, not the 4x4 arithmetic: hence the stacked
-search over clusters (``nearest``) and the R0 factors planned ahead (``next_r0``)."""
+The d x d linear algebra (eq. 8's distances with the excess metric, eq. 11's join with the
+covariance floor) is the C extension ``_ddc`` (_ddc.c): per pattern, numpy.linalg's call
+overhead on 4 x 4 matrices was most of stage 2's time. The clusters' means, covariances and
+R0s are rows of three stacked arrays (``StackedClusters``) that the extension reads and joins
+update in place; each ``ClusterState``'s arrays are views of its rows."""
 
 from __future__ import annotations
 
+import hashlib
 from collections import Counter
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Hashable
 
 import numpy as np
 from fdi_audit.quantiles import chi2_isf
 
+from fdi_audit.clustering import _ddc as K
 from fdi_audit.clustering.state import ClusterState
 from fdi_audit.config import ClusteringConfig
 
 
 #: pending patterns from which ``first_to_leave`` decides them in one batch
 BATCH = 8
-#: patterns of an ``add_all`` batch after a joining one whose R0 is factored ahead (``next_r0``)
-AHEAD = 16
+
+
+def check_built() -> None:
+    """Refuse an extension built from other sources than the one beside it (edited since)."""
+    source = Path(K.__file__).with_name("_ddc.c")
+    if source.is_file() and hashlib.sha256(source.read_bytes()).hexdigest() != K.SOURCE_SHA256:
+        raise ImportError(f"{K.__file__} was built from other sources than the ones beside it: "
+                          "rebuild it (pip install -e . in a source tree)")
+
+
+check_built()
 
 
 @dataclass(frozen=True, slots=True)  # a long stretch keeps one per pattern until it closes
@@ -52,7 +64,8 @@ class DecisionDirectedClusterer:
     ``add(x, cov, key, group)`` decides one pattern (x: (d,) estimate, cov: (d, d) its own
     covariance). ``close_group(group)`` decides that group's guard-zone patterns. Decisions
     of earlier patterns that later get decided are collected in ``resolved``. The clusters
-    belong to the clusterer: change them only through its methods (it keeps them stacked)."""
+    belong to the clusterer: change them only through its methods (their arrays are views of
+    its ``stack``, which joins update in place)."""
 
     def __init__(self, config: ClusteringConfig, dim: int,
                  clusters: list[ClusterState] | None = None, next_id: int | None = None):
@@ -70,47 +83,56 @@ class DecisionDirectedClusterer:
         self.source: Hashable = None  # the log of the pattern being decided
         self.group: Hashable = None  # the stretch of the pattern being decided
         self.founded_by: dict[int, Hashable] = {}  # cluster id -> the stretch that founded it here
-        self.factors: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id -> (r0, L, L^-1)
-        self.planned: dict[int, list[tuple]] = {}  # id -> the next joins' R0s, factored (``next_r0``)
-        self.stack: StackedClusters | None = None  # built by ``nearest``, dropped when clusters come or go
+        self.stack = StackedClusters(self.clusters, dim)
         self.pending_stack: tuple | None = None  # see ``stacked_pending``
+
+    def __setstate__(self, state: dict) -> None:
+        """After copy.deepcopy (analysis.analyse_log copies the classifier) or unpickling: the
+        clusters' arrays came apart from the stack's rows (numpy copies each array on its
+        own), so the stack is made again from them and they become its views again."""
+        self.__dict__.update(state)
+        self.stack = StackedClusters(self.clusters, self.dim)
+        self.pending_stack = None
 
     def set_source(self, group: Hashable) -> None:
         if group is not self.group:
             self.group = group
             self.source = group[0] if isinstance(group, tuple) else group
 
-    def metric(self, cluster: ClusterState, cov: np.ndarray) -> np.ndarray:
-        """R of eq. 8 for a pattern with own covariance ``cov`` (d, d): the cluster's
-        covariance; for a pattern from a log the cluster has no member of yet, plus the part
-        of ``cov`` that exceeds the members' (another log may be noisier)."""
-        if self.source in self.sources.get(cluster.id, ()):
-            return cluster.covariance
-        return cluster.covariance + excess(cov, cluster.r0, self.factors_of(cluster))
+    def missing(self, source: Hashable) -> np.ndarray:
+        """(K,) bool: the clusters without a member from ``source`` yet, whose metric for its
+        patterns adds the excess of the pattern's covariance over R0 (eq. 8, ``distances``)."""
+        mask = self.stack.missing.get(source)
+        if mask is None:
+            mask = np.array([source not in self.sources.get(c.id, ()) for c in self.clusters], bool)
+            self.stack.missing[source] = mask
+        return mask
 
-    def factors_of(self, cluster: ClusterState) -> tuple[np.ndarray, np.ndarray]:
-        """``factor(cluster.r0)``, kept until the cluster's r0 is replaced."""
-        kept = self.factors.get(cluster.id)
-        if kept is None or kept[0] is not cluster.r0:
-            kept = (cluster.r0, *factor(cluster.r0))
-            self.factors[cluster.id] = kept
-        return kept[1:]
+    def distances(self, xs: np.ndarray, covs: np.ndarray, missing: np.ndarray, rows: slice = slice(None),
+                  strict: bool = True) -> np.ndarray:
+        """Eq. 8: Q (P, K) of each pattern xs[p] (d,), covs[p] (d, d) to each cluster of the
+        stacked ``rows``: Q = (x - m)' R^-1 (x - m) with R the cluster's covariance, plus
+        where missing[p, k] (P, K) the part of the pattern's covariance that exceeds the
+        cluster's R0 measured in R0's metric (another log may be noisier). Where R is
+        singular or R0 is not positive definite: numpy's LinAlgError if ``strict`` (as
+        numpy.linalg's solve or cholesky raised), else NaN."""
+        s = self.stack
+        q = np.empty(missing.shape)
+        if K.distances(self.dim, xs, covs, s.means[rows], s.covariances[rows], s.r0s[rows], missing, q) and strict:
+            raise np.linalg.LinAlgError("a metric of eq. 8 is singular or a cluster's R0 is not positive definite")
+        return q
 
     def distance(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> float:
-        """Eq. 8: Q = (x - m)' R^-1 (x - m) with R = ``metric(cluster, cov)``."""
-        diff = x - cluster.mean
-        return float(diff @ np.linalg.solve(self.metric(cluster, cov), diff))
+        """Eq. 8 to one cluster."""
+        i = self.stack.row[cluster.id]
+        return float(self.distances(x, cov, self.missing(self.source)[None, i:i + 1], slice(i, i + 1))[0, 0])
 
     def nearest(self, x: np.ndarray, cov: np.ndarray) -> tuple[ClusterState | None, float]:
         """Eq. 9: the cluster with the smallest Q, and that Q (None, inf with no clusters or
-        no finite Q). One batched solve and one batched dot over all clusters (the same
-        LAPACK and BLAS calls per cluster as ``distance``)."""
+        no finite Q)."""
         if not self.clusters:
             return None, np.inf
-        stack = self.stacked()
-        metrics = self.with_excess(stack.covariances, cov, copy=True)
-        diffs = x - stack.means
-        return self.smallest((diffs[:, None, :] @ np.linalg.solve(metrics, diffs[..., None])).ravel().tolist())
+        return self.smallest(self.distances(x, cov, self.missing(self.source)[None])[0].tolist())
 
     def stacked_pending(self, rest: list[PendingPattern]) -> tuple[np.ndarray, np.ndarray]:
         """xs (P, d) and covs (P, d, d) of ``rest``, kept while the same patterns wait (the
@@ -122,78 +144,15 @@ class DecisionDirectedClusterer:
 
     def distances_each(self, xs: np.ndarray, covs: np.ndarray, groups: list) -> np.ndarray:
         """Q (P, K) of each pattern xs[i] (d,), covs[i] (d, d) of group groups[i] to every
-        cluster, the clusters as they are, in one batched solve and dot (per pattern and
-        cluster the same LAPACK and BLAS calls as ``nearest``). Rows of patterns whose solve
-        fails are NaN (``nearest`` raises numpy's LinAlgError for them, if they get there)."""
-        stack = self.stacked()
-        diffs = xs[:, None, :] - stack.means  # (P, K, d)
-        metrics = np.repeat(stack.covariances[None], len(xs), axis=0)
-        for group in dict.fromkeys(groups):
-            self.set_source(group)
-            if self.missing_rows():
-                for i in (i for i, g in enumerate(groups) if g == group):
-                    self.with_excess(metrics[i], covs[i], copy=False)
-        try:
-            return (diffs[..., None, :] @ np.linalg.solve(metrics, diffs[..., None])).reshape(len(xs), -1)
-        except np.linalg.LinAlgError:  # rare: find the rows that fail
-            return np.array([self.solved_or_nan(d, m) for d, m in zip(diffs, metrics)])
-
-    @staticmethod
-    def solved_or_nan(diffs: np.ndarray, metrics: np.ndarray) -> np.ndarray:
-        """Q (K,) of diffs (K, d) through metrics (K, d, d), or NaN if a solve fails."""
-        try:
-            return (diffs[:, None, :] @ np.linalg.solve(metrics, diffs[..., None])).ravel()
-        except np.linalg.LinAlgError:
-            return np.full(len(diffs), np.nan)
-
-    def stacked(self) -> StackedClusters:
-        if self.stack is None:
-            self.stack = StackedClusters(self.clusters)
-        return self.stack
-
-    def missing_rows(self) -> list[int]:
-        """The stacked rows of the clusters without a member from the current source."""
-        missing = self.stack.missing.get(self.source)
-        if missing is None:
-            missing = [i for i, c in enumerate(self.clusters) if self.source not in self.sources.get(c.id, ())]
-            self.stack.missing[self.source] = missing
-        return missing
-
-    def with_excess(self, metrics: np.ndarray, cov: np.ndarray, copy: bool) -> np.ndarray:
-        """The clusters' covariances ``metrics`` (K, d, d) with ``metric``'s excess of
-        ``cov`` added in the ``missing_rows`` (in a copy if ``copy`` and there are any)."""
-        missing = self.missing_rows()
-        if not missing:
-            return metrics
-        if copy:
-            metrics = metrics.copy()
-        metrics[missing] += self.excesses(missing, cov)
-        return metrics
-
-    def excesses(self, rows: list[int], cov: np.ndarray) -> np.ndarray:
-        """``excess`` of ``cov`` (d, d) over the R0 of each cluster in the stacked ``rows``
-        (n, d, d), by stacked products and one stacked eigh: the same BLAS and LAPACK calls
-        per matrix as one by one. Where an eigenvalue is zero, np.maximum's choice between
-        -0.0 and 0.0 may differ between a stack and a vector, so those are made one by one."""
-        r0, L, Linv = self.stacked_factors(rows)
-        W = Linv @ (cov - r0) @ Linv.transpose(0, 2, 1)
-        w, V = np.linalg.eigh((W + W.transpose(0, 2, 1)) / 2)
-        out = L @ ((V * np.maximum(w, 0.0)[:, None, :]) @ V.transpose(0, 2, 1)) @ L.transpose(0, 2, 1)
-        for i in np.flatnonzero((w == 0).any(axis=1)).tolist():
-            out[i] = excess(cov, r0[i], (L[i], Linv[i]))
-        return out
-
-    def stacked_factors(self, rows: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """R0, L and L^-1 (n, d, d) of the clusters in the stacked ``rows`` (``factors_of``),
-        kept while their R0s stay."""
-        clusters = [self.clusters[i] for i in rows]
-        kept = self.stack.factors.get(tuple(rows))
-        if kept is None or any(c.r0 is not r for c, r in zip(clusters, kept[0])):
-            factors = [self.factors_of(c) for c in clusters]
-            kept = ([c.r0 for c in clusters], np.array([c.r0 for c in clusters]),
-                    np.array([f[0] for f in factors]), np.array([f[1] for f in factors]))
-            self.stack.factors[tuple(rows)] = kept
-        return kept[1:]
+        cluster, the clusters as they are, in one call. Rows of patterns whose metric fails
+        hold NaN (``nearest`` raises numpy's LinAlgError for them, if they get there)."""
+        sources = [g[0] if isinstance(g, tuple) else g for g in groups]
+        first = self.missing(sources[0])
+        if all(s == sources[0] for s in sources):
+            missing = np.repeat(first[None], len(xs), axis=0)
+        else:
+            missing = np.array([self.missing(s) for s in sources])
+        return self.distances(xs, covs, missing, strict=False)
 
     def smallest(self, q: list[float]) -> tuple[ClusterState | None, float]:
         """The cluster with the smallest of the distances ``q`` (one per cluster) and that
@@ -219,7 +178,7 @@ class DecisionDirectedClusterer:
 
     def add(self, x: np.ndarray, cov: np.ndarray, key: Hashable = None,
             group: Hashable = None) -> Decision:
-        return self.add_capped(x, cap_condition(cov, self.config.max_condition), key, group)
+        return self.add_all([x], [cov], [key], group)[0]
 
     def add_all(self, xs: list[np.ndarray], covs: list[np.ndarray], keys: list[Hashable],
                 group: Hashable = None) -> list[Decision]:
@@ -227,14 +186,12 @@ class DecisionDirectedClusterer:
         together in one batched eigendecomposition."""
         if not xs:
             return []
-        capped = list(cap_conditions(np.array(covs), self.config.max_condition))
-        return [self.add_capped(x, cov, key, group, capped[i + 1:i + 1 + AHEAD])
-                for i, (x, cov, key) in enumerate(zip(xs, capped, keys))]
+        capped = list(cap_conditions(np.array(covs, float), self.config.max_condition))
+        return [self.add_capped(x, cov, key, group)
+                for x, cov, key in zip(np.array(xs, float), capped, keys)]
 
-    def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable,
-                   ahead: list[np.ndarray] = ()) -> Decision:
-        """``add`` of a pattern whose covariance is already capped (``cap_condition``);
-        ``ahead``: the capped covariances of the patterns that come next (see ``next_r0``)."""
+    def add_capped(self, x: np.ndarray, cov: np.ndarray, key: Hashable, group: Hashable) -> Decision:
+        """``add`` of a pattern whose covariance is already capped (``cap_condition``)."""
         self.set_source(group)
         nearest, q = self.nearest(x, cov)
         decision = self.judge(nearest, q)
@@ -242,7 +199,7 @@ class DecisionDirectedClusterer:
             self.pending.append(PendingPattern(key, x, cov, group))
             return decision
         if decision.action == "join":
-            self.join(nearest, x, cov, ahead)
+            self.join(nearest, x, cov)
         else:
             decision = self.apply(decision, x, cov)
         if self.pending:
@@ -259,57 +216,26 @@ class DecisionDirectedClusterer:
     def by_id(self, cluster_id: int) -> ClusterState:
         return next(c for c in self.clusters if c.id == cluster_id)
 
-    def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray, ahead: list[np.ndarray] = ()) -> None:
-        """Eq. 11 with the old n and m, then the covariance floor (``ahead``: see ``next_r0``)."""
-        n = cluster.count
-        diff = x - cluster.mean
-        R = cluster.covariance + (n / (n + 1) * (diff[:, None] * diff) - cluster.covariance) / (n + 1)
-        cluster.mean = cluster.mean + diff / (n + 1)
-        cluster.count = n + 1
-        if self.config.r0 is None:  # the floor follows the members' own mean covariance
-            cluster.r0 = self.next_r0(cluster, cov, ahead)
-        cluster.covariance = apply_floor(R, cluster.r0, self.config.floor, self.factors_of(cluster))
+    def join(self, cluster: ClusterState, x: np.ndarray, cov: np.ndarray) -> None:
+        """Eq. 11 with the old n and m (R0 following the members' mean covariance unless the
+        config fixes it), then the covariance floor: in place, in the cluster's stacked rows."""
+        s = self.stack
+        if K.join(self.dim, x, cov, s.row[cluster.id], cluster.count, self.config.floor, self.config.r0 is None,
+                  s.means, s.covariances, s.r0s):
+            raise np.linalg.LinAlgError(f"cluster {cluster.id}: its R0 is not positive definite")
+        cluster.count += 1
         members = self.sources.setdefault(cluster.id, set())
-        if self.stack is not None:
-            self.stack.update(cluster)
-            if self.source not in members:
-                self.stack.missing.clear()
-        members.add(self.source)
-
-    def next_r0(self, cluster: ClusterState, cov: np.ndarray, ahead: list[np.ndarray]) -> np.ndarray:
-        """R0 + (cov - R0) / n of eq. 11 for a ``cluster`` that now has n members, and its
-        ``factor`` kept for ``factors_of``. The floor needs that factor at every join, so the
-        R0s that joins of the next patterns (covariances ``ahead``, in order) would give are
-        factored in the same batched call (the same LAPACK calls per matrix); a join of the
-        pattern planned next (the same cov after the same R0) takes its R0 from there."""
-        planned = self.planned.pop(cluster.id, None)
-        if planned and planned[0][0] is cluster.r0 and planned[0][1] is cov:
-            r0, L, Linv = planned[0][2:]
-            self.factors[cluster.id] = (r0, L, Linv)
-            if len(planned) > 1:
-                self.planned[cluster.id] = planned[1:]
-            return r0
-        r0s = [cluster.r0 + (cov - cluster.r0) / cluster.count]
-        if ahead:
-            for n, later in enumerate(ahead, cluster.count + 1):
-                r0s.append(r0s[-1] + (later - r0s[-1]) / n)
-            try:
-                L = np.linalg.cholesky(np.array(r0s))
-                Linv = np.linalg.inv(L)
-            except np.linalg.LinAlgError:  # one is not positive definite: ``factors_of`` says which
-                return r0s[0]
-            self.factors[cluster.id] = (r0s[0], L[0], Linv[0])
-            self.planned[cluster.id] = [(r0s[i], ahead[i], r0s[i + 1], L[i + 1], Linv[i + 1])
-                                        for i in range(len(ahead))]
-        return r0s[0]
+        if self.source not in members:
+            members.add(self.source)
+            s.missing.clear()
 
     def found(self, x: np.ndarray, cov: np.ndarray) -> ClusterState:
         """Eq. 12: a new cluster {m = x, R = R0, n = 1}."""
-        r0 = self.config.r0 * np.eye(self.dim) if self.config.r0 is not None else cov.copy()
-        cluster = ClusterState(self.next_id, x.copy(), r0.copy(), r0, 1)
+        r0 = self.config.r0 * np.eye(self.dim) if self.config.r0 is not None else cov
+        cluster = ClusterState(self.next_id, x, r0, r0, 1)
         self.next_id += 1
         self.clusters.append(cluster)
-        self.stack = None
+        self.stack = StackedClusters(self.clusters, self.dim)
         self.founded.add(cluster.id)
         self.founded_by[cluster.id] = self.group
         self.sources[cluster.id] = {self.source}
@@ -413,73 +339,40 @@ class DecisionDirectedClusterer:
                 self.join(target, x, cov)
         for cluster_id in sorted(set(local) - {anchor}, reverse=True):
             self.clusters.remove(self.by_id(cluster_id))
-            self.stack = None
             self.founded.discard(cluster_id)
             self.sources.pop(cluster_id, None)
-            self.factors.pop(cluster_id, None)
-            self.planned.pop(cluster_id, None)
             del self.founded_by[cluster_id]
             if cluster_id == self.next_id - 1:
                 self.next_id -= 1
+        self.stack = StackedClusters(self.clusters, self.dim)
+
 
 class StackedClusters:
-    """The clusters' means (K, d) and covariances (K, d, d) as rows of two arrays, for the
-    batched search of ``nearest``. ``missing``: per source, the rows of clusters that have no
-    member from it yet; ``factors``: see ``DecisionDirectedClusterer.stacked_factors`` (both
-    kept by the clusterer)."""
+    """The clusters' means (K, d), covariances (K, d, d) and R0s (K, d, d) as rows of three
+    arrays, which the extension reads and ``join`` updates in place; each cluster's arrays
+    become views of its rows. Made anew when clusters come or go. ``missing``: per source,
+    ``DecisionDirectedClusterer.missing`` (kept by the clusterer)."""
 
-    def __init__(self, clusters: list[ClusterState]):
+    def __init__(self, clusters: list[ClusterState], dim: int):
         self.row = {c.id: i for i, c in enumerate(clusters)}
-        self.means = np.array([c.mean for c in clusters])
-        self.covariances = np.array([c.covariance for c in clusters])
-        self.missing: dict[Hashable, list[int]] = {}
-        self.factors: dict[tuple, tuple] = {}  # rows -> their R0s, stacked with L and L^-1
-
-    def update(self, cluster: ClusterState) -> None:
-        """Copy a changed cluster's mean and covariance into its rows."""
-        i = self.row[cluster.id]
-        self.means[i] = cluster.mean
-        self.covariances[i] = cluster.covariance
+        self.means = np.array([c.mean for c in clusters], float).reshape(len(clusters), dim)
+        self.covariances = np.array([c.covariance for c in clusters], float).reshape(len(clusters), dim, dim)
+        self.r0s = np.array([c.r0 for c in clusters], float).reshape(len(clusters), dim, dim)
+        for i, c in enumerate(clusters):
+            c.mean, c.covariance, c.r0 = self.means[i], self.covariances[i], self.r0s[i]
+        self.missing: dict[Hashable, np.ndarray] = {}
 
 
-def factor(r0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(L, L^-1) for the Cholesky factor L L' = r0 of a (d, d) symmetric positive definite r0."""
-    L = np.linalg.cholesky(r0)
-    return L, np.linalg.inv(L)
-
-
-def eig_in_metric(M: np.ndarray, Linv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues w (d,) and vectors V (d, d) of the symmetric (d, d) M measured in the
-    metric r0 = L L' (``Linv`` = L^-1)."""
-    W = np.dot(Linv, M) @ Linv.T  # np.dot: see ``raised``
-    return np.linalg.eigh((W + W.T) / 2)
-
-
-def raised(w: np.ndarray, V: np.ndarray, L: np.ndarray, low: float) -> np.ndarray:
-    """M with its eigenvalues ``eig_in_metric`` (w, V) raised to at least ``low``."""
-    scaled = V * np.maximum(w, low)
-    # np.dot(A, B) makes the same cblas_dgemm call as A @ B, with less overhead (but not
-    # for a transposed B)
-    return np.dot(L, scaled @ V.T) @ L.T
-
-
-def excess(cov: np.ndarray, r0: np.ndarray, factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """The part of ``cov`` that exceeds ``r0`` (both (d, d) symmetric positive definite):
-    cov - r0 with its negative eigenvalues, measured in the metric of r0, set to zero.
-    ``factors``: ``factor(r0)`` if known."""
-    L, Linv = factors or factor(r0)
-    return raised(*eig_in_metric(cov - r0, Linv), L, 0.0)
-
-
-def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float,
-                factors: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def apply_floor(R: np.ndarray, r0: np.ndarray, floor: float) -> np.ndarray:
     """Raise the eigenvalues of R, measured in the metric of r0, to at least ``floor``.
 
-    R, r0: (d, d) symmetric positive definite; ``factors``: ``factor(r0)`` if known.
-    Returns a symmetric (d, d) matrix."""
-    L, Linv = factors or factor(r0)
-    w, V = eig_in_metric(R, Linv)
-    return (R + R.T) / 2 if w.min() >= floor else raised(w, V, L, floor)
+    R, r0: (d, d) symmetric positive definite (numpy's LinAlgError if r0 is not). Returns a
+    symmetric (d, d) matrix: (R + R') / 2 if no eigenvalue is below ``floor``."""
+    R, r0 = np.ascontiguousarray(R, float), np.ascontiguousarray(r0, float)
+    out = np.empty(R.shape)
+    if K.raise_in_metric(len(R), R, r0, floor, out):
+        raise np.linalg.LinAlgError("apply_floor: r0 is not positive definite")
+    return out
 
 
 def cap_condition(cov: np.ndarray, max_condition: float) -> np.ndarray:
