@@ -1,6 +1,6 @@
 """Hatchling build hook: compile the C extension modules (``EXTENSIONS``: stage 1's loop,
 ``fdi_audit.stage1._stage1``, the bulk MCAP path's, ``fdi_audit.logs._mcap``, and stage 2's
-small linear algebra, ``fdi_audit.clustering._ddc``) when the
+small linear algebra, ``fdi_audit.stage2._ddc``) when the
 wheel is built, so nothing compiles when fdi-audit runs. setuptools' build_ext finds this
 Python's compiler, flags and headers.
 
@@ -21,7 +21,7 @@ from hatchling.builders.hooks.plugin.interface import BuildHookInterface
 EXTENSIONS = {
     "fdi_audit.stage1._stage1": ("fdi_audit/stage1/_stage1.c", ["fdi_audit/stage1/stage1_loop.h"]),
     "fdi_audit.logs._mcap": ("fdi_audit/logs/_mcap.c", []),
-    "fdi_audit.clustering._ddc": ("fdi_audit/clustering/_ddc.c", []),
+    "fdi_audit.stage2._ddc": ("fdi_audit/stage2/_ddc.c", []),
 }
 # -ffp-contract=off: no fused multiply-add, so every product and sum is rounded as in numpy's
 # reference tracker (bit-identical results); -O2 after Python's own -O3 wins

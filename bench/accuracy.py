@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_audit.clustering import DecisionDirectedClusterer
+from fdi_audit.stage2 import DecisionDirectedClusterer
 from fdi_audit.config import Config, load_config
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.config import ESTIMATOR_NAMES as ESTIMATORS

@@ -17,7 +17,7 @@ import argparse
 
 import numpy as np
 
-from fdi_audit.clustering import DecisionDirectedClusterer
+from fdi_audit.stage2 import DecisionDirectedClusterer
 from fdi_audit.config import load_config
 from fdi_audit.stage1.excitation import MIN_INFORMATION
 from fdi_audit.stage1 import excitation_monitor, run_stage1

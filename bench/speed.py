@@ -160,7 +160,7 @@ def stages(path: str, preset: str) -> None:
     """Print the seconds of: streamed read + stage 1 alone, stage 2 alone on its stretches,
     and both together as ``analyze`` runs them (stage 2 in a thread beside stage 1), JSON."""
     from fdi_audit.analysis import PieceStage1, analyze
-    from fdi_audit.clustering import DecisionDirectedClusterer
+    from fdi_audit.stage2 import DecisionDirectedClusterer
     from fdi_audit.config import load_config
     from fdi_audit.logs import stream_log
     from fdi_audit.stage2 import classify

@@ -27,7 +27,7 @@ def stage1_logs(samples: int, preset: str | None):
 
 
 def classify_whole(cfg, logs):
-    from fdi_audit.clustering import DecisionDirectedClusterer
+    from fdi_audit.stage2 import DecisionDirectedClusterer
     from fdi_audit.pipeline import classify
 
     return classify(logs, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
@@ -35,7 +35,7 @@ def classify_whole(cfg, logs):
 
 def classify_stepped(cfg, logs):
     """As stage2_thread feeds the classifier: each stretch's tiles in steps of STEP."""
-    from fdi_audit.clustering import DecisionDirectedClusterer
+    from fdi_audit.stage2 import DecisionDirectedClusterer
     from fdi_audit.stage2 import Classifier
     from fdi_audit.stage2_thread import STEP
 

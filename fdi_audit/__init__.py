@@ -17,7 +17,7 @@ __version__ = "0.1.0"
 _API = {"analyze": "fdi_audit.api", "Config": "fdi_audit.config", "load_config": "fdi_audit.config",
         "read_log": "fdi_audit.logs", "LogData": "fdi_audit.logs",
         "AnalysisResult": "fdi_audit.analysis", "LogResult": "fdi_audit.analysis",
-        "Segment": "fdi_audit.stage2", "ClusterState": "fdi_audit.clustering",
+        "Segment": "fdi_audit.stage2", "ClusterState": "fdi_audit.stage2",
         "Registry": "fdi_audit.registry", "simulate": "fdi_audit.sim", "parse_schedule": "fdi_audit.sim",
         "FdiAuditError": "fdi_audit.errors"}
 

@@ -12,7 +12,7 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.stage1.quantiles import chi2_isf
 
-from fdi_audit.clustering import ClusterState
+from fdi_audit.stage2 import ClusterState
 from fdi_audit.stage2 import Segment
 from fdi_audit.config import ClusteringConfig
 

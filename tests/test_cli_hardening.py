@@ -366,8 +366,8 @@ barrier, errors = threading.Barrier(4), []
 def work():
     barrier.wait()
     try:
-        from fdi_audit.clustering import apply_floor
-        from fdi_audit.clustering.ddc import cap_condition
+        from fdi_audit.stage2 import apply_floor
+        from fdi_audit.stage2.ddc import cap_condition
         apply_floor(2 * np.eye(2), np.eye(2), 1.0)
         cap_condition(np.eye(3), 10.0)
     except Exception as err:
@@ -387,8 +387,8 @@ def test_defect_23_clustering_loads_from_several_threads_at_once():
         assert out.returncode == 0 and out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
-def test_defect_23_help_imports_neither_clustering_nor_numpy():
-    code = ("import sys; from fdi_audit.cli import app; print(sorted(m for m in ('fdi_audit.clustering', "
+def test_defect_23_help_imports_neither_stage2_nor_numpy():
+    code = ("import sys; from fdi_audit.cli import app; print(sorted(m for m in ('fdi_audit.stage2', "
             "'rich', 'numpy', 'scipy', 'sqlalchemy', 'pyarrow') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ddc_reference import ReferenceClusterer, cap_condition as reference_cap, reference_classify, reference_segments
-from fdi_audit.clustering import DecisionDirectedClusterer
-from fdi_audit.clustering.ddc import cap_condition, cap_conditions
+from fdi_audit.stage2 import DecisionDirectedClusterer
+from fdi_audit.stage2.ddc import cap_condition, cap_conditions
 from fdi_audit.config import ClusteringConfig, load_config
 from fdi_audit.stage1 import Pattern, Stretch
 from fdi_audit.stage2 import classify, decide_patterns
@@ -137,7 +137,7 @@ def test_clusters_and_guard_patterns_from_a_registry_then_another_log(stage1, fi
     """As registry.persist runs it: clusters (no sources here yet) and pending patterns of an
     earlier analysis, then a new log."""
     import ddc_reference
-    from fdi_audit.clustering.ddc import PendingPattern
+    from fdi_audit.stage2.ddc import PendingPattern
 
     config = ClusteringConfig()
     earlier = ReferenceClusterer(config, 4)
@@ -156,7 +156,7 @@ def test_many_pending_patterns_are_decided_in_batches(stage1, monkeypatch):
     """The comparisons above cover the batched re-decision only if it ran, with patterns
     leaving the guard zone inside a batch and rows that add the excess (patterns of a log
     the cluster has no member from: the registry case)."""
-    from fdi_audit.clustering.ddc import PendingPattern
+    from fdi_audit.stage2.ddc import PendingPattern
 
     batches = []
     original = DecisionDirectedClusterer.distances_each
@@ -255,8 +255,8 @@ def test_a_singular_metric_raises_numpys_error_as_the_reference_does():
     excess of a pattern's covariance over its R0: none for the pending patterns (their
     covariance is R0), R0 for the new one (twice R0), which joins cluster 1."""
     import ddc_reference
-    from fdi_audit.clustering import ClusterState
-    from fdi_audit.clustering.ddc import BATCH, PendingPattern
+    from fdi_audit.stage2 import ClusterState
+    from fdi_audit.stage2.ddc import BATCH, PendingPattern
 
     cov = 1e-2 * np.eye(4)
     for make, pending in ((DecisionDirectedClusterer, PendingPattern), (ReferenceClusterer, ddc_reference.PendingPattern)):
@@ -276,7 +276,7 @@ def test_excess_over_clusters_of_other_logs_equals_the_reference():
     """Q to clusters with no member from the pattern's log adds the excess of its covariance
     over each cluster's R0; equal to the reference's to rounding, also where the excess has
     zero eigenvalues (a cluster whose R0 is the pattern's covariance)."""
-    from fdi_audit.clustering import ClusterState
+    from fdi_audit.stage2 import ClusterState
 
     rng = np.random.default_rng(8)
     covs = random_covariances(rng, 40) + 1e-3 * np.eye(4)
@@ -301,7 +301,7 @@ def test_the_floor_equals_numpys_to_the_rounding_of_the_metric(low):
     backward-stable computation of either kind), and exactly (M + M') / 2 when no eigenvalue
     is raised."""
     from ddc_reference import apply_floor as reference_floor
-    from fdi_audit.clustering import apply_floor
+    from fdi_audit.stage2 import apply_floor
 
     rng = np.random.default_rng(int(10 * low) + 3)
     raised = 0
@@ -324,7 +324,7 @@ def test_the_floor_equals_numpys_to_the_rounding_of_the_metric(low):
 
 def test_the_extension_checks_every_length_and_type():
     """A wrong array is a ValueError, never a read or write out of bounds."""
-    from fdi_audit.clustering import _ddc
+    from fdi_audit.stage2 import _ddc
 
     d, f = 3, np.zeros
     ok = (f((2, 3)), f((2, 3, 3)), f((4, 3)), f((4, 3, 3)), f((4, 3, 3)), f((2, 4), bool), f((2, 4)))

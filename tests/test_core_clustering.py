@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from fdi_audit.clustering import DecisionDirectedClusterer, apply_floor
+from fdi_audit.stage2 import DecisionDirectedClusterer, apply_floor
 from fdi_audit.config import ClusteringConfig
 
 

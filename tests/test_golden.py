@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fdi_audit.clustering import DecisionDirectedClusterer
+from fdi_audit.stage2 import DecisionDirectedClusterer
 from fdi_audit.config import load_config
 from fdi_audit.stage1 import run_stage1
 from fdi_audit.stage2 import classify

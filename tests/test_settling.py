@@ -14,7 +14,7 @@ from fdi_audit.analysis import one_pass
 from fdi_audit.analysis import PieceStage1, Selectors, analyze
 from fdi_audit.config import load_config
 from fdi_audit.analysis import AnalysisResult, LogResult
-from fdi_audit.clustering import DecisionDirectedClusterer
+from fdi_audit.stage2 import DecisionDirectedClusterer
 from fdi_audit.errors import RegistryError
 from fdi_audit.logs import csv_source, write_csv
 from fdi_audit.stage1 import run_stage1, traced_stage1

@@ -9,8 +9,8 @@ import numpy as np
 from sqlalchemy import select
 
 from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log
-from fdi_audit.clustering import DecisionDirectedClusterer
-from fdi_audit.clustering.ddc import PendingPattern
+from fdi_audit.stage2 import DecisionDirectedClusterer
+from fdi_audit.stage2.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
 from fdi_audit.registry import repository as repo

@@ -14,7 +14,7 @@ import numpy as np
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
-from fdi_audit.clustering import ClusterState, apply_floor
+from fdi_audit.stage2 import ClusterState, apply_floor
 from fdi_audit.config import Config, ModelConfig
 from fdi_audit.errors import RegistryError
 from fdi_audit.stage2 import Segment

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from fdi_audit.clustering import ClusterState
+from fdi_audit.stage2 import ClusterState
 from fdi_audit.config import Config
 from fdi_audit.logs.timeline import seconds_of
 from fdi_audit.stage1 import (Stretch, ZoneTracker, default_every, excitation_monitor, finish_stage1, min_samples,

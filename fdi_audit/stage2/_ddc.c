@@ -1,4 +1,4 @@
-/* fdi_audit.clustering._ddc: the d x d linear algebra of decision-directed clustering
+/* fdi_audit.stage2._ddc: the d x d linear algebra of decision-directed clustering
    (ddc.py, paper eq. 8-11) as a CPython extension, built when the package is installed
    (hatch_build.py). numpy.linalg costs some microseconds of call overhead per small matrix,
    several calls per pattern; here a pattern's distances or a join are one call.

@@ -17,8 +17,8 @@ from typing import Hashable
 import numpy as np
 from fdi_audit.stage1.quantiles import chi2_isf
 
-from fdi_audit.clustering import _ddc as K
-from fdi_audit.clustering.state import ClusterState
+import fdi_audit.stage2._ddc as K
+from fdi_audit.stage2.state import ClusterState
 from fdi_audit.config import ClusteringConfig
 
 

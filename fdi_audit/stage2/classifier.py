@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fdi_audit.clustering import Decision, DecisionDirectedClusterer
+from fdi_audit.stage2.ddc import Decision, DecisionDirectedClusterer
 from fdi_audit.errors import LogDataError
 
 #: a window estimate with zero covariance: no residual at all, which no recorded log has
