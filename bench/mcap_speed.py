@@ -11,7 +11,7 @@ std_msgs/msg/Float64 (CDR, checked to equal mcap_ros2's encoding) or JSON {"data
 samples are bench/speed.py's tiled servo log. Files are kept in --dir and reused.
 
 Measured, per format:
-- the bulk path alone (``mcap_bulk.collect_bulk``), then ``read_mcap`` whole (bulk walk +
+- the bulk path alone (``mcap_walk.collect``), then ``read_mcap`` whole (bulk walk +
   sorting, alignment of the two topics, sha256), in a process whose MCAP modules are loaded;
 - on a --compare-pairs prefix log: the message-by-message path and the stock mcap reader
   (``iter_decoded_messages``, the same fields);
@@ -42,14 +42,21 @@ from speed import make_log  # noqa: E402
 
 CDR_HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
 #: prints the process's peak RSS (VmHWM: ru_maxrss of a child started by fork + exec can be
-#: its parent's) and CPU time (user + system, all threads) on stderr at exit
-_USAGE = ("import atexit, resource, sys\n"
+#: its parent's) and CPU time (user + system, all threads) on stderr at exit (the CLI ends
+#: with os._exit, which skips atexit: it is wrapped)
+_USAGE = ("import atexit, os, resource, sys\n"
           "def _usage():\n"
           "    r = resource.getrusage(resource.RUSAGE_SELF)\n"
           "    hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
           "    print('peak-rss-kb', (hwm or [r.ru_maxrss])[0], 'cpu-s', r.ru_utime + r.ru_stime,\n"
           "          file=sys.stderr)\n"
-          "atexit.register(_usage)\n")
+          "atexit.register(_usage)\n"
+          "_exit = os._exit\n"
+          "def _exit_after_usage(code):\n"
+          "    sys.stdout.flush()\n"
+          "    _usage()\n"
+          "    _exit(code)\n"
+          "os._exit = _exit_after_usage\n")
 _CLI = "import runpy; sys.argv[0] = 'fdi-audit'; runpy.run_module('fdi_audit', run_name='__main__')"
 #: runs the CLI (argv after -c)
 _RSS_WRAPPER = _USAGE + _CLI
@@ -115,14 +122,14 @@ def log_file(directory: Path, kind: str, pairs: int, y_lag_ns: int = 0) -> Path:
 
 
 def read_rates(path: Path, pairs: int) -> dict:
-    from fdi_audit.logs.mcap_bulk import collect_bulk
+    from fdi_audit.logs.mcap_file import ScanState
     from fdi_audit.logs.mcap_reader import _Collector, read_mcap
-    from fdi_audit.logs.mcap_scan import ScanState
+    from fdi_audit.logs.mcap_walk import collect
     size = path.stat().st_size
     c = _Collector(path.name, ScanState(size), [], "/u:data", "/y:data", "t", 1.0)
     t = time.perf_counter()
     with open(path, "rb") as f:
-        stats = collect_bulk(f, size, c)
+        stats = collect(f, size, c)
     walk = time.perf_counter() - t
     del c
     t = time.perf_counter()

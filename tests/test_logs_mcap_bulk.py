@@ -1,4 +1,4 @@
-"""The bulk MCAP path (mcap_bulk) against the stock mcap reader and against the message-by-
+"""The bulk MCAP path (mcap_walk) against the stock mcap reader and against the message-by-
 message path, on every layout the mcap writers produce: chunked or not, zstd / lz4 / none,
 with or without summary and message indexes, CDR alignment padding, skipped records,
 out-of-order chunks, interleaved channels; JSON numbers against json.loads; fallbacks."""
@@ -20,9 +20,9 @@ from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer as Ros2Writer
 
 from fdi_audit.errors import FdiAuditError
-from fdi_audit.logs.mcap_bulk import collect_bulk
+from fdi_audit.logs.mcap_walk import collect as collect_bulk
 from fdi_audit.logs.mcap_reader import _Collector, _read
-from fdi_audit.logs.mcap_scan import ScanState
+from fdi_audit.logs.mcap_file import ScanState
 
 from test_logs_mcap import COMPRESSIONS, JOINT_STATE, write_proto
 
@@ -315,7 +315,7 @@ def test_json_numbers_are_json_loads_floats(numbers):
     from mcap.records import Channel
     msgs = [f'{{"k": [1, "x\\"9"], "v": {t}}}'.encode() for t in ["1.5"] + numbers]
     ch = Channel(id=1, topic="/j", message_encoding="json", metadata={}, schema_id=0)
-    layout, tapped = layout_of(ch, None, msgs[0])
+    layout, tapped = layout_of(ch, None, msgs[0], None)
     buf = np.frombuffer(b"".join(msgs), dtype=np.uint8)
     ends = np.cumsum([len(m) for m in msgs])
     starts = ends - [len(m) for m in msgs]
@@ -356,7 +356,7 @@ def test_json_floats_are_float_of_the_text():
     assert len(texts) > 30_000
     msgs = [f'{{"v": {t}}}'.encode() for t in ["1.5"] + texts]
     ch = Channel(id=1, topic="/j", message_encoding="json", metadata={}, schema_id=0)
-    layout, tapped = layout_of(ch, None, msgs[0])
+    layout, tapped = layout_of(ch, None, msgs[0], None)
     ends = np.cumsum([len(m) for m in msgs])
     got = layout.extract(b"".join(msgs), ends - [len(m) for m in msgs], ends, [tapped["v"].place])
     want = np.array([1.5] + [float(t) for t in texts])
@@ -367,7 +367,7 @@ def test_the_c_loops_refuse_arguments_that_do_not_fit():
     """A range, offset, position or token outside its buffer is a ValueError naming it,
     never a read or write out of bounds."""
     from fdi_audit.logs import _mcap as K
-    from fdi_audit.logs.mcap_layout import POW5
+    from fdi_audit.logs.mcap_layout import pow5
     buf, i8 = bytes(64), lambda *v: np.array(v, dtype=np.int64)
     out = np.zeros((6, 4), dtype=np.int64)
     calls = {
@@ -381,21 +381,21 @@ def test_the_c_loops_refuse_arguments_that_do_not_fit():
         "fewer than 1": lambda: K.first_mismatch(buf, i8(0), i8(), 10, i8(), np.zeros(0, np.uint8)),
         "field lies outside": lambda: K.gather(buf, i8(60), 2, np.zeros((1, 4), np.uint8)),
         "message lies outside": lambda: K.json_template(buf, 0, 65, np.zeros(65, np.uint8),
-                                                        np.zeros(65, np.int64), POW5),
+                                                        np.zeros(65, np.int64), pow5()),
         "pow5": lambda: K.json_template(buf, 0, 1, np.zeros(1, np.uint8), np.zeros(1, np.int64),
-                                        POW5[:10]),
+                                        pow5()[:10]),
         "want names a token": lambda: K.json_match(b"[1]", i8(0), i8(3), b"[]", i8(1), i8(1),
-                                                   *(np.zeros((1, 1), t) for t in "qQq"), POW5),
+                                                   *(np.zeros((1, 1), t) for t in "qQq"), pow5()),
     }
     for what, call in calls.items():
         with pytest.raises(ValueError, match=what):
             call()
-    assert K.walk_records(buf, 0, True, out) == (4, 36)  # records of 0 bytes, 4 fill ``out``
+    assert K.walk_records(buf, 0, True, out) == (4, 36, 0)  # records of 0 bytes, 4 fill ``out``
     short = bytes([K.OP_MESSAGE]) + (10).to_bytes(8, "little") + bytes(10)
-    assert K.walk_records(short, 0, False, out) == (K.MALFORMED, 0)
-    assert K.walk_records(short[:-1], 0, False, out) == (0, 0)  # runs past a block: stops
+    assert K.walk_records(short, 0, False, out) == (0, 0, 1)  # malformed
+    assert K.walk_records(short[:-1], 0, False, out) == (0, 0, 0)  # runs past a block: stops
     assert K.json_match(b"[12]", i8(0), i8(4), b"[]", i8(1), i8(0),
-                        *(np.zeros((1, 1), t) for t in "qQq"), POW5) == -1
+                        *(np.zeros((1, 1), t) for t in "qQq"), pow5()) == -1
 
 
 def test_the_c_loops_release_their_buffers():
@@ -404,7 +404,7 @@ def test_the_c_loops_release_their_buffers():
     (1 M message pairs: 130 MB more RSS, growing with the log)."""
     import sys
     from fdi_audit.logs import _mcap as K
-    from fdi_audit.logs.mcap_layout import POW5
+    from fdi_audit.logs.mcap_layout import pow5
     i8 = lambda *v: np.array(v, dtype=np.int64)  # noqa: E731
     buf = bytes([K.OP_MESSAGE]) + (30).to_bytes(8, "little") + bytes(30)
     calls = [
@@ -414,12 +414,12 @@ def test_the_c_loops_release_their_buffers():
         (K.first_mismatch, buf, i8(31), i8(60), 8, i8(0), np.zeros(1, np.uint8)),
         (K.gather, buf, i8(31, 35), 0, np.zeros((2, 4), np.uint8)),
         (K.gather, buf, i8(60), 2, np.zeros((1, 4), np.uint8)),
-        (K.json_template, b"[1]", 0, 3, np.zeros(3, np.uint8), np.zeros(3, np.int64), POW5),
-        (K.json_template, buf, 0, 65, np.zeros(65, np.uint8), np.zeros(65, np.int64), POW5),
+        (K.json_template, b"[1]", 0, 3, np.zeros(3, np.uint8), np.zeros(3, np.int64), pow5()),
+        (K.json_template, buf, 0, 65, np.zeros(65, np.uint8), np.zeros(65, np.int64), pow5()),
         (K.json_match, b"[12]", i8(0), i8(4), b"[]", i8(1), i8(0),
-         *(np.zeros((1, 1), t) for t in "qQq"), POW5),
+         *(np.zeros((1, 1), t) for t in "qQq"), pow5()),
         (K.json_match, b"[1]", i8(0), i8(3), b"[]", i8(1), i8(1),
-         *(np.zeros((1, 1), t) for t in "qQq"), POW5),
+         *(np.zeros((1, 1), t) for t in "qQq"), pow5()),
     ]
     for f, *args in calls:
         before = [sys.getrefcount(a) for a in args]
@@ -444,7 +444,7 @@ def test_an_mcap_extension_older_than_its_source_is_not_used(tmp_path):
     if not (here / "logs" / "_mcap.c").is_file():
         pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
     shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
-    code = "import fdi_audit.logs.mcap_bulk"
+    code = "import fdi_audit.logs.mcap_walk"
     ok = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
     with open(tmp_path / "fdi_audit" / "logs" / "_mcap.c", "a") as f:

@@ -1,7 +1,7 @@
 """The MCAP project's 416 conformance files (``shared/mcap-conformance``, a sibling of the
 checkout: see its README) through every MCAP read path of fdi-audit: the inspect path
-(``inspect_log``), the message-by-message scan (``mcap_scan.scan``), the bulk walk
-(``mcap_bulk.collect_bulk``) and the whole reader (``read_mcap`` in bulk and one by one,
+(``inspect_log``), the message-by-message scan (``mcap_walk.scan``), the bulk walk
+(``mcap_walk.collect``) and the whole reader (``read_mcap`` in bulk and one by one,
 ``stream_log``). Each must yield, per channel, the messages the file's ``.json`` lists
 (sequence, log and publish time, payload, in file order), without a crash, a hang or an
 exception that is not ours. Skipped when the folder is absent (a user's machine).
@@ -24,9 +24,10 @@ import pytest
 
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs import inspect_log, stream_log
-from fdi_audit.logs.mcap_bulk import collect_bulk
+from fdi_audit.logs.mcap_walk import collect as collect_bulk
 from fdi_audit.logs.mcap_reader import _Collector, read_mcap
-from fdi_audit.logs.mcap_scan import ScanState, scan
+from fdi_audit.logs.mcap_file import ScanState
+from fdi_audit.logs.mcap_walk import scan
 from fdi_audit.logs.stream_align import NullSink
 
 CORPUS = Path(__file__).resolve().parents[2] / "shared" / "mcap-conformance"
@@ -277,8 +278,8 @@ def _ids(files):
 def test_every_read_path_yields_the_messages(source, files):
     """Per channel the messages of the .json, on each path; ours the only errors."""
     path, want = real_file(source, files), expected(source)
-    assert _scanned(path) == want, "mcap_scan.scan"
-    assert _bulk(path) == want, "mcap_bulk.collect_bulk"
+    assert _scanned(path) == want, "mcap_walk.scan"
+    assert _bulk(path) == want, "mcap_walk.collect"
     assert _inspected(path) == {t: (len(m), min(r[1] for r in m) / 1e9,
                                     max(r[1] for r in m) / 1e9) for t, m in want.items()}
     for how in ("bulk", "single", "stream"):
@@ -290,7 +291,7 @@ def _scanned(path: Path) -> dict[str, list[tuple]]:
     size = os.path.getsize(path)
     state, warnings = ScanState(size), []
     with open(path, "rb") as f:
-        for ch, msg in scan(f, size, None, warnings, state, path.name):
+        for ch, msg in scan(f, size, warnings, state, path.name):
             got.setdefault(ch.topic, []).append(_row(msg))
     assert state.complete and not warnings, warnings
     return got

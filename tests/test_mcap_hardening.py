@@ -28,7 +28,7 @@ from typer.testing import CliRunner
 from fdi_audit.cli import app
 from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError
 from fdi_audit.logs import inspect_log, read_log, stream_log
-from fdi_audit.logs import mcap_bulk, mcap_scan
+from fdi_audit.logs import mcap_file as file_mod, mcap_walk
 from fdi_audit.logs.mcap_reader import read_mcap
 from fdi_audit.logs.stream_align import NullSink
 from fdi_audit.sim import parse_schedule, simulate
@@ -114,9 +114,9 @@ def test_defect_2_bomb_is_refused_before_it_is_decompressed(tmp_path, compressio
 def test_defect_2_budget_also_holds_chunk_by_chunk(tmp_path, monkeypatch):
     """Defect 2: past the records the up-front survey looks at, every chunk still counts
     against the budget before it is decompressed (a 1 MiB floor: refused at chunk 5)."""
-    monkeypatch.setattr(mcap_scan, "BUDGET_FLOOR", MIB, raising=False)
+    monkeypatch.setattr(file_mod, "BUDGET_FLOOR", MIB, raising=False)
     from fdi_audit.logs import inspect as inspect_mod, mcap_reader
-    for module in (mcap_scan, inspect_mod, mcap_reader):
+    for module in (file_mod, inspect_mod, mcap_reader):
         monkeypatch.setattr(module, "survey", lambda f, size, source, records_max=0: 0,
                             raising=False)
     p = mcap_file(tmp_path / "bomb.mcap", *[chunk_record(tiny_messages(MIB // 4))] * 20)
@@ -163,8 +163,8 @@ def test_defect_2_large_chunk_is_read_in_pieces(tmp_path, monkeypatch, compressi
     """Defect 2: a chunk was decompressed whole and all its records built at once (the bulk
     path: 48 bytes of arrays per 9 bytes of chunk); now every path holds a few pieces (the
     bulk path: blocks, for chunks over BULK_CHUNK, here 2 MiB), and reads the same samples."""
-    monkeypatch.setattr(mcap_bulk, "BULK_CHUNK", 2 * MIB, raising=False)
-    monkeypatch.setattr(mcap_bulk, "BLOCK", MIB, raising=False)
+    monkeypatch.setattr(mcap_walk, "BULK_CHUNK", 2 * MIB, raising=False)
+    monkeypatch.setattr(mcap_walk, "BLOCK", MIB, raising=False)
     p = _big_chunk_file(tmp_path, compression)
     read_mcap(small_log(tmp_path), bulk=True)  # the modules of the bulk path, loaded untraced
     limits = {"inspect": 6 * MIB, "single": 6 * MIB, "bulk": 12 * MIB}
@@ -202,10 +202,11 @@ def test_defect_2_records_across_pieces_and_blocks_read_alike(tmp_path, monkeypa
     p = tmp_path / "a.mcap"
     p.write_bytes(f.getvalue())
     whole = read_mcap(p, bulk=False)
-    monkeypatch.setattr(mcap_scan, "PIECE", 4099, raising=False)
-    monkeypatch.setattr(mcap_bulk, "BULK_CHUNK", 10_000, raising=False)
-    monkeypatch.setattr(mcap_bulk, "BLOCK", 7001, raising=False)
-    monkeypatch.setattr(mcap_bulk, "WINDOW", 97, raising=False)
+    monkeypatch.setattr(file_mod, "PIECE", 4099, raising=False)
+    monkeypatch.setattr(mcap_walk, "PIECE", 4099, raising=False)
+    monkeypatch.setattr(mcap_walk, "BULK_CHUNK", 10_000, raising=False)
+    monkeypatch.setattr(mcap_walk, "BLOCK", 7001, raising=False)
+    monkeypatch.setattr(mcap_walk, "WINDOW", 97, raising=False)
     for bulk in (False, True):
         log = read_mcap(p, bulk=bulk)
         assert log.u.tobytes() == whole.u.tobytes() and log.y.tobytes() == whole.y.tobytes()
@@ -215,10 +216,10 @@ def test_defect_2_records_across_pieces_and_blocks_read_alike(tmp_path, monkeypa
 def test_defect_2_payload_over_the_limit_is_not_read(tmp_path, monkeypatch):
     """Defect 2: a message payload over MAX_PAYLOAD is never read into memory: on a selected
     topic that is a clear error, on another topic the topic is left out."""
-    monkeypatch.setattr(mcap_scan, "MAX_PAYLOAD", 1000, raising=False)
+    monkeypatch.setattr(file_mod, "MAX_PAYLOAD", 1000, raising=False)
     from fdi_audit.logs import mcap_reader
     monkeypatch.setattr(mcap_reader, "MAX_PAYLOAD", 1000, raising=False)
-    monkeypatch.setattr(mcap_bulk, "MAX_PAYLOAD", 1000, raising=False)
+    monkeypatch.setattr(mcap_walk, "MAX_PAYLOAD", 1000, raising=False)
     f = io.BytesIO()
     w = Writer(f, chunk_size=4096)
     w.start()

@@ -1,4 +1,4 @@
-/* fdi_audit.logs._mcap: the loops of the bulk MCAP path (mcap_bulk, mcap_layout), built when
+/* fdi_audit.logs._mcap: the loops of the MCAP walk (mcap_walk, mcap_layout), built when
    the package is installed (hatch_build.py).
 
    walk_records finds the records of a decompressed chunk; first_mismatch and gather check and
@@ -20,7 +20,7 @@
 typedef int64_t i64;
 typedef uint64_t u64;
 
-enum { OP_SCHEMA = 3, OP_CHANNEL = 4, OP_MESSAGE = 5, MALFORMED = -1 };
+enum { OP_SCHEMA = 3, OP_CHANNEL = 4, OP_MESSAGE = 5 };
 enum { INT = 0, FLOAT = 1, UNSUPPORTED = 2 };  /* kind of a JSON number token */
 enum { MAX_DIGITS = 19, MAX_INT_DIGITS = 18, MAX_EXP_DIGITS = 4, Q_MIN = -342, Q_MAX = 308 };
 #define NPOW5 (Q_MAX - Q_MIN + 1)
@@ -102,39 +102,32 @@ static PyObject *py_walk_records(PyObject *self, PyObject *args) {
         return release(&a, NULL);
     }
     i64 *op = out, *cid = out + m, *log = out + 2 * m, *pub = out + 3 * m, *start = out + 4 * m,
-        *end = out + 5 * m, k = 0, at = pos;
+        *end = out + 5 * m, k = 0;
+    int bad = 0;
     Py_BEGIN_ALLOW_THREADS
     while (pos < n && k < m) {
-        at = pos;
-        if (n - pos < 9) {
-            k = last ? MALFORMED : k;
+        u64 length = n - pos >= 9 ? le64(buf + pos + 1) : 0;
+        if (n - pos < 9 || length > (u64)(n - pos - 9)) {
+            bad = last;
             break;
         }
-        u64 length = le64(buf + pos + 1);
-        if (length > (u64)(n - pos - 9)) {
-            k = last ? MALFORMED : k;
-            break;
-        }
-        op[k] = buf[pos];
-        pos += 9;
-        i64 stop = pos + (i64)length;
-        start[k] = pos, end[k] = stop, cid[k] = -1, log[k] = pub[k] = 0;
+        i64 body = pos + 9, stop = body + (i64)length;
+        op[k] = buf[pos], start[k] = body, end[k] = stop, cid[k] = -1, log[k] = pub[k] = 0;
         if (op[k] == OP_MESSAGE) {
-            if (stop - pos < 22) {
-                k = MALFORMED;
+            if (length < 22) {
+                bad = 1;
                 break;
             }
-            cid[k] = buf[pos] | (i64)buf[pos + 1] << 8;
-            log[k] = (i64)le64(buf + pos + 6);
-            pub[k] = (i64)le64(buf + pos + 14);
-            start[k] = pos + 22;
+            cid[k] = buf[body] | (i64)buf[body + 1] << 8;
+            log[k] = (i64)le64(buf + body + 6);
+            pub[k] = (i64)le64(buf + body + 14);
+            start[k] = body + 22;
         }
         k++;
         pos = stop;
-        at = pos;
     }
     Py_END_ALLOW_THREADS
-    return release(&a, Py_BuildValue("(Ln)", (long long)k, (Py_ssize_t)at));
+    return release(&a, Py_BuildValue("(Lni)", (long long)k, pos, bad));
 }
 
 /* ---- CDR ------------------------------------------------------------------------------ */
@@ -427,13 +420,13 @@ static PyObject *py_json_match(PyObject *self, PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"walk_records", py_walk_records, METH_VARARGS,
-     "walk_records(buf, pos, last, out) -> (records, next pos)\n\n"
+     "walk_records(buf, pos, last, out) -> (records, next pos, malformed)\n\n"
      "The records of chunk bytes buf from byte pos on, into out (int64, shape (6, m): at most m\n"
      "records; rows opcode, channel id (-1: not a message), log_time and publish_time (uint64\n"
      "bits), start, end of the body (of the payload for messages)). Returns (record count, byte\n"
-     "where the next record starts). A record that does not end inside buf: MALFORMED (-1) if\n"
-     "buf is the last part of its chunk, else the walk stops before it; MALFORMED too for a\n"
-     "message shorter than its header."},
+     "where the next record starts, 1 if that record is malformed else 0). A record that does\n"
+     "not end inside buf is malformed if buf is the last part of its chunk, else the walk stops\n"
+     "before it; a message shorter than its header is malformed."},
     {"first_mismatch", py_first_mismatch, METH_VARARGS,
      "first_mismatch(buf, start, end, size, positions, expected) -> int\n\n"
      "Index of the first payload whose length is not size or whose bytes at positions (offsets\n"
@@ -463,7 +456,7 @@ PyMODINIT_FUNC PyInit__mcap(void) {
     if (m == NULL) return NULL;
     static const struct { const char *name; long value; } constants[] = {
         {"OP_SCHEMA", OP_SCHEMA}, {"OP_CHANNEL", OP_CHANNEL}, {"OP_MESSAGE", OP_MESSAGE},
-        {"MALFORMED", MALFORMED}, {"INT", INT}, {"FLOAT", FLOAT}, {"Q_MIN", Q_MIN}, {"Q_MAX", Q_MAX},
+        {"INT", INT}, {"FLOAT", FLOAT}, {"Q_MIN", Q_MIN}, {"Q_MAX", Q_MAX},
     };
     for (size_t i = 0; i < sizeof constants / sizeof constants[0]; i++)
         if (PyModule_AddIntConstant(m, constants[i].name, constants[i].value) < 0) {

@@ -21,7 +21,8 @@ from fdi_audit.logs.csv_source import MAX_LINE, split_cells, is_number, read_hea
 from fdi_audit.logs.data import one_line, open_log_file
 from fdi_audit.logs.fields import numeric_paths
 from fdi_audit.logs.mcap_decode import Decoders
-from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, ScanState, scan, survey
+from fdi_audit.logs.mcap_file import CORRUPT, MAX_PAYLOAD, ScanState, survey
+from fdi_audit.logs.mcap_walk import scan
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 TIME_NAMES = ("t", "time", "timestamp", "stamp")
@@ -47,13 +48,8 @@ def _mcap(p: Path) -> dict:
         size = os.fstat(f.fileno()).st_size
         survey(f, size, p.name)
         state = ScanState(size)
-
-        def want(cid: int) -> bool:  # the payload of a topic's first message only
-            ch = state.channel(cid)
-            return ch is not None and ch.topic not in chans
-
         try:
-            for ch, msg in scan(f, size, None, warnings, state, p.name, want):
+            for ch, msg in scan(f, size, warnings, state, p.name):
                 c = chans.get(ch.topic)
                 if c is None:
                     c = chans[ch.topic] = _channel(ch, state.schema_of(ch), msg, decoders)

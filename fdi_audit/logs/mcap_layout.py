@@ -1,13 +1,15 @@
 """Where the numbers sit in the messages of one channel, learnt from its first message.
 
-``layout_of(channel, schema, data)`` decodes the first message once more with *tapped*
-numbers: every number is an ``ITok`` / ``FTok`` (an int / float that also knows its place),
+``layout_of(channel, schema, data, decoders)`` decodes the first message once more with
+*tapped* numbers: every number is an ``ITok`` / ``FTok`` (an int / float that also knows its place),
 so a selector resolved on it (``fields.resolve``) names the place of the selected number.
 
 - ROS 2 CDR: the place is (byte offset, numpy dtype). Every byte of the first payload that
   is not a number stored in the message (the encapsulation header, string and sequence
   lengths, strings, padding) is layout: a later payload of the same length with the same
-  layout bytes is read by the decoder through exactly the same offsets.
+  layout bytes is read by the decoder through exactly the same offsets. The payload is read
+  by our own walk of the ros2msg definitions (``_Cdr``), used only if it gives the message
+  the ROS 2 decoder gives (``_same``).
 - JSON: the place is the index of the number token. A later message with the same bytes
   outside its number tokens (``_mcap.json_template``) parses to the same structure; its
   numbers are converted as json.loads does: ints exactly, floats correctly rounded (the
@@ -18,16 +20,19 @@ those channels are decoded message by message."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import io
 import json
+import re
+import struct
+from types import SimpleNamespace
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from fdi_audit.logs import _mcap as K
-from fdi_audit.logs.mcap_decode import MAX_JSON, quiet
+from fdi_audit.logs.mcap_decode import MAX_JSON
 
 _SOURCE = Path(K.__file__).with_name("_mcap.c")
 if _SOURCE.is_file() and hashlib.sha256(_SOURCE.read_bytes()).hexdigest() != K.SOURCE_SHA256:
@@ -35,32 +40,23 @@ if _SOURCE.is_file() and hashlib.sha256(_SOURCE.read_bytes()).hexdigest() != K.S
                       "rebuild it (pip install -e . in a source tree)")
 
 
-def _pow5_table() -> np.ndarray:
+@functools.cache
+def pow5() -> np.ndarray:
     """The 128-bit truncated powers of five 5**q, q = Q_MIN..Q_MAX, as Eisel-Lemire needs
-    them: high uint64 words, then low words, shape (2 * (Q_MAX - Q_MIN + 1),)."""
+    them: high uint64 words, then low words, shape (2 * (Q_MAX - Q_MIN + 1),). Made when a
+    JSON layout first needs it."""
     hi, lo = [], []
     for q in range(K.Q_MIN, K.Q_MAX + 1):
         if q < 0:
             p5 = 5 ** -q
             z = p5.bit_length()  # 2**z > p5 (no power of five is a power of two)
-            if q >= -27:
-                c = 2 ** (z + 127) // p5 + 1
-            else:
-                c = 2 ** (2 * z + 128) // p5 + 1
-                while c >= 1 << 128:
-                    c //= 2
+            c = 2 ** (z + 127) // p5 + 1 if q >= -27 else 2 ** (2 * z + 128) // p5 + 1
         else:
             c = 5 ** q
-            while c < 1 << 127:
-                c *= 2
-            while c >= 1 << 128:
-                c //= 2
+        c = c << (128 - c.bit_length()) if c.bit_length() < 128 else c >> (c.bit_length() - 128)
         hi.append(c >> 64)
         lo.append(c & (2**64 - 1))
     return np.array(hi + lo, dtype=np.uint64)
-
-
-POW5 = _pow5_table()
 
 
 class ITok(int):
@@ -120,7 +116,7 @@ class JsonLayout:
         kind = np.empty((n, w), dtype=np.int64)
         want = np.array(places, dtype=np.int64)
         if K.json_match(buf, start, end, self.template, self.slots, want, ival, fbits,
-                        kind, POW5) >= 0:
+                        kind, pow5()) >= 0:
             return None
         out = []
         for c in range(w):
@@ -130,15 +126,16 @@ class JsonLayout:
         return out
 
 
-def layout_of(channel, schema, data: bytes):
-    """(layout, tapped message) of the first message ``data`` of ``channel``, or None."""
+def layout_of(channel, schema, data: bytes, decoders):
+    """(layout, tapped message) of the first message ``data`` of ``channel``, or None;
+    ``decoders``: the ``mcap_decode.Decoders`` whose message a CDR layout must reproduce."""
     try:
         if channel.message_encoding == "json":
             return _json_layout(data)
         if channel.message_encoding == "cdr" and schema is not None \
                 and schema.encoding == "ros2msg":
-            with quiet(io.StringIO()):  # the schema parser prints what it does not like
-                return _cdr_layout(schema, data)
+            got = _cdr_layout(schema, data)
+            return got if _same(got[1], decoders.decode(channel, schema, data)) else None
     except Exception:  # noqa: BLE001 - no layout: the channel is decoded one by one
         return None
     return None
@@ -158,43 +155,96 @@ def _json_layout(data: bytes):
     tapped = json.loads(data, parse_int=number(int), parse_float=number(float))
     template = np.empty(len(data), dtype=np.uint8)
     slots = np.empty(len(data), dtype=np.int64)
-    nt, ns = K.json_template(data, 0, len(data), template, slots, POW5)
+    nt, ns = K.json_template(data, 0, len(data), template, slots, pow5())
     if ns != count[0]:
         return None
     return JsonLayout(template[:nt].copy(), slots[:ns].copy()), tapped
 
 
+_PRIMITIVE = {"byte": "u1", "char": "i1", "int8": "i1", "uint8": "u1", "int16": "i2",
+              "uint16": "u2", "int32": "i4", "uint32": "u4", "int64": "i8", "uint64": "u8",
+              "float32": "f4", "float64": "f8"}
+_STRUCT = {"i1": "b", "u1": "B", "i2": "h", "u2": "H", "i4": "i", "u4": "I", "i8": "q", "u8": "Q",
+           "f4": "f", "f8": "d"}
+_TIME = [("int32", "sec", None), ("uint32", "nanosec", None)]
+
+
+def _msgdefs(name: str, text: str) -> dict[str, list]:
+    """{message name (full and pkg/Name): [(type, field name, array), ...]} of a ros2msg
+    schema (its own definition, then those after "===" / "MSG: pkg/msg/Name" lines); array:
+    None, -1 (a sequence) or its fixed size."""
+    defs = {"builtin_interfaces/Time": _TIME, "builtin_interfaces/Duration": _TIME}
+    for section in re.split(r"^={3,}$", text, flags=re.MULTILINE):
+        m = re.search(r"^MSG:\s+(\S+)$", section, flags=re.MULTILINE)
+        if m:
+            name, section = m.group(1), section[:m.start()] + section[m.end():]
+        pkg, fields = name.split("/")[0], []
+        for line in section.splitlines():
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            ftype, rest = line.split(None, 1)
+            if "=" in rest:
+                continue  # a constant
+            array = None
+            if ftype.endswith("]"):
+                ftype, size = ftype[:-1].split("[")
+                array = int(size) if size and not size.startswith("<=") else -1
+            ftype = ftype.split("<=")[0]
+            if ftype not in _PRIMITIVE and ftype not in ("bool", "string"):
+                ftype = ftype if "/" in ftype else f"{pkg}/{ftype}"
+            fields.append((ftype, rest.split()[0], array))
+        defs[name] = defs[f"{pkg}/{name.split('/')[-1]}"] = fields
+    return defs
+
+
+class _Cdr:
+    """Reads a CDR payload as the ROS 2 decoder does, each number an ITok / FTok with its
+    place (byte offset, numpy dtype)."""
+
+    def __init__(self, data: bytes, defs: dict):
+        self.data, self.defs, self.at = data, defs, 4
+        self.order = "<" if data[1] & 1 else ">"
+
+    def number(self, code: str):
+        dt = np.dtype(self.order + code) if code[1] != "1" else np.dtype(code)
+        if dt.itemsize > 1:
+            self.at += -(self.at - 4) % dt.itemsize
+        place, self.at = (self.at, dt), self.at + dt.itemsize
+        return _tok(struct.unpack_from(self.order + _STRUCT[code], self.data, place[0])[0], place)
+
+    def string(self) -> str:
+        n = int(self.number("u4"))
+        text, self.at = self.data[self.at:self.at + max(n - 1, 0)], self.at + n
+        if len(text) < n - 1:
+            raise ValueError("string beyond the payload")
+        return text.decode("utf-8")
+
+    def one(self, ftype: str):
+        if ftype == "bool":
+            return self.number("u1") != 0
+        if ftype == "string":
+            return self.string()
+        if ftype in _PRIMITIVE:
+            return self.number(_PRIMITIVE[ftype])
+        fields = self.defs[ftype]
+        if not fields:
+            self.at += 1  # an empty message holds one uint8
+        return SimpleNamespace(**{name: self.field(t, a) for t, name, a in fields})
+
+    def field(self, ftype: str, array):
+        if array is None:
+            return self.one(ftype)
+        n = int(self.number("u4")) if array < 0 else array
+        if ftype in ("byte", "uint8"):
+            raw, self.at = self.data[self.at:self.at + n], self.at + n
+            return raw
+        return [self.one(ftype) for _ in range(n)]
+
+
 def _cdr_layout(schema, data: bytes):
-    from mcap_ros2 import _cdr
-    from mcap_ros2._dynamic import TimeDefinition, _for_each_msgdef, _read_complex_type
-
-    dtypes = {}
-    for name, size in (("int16", 2), ("uint16", 2), ("int32", 4), ("uint32", 4), ("int64", 8),
-                       ("uint64", 8), ("float32", 4), ("float64", 8)):
-        code = name[0] if name[0] in "uf" else "i"
-        for end, order in (("le", "<"), ("be", ">")):
-            dtypes[getattr(_cdr, f"unpack_{name}{end}")] = np.dtype(f"{order}{code}{size}")
-    dtypes[_cdr.unpack_int8], dtypes[_cdr.unpack_uint8] = np.dtype("i1"), np.dtype("u1")
-
-    class Tap(_cdr.CdrReader):
-        __slots__ = ()
-
-        def _unpack(self, fn, size):
-            if size > 1:
-                self._align(size)
-            value = fn(self.data, self.offset)[0]
-            place = (self.offset, dtypes[fn])
-            self.offset += size
-            return _tok(value, place)
-
-    msgdefs = {"builtin_interfaces/Time": TimeDefinition,
-               "builtin_interfaces/Duration": TimeDefinition}
-
-    def keep(name, short, msgdef):
-        msgdefs[name] = msgdefs[short] = msgdef
-
-    _for_each_msgdef(schema.name, schema.data.decode(), keep)
-    tapped = _read_complex_type(msgdefs[schema.name], msgdefs, Tap(data), {})
+    defs = _msgdefs(schema.name, schema.data.decode())
+    tapped = _Cdr(data, defs).one(schema.name)
     free = np.zeros(len(data), dtype=bool)
     for tok in _leaves(tapped):
         off, dt = tok.place
@@ -202,6 +252,22 @@ def _cdr_layout(schema, data: bytes):
     positions = np.flatnonzero(~free)
     expected = np.frombuffer(data, dtype=np.uint8)[positions].copy()
     return CdrLayout(len(data), positions, expected), tapped
+
+
+def _same(ours, theirs) -> bool:
+    """Whether tapped message ``ours`` holds what the decoder made of the same payload: the
+    same fields in the same order, lists as long, values equal (NaN too)."""
+    if isinstance(ours, SimpleNamespace):
+        names = list(vars(ours))
+        return names == list(getattr(type(theirs), "__slots__", ())) and all(
+            _same(getattr(ours, k), getattr(theirs, k)) for k in names)
+    if isinstance(ours, list):
+        return isinstance(theirs, list) and len(ours) == len(theirs) and all(
+            map(_same, ours, theirs))
+    kind = int if isinstance(ours, ITok) else float if isinstance(ours, FTok) else type(ours)
+    if type(theirs) is not kind:
+        return False
+    return ours == theirs or (ours != ours and theirs != theirs)
 
 
 def _leaves(obj):
@@ -213,8 +279,8 @@ def _leaves(obj):
             yield o
         elif isinstance(o, list):
             stack.extend(o)
-        elif hasattr(type(o), "__slots__") and not isinstance(o, (str, bytes)):
-            stack.extend(getattr(o, s, None) for s in type(o).__slots__)
+        elif isinstance(o, SimpleNamespace):
+            stack.extend(vars(o).values())
 
 
 def place_of(tok) -> object | None:

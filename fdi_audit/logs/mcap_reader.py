@@ -7,11 +7,10 @@ grid (``align``). Time base (``time_col``): ``"header"`` = the message's header.
 ``TOPIC:PATH`` read in ``time_unit``; the default ``"t"`` falls back to log_time when no
 such field exists. Each signal is put in time order; timestamps that restart (a
 multi-episode recording) split the log into episodes, one piece each (``mcap_time``).
-Files are read in one pass (``mcap_bulk``): whole chunks at a time where a channel's layout
+Files are read in one pass (``mcap_walk``): whole chunks at a time where a channel's layout
 allows it, message by message otherwise, with the same result; damaged files are salvaged as
-far as they can be read, as ``mcap_scan`` does. A file whose chunks decompress to more than
-its budget (a decompression bomb, ``mcap_scan.ScanState.budget``) is refused before it is
-decompressed.
+far as they can be read. A file whose chunks decompress to more than its budget (a
+decompression bomb, ``mcap_file.ScanState.budget``) is refused before it is decompressed.
 """
 
 from __future__ import annotations
@@ -27,9 +26,9 @@ from fdi_audit.logs.align import GAP_FACTOR, align
 from fdi_audit.logs.data import LogData, check_sample_time, listing, time_divisor
 from fdi_audit.logs.fields import (header_stamp_ns, is_number, numeric_paths, parse_selector,
                                    resolve)
-from fdi_audit.logs.mcap_bulk import collect_bulk
 from fdi_audit.logs.mcap_decode import Decoders
-from fdi_audit.logs.mcap_scan import CORRUPT, MAX_PAYLOAD, HashedFile, ScanState, scan, survey
+from fdi_audit.logs.mcap_file import CORRUPT, MAX_PAYLOAD, HashedFile, ScanState, survey
+from fdi_audit.logs.mcap_walk import collect
 from fdi_audit.logs.mcap_time import (Series, episodes, fix_hint, restart_warning,
                                       sorted_part)
 from fdi_audit.logs.validate import check_finite
@@ -88,8 +87,8 @@ def read_mcap(path: str | Path, *, time_col: str | None = "t", input_col: str = 
               output_col: str = "y", time_unit: str = "s",
               sample_time: float | None = None, bulk: bool | None = None) -> LogData:
     """Read an MCAP log; see the module docstring for selectors and time base. ``bulk``
-    False: every message one by one through ``mcap_scan.scan`` (the reference the bulk path
-    is tested against); True or None: the fixed-layout channels in bulk (``mcap_bulk``)."""
+    False: every message one by one (the reference the bulk path is tested against); True or
+    None: the fixed-layout channels in bulk (``mcap_walk``)."""
     return _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk)[0]
 
 
@@ -104,11 +103,7 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     with f:
         try:
             c = collector()
-            if bulk is False:
-                for ch, msg in scan(hashed, size, None, c.warnings, c.state, source, c.wants):
-                    c.message(ch, msg)
-            else:
-                stats = collect_bulk(hashed, size, c)
+            stats = collect(hashed, size, c, bulk is not False)
             fields, tdiv = c.finish()
             sha256 = hashed.hexdigest()
         except FdiAuditError:
@@ -123,14 +118,14 @@ def _read(path, time_col, input_col, output_col, time_unit, sample_time, bulk):
     name = {"field": f"time field {tsel.text if tsel else ''!r}", "header": "header.stamp"
             }.get(mode, mode) if tdiv != 1e9 or mode != "field" else "log_time"
     return _finish(path, c.sig_u, c.sig_y, tdiv, sample_time, c.warnings, source, name,
-                   c.state.damage, sha256), stats
+                   c.state.damage, sha256), None if bulk is False else stats
 
 
 def open_log(path: Path, time_col, input_col, output_col, time_unit, sample_time):
     """(open binary file, its size [bytes], a factory of fresh ``_Collector``s, the checked
     sample time, its extent: the larger of its size and what its chunks decompress to
     [bytes]) for the MCAP at ``path``; argument errors are raised before any I/O, a
-    decompression bomb (``mcap_scan.survey``) before anything is decompressed."""
+    decompression bomb (``mcap_file.survey``) before anything is decompressed."""
     divisor = time_divisor(time_unit)
     sample_time = check_sample_time(sample_time)
     for selector, flag in ((input_col, "--input"), (output_col, "--output")):
@@ -165,7 +160,7 @@ def _time_mode(time_col):
 
 class _Collector:
     """Fills the two signals message by message (``message``) in file order; the bulk path
-    (``mcap_bulk``) reads its state and extends the signals of proven channels directly."""
+    (``mcap_walk``) reads its state and extends the signals of proven channels directly."""
 
     def __init__(self, source, state, warnings, input_col, output_col, time_col, divisor):
         self.source, self.state, self.warnings = source, state, warnings
@@ -182,11 +177,6 @@ class _Collector:
     @property
     def sigs(self) -> tuple[_Signal, _Signal]:
         return self.sig_u, self.sig_y
-
-    def wants(self, cid: int) -> bool:
-        """Whether the payloads of channel id ``cid`` are needed (for ``scan``)."""
-        ch = self.state.channel(cid)
-        return ch is not None and ch.topic not in self.skip
 
     def message(self, ch, msg) -> None:
         """Decode message ``msg`` of channel ``ch`` and append what the signals select."""

@@ -1,6 +1,6 @@
 """Stream an MCAP log into a sink while it is read, in memory bounded by a few chunks.
 
-A background thread walks the file with the bulk path (``mcap_bulk.walk_steps``: C loops
+A background thread walks the file with the bulk path (``mcap_walk.walk_steps``: C loops
 without the GIL, zstd/lz4 release it too) and, after every chunk, takes the values
 the two signals collected (``_Signal.drain``). Each signal is put in time order with a lag
 of one chunk (``_Order``); blocks of (tu, u, ty, y), times in seconds since the first
@@ -29,9 +29,9 @@ import numpy as np
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs.data import LogData
 from fdi_audit.logs import mcap_reader
-from fdi_audit.logs.mcap_bulk import walk_steps
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
-from fdi_audit.logs.mcap_scan import CORRUPT, HashedFile
+from fdi_audit.logs.mcap_file import CORRUPT, HashedFile
+from fdi_audit.logs.mcap_walk import walk_steps
 from fdi_audit.logs.pair_align import stream_pair
 from fdi_audit.logs.shared_stream import (NotShared, Unusual, feed_log, log_of as _log, paired,
                                           prefetched, stream_shared)

@@ -1,16 +1,13 @@
-"""Linear, salvaging, bounded-memory scan of an MCAP file's records.
+"""An MCAP file below its records: the top-level records read front to back (``records``),
+chunks decompressed within bounds, the summary section, the file's sha256 from the bytes
+read (``HashedFile``), and what a walk saw and lost (``ScanState``, the damage lines). The
+walk itself (``mcap_walk``) never seeks backwards through the data, so a truncated file yields
+every message before the cut; a channel or schema whose record was lost with a skipped chunk
+is taken from the summary section, if the file has an intact one.
 
-``scan(f, size, topics, warnings, state, source)`` yields ``(channel, message)`` in file
-order. It never seeks backwards through the data, so a truncated file yields every message
-before the cut; a chunk that fails to decompress, fails its CRC or holds malformed records is
-skipped (from the malformed record on). Each loss appends one line to ``warnings`` and to
-``state.damage``. A channel or schema whose record was lost with a skipped chunk is taken from
-the summary section, if the file has an intact one.
-
-Bounds (decompression bombs): a chunk is decompressed ``PIECE`` bytes at a time and its
-records are handed on as they come, so memory does not grow with the chunk; a payload is
-only read when the caller wants it (``want``) and is at most ``MAX_PAYLOAD`` bytes. No
-record is longer than the file, no chunk decompresses to more than ``MAX_CHUNK`` bytes, or
+Bounds (decompression bombs): a chunk is decompressed ``PIECE`` bytes at a time; a payload
+is at most ``MAX_PAYLOAD`` bytes (a longer one is not read). No record is longer than the
+file, no chunk decompresses to more than ``MAX_CHUNK`` bytes, or
 (above 16 MiB) to ``MAX_RATIO`` times its compressed size, or to more than its declared
 size; and all chunks together may declare at most ``ScanState.budget`` bytes
 (``BUDGET_RATIO`` times the file size, at least ``BUDGET_FLOOR``), else ``Bomb`` is raised
@@ -25,7 +22,7 @@ import os
 import struct
 import zlib
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
+from typing import Iterator
 
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -43,7 +40,6 @@ BUDGET_RATIO = 32          #: all chunks may decompress to this many times the f
 BUDGET_FLOOR = 8 * 2**20   #: ... or to this many bytes, whichever is more
 MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")
-_MSG = struct.Struct("<HIQQ")
 _FOOTER = struct.Struct("<QQI")
 _DECLARED = struct.Struct("<QQQ")  # a chunk's message start / end time, uncompressed size
 _FOOTER_LEN = 9 + 20  # a footer record with its opcode and length
@@ -190,7 +186,7 @@ def decompress(chunk: Chunk) -> bytes:
     return data
 
 
-def _check_claim(chunk: Chunk) -> int:
+def check_claim(chunk: Chunk) -> int:
     n = chunk.uncompressed_size
     if n > MAX_CHUNK or (n > 16 * 2**20 and n > MAX_RATIO * len(chunk.data)):
         raise ValueError(f"chunk claims {n} uncompressed bytes from {len(chunk.data)}")
@@ -202,7 +198,7 @@ def _check_claim(chunk: Chunk) -> int:
 def inflate(chunk: Chunk) -> Iterator[bytes]:
     """The records bytes of ``chunk`` in pieces of at most ``PIECE`` bytes, exactly its
     declared size in all; raises when it decompresses to fewer or more bytes."""
-    n = _check_claim(chunk)
+    n = check_claim(chunk)
     if chunk.compression == "":
         pieces = (chunk.data[i:i + PIECE] for i in range(0, len(chunk.data), PIECE))
     elif chunk.compression == "zstd":
@@ -251,70 +247,6 @@ def _lz4(data: bytes) -> Iterator[bytes]:
             yield p
 
 
-class ChunkBytes:
-    """The records bytes of one chunk, read front to back without holding more than a piece
-    (plus the payload asked for): ``need`` / ``take`` / ``skip``; ``left`` bytes to come."""
-
-    def __init__(self, pieces: Iterator[bytes], size: int):
-        self.pieces, self.left = pieces, size
-        self.buf, self.pos = b"", 0
-
-    def need(self, n: int) -> None:
-        """Make ``n`` (<= left) bytes available contiguously at ``buf[pos:]``."""
-        have = len(self.buf) - self.pos
-        if have >= n:
-            return
-        parts = [self.buf[self.pos:]]
-        while have < n:
-            p = next(self.pieces, b"")
-            if not p:
-                raise ValueError("chunk ends early")
-            parts.append(p)
-            have += len(p)
-        self.buf, self.pos = b"".join(parts), 0
-
-    def take(self, n: int) -> bytes:
-        """The next ``n`` (<= left) bytes."""
-        self.need(n)
-        out = self.buf[self.pos:self.pos + n]
-        self.advance(n)
-        return out
-
-    def advance(self, n: int) -> None:
-        """Pass ``n`` bytes that ``need`` made available."""
-        self.pos += n
-        self.left -= n
-
-    def skip(self, n: int) -> None:
-        """Pass the next ``n`` (<= left) bytes without keeping them."""
-        self.left -= n
-        while n:
-            have = len(self.buf) - self.pos
-            if have >= n:
-                self.pos += n
-                return
-            n -= have
-            self.buf, self.pos = next(self.pieces, b""), 0
-            if not self.buf:
-                raise ValueError("chunk ends early")
-
-    def close(self) -> None:
-        """Check that nothing follows the declared size (the size and CRC checks of the
-        piece generator run here)."""
-        for p in self.pieces:
-            if p:
-                raise ValueError("chunk decompresses beyond its declared size")
-
-
-def open_chunk(chunk: Chunk) -> ChunkBytes:
-    """The verified records bytes of ``chunk``: decompressed whole up to ``PIECE`` bytes,
-    else as ``verified_pieces``."""
-    n = _check_claim(chunk)
-    if n <= PIECE:
-        return ChunkBytes(iter([decompress(chunk)]), n)
-    return ChunkBytes(verified_pieces(chunk), n)
-
-
 def verified_pieces(chunk: Chunk) -> Iterator[bytes]:
     """The records bytes of ``chunk`` in pieces (``inflate``); a chunk with a CRC is
     decompressed twice, first to check the CRC, so that none of its records is used before
@@ -328,93 +260,10 @@ def verified_pieces(chunk: Chunk) -> Iterator[bytes]:
     return inflate(chunk)
 
 
-def message(data: bytes, pos: int, end: int) -> Msg:
-    if end - pos < 22:
-        raise ValueError("message record shorter than its header")
-    cid, seq, log_time, pub = _MSG.unpack_from(data, pos)
-    return Msg(cid, seq, log_time, pub, data[pos + 22:end])
-
-
 def small(op: int, body: bytes):
     """Schema or Channel record from its body bytes (rare records: the stock parser)."""
     stream = ReadDataStream(io.BytesIO(body))
     return Schema.read(stream) if op == Opcode.SCHEMA else Channel.read(stream)
-
-
-#: whether the payload of a message on channel id ``cid`` is wanted
-Want = Callable[[int], bool]
-
-
-def chunk_records(cb: ChunkBytes, want: Want) -> Iterator:
-    """Schema/Channel/Message (``Msg``) records of a chunk's bytes, one at a time (the caller
-    routes each before the next is read). A message whose payload is not wanted or is longer
-    than ``MAX_PAYLOAD`` comes with ``data=None``. Raises on a malformed record. ``want`` is
-    asked once per channel id until the next schema or channel record (an answer may turn
-    from yes to no meanwhile: then a payload is read that was not needed)."""
-    head, msg, message_op = _HEAD.unpack_from, _MSG.unpack_from, Opcode.MESSAGE.value
-    asked: dict[int, bool] = {}
-    while cb.left:
-        buf, pos = cb.buf, cb.pos
-        if len(buf) - pos >= 31:  # the common case: the record inside the current piece
-            op, length = head(buf, pos)
-            stop = pos + 9 + length
-            if op == message_op and 22 <= length <= MAX_PAYLOAD + 22 and stop <= len(buf) \
-                    and 9 + length <= cb.left:
-                cid, seq, log_time, pub = msg(buf, pos + 9)
-                w = asked.get(cid)
-                if w is None:
-                    w = asked[cid] = want(cid)
-                cb.pos, cb.left = stop, cb.left - 9 - length
-                yield Msg(cid, seq, log_time, pub, buf[pos + 31:stop] if w else None)
-                continue
-        asked.clear()
-        yield from _one_record(cb, want)
-    cb.close()
-
-
-def _one_record(cb: ChunkBytes, want: Want):
-    """The next record of ``cb`` (zero or one), across pieces."""
-    if cb.left < 9:
-        raise ValueError("chunk ends inside a record header")
-    cb.need(9)
-    op, length = _HEAD.unpack_from(cb.buf, cb.pos)
-    cb.advance(9)
-    if length > cb.left:
-        raise ValueError(f"record of {length} bytes overruns its chunk")
-    if op == Opcode.MESSAGE:
-        if length < 22:
-            raise ValueError("message record shorter than its header")
-        cb.need(22)
-        cid, seq, log_time, pub = _MSG.unpack_from(cb.buf, cb.pos)
-        cb.advance(22)
-        n = length - 22
-        if n <= MAX_PAYLOAD and want(cid):
-            data = cb.take(n)
-        else:
-            data = None
-            cb.skip(n)
-        yield Msg(cid, seq, log_time, pub, data)
-    elif op in (Opcode.SCHEMA, Opcode.CHANNEL):
-        yield small(op, cb.take(length))
-    else:
-        cb.skip(length)
-
-
-def route(record, state: ScanState) -> Channel | None:
-    """Register a Schema/Channel record in ``state``; for a Message, its channel (None if the
-    channel is unknown, then the message is dropped and counted in ``state.orphans``)."""
-    if isinstance(record, Msg):
-        ch = state.channel(record.channel_id)
-        if ch is None:
-            state.orphans += 1
-        else:
-            state.messages += 1
-        return ch
-    if isinstance(record, Schema):
-        state.schemas[record.id] = record
-    else:
-        state.channels[record.id] = record
-    return None
 
 
 class Truncated(Exception):
@@ -528,89 +377,6 @@ def _crc_of(f, start: int, end: int) -> int:
     return crc
 
 
-def _top_message(body: bytes, want: Want) -> Msg:
-    m = message(body, 0, len(body))
-    if len(m.data) > MAX_PAYLOAD or not want(m.channel_id):
-        m.data = None
-    return m
-
-
-def _batch(op: int, body: bytes, k: int, state: ScanState, want: Want, source: str):
-    """The records inside top-level record ``k``, one at a time (raises Bomb)."""
-    if op == Opcode.MESSAGE:
-        yield _top_message(body, want)
-    elif op == Opcode.FOOTER:
-        state.complete = True
-    elif op != Opcode.CHUNK:
-        yield small(op, body)
-    else:
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
-        state.charge(chunk, source)
-        try:
-            yield from chunk_records(open_chunk(chunk), want)
-        except CORRUPT as e:
-            raise _BadChunk(chunk, e) from None
-
-
-class _BadChunk(Exception):
-    def __init__(self, chunk: Chunk, error: Exception):
-        super().__init__()
-        self.chunk, self.error = chunk, error
-
-
-def _all(cid: int) -> bool:
-    return True
-
-
-def scan(f, size: int, topics: set[str] | None, warnings: list[str], state: ScanState,
-         source: str, want: Want | None = None):
-    """Yield (channel, message) for messages on ``topics`` (None: all) of open file ``f``;
-    ``want(channel id)``: whether a message's payload is needed (default: always; else its
-    ``data`` is None)."""
-    state.summary_from(f)
-    want = want or _all
-    stream = records(f, size)
-    k = 0
-    while not state.complete:
-        try:
-            op, body = next(stream)
-        except StopIteration:
-            break
-        except (Truncated, *CORRUPT) as e:
-            cut(e, state, size, warnings, source)
-            return
-        k += 1
-        for ch, r in salvaged(op, body, k, state, want, source, warnings):
-            if topics is None or ch.topic in topics:
-                yield ch, r
-        state.good_bytes = f.tell()
-    scan_end(state, size, warnings, source)
-
-
-def salvaged(op: int, body: bytes, k: int, state: ScanState, want: Want, source: str,
-             warnings: list[str]):
-    """Yield (channel, message) of top-level record number ``k`` (opcode ``op``, ``body``),
-    routing its schema and channel records; a corrupt chunk or malformed record is noted
-    (one warning line) and what follows it in the record skipped."""
-    routed = 0
-    channels = state.channels
-    try:
-        for r in _batch(op, body, k, state, want, source):
-            routed += 1
-            ch = channels.get(r.channel_id) if type(r) is Msg else None
-            if ch is not None:
-                state.messages += 1
-            else:
-                ch = route(r, state)
-            if ch is not None:
-                yield ch, r
-    except _BadChunk as bad:
-        _skipped(bad, k, routed, state, warnings, source)
-    except CORRUPT as e:
-        state.lose(f"{source}: record {k} at byte {state.good_bytes} is malformed "
-                   f"({type(e).__name__}); skipped", warnings)
-
-
 def scan_end(state: ScanState, size: int, warnings: list[str], source: str) -> None:
     """The damage lines of a scan that read to the end of the file or its footer."""
     if not state.complete:
@@ -636,12 +402,3 @@ def cut(e: Exception, state: ScanState, size: int, warnings: list[str], source: 
     state.lose(f"{source} is truncated or damaged after byte {state.good_bytes} of {size} "
                f"({pct:.1f} % read, {state.messages} messages; {why}); analysing what could "
                f"be read", warnings)
-
-
-def _skipped(bad: _BadChunk, k: int, routed: int, state: ScanState, warnings: list[str],
-             source: str) -> None:
-    chunk, e = bad.chunk, bad.error
-    state.skipped_chunks += 1
-    what = "skipped" if not routed else f"the rest of it skipped after {routed} records"
-    state.lose(f"{source}: chunk {k} (log time {chunk.message_start_time}..{chunk.message_end_time}"
-               f" ns) is corrupt ({type(e).__name__}: {str(e)[:60]}); {what}", warnings)
