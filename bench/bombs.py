@@ -13,7 +13,7 @@ first line of stderr. The target: every line under 300 MB and 5 s.
 
 Kinds (--kinds): ``one-256`` one 256 MiB chunk, ``twenty-16`` twenty chunks of 16 MiB, each
 in lz4 and zstd; ``edge`` ten chunks of 4 MiB after 1.5 MiB of random bytes (an unknown
-record), just under the budget (``mcap_scan.BUDGET_RATIO`` times the file size): read, not
+record), just under the budget (``mcap_file.BUDGET_RATIO`` times the file size): read, not
 refused. Contents (--contents): ``servo`` identical tiny JSON messages {"u", "y"} on
 /servo, the topic the default selectors read; ``other`` the same on an unselected topic;
 ``orphan`` messages on a channel id the file never defines; ``junk`` records of an unknown

@@ -1,4 +1,8 @@
-"""Error types. Every message says what is wrong and how to fix it."""
+"""Error types. Every message says what is wrong and how to fix it. And the one check that a
+C extension was built from the sources beside it (``refuse_stale_build``)."""
+
+import hashlib
+from pathlib import Path
 
 
 class FdiAuditError(Exception):
@@ -33,3 +37,15 @@ class RegistryError(FdiAuditError):
 
 class LogWriteError(FdiAuditError):
     """A log or its ground truth cannot be written (missing directory, permissions)."""
+
+
+def refuse_stale_build(module, *sources: str) -> None:
+    """Raise ImportError if the C extension ``module`` was built from other sources than the
+    files ``sources`` beside it (in hatch_build.py's order; their sha256 is its
+    SOURCE_SHA256): they were edited since, in a source tree or an editable install. An
+    installed wheel has no sources beside its modules: nothing to check."""
+    paths = [Path(module.__file__).with_name(name) for name in sources]
+    if all(p.is_file() for p in paths):
+        if hashlib.sha256(b"".join(p.read_bytes() for p in paths)).hexdigest() != module.SOURCE_SHA256:
+            raise ImportError(f"{module.__file__} was built from other sources than the ones beside it: "
+                              "rebuild it (pip install -e . in a source tree)")

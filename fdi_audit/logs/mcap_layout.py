@@ -21,23 +21,19 @@ those channels are decoded message by message."""
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import re
 import struct
 from types import SimpleNamespace
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from fdi_audit.errors import refuse_stale_build
 from fdi_audit.logs import _mcap as K
 from fdi_audit.logs.mcap_decode import MAX_JSON
 
-_SOURCE = Path(K.__file__).with_name("_mcap.c")
-if _SOURCE.is_file() and hashlib.sha256(_SOURCE.read_bytes()).hexdigest() != K.SOURCE_SHA256:
-    raise ImportError(f"{K.__file__} was built from another _mcap.c than the one beside it: "
-                      "rebuild it (pip install -e . in a source tree)")
+refuse_stale_build(K, "_mcap.c")
 
 
 @functools.cache

@@ -15,36 +15,24 @@ sources sit beside it (an editable install, a source tree) and it was built from
 
 from __future__ import annotations
 
-import hashlib
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 
 from fdi_audit.config import RESIDUAL_TESTS, Config, DetectionConfig
-from fdi_audit.stage1.quantiles import chi2_isf, f_isf
+from fdi_audit.errors import refuse_stale_build
 import fdi_audit.stage1._stage1 as K
 from fdi_audit.stage1.instruments import AuxiliaryModel
+from fdi_audit.stage1.quantiles import chi2_isf, f_isf
 from fdi_audit.stage1.stretches import Pattern, Stretch
 from fdi_audit.stage1.trace import Trace
 
-#: the files hatch_build.py hashes, in this order, into ``_stage1.SOURCE_SHA256``
-SOURCES = ("_stage1.c", "stage1_loop.h")
+refuse_stale_build(K, "_stage1.c", "stage1_loop.h")
+
+#: the estimator names and the recursion the C loop runs for each
 KINDS = {"rls": K.KIND_RLS, "els": K.KIND_ELS, "iv": K.KIND_IV, "sriv": K.KIND_IV, "auto": K.KIND_IV,
          "kalman": K.KIND_KALMAN}
 EVENTS = (K.CONVERGED, K.ENTERED, K.STUCK)
-
-
-def check_built() -> None:
-    """Refuse an extension built from other sources than those beside it (edited since)."""
-    paths = [Path(K.__file__).with_name(name) for name in SOURCES]
-    if all(p.is_file() for p in paths):
-        if hashlib.sha256(b"".join(p.read_bytes() for p in paths)).hexdigest() != K.SOURCE_SHA256:
-            raise ImportError(f"{K.__file__} was built from other sources than the ones beside it: "
-                              "rebuild it (pip install -e . in a source tree)")
-
-
-check_built()
 
 
 def f_thresholds(detection: DetectionConfig, dim: int) -> list[float]:

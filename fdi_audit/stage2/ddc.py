@@ -8,33 +8,24 @@ update in place; each ``ClusterState``'s arrays are views of its rows."""
 
 from __future__ import annotations
 
-import hashlib
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Hashable
 
 import numpy as np
-from fdi_audit.stage1.quantiles import chi2_isf
 
 import fdi_audit.stage2._ddc as K
-from fdi_audit.stage2.state import ClusterState
 from fdi_audit.config import ClusteringConfig
+from fdi_audit.errors import refuse_stale_build
+from fdi_audit.stage1.quantiles import chi2_isf
+from fdi_audit.stage2.state import ClusterState
 
 
 #: pending patterns from which ``first_to_leave`` decides them in one batch
 BATCH = 8
 
 
-def check_built() -> None:
-    """Refuse an extension built from other sources than the one beside it (edited since)."""
-    source = Path(K.__file__).with_name("_ddc.c")
-    if source.is_file() and hashlib.sha256(source.read_bytes()).hexdigest() != K.SOURCE_SHA256:
-        raise ImportError(f"{K.__file__} was built from other sources than the ones beside it: "
-                          "rebuild it (pip install -e . in a source tree)")
-
-
-check_built()
+refuse_stale_build(K, "_ddc.c")
 
 
 @dataclass(frozen=True, slots=True)  # a long stretch keeps one per pattern until it closes
