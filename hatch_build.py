@@ -22,7 +22,8 @@ EXTENSIONS = {
     "fdi_audit.logs._mcap": ("fdi_audit/logs/_mcap.c", []),
 }
 # -ffp-contract=off: no fused multiply-add, so every product and sum is rounded as in numpy's
-# reference tracker (bit-identical results); -O2 after Python's own -O3 wins
+# reference tracker (the estimator and the window sums bit for bit; the window fits, updated
+# rather than recomputed, to rounding: stage1_loop.h); -O2 after Python's own -O3 wins
 FLAGS = ["-O2", "-ffp-contract=off"]
 
 

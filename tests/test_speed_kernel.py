@@ -1,7 +1,8 @@
 """The compiled stage 1 (the C extension ``fdi_audit.kernel._stage1``) against the readable
-reference ZoneTracker: the same stretches, and the same pattern thetas and covariances to
-the last bit; the extension is what ``make_tracker`` uses, checks what it is given and lets
-other threads run."""
+reference ZoneTracker: the same stretches and decisions, the same estimator to the last bit,
+and the same pattern thetas and covariances to rounding (the loop updates each window's
+inverse by rank-one steps where the reference inverts it); the extension is what
+``make_tracker`` uses, checks what it is given and lets other threads run."""
 
 import glob
 import os
@@ -34,15 +35,39 @@ def flat(stretches):
     return [(s.kind, s.start, s.end, s.detected_at, s.test, len(s.patterns)) for s in stretches]
 
 
-def assert_identical(u, y, cfg):
+#: the window fits' tolerance against the reference, relative to the norm of theta (of cov /
+#: trace(cov)): the loop keeps each window's inverse of Z'Phi by Sherman-Morrison steps (an
+#: exact inverse every 32, stage1_loop.h) where the reference runs Gauss-Jordan each sample;
+#: their rounding differs by about cond(Z'Phi) * 1e-16 a step, and these logs' windows have
+#: cond up to ~1e6 (SRIV at 30 dB: 2e-10 seen)
+FIT_RTOL = 1e-8
+#: the scale of cov, the residual variance (yy - 2 theta'r + theta'R theta) / (N - d): its sum
+#: cancels yy to the residual, 4-5 digits at 40 dB, and for IV moves to first order with theta
+#: (auto at 40 dB: 5e-7 seen)
+NV_RTOL = 1e-5
+
+
+def close(a, b, rtol=FIT_RTOL):
+    return np.linalg.norm(a - b) <= rtol * np.linalg.norm(a)
+
+
+def assert_identical(u, y, cfg, noise_free=False):
+    """The same stretches, tiles and decisions as the reference; thetas to FIT_RTOL, covs in
+    shape (cov / trace) to FIT_RTOL and in scale (trace) to NV_RTOL. noise_free: a log without
+    noise, whose windows' residual variance is what rounding leaves of its sum in either
+    computation (0 where that rounds below 0): the scale is not compared."""
     ref = run_stage1(u, y, cfg, kernel="reference")
     fast = run_stage1(u, y, cfg, kernel="compiled")
     assert flat(fast) == flat(ref)
     for a, b in zip(ref, fast):
         for p, q in zip(a.patterns, b.patterns):
             assert (p.start, p.end) == (q.start, q.end)
-            assert np.array_equal(p.theta, q.theta)  # bit for bit
-            assert np.array_equal(p.cov, q.cov)
+            assert close(p.theta, q.theta)
+            tp, tq = np.trace(p.cov), np.trace(q.cov)
+            if not noise_free:
+                assert abs(tp - tq) <= NV_RTOL * tp
+            if tp > 0 and tq > 0:
+                assert close(p.cov / tp, q.cov / tq)
     return ref
 
 
@@ -50,7 +75,7 @@ def assert_identical(u, y, cfg):
 @pytest.mark.parametrize("noise", sorted(NOISES))
 @pytest.mark.parametrize("estimator", ["rls", "els", "iv", "sriv", "auto", "kalman"])
 def test_compiled_equals_reference(estimator, noise):
-    """Every pattern bit for bit; for kalman too: patterns are window fits of the data, and the
+    """Every pattern to rounding; for kalman too: patterns are window fits of the data, and the
     decisions that place them (made on its estimate, which rounds differently) are the same."""
     r = simulate(SCHEDULE, seed=3, **NOISES[noise])
     ref = assert_identical(r.u, r.y, load_config().with_overrides("estimator", name=estimator))
@@ -58,7 +83,7 @@ def test_compiled_equals_reference(estimator, noise):
 
 
 def test_a_short_log_identical():
-    """The fast run's check: a few changes, every pattern bit for bit."""
+    """The fast run's check: a few changes, every pattern to rounding."""
     r = simulate(parse_schedule("nominal:15,a:15,nominal:15"), seed=3, snr_db=40)
     ref = assert_identical(r.u, r.y, load_config())
     assert sum(len(s.patterns) for s in ref) > 0
@@ -81,7 +106,7 @@ def test_stuck_start_up_refresh_identical():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_preset_identical(seed):
     r = simulate(SCHEDULE, seed=seed, snr_db=40 if seed else None)
-    ref = assert_identical(r.u, r.y, load_config(preset="paper"))
+    ref = assert_identical(r.u, r.y, load_config(preset="paper"), noise_free=not seed)
     assert len(ref) > 1
 
 
@@ -113,18 +138,21 @@ def test_els_noise_orders_identical(nc):
 
 @pytest.mark.slow  # seconds of the reference tracker
 def test_blocks_equal_whole_and_tile_buffer_refills():
+    """Blocks of 997 samples and a tile buffer of 2 give the whole log's result bit for bit (the
+    loop's state, its windows' inverses included, carries over between calls), and the
+    reference's to rounding."""
     r = simulate(SCHEDULE, seed=4, snr_db=40)
     cfg = load_config()
-    whole = run_stage1(r.u, r.y, cfg, kernel="reference")
-    from fdi_audit.kernel.tracker import CompiledZoneTracker
-
+    ref = run_stage1(r.u, r.y, cfg, kernel="reference")
+    whole = run_stage1(r.u, r.y, cfg, kernel="compiled")
     tracker = CompiledZoneTracker(cfg, tile_capacity=2)
     for i in range(0, len(r.y), 997):
         tracker.feed(r.u[i:i + 997], r.y[i:i + 997])
     blocks = tracker.finish()
-    assert flat(blocks) == flat(whole)
-    assert all(np.array_equal(p.theta, q.theta) for a, b in zip(whole, blocks)
-               for p, q in zip(a.patterns, b.patterns))
+    assert flat(blocks) == flat(whole) == flat(ref)
+    pairs = [(p, q, o) for a, b, c in zip(whole, blocks, ref) for p, q, o in zip(a.patterns, b.patterns, c.patterns)]
+    assert pairs and all(np.array_equal(p.theta, q.theta) and np.array_equal(p.cov, q.cov) for p, q, _ in pairs)
+    assert all(close(o.theta, q.theta) for _, q, o in pairs)
 
 
 @pytest.mark.parametrize("process_noise", [0.0, 1e-6])
@@ -156,8 +184,11 @@ def test_every_estimator_and_every_trace_compiled():
 @pytest.mark.parametrize("estimator", ["rls", "els", "auto", "kalman"])
 def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
     """The loop's trace (every 7 samples, in blocks, through a trace buffer that refills)
-    equals the reference's bit for bit (kalman: to rounding, its estimate rounds differently);
-    it includes the points at the zone events, which Python records after the zone logic."""
+    equals the reference's: the estimate bit for bit (kalman: to rounding, its estimate rounds
+    differently), the energy and the statistic to rounding (a running sum; the window fits'
+    updated inverses, see FIT_RTOL: the statistic of an IV window, w' inv(Z'Z) w, rounds with
+    cond(Z'Z) ~ 1e8 of its noise-free instruments, 7e-8 of the threshold seen for auto); it
+    includes the points at the zone events, which Python records after the zone logic."""
     r = simulate(parse_schedule("nominal:20,a:20,nominal:20"), seed=3, snr_db=40)
     cfg = load_config().with_overrides("estimator", name=estimator)
     ref = make_tracker(cfg, 7, kernel="reference").feed(r.u, r.y)
@@ -170,10 +201,13 @@ def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
     assert a["converged"].any() and not a["converged"].all()
     for name in ("theta", "energy", "statistic"):
         assert np.array_equal(np.isfinite(a[name]), np.isfinite(b[name])), name
-        if estimator == "kalman":
-            assert np.allclose(a[name], b[name], rtol=1e-9, atol=0, equal_nan=True), name
-        else:
-            assert np.array_equal(a[name], b[name], equal_nan=True), name
+    if estimator == "kalman":
+        assert np.allclose(a["theta"], b["theta"], rtol=1e-9, atol=0), "theta"
+    else:
+        assert np.array_equal(a["theta"], b["theta"]), "theta"
+    assert np.allclose(a["energy"], b["energy"], rtol=1e-12, atol=0, equal_nan=True), "energy"
+    thr = ref.detector.f_thresholds[0]  # what the statistic is compared to
+    assert np.allclose(a["statistic"], b["statistic"], rtol=1e-6, atol=1e-6 * thr, equal_nan=True), "statistic"
 
 
 def test_help_does_not_import_numba():

@@ -17,7 +17,7 @@
 enum {
     ICFG, FCFG, TESTS, FTHR, ISTATE, FSTATE, THETA, PMAT, U_HIST, Y_HIST, AUX, X_HIST, XF_HIST,
     YF_HIST, UF_HIST, RAW, OFFSETS, SIZES, WCOUNT, WPHI, WZ, WY, WEPS, RSUM, RVEC, YY, RZP, RZ, RZZ,
-    FIT_THETA, FIT_COV, FIT_INV, TILE_END, TILE_THETA, TILE_COV, THETA_EXT, P_EXT, RESID, TRACE_K, TRACE_VAL, NSTATE
+    FIT_THETA, FIT_COV, FIT_INV, TILE_END, TILE_THETA, TILE_COV, THETA_EXT, P_EXT, RESID, TRACE_K, TRACE_VAL, AINV, ZINV, AOK, ZOK, ESUM, NSTATE
 };
 static const struct { const char *name; char kind; int written; } SLOTS[NSTATE] = {
     {"icfg", 'i', 0}, {"fcfg", 'f', 0}, {"tests", 'i', 0}, {"fthr", 'f', 0}, {"istate", 'i', 1},
@@ -29,6 +29,7 @@ static const struct { const char *name; char kind; int written; } SLOTS[NSTATE] 
     {"fit_inv", 'f', 1}, {"tile_end", 'i', 1}, {"tile_theta", 'f', 1}, {"tile_cov", 'f', 1},
     {"theta_ext", 'f', 1}, {"P_ext", 'f', 1}, {"resid", 'f', 1},
     {"trace_k", 'i', 1}, {"trace_val", 'f', 1},
+    {"Ainv", 'f', 1}, {"Zinv", 'f', 1}, {"aok", 'i', 1}, {"zok", 'i', 1}, {"esum", 'f', 1},
 };
 
 /* a C-contiguous buffer of 8-byte float64 ('f') or int64 ('i') items */
@@ -69,6 +70,7 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     Py_buffer v[NSTATE], bu, by;
     int got = 0, got_u = 0, got_y = 0;
     double *eps_t = NULL;
+    i64 *wpos = NULL;
     for (; got < NSTATE; got++)
         if (get_array(PyTuple_GET_ITEM(state, got), &v[got], SLOTS[got].kind, SLOTS[got].written, SLOTS[got].name) < 0)
             goto done;
@@ -95,7 +97,8 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     NEED(LEN(RAW) >= 2 && LEN(RAW) % 2 == 0 && istate[RAW_COUNT] >= 0, "raw");
     NEED(S >= 1 && LEN(OFFSETS) == S && LEN(SIZES) == S && LEN(WCOUNT) == S && LEN(FTHR) == S && LEN(YY) == S &&
          LEN(RSUM) == S * d * d && LEN(RZP) == S * d * d && LEN(RZZ) == S * d * d && LEN(RVEC) == S * d &&
-         LEN(RZ) == S * d, "the window sums");
+         LEN(RZ) == S * d && LEN(AINV) == S * d * d && LEN(ZINV) == S * d * d && LEN(AOK) == S &&
+         LEN(ZOK) == S && LEN(ESUM) == S, "the window sums");
     i64 total = LEN(WY);
     NEED(LEN(WEPS) == total && LEN(WPHI) == total * d && LEN(WZ) == total * d, "the window rows");
     for (i64 s = 0; s < S; s++)
@@ -111,7 +114,8 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
          (icfg[TRACE_EVERY] == 0 || (0 <= istate[NTRACE] && istate[NTRACE] < tcap)), "the trace buffer");
 
     eps_t = PyMem_RawMalloc((size_t)I64(SIZES)[0] * sizeof(double));
-    if (eps_t == NULL) {
+    wpos = PyMem_RawMalloc((size_t)S * sizeof(i64));
+    if (eps_t == NULL || wpos == NULL) {
         PyErr_NoMemory();
         goto done;
     }
@@ -121,6 +125,7 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
         F64(UF_HIST), LEN(UF_HIST), F64(THETA_EXT), F64(P_EXT), F64(RESID), F64(RAW), LEN(RAW) / 2, I64(OFFSETS), I64(SIZES), I64(WCOUNT), F64(WPHI),
         F64(WZ), F64(WY), F64(WEPS), F64(RSUM), F64(RVEC), F64(YY), F64(RZP), F64(RZ), F64(RZZ), F64(FIT_THETA),
         F64(FIT_COV), F64(FIT_INV), I64(TILE_END), F64(TILE_THETA), F64(TILE_COV), I64(TRACE_K), F64(TRACE_VAL), tcap,
+        F64(AINV), F64(ZINV), I64(AOK), I64(ZOK), F64(ESUM), wpos,
     };
     i64 next, code;
     Py_BEGIN_ALLOW_THREADS
@@ -129,6 +134,7 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     result = Py_BuildValue("(LL)", (long long)next, (long long)code);
 done:
     PyMem_RawFree(eps_t);
+    PyMem_RawFree(wpos);
     for (int i = 0; i < got; i++) PyBuffer_Release(&v[i]);
     if (got_u) PyBuffer_Release(&bu);
     if (got_y) PyBuffer_Release(&by);
@@ -141,7 +147,8 @@ static PyMethodDef methods[] = {
      "Run stage 1 from sample index start of the block (u, y) (float64, shape (n,)) to the next\n"
      "event or the end of the block, updating state (the tuple of arrays of\n"
      "CompiledZoneTracker.state_arrays) in place. Mirrors ZoneTracker.update + ZoneDetector.update\n"
-     "+ the tile branch of ZoneTracker.step_zones, bit for bit. Releases the GIL."},
+     "+ the tile branch of ZoneTracker.step_zones, to rounding (the window fits are updated, not\n"
+     "recomputed, see stage1_loop.h). Releases the GIL."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -6,13 +6,19 @@
    4 N samples, the tile or trace buffer is full) or at the end of the block. With icfg[TRACE_EVERY]
    > 0 it also records the plots' trace every that many samples.
 
-   Every operation follows the order of the reference (pipeline.ZoneTracker with MovingWindow,
-   ZoneDetector and the estimators' *_step kernels, whose sums are those of
-   fdi_audit/sequential.py), so the results are the same to the last bit (kalman: to rounding,
-   the reference's filterpy uses BLAS and the Joseph form; its decisions, hence its patterns,
-   which are window fits of the data, are the same on the tests' logs): compile without FMA
-   contraction (-ffp-contract=off) or fast-math. No allocation, no BLAS, no Python: the caller
-   (_stage1.c) checks every length once per call. Matrices are row-major, d x d. */
+   Every operation follows the reference (pipeline.ZoneTracker with MovingWindow, ZoneDetector
+   and the estimators' *_step kernels, whose sums are those of fdi_audit/sequential.py), except
+   the window fits: each full window keeps the inverse of its Z'Phi (and, for IV, of Z'Z) up to
+   date by Sherman-Morrison rank-one updates, O(d^2) a sample, where the reference inverts or
+   solves, O(d^3); and the energy test reads a running sum of eps^2. Both are recomputed exactly
+   (Gauss-Jordan, a sequential sum) with the window sums every `size` samples; an inverse also
+   every SM_EXACT samples and after an update whose denominator is not finite or is small
+   against its terms (a near-singular window), so rounding never accumulates for long. The
+   results therefore equal the reference's to rounding (not bit for bit), its decisions the same
+   but for genuine near-ties; the estimator and the window sums are still the reference's bit
+   for bit, so no FMA contraction (-ffp-contract=off) or fast-math. No allocation, no BLAS, no
+   Python: the caller (_stage1.c) checks every length once per call. Matrices are row-major,
+   d x d. */
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
@@ -111,39 +117,6 @@ INLINE int inverse(const double *M, double *out, int d) {
     return 1;
 }
 
-INLINE int solve(const double *M, const double *b, double *x, int d) {
-    double W[DMAX * (DMAX + 1)];
-    int cols = d + 1;
-    for (int i = 0; i < d; i++) {
-        for (int j = 0; j < d; j++) W[i * cols + j] = M[i * d + j];
-        W[i * cols + d] = b[i];
-    }
-    for (int c = 0; c < d; c++) {
-        if (!pivot(W, c, d, cols)) return 0;
-        for (int i = c + 1; i < d; i++) {
-            double f = W[i * cols + c] / W[c * cols + c];
-            for (int j = c; j < cols; j++) W[i * cols + j] = W[i * cols + j] - f * W[c * cols + j];
-        }
-    }
-    for (int i = d - 1; i >= 0; i--) {
-        double acc = 0.0;
-        if (i + 1 < d) {
-            acc = W[i * cols + i + 1] * x[i + 1];
-            for (int j = i + 2; j < d; j++) acc += W[i * cols + j] * x[j];
-        }
-        x[i] = (W[i * cols + d] - acc) / W[i * cols + i];
-    }
-    return 1;
-}
-
-INLINE int fit_inverse(const double *Rzp, const double *rz, double *theta, double *A, int d) {
-    if (!inverse(Rzp, A, d)) return 0;
-    matvec(A, rz, theta, d);
-    for (int i = 0; i < d; i++)
-        if (!isfinite(theta[i])) return 0;
-    return 1;
-}
-
 INLINE double fit_noise(i64 size, const double *R, const double *r, double yy, const double *theta, int d) {
     double v[DMAX];
     double two_r = (2 * theta[0]) * r[0];
@@ -163,63 +136,127 @@ INLINE void window_cov(double nv, const double *Rzz, const double *A, double *co
         for (int j = 0; j < d; j++) cov[i * d + j] = (C[i * d + j] + C[j * d + i]) / 2;
 }
 
+/* Sherman-Morrison: A (d x d) = inverse(M) becomes inverse(M + sign u v'); 0 (A then
+   unusable) when the denominator 1 + sign v'A u is not finite or below SM_TOL of its terms: the
+   update would amplify rounding by about their ratio (a window near singular). sym: v = u and A
+   symmetric, kept so. */
+#define SM_TOL 1e-6
+/* every SM_EXACT samples of a ring the inverses are dropped and the next use inverts the sums
+   exactly (Gauss-Jordan, a few % of the time): the updates' drift, which grows with the
+   window's condition number, stays that of SM_EXACT steps (SRIV at 30 dB, cond(Z'Phi) ~ 5e5:
+   window thetas 2e-10 from the reference's, 2e-9 with a window's 150 steps) */
+#define SM_EXACT 32
+INLINE int sm_update(double *A, const double *u, const double *v, double sign, int d, const int sym) {
+    double Au[DMAX], vA[DMAX];
+    matvec(A, u, Au, d);
+    if (!sym) vecmat(v, A, vA, d);
+    double s = sign * dot(v, Au, d), den = 1.0 + s;
+    if (!isfinite(den) || !(fabs(den) > SM_TOL * (1.0 + fabs(s)))) return 0;
+    double f = sign / den;
+    for (int a = 0; a < d; a++)
+        if (sym)  /* symmetric as A: Au[a] Au[b] commutes */
+            for (int b = 0; b < d; b++) A[a * d + b] = A[a * d + b] - f * (Au[a] * Au[b]);
+        else {
+            double ga = Au[a] * f;
+            for (int b = 0; b < d; b++) A[a * d + b] = A[a * d + b] - ga * vA[b];
+        }
+    return 1;
+}
+
+/* A = inverse(M) by Gauss-Jordan, symmetrised when sym (M symmetric): 1, or 0 if singular */
+INLINE int exact_inverse(const double *M, double *A, int d, const int sym) {
+    if (!inverse(M, A, d)) return 0;
+    if (sym)
+        for (int a = 0; a < d; a++)
+            for (int b = a + 1; b < d; b++) A[b * d + a] = A[a * d + b] = (A[a * d + b] + A[b * d + a]) / 2;
+    return 1;
+}
+
+/* the inverse A of M kept by window_update: exact when *ok is not 1 */
+INLINE int have_inverse(const double *M, double *A, i64 *ok, int d, const int sym) {
+    if (*ok != 1) *ok = exact_inverse(M, A, d, sym);
+    return *ok == 1;
+}
+
+/* The parameter test's F statistic diff' Rzp' inv(Rzz) Rzp diff / (nv d), diff = theta - theta_w:
+   diff' R diff for least squares (zphi), else w' inv(Rzz) w with w = Rzp diff; inf when nv is not
+   positive or Rzz is singular */
 INLINE double statistic(const double *theta, const double *theta_w, double nv, const double *Rzp,
-                        const double *Rzz, int d) {
+                        const double *Rzz, double *Zinv, i64 *zok, int d, const int zphi) {
     double diff[DMAX], w[DMAX], x[DMAX];
     if (!(nv > 0.0)) return INFINITY;
     for (int i = 0; i < d; i++) diff[i] = theta[i] - theta_w[i];
     matvec(Rzp, diff, w, d);
-    if (!solve(Rzz, w, x, d)) return INFINITY;
+    if (zphi) return dot(w, diff, d) / (nv * d);
+    if (!have_inverse(Rzz, Zinv, zok, d, 1)) return INFINITY;
+    matvec(Zinv, w, x, d);
     return dot(w, x, d) / (nv * d);
 }
 
-/* MovingWindow.estimate: theta by one solve; its noise variance, or -1 for None */
+/* MovingWindow.estimate: theta = inv(Rzp) rz; its noise variance, or -1 for None */
 INLINE double estimate(i64 size, const double *R, const double *r, double yy, const double *Rzp,
-                       const double *rz, double *theta, int d) {
-    if (!solve(Rzp, rz, theta, d)) return -1.0;
+                       const double *rz, double *Ainv, i64 *aok, double *theta, int d, const int zphi) {
+    if (!have_inverse(Rzp, Ainv, aok, d, zphi)) return -1.0;
+    matvec(Ainv, rz, theta, d);
     for (int i = 0; i < d; i++)
         if (!isfinite(theta[i])) return -1.0;
     return fit_noise(size, R, r, yy, theta, d);
 }
 
 /* MovingWindow.update of window s; zphi (a constant where this is inlined): z is phi in every
-   sample, so Rzp, rz, Rzz are R, r, R and only those are kept */
+   sample, so Rzp, rz, Rzz are R, r, R and only those are kept. R and Rzz are symmetric (their
+   upper triangle computed, mirrored: the same doubles, a product commutes). Besides the sums:
+   esum[s] = sum eps^2, and, while the window is full, Ainv (inverse of Rzp, valid when
+   aok[s] == 1) and for IV Zinv (of Rzz, zok[s]), by rank-one updates (add the new row, then
+   remove the oldest: the window of size + 1 rows between is the better conditioned). A window
+   becomes full at i == size - 1, where everything is recomputed exactly, so a window Python
+   clears (count 0) needs no notice: its flags drop to 0 while it fills. A flag at 0 (a failed
+   update, a singular window, SM_EXACT) makes the next use invert the sums exactly. */
 INLINE void window_update(
         int s, i64 off, i64 size, i64 *wcount, double *wphi, double *wz, double *wy, double *weps,
-        double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz, const double *phi,
+        double *R, double *r, double *yy, double *Rzp, double *rz, double *Rzz, double *Ainv, double *Zinv,
+        i64 *aok, i64 *zok, double *esum, i64 *wpos, const double *phi,
         const double *z, double yv, double eps, int d, const int zphi) {
-    i64 c = wcount[s], i = c % size, row = off + i;
+    i64 c = wcount[s], i = wpos[s], row = off + i;  /* i = c % size */
+    wpos[s] = i + 1 == size ? 0 : i + 1;
     double *Rs = R + s * d * d, *Rzps = Rzp + s * d * d, *Rzzs = Rzz + s * d * d;
-    double *rs = r + s * d, *rzs = rz + s * d;
+    double *rs = r + s * d, *rzs = rz + s * d, *As = Ainv + s * d * d, *Zs = Zinv + s * d * d;
+    if (zphi || c < size) zok[s] = 0;
+    if (c < size) aok[s] = 0;
     if (i != size - 1) {  /* else the sums are recomputed below, overwriting any update */
         if (c >= size) {
-            double py = wy[row];
+            const double *op = wphi + row * d, *oz = wz + row * d;
+            double py = wy[row], pe = weps[row];
+            esum[s] += -1.0 * (pe * pe);
+            if (i % SM_EXACT == 0) aok[s] = zok[s] = 0;  /* the next use inverts the sums afresh */
+            if (aok[s] == 1)
+                aok[s] = sm_update(As, z, phi, 1.0, d, zphi) && sm_update(As, oz, op, -1.0, d, zphi);
+            if (zok[s] == 1)
+                zok[s] = sm_update(Zs, z, z, 1.0, d, 1) && sm_update(Zs, oz, oz, -1.0, d, 1);
             for (int a = 0; a < d; a++) {
-                double pa = wphi[row * d + a], za = wz[row * d + a];
-                for (int b = 0; b < d; b++) {
-                    Rs[a * d + b] += -1.0 * (pa * wphi[row * d + b]);
-                    if (!zphi) {
-                        Rzps[a * d + b] += -1.0 * (za * wphi[row * d + b]);
-                        Rzzs[a * d + b] += -1.0 * (za * wz[row * d + b]);
-                    }
+                for (int b = a; b < d; b++) {
+                    Rs[b * d + a] = Rs[a * d + b] += -1.0 * (op[a] * op[b]);
+                    if (!zphi) Rzzs[b * d + a] = Rzzs[a * d + b] += -1.0 * (oz[a] * oz[b]);
                 }
-                rs[a] += (-1.0 * pa) * py;
-                if (!zphi) rzs[a] += (-1.0 * za) * py;
+                if (!zphi)
+                    for (int b = 0; b < d; b++) Rzps[a * d + b] += -1.0 * (oz[a] * op[b]);
+                rs[a] += (-1.0 * op[a]) * py;
+                if (!zphi) rzs[a] += (-1.0 * oz[a]) * py;
             }
             yy[s] += (-1.0 * py) * py;
         }
         for (int a = 0; a < d; a++) {
-            for (int b = 0; b < d; b++) {
-                Rs[a * d + b] += 1.0 * (phi[a] * phi[b]);
-                if (!zphi) {
-                    Rzps[a * d + b] += 1.0 * (z[a] * phi[b]);
-                    Rzzs[a * d + b] += 1.0 * (z[a] * z[b]);
-                }
+            for (int b = a; b < d; b++) {
+                Rs[b * d + a] = Rs[a * d + b] += 1.0 * (phi[a] * phi[b]);
+                if (!zphi) Rzzs[b * d + a] = Rzzs[a * d + b] += 1.0 * (z[a] * z[b]);
             }
+            if (!zphi)
+                for (int b = 0; b < d; b++) Rzps[a * d + b] += 1.0 * (z[a] * phi[b]);
             rs[a] += (1.0 * phi[a]) * yv;
             if (!zphi) rzs[a] += (1.0 * z[a]) * yv;
         }
         yy[s] += (1.0 * yv) * yv;
+        esum[s] += eps * eps;
     }
     for (int a = 0; a < d; a++) {
         wphi[row * d + a] = phi[a];
@@ -229,54 +266,71 @@ INLINE void window_update(
     weps[row] = eps;
     wcount[s] = c + 1;
     if (i == size - 1) {
+        /* each sum in time order (the ring starts at off now), the sums interleaved */
+        double aR[DMAX * DMAX], aZP[DMAX * DMAX], aZZ[DMAX * DMAX], ar[DMAX], az[DMAX];
+        const double *p0 = wphi + off * d, *z0 = wz + off * d;
         for (int a = 0; a < d; a++) {
-            for (int b = 0; b < d; b++) {
-                double acc_r = wphi[off * d + a] * wphi[off * d + b];
-                double acc_zp = wz[off * d + a] * wphi[off * d + b];
-                double acc_zz = wz[off * d + a] * wz[off * d + b];
-                for (i64 t = off + 1; t < off + size; t++) {
-                    acc_r += wphi[t * d + a] * wphi[t * d + b];
-                    if (!zphi) {
-                        acc_zp += wz[t * d + a] * wphi[t * d + b];
-                        acc_zz += wz[t * d + a] * wz[t * d + b];
-                    }
-                }
-                Rs[a * d + b] = acc_r;
-                if (!zphi) {
-                    Rzps[a * d + b] = acc_zp;
-                    Rzzs[a * d + b] = acc_zz;
-                }
+            for (int b = a; b < d; b++) {
+                aR[a * d + b] = p0[a] * p0[b];
+                if (!zphi) aZZ[a * d + b] = z0[a] * z0[b];
             }
-            double acc_r = wphi[off * d + a] * wy[off], acc_z = wz[off * d + a] * wy[off];
-            for (i64 t = off + 1; t < off + size; t++) {
-                acc_r += wphi[t * d + a] * wy[t];
-                if (!zphi) acc_z += wz[t * d + a] * wy[t];
-            }
-            rs[a] = acc_r;
-            if (!zphi) rzs[a] = acc_z;
+            if (!zphi)
+                for (int b = 0; b < d; b++) aZP[a * d + b] = z0[a] * p0[b];
+            ar[a] = p0[a] * wy[off];
+            if (!zphi) az[a] = z0[a] * wy[off];
         }
-        yy[s] = dot(wy + off, wy + off, size);
+        double ayy = wy[off] * wy[off], ae = weps[off] * weps[off];
+        for (i64 t = off + 1; t < off + size; t++) {
+            const double *pt = wphi + t * d, *zt = wz + t * d;
+            for (int a = 0; a < d; a++) {
+                for (int b = a; b < d; b++) {
+                    aR[a * d + b] += pt[a] * pt[b];
+                    if (!zphi) aZZ[a * d + b] += zt[a] * zt[b];
+                }
+                if (!zphi)
+                    for (int b = 0; b < d; b++) aZP[a * d + b] += zt[a] * pt[b];
+                ar[a] += pt[a] * wy[t];
+                if (!zphi) az[a] += zt[a] * wy[t];
+            }
+            ayy += wy[t] * wy[t];
+            ae += weps[t] * weps[t];
+        }
+        for (int a = 0; a < d; a++) {
+            for (int b = a; b < d; b++) {
+                Rs[b * d + a] = Rs[a * d + b] = aR[a * d + b];
+                if (!zphi) Rzzs[b * d + a] = Rzzs[a * d + b] = aZZ[a * d + b];
+            }
+            if (!zphi)
+                for (int b = 0; b < d; b++) Rzps[a * d + b] = aZP[a * d + b];
+            rs[a] = ar[a];
+            if (!zphi) rzs[a] = az[a];
+        }
+        yy[s] = ayy;
+        esum[s] = ae;
+        aok[s] = exact_inverse(Rzps, As, d, zphi);
+        if (!zphi) zok[s] = exact_inverse(Rzzs, Zs, d, 1);
     }
-}
-
-/* sequential dot(e, e) of the ring x[off .. off + n) read in time order from head */
-INLINE double ring_sumsq(const double *x, i64 off, i64 head, i64 n) {
-    double acc = x[off + head] * x[off + head];
-    for (i64 t = off + head + 1; t < off + n; t++) acc += x[t] * x[t];
-    for (i64 t = off; t < off + head; t++) acc += x[t] * x[t];
-    return acc;
 }
 
 typedef struct {
     i64 *istate; double *fstate; i64 size0; double *R, *r, *yy, *Rzp, *rz, *Rzz;
-    double *fit_theta, *fit_cov, *fit_inv; int d;
+    double *fit_theta, *fit_cov, *fit_inv, *Ainv; i64 *aok; int d, zphi;
 } Fit;
 
+/* window 0's fit up to level 1 (theta, inv(Rzp) in fit_inv), 2 (its noise variance in
+   fstate[0]), 3 (its covariance); 0 if Rzp is singular or theta not finite */
 INLINE int ensure_fit(int level, Fit *f) {
     i64 *st = f->istate;
     int d = f->d;
     if (st[FIT_OK] < 0) {
-        st[FIT_OK] = fit_inverse(f->Rzp, f->rz, f->fit_theta, f->fit_inv, d) ? 1 : 0;
+        int ok = have_inverse(f->Rzp, f->Ainv, f->aok, d, f->zphi);
+        if (ok) {
+            memcpy(f->fit_inv, f->Ainv, (size_t)(d * d) * sizeof(double));
+            matvec(f->Ainv, f->rz, f->fit_theta, d);
+            for (int i = 0; i < d; i++)
+                if (!isfinite(f->fit_theta[i])) ok = 0;
+        }
+        st[FIT_OK] = ok;
         st[FIT_LEVEL] = 1;
     }
     if (st[FIT_OK] != 1) return 0;
@@ -303,6 +357,8 @@ typedef struct {
     double *wphi, *wz, *wy, *weps, *R, *r, *yy, *Rzp, *rz, *Rzz;
     double *fit_theta, *fit_cov, *fit_inv; i64 *tile_end; double *tile_theta, *tile_cov;
     i64 *trace_k; double *trace_val; i64 trace_cap;  /* (trace_cap,), (trace_cap, d + 3) */
+    double *Ainv, *Zinv; i64 *aok, *zok; double *esum;  /* window_update's, per window */
+    i64 *wpos;  /* work: nscales i64, wcount % sizes (a division a sample costs more than the sums) */
 } State;
 
 /* Advance from sample index start of (u, y) (n samples each); returns the next index and sets
@@ -324,6 +380,8 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     double *tile_theta = st->tile_theta, *tile_cov = st->tile_cov;
     i64 *trace_k = st->trace_k, every = icfg[TRACE_EVERY];
     double *trace_val = st->trace_val;
+    double *Ainv = st->Ainv, *Zinv = st->Zinv, *esum = st->esum;
+    i64 *aok = st->aok, *zok = st->zok, *wpos = st->wpos;
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], first = icfg[FIRST];
     i64 kind = icfg[KIND], prefilter = icfg[PREFILTER], n_win = icfg[WINDOW], lags = icfg[LAGS];
     i64 nscales = icfg[NSCALES], ntests = icfg[NTESTS], cap = icfg[TILE_CAP];
@@ -334,15 +392,21 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     double phi[DMAX], z[DMAX], phi_w[DMAX], g[DMAX], h[DMAX], wtheta[DMAX];
     i64 size0 = sizes[0], off0 = offsets[0];
     double sqrt_n0 = sqrt((double)size0);
-    Fit fit = {istate, fstate, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, d};
-    for (i64 idx = start; idx < n; idx++) {
+    Fit fit = {istate, fstate, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, Ainv, aok, d, zphi};
+    /* the rings' positions and the tile phase, counted instead of divided per sample */
+    for (i64 s = 0; s < nscales; s++) wpos[s] = wcount[s] % sizes[s];
+    i64 rpos = istate[RAW_COUNT] % raw_size;
+    i64 tphase = (istate[K] + 1 - istate[TILE_ORIGIN]) % n_win;  /* (k + 1 - TILE_ORIGIN) % N */
+    if (tphase < 0) tphase += n_win;
+    for (i64 idx = start; idx < n; idx++, rpos = rpos + 1 == raw_size ? 0 : rpos + 1,
+                                      tphase = tphase + 1 == n_win ? 0 : tphase + 1) {
         double uk = u[idx], yk = y[idx];
         i64 k = istate[K];
         for (i64 j = nu - 1; j > 0; j--) u_hist[j] = u_hist[j - 1];
         u_hist[0] = uk;
         i64 rc = istate[RAW_COUNT];
-        raw[(rc % raw_size) * 2] = yk;
-        raw[(rc % raw_size) * 2 + 1] = uk;
+        raw[rpos * 2] = yk;
+        raw[rpos * 2 + 1] = uk;
         istate[RAW_COUNT] = rc + 1;
         i64 code = BLOCK_END;
         if (k >= first) {
@@ -384,9 +448,13 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 eps = yk - dot(phi_e, theta_ext, de);
                 double q = eps / den;
                 for (int a = 0; a < de; a++) theta_ext[a] = theta_ext[a] + g_e[a] * q;
-                for (int a = 0; a < de; a++)
-                    for (int b = 0; b < de; b++)
-                        P_ext[a * de + b] = (P_ext[a * de + b] - (g_e[a] * g_e[b]) / den) / forget;
+                if (forget == 1.0)
+                    for (int a = 0; a < de; a++)
+                        for (int b = 0; b < de; b++) P_ext[a * de + b] = P_ext[a * de + b] - (g_e[a] * g_e[b]) / den;
+                else
+                    for (int a = 0; a < de; a++)
+                        for (int b = 0; b < de; b++)
+                            P_ext[a * de + b] = (P_ext[a * de + b] - (g_e[a] * g_e[b]) / den) / forget;
                 double post = yk - dot(phi_e, theta_ext, de);
                 for (i64 j = nc - 1; j > 0; j--) resid[j] = resid[j - 1];
                 if (nc > 0) resid[0] = post;
@@ -404,22 +472,24 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 eps = yw - dot(phi_w, theta, d);
                 double q = eps / den;
                 for (int a = 0; a < d; a++) theta[a] = theta[a] + g[a] * q;
-                if (kind != KIND_IV) {
-                    for (int a = 0; a < d; a++)
-                        for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * g[b]) / den) / forget;
-                } else {
+                if (kind != KIND_IV)
+                    for (int a = 0; a < d; a++) h[a] = g[a];
+                else
                     vecmat(phi_w, P, h, d);
+                if (forget == 1.0)  /* x / 1.0 is x: the reference's doubles, without 16 divisions */
+                    for (int a = 0; a < d; a++)
+                        for (int b = 0; b < d; b++) P[a * d + b] = P[a * d + b] - (g[a] * h[b]) / den;
+                else
                     for (int a = 0; a < d; a++)
                         for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * h[b]) / den) / forget;
-                }
             }
             for (int s = 0; s < nscales; s++)
                 window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
-                              phi_w, z, yw, eps, d, zphi);
+                              Ainv, Zinv, aok, zok, esum, wpos, phi_w, z, yw, eps, d, zphi);
             if (wcount[0] >= size0) {
                 istate[FIT_OK] = -1;
                 int fit_ok = icfg[FIT_NEED] > 0 && ensure_fit((int)icfg[FIT_NEED], &fit);
-                i64 failed = -1, head = wcount[0] % size0;
+                i64 failed = -1, head = wpos[0];
                 int have_eps = 0;
                 for (i64 ti = 0; ti < ntests; ti++) {
                     i64 test = tests[ti];
@@ -448,7 +518,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                         } else
                             ok = sqrt_n0 * fabs(mean) / sd <= fcfg[MEAN_Z];
                     } else if (test == ENERGY) {
-                        double en = ring_sumsq(weps, off0, head, size0);
+                        double en = esum[0];
                         if (icfg[ENERGY_ABS] == 1) ok = en < fcfg[ENERGY_THR];
                         else ok = fit_ok && en < fstate[0] * fcfg[ENERGY_FACTOR];
                     } else if (test == TRACE) {
@@ -459,13 +529,15 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                         ok = trace(P, d) < thr;
                     } else {
                         if (!fit_ok) ok = 0;
-                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, d) > fthr[0]) ok = 0;
+                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, Zinv, zok, d, zphi) > fthr[0]) ok = 0;
                         else if (istate[STATE] == 1)
                             for (i64 s = 1; s < nscales; s++)
                                 if (wcount[s] >= sizes[s]) {
-                                    double nv = estimate(sizes[s], R + s * d * d, r + s * d, yy[s], Rzp + s * d * d,
-                                                         rz + s * d, wtheta, d);
-                                    if (nv == -1.0 || statistic(theta, wtheta, nv, Rzp + s * d * d, Rzz + s * d * d, d) > fthr[s]) {
+                                    i64 dd = s * d * d;
+                                    double nv = estimate(sizes[s], R + dd, r + s * d, yy[s], Rzp + dd, rz + s * d,
+                                                         Ainv + dd, aok + s, wtheta, d, zphi);
+                                    if (nv == -1.0 || statistic(theta, wtheta, nv, Rzp + dd, Rzz + dd, Zinv + dd,
+                                                                zok + s, d, zphi) > fthr[s]) {
                                         ok = 0;
                                         break;
                                     }
@@ -486,7 +558,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 }
                 if (code != BLOCK_END) {
                     ensure_fit(3, &fit);
-                } else if (istate[STATE] == 1 && (k + 1 - istate[TILE_ORIGIN]) % n_win == 0) {
+                } else if (istate[STATE] == 1 && tphase == 0) {
                     if (ensure_fit(3, &fit)) {
                         i64 nt = istate[NTILES];
                         tile_end[nt] = k + 1;
@@ -505,8 +577,8 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 double *row = trace_val + nt * (d + 3), energy = NAN, stat = NAN;
                 memcpy(row, theta, d * sizeof(double));
                 if (wcount[0] >= size0) {
-                    energy = ring_sumsq(weps, off0, wcount[0] % size0, size0);
-                    if (ensure_fit(2, &fit)) stat = statistic(theta, fit_theta, fstate[0], Rzp, Rzz, d);
+                    energy = esum[0];
+                    if (ensure_fit(2, &fit)) stat = statistic(theta, fit_theta, fstate[0], Rzp, Rzz, Zinv, zok, d, zphi);
                 }
                 row[d] = energy;
                 row[d + 1] = stat;

@@ -110,6 +110,11 @@ class CompiledZoneTracker(ZoneTracker):
         self.tile_cov = np.zeros((tile_capacity, dim, dim))
         cap = trace_capacity if trace_every > 0 else 0
         self.trace_k, self.trace_val = np.zeros(cap, np.int64), np.zeros((cap, dim + 3))
+        # the loop's own per-window state (stage1_loop.h, window_update): inverses of Rzp and
+        # Rzz kept by rank-one updates while the window is full (valid where aok, zok are 1) and
+        # the running sum of eps^2; recomputed whenever a window fills, so Python never sets them
+        self.Ainv, self.Zinv = np.zeros((S, dim, dim)), np.zeros((S, dim, dim))
+        self.aok, self.zok, self.esum = np.zeros(S, np.int64), np.zeros(S, np.int64), np.zeros(S)
 
     # ---- state: reference objects <-> packed arrays
     def pack(self) -> None:
@@ -179,7 +184,8 @@ class CompiledZoneTracker(ZoneTracker):
                 self.yf_hist, self.uf_hist, self.rawbuf, self.offsets, self.sizes, self.wcount,
                 self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz,
                 self.Rzz, self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end, self.tile_theta,
-                self.tile_cov, self.theta_ext, self.P_ext, self.resid, self.trace_k, self.trace_val)
+                self.tile_cov, self.theta_ext, self.P_ext, self.resid, self.trace_k, self.trace_val,
+                self.Ainv, self.Zinv, self.aok, self.zok, self.esum)
 
     def advance(self, u: np.ndarray, y: np.ndarray, start: int) -> tuple[int, int]:
         """Run the loop from ``start`` to the next event: (next index, return code)."""
