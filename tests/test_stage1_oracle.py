@@ -1,6 +1,8 @@
 """Stage 1 (``fdi_audit.stage1``, its per-sample loop in C) against the frozen numpy oracle
-(``tests/oracle``): the same stretches, and the same pattern thetas and covariances to the
-last bit, for every estimator, test, model order and block size."""
+(``tests/oracle``), for every estimator, test, model order and block size: the same
+stretches and decisions, the same estimator to the last bit, and the same pattern thetas and
+covariances to rounding (the loop updates each window's inverse by rank-one steps where the
+oracle inverts it)."""
 
 import numpy as np
 import pytest
@@ -18,15 +20,39 @@ def flat(stretches):
     return [(s.kind, s.start, s.end, s.detected_at, s.test, len(s.patterns)) for s in stretches]
 
 
-def assert_identical(u, y, cfg):
+#: the window fits' tolerance against the oracle, relative to the norm of theta (of cov /
+#: trace(cov)): the loop keeps each window's inverse of Z'Phi by Sherman-Morrison steps (an
+#: exact inverse every 32, stage1_loop.h) where the oracle runs Gauss-Jordan each sample;
+#: their rounding differs by about cond(Z'Phi) * 1e-16 a step, and these logs' windows have
+#: cond up to ~1e6 (SRIV at 30 dB: 2e-10 seen)
+FIT_RTOL = 1e-8
+#: the scale of cov, the residual variance (yy - 2 theta'r + theta'R theta) / (N - d): its sum
+#: cancels yy to the residual, 4-5 digits at 40 dB, and for IV moves to first order with theta
+#: (auto at 40 dB: 5e-7 seen)
+NV_RTOL = 1e-5
+
+
+def close(a, b, rtol=FIT_RTOL):
+    return np.linalg.norm(a - b) <= rtol * np.linalg.norm(a)
+
+
+def assert_identical(u, y, cfg, noise_free=False):
+    """The same stretches, tiles and decisions as the oracle; thetas to FIT_RTOL, covs in
+    shape (cov / trace) to FIT_RTOL and in scale (trace) to NV_RTOL. noise_free: a log without
+    noise, whose windows' residual variance is what rounding leaves of its sum in either
+    computation (0 where that rounds below 0): the scale is not compared."""
     ref = oracle.run_stage1(u, y, cfg)
     fast = run_stage1(u, y, cfg)
     assert flat(fast) == flat(ref)
     for a, b in zip(ref, fast):
         for p, q in zip(a.patterns, b.patterns):
             assert (p.start, p.end) == (q.start, q.end)
-            assert np.array_equal(p.theta, q.theta)  # bit for bit
-            assert np.array_equal(p.cov, q.cov)
+            assert close(p.theta, q.theta)
+            tp, tq = np.trace(p.cov), np.trace(q.cov)
+            if not noise_free:
+                assert abs(tp - tq) <= NV_RTOL * tp
+            if tp > 0 and tq > 0:
+                assert close(p.cov / tp, q.cov / tq)
     return ref
 
 
@@ -34,7 +60,7 @@ def assert_identical(u, y, cfg):
 @pytest.mark.parametrize("noise", sorted(NOISES))
 @pytest.mark.parametrize("estimator", ["rls", "els", "iv", "sriv", "auto", "kalman"])
 def test_equals_the_oracle(estimator, noise):
-    """Every pattern bit for bit; for kalman too: patterns are window fits of the data, and the
+    """Every pattern to rounding; for kalman too: patterns are window fits of the data, and the
     decisions that place them (made on its estimate, which rounds differently) are the same."""
     r = simulate(SCHEDULE, seed=3, **NOISES[noise])
     ref = assert_identical(r.u, r.y, load_config().with_overrides("estimator", name=estimator))
@@ -42,7 +68,7 @@ def test_equals_the_oracle(estimator, noise):
 
 
 def test_a_short_log_identical():
-    """The fast run's check: a few changes, every pattern bit for bit."""
+    """The fast run's check: a few changes, every pattern to rounding."""
     r = simulate(parse_schedule("nominal:15,a:15,nominal:15"), seed=3, snr_db=40)
     ref = assert_identical(r.u, r.y, load_config())
     assert sum(len(s.patterns) for s in ref) > 0
@@ -65,7 +91,7 @@ def test_stuck_start_up_refresh_identical():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_paper_preset_identical(seed):
     r = simulate(SCHEDULE, seed=seed, snr_db=40 if seed else None)
-    ref = assert_identical(r.u, r.y, load_config(preset="paper"))
+    ref = assert_identical(r.u, r.y, load_config(preset="paper"), noise_free=not seed)
     assert len(ref) > 1
 
 
@@ -97,16 +123,21 @@ def test_els_noise_orders_identical(nc):
 
 @pytest.mark.slow  # seconds of the oracle
 def test_blocks_equal_whole_and_tile_buffer_refills():
+    """Blocks of 997 samples and a tile buffer of 2 give the whole log's result bit for bit (the
+    loop's state, its windows' inverses included, carries over between calls), and the
+    oracle's to rounding."""
     r = simulate(SCHEDULE, seed=4, snr_db=40)
     cfg = load_config()
-    whole = oracle.run_stage1(r.u, r.y, cfg)
+    ref = oracle.run_stage1(r.u, r.y, cfg)
+    whole = run_stage1(r.u, r.y, cfg)
     tracker = ZoneTracker(cfg, tile_capacity=2)
     for i in range(0, len(r.y), 997):
         tracker.feed(r.u[i:i + 997], r.y[i:i + 997])
     blocks = tracker.finish()
-    assert flat(blocks) == flat(whole)
-    assert all(np.array_equal(p.theta, q.theta) for a, b in zip(whole, blocks)
-               for p, q in zip(a.patterns, b.patterns))
+    assert flat(blocks) == flat(whole) == flat(ref)
+    pairs = [(p, q, o) for a, b, c in zip(whole, blocks, ref) for p, q, o in zip(a.patterns, b.patterns, c.patterns)]
+    assert pairs and all(np.array_equal(p.theta, q.theta) and np.array_equal(p.cov, q.cov) for p, q, _ in pairs)
+    assert all(close(o.theta, q.theta) for _, q, o in pairs)
 
 
 @pytest.mark.parametrize("process_noise", [0.0, 1e-6])
@@ -127,8 +158,11 @@ def test_kalman_estimate_equals_filterpy_to_rounding(process_noise):
 @pytest.mark.parametrize("estimator", ["rls", "els", "auto", "kalman"])
 def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
     """The loop's trace (every 7 samples, in blocks, through a trace buffer that refills)
-    equals the oracle's bit for bit (kalman: to rounding, its estimate rounds differently);
-    it includes the points at the zone events, recorded after the zone logic."""
+    equals the oracle's: the estimate bit for bit (kalman: to rounding, its estimate rounds
+    differently), the energy and the statistic to rounding (a running sum; the window fits'
+    updated inverses, see FIT_RTOL: the statistic of an IV window, w' inv(Z'Z) w, rounds with
+    cond(Z'Z) ~ 1e8 of its noise-free instruments, 7e-8 of the threshold seen for auto); it
+    includes the points at the zone events, recorded after the zone logic."""
     r = simulate(parse_schedule("nominal:20,a:20,nominal:20"), seed=3, snr_db=40)
     cfg = load_config().with_overrides("estimator", name=estimator)
     ref = oracle.ZoneTracker(cfg, 7).feed(r.u, r.y)
@@ -141,7 +175,10 @@ def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
     assert a["converged"].any() and not a["converged"].all()
     for name in ("theta", "energy", "statistic"):
         assert np.array_equal(np.isfinite(a[name]), np.isfinite(b[name])), name
-        if estimator == "kalman":
-            assert np.allclose(a[name], b[name], rtol=1e-9, atol=0, equal_nan=True), name
-        else:
-            assert np.array_equal(a[name], b[name], equal_nan=True), name
+    if estimator == "kalman":
+        assert np.allclose(a["theta"], b["theta"], rtol=1e-9, atol=0), "theta"
+    else:
+        assert np.array_equal(a["theta"], b["theta"]), "theta"
+    assert np.allclose(a["energy"], b["energy"], rtol=1e-12, atol=0, equal_nan=True), "energy"
+    thr = fast.f_thresholds[0]  # what the statistic is compared to
+    assert np.allclose(a["statistic"], b["statistic"], rtol=1e-6, atol=1e-6 * thr, equal_nan=True), "statistic"

@@ -104,13 +104,19 @@ class ZoneTracker:
         self.tile_theta, self.tile_cov = np.zeros((tile_capacity, dim)), np.zeros((tile_capacity, dim, dim))
         cap = trace_capacity if trace_every > 0 else 0
         self.trace_k, self.trace_val = np.zeros(cap, np.int64), np.zeros((cap, dim + 3))
+        # the loop's own per-window state: inverses of Rzp and Rzz kept by rank-one updates
+        # while the window is full (valid where aok, zok are 1) and the running sum of eps^2;
+        # recomputed whenever a window fills
+        self.Ainv, self.Zinv = np.zeros((S, dim, dim)), np.zeros((S, dim, dim))
+        self.aok, self.zok, self.esum = np.zeros(S, np.int64), np.zeros(S, np.int64), np.zeros(S)
         self.arrays = (icfg, fcfg, np.array([RESIDUAL_TESTS.index(t) for t in d.tests], np.int64),
                        np.array(self.f_thresholds), self.istate, self.fstate, self.theta, self.P,
                        self.u_hist, self.y_hist, self.aux, self.x_hist, self.xf_hist, self.yf_hist,
                        self.uf_hist, self.raw, self.offsets, self.sizes, self.wcount, self.wphi, self.wz,
                        self.wy, self.weps, self.R, self.r, self.yy, self.Rzp, self.rz, self.Rzz,
                        self.fit_theta, self.fit_cov, self.fit_inv, self.tile_end, self.tile_theta,
-                       self.tile_cov, self.theta_ext, self.P_ext, self.resid, self.trace_k, self.trace_val)
+                       self.tile_cov, self.theta_ext, self.P_ext, self.resid, self.trace_k, self.trace_val,
+                       self.Ainv, self.Zinv, self.aok, self.zok, self.esum)
         self.stretches: list[Stretch] = [Stretch("transition", 0, 0)]
         self.uncommitted: deque[tuple[int, Pattern]] = deque()  # (commit sample, pattern)
         # sum of the current stretch's committed thetas, left to right (its mean is the
@@ -203,7 +209,7 @@ class ZoneTracker:
     def clear_windows(self) -> None:
         """Forget every window sample (the working regression changed)."""
         for array in (self.wcount, self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy,
-                      self.Rzp, self.rz, self.Rzz):
+                      self.Rzp, self.rz, self.Rzz, self.Ainv, self.Zinv, self.aok, self.zok, self.esum):
             array[...] = 0
 
     def raw_record(self) -> np.ndarray:
