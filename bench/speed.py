@@ -1,14 +1,13 @@
 """Stage-1 speed, side by side in one run (by hand, never in the tests):
 
-    python bench/speed.py [--samples 1000000 10000000] [--reference 20000]
+    python bench/speed.py [--samples 1000000 10000000] [--peers 20000]
 
-- the reference Python ZoneTracker (on --reference samples, it is slow) and the compiled
-  stage 1 (the C extension fdi_audit.kernel._stage1; default and paper presets; on the first
+- stage 1 (the C extension fdi_audit.stage1._stage1; default and paper presets; on the first
   --samples size also the rls, els, sriv and kalman estimators and the default preset with
   the plots' trace) on simulated logs of --samples samples, CPU time, min of 3;
 - filterpy (KalmanFilter stepped per sample), padasip and statsmodels RecursiveLS if
-  installed (skipped otherwise);
-- peak RSS (ru_maxrss) of a child process that runs the compiled stage 1 on the largest log;
+  installed (skipped otherwise), on --peers samples;
+- peak RSS (ru_maxrss) of a child process that runs stage 1 on the largest log;
 - with --end-to-end N: a CSV of N samples (the same tiled log, t = k 0.02 s, floats in
   repr form), numpy.loadtxt on it, reading it alone (the streamed reader into a sink that
   drops the samples), and `fdi-audit analyze FILE --json` as a subprocess with a fresh
@@ -48,8 +47,8 @@ def rate(fn, samples: int, repeat: int = 1) -> float:
     return samples / best
 
 
-def bench_compiled(u, y, preset: str, repeat: int = 3, estimator: str | None = None, trace: bool = False) -> tuple:
-    """(what, samples, samples/s) of the compiled stage 1 on (u, y) (the preset's estimator
+def bench_stage1(u, y, preset: str, repeat: int = 3, estimator: str | None = None, trace: bool = False) -> tuple:
+    """(what, samples, samples/s) of stage 1 on (u, y) (the preset's estimator
     or ``estimator``; with the plots' trace when ``trace``): the CPU time of this process,
     min of ``repeat`` (fairer than wall time on a loaded machine)."""
     from fdi_audit.config import load_config
@@ -64,7 +63,7 @@ def bench_compiled(u, y, preset: str, repeat: int = 3, estimator: str | None = N
         t = time.process_time()
         ZoneTracker(cfg, every).feed(u, y).finish()
         best = min(best, time.process_time() - t)
-    what = f"stage 1 compiled, {preset} preset" + (f", {estimator}" if estimator else "") + (", traced" if trace else "")
+    what = f"stage 1, {preset} preset" + (f", {estimator}" if estimator else "") + (", traced" if trace else "")
     return what, len(u), len(u) / best
 
 
@@ -110,7 +109,7 @@ def bench_statsmodels(u, y) -> float | None:
 
 
 def child_rss(samples: int, preset: str) -> dict:
-    """Run the compiled stage 1 on a fresh log in this process; report rate and peak RSS."""
+    """Run stage 1 on a fresh log in this process; report rate and peak RSS."""
     from fdi_audit.config import load_config
     from fdi_audit.stage1 import run_stage1
 
@@ -229,7 +228,7 @@ def bench_end_to_end(samples: int, repeat: int = 3) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, nargs="+", default=[1_000_000, 10_000_000])
-    ap.add_argument("--reference", type=int, default=20_000, help="samples for the slow reference")
+    ap.add_argument("--peers", type=int, default=20_000, help="samples for the per-sample peers (filterpy, ...)")
     ap.add_argument("--end-to-end", type=int, metavar="SAMPLES",
                     help="only the end-to-end CSV analyze against numpy.loadtxt, on SAMPLES")
     ap.add_argument("--child", nargs=2, metavar=("SAMPLES", "PRESET"), help=argparse.SUPPRESS)
@@ -237,25 +236,22 @@ def main() -> None:
     if args.child:
         print(json.dumps(child_rss(int(args.child[0]), args.child[1])))
         return
-    from fdi_audit.config import load_config
-    from fdi_audit.stage1 import run_stage1
-
     if args.end_to_end:
         bench_end_to_end(args.end_to_end)
         return
     rows = []
-    small_u, small_y = make_log(args.reference)
+    small_u, small_y = make_log(args.peers)
     for name, fn in (("filterpy KalmanFilter per sample", bench_filterpy), ("padasip FilterRLS", bench_padasip),
                      ("statsmodels RecursiveLS.filter", bench_statsmodels)):
         r = fn(small_u, small_y)
-        rows.append((name, args.reference, r))
+        rows.append((name, args.peers, r))
     for n in args.samples:
         u, y = make_log(n)
         for preset in ("default", "paper"):
-            rows.append(bench_compiled(u, y, preset))
+            rows.append(bench_stage1(u, y, preset))
         if n == args.samples[0]:  # the other estimators and the plots' trace, on the first size
-            rows += [bench_compiled(u, y, "default", estimator=e) for e in ("rls", "els", "sriv", "kalman")]
-            rows.append(bench_compiled(u, y, "default", trace=True))
+            rows += [bench_stage1(u, y, "default", estimator=e) for e in ("rls", "els", "sriv", "kalman")]
+            rows.append(bench_stage1(u, y, "default", trace=True))
         del u, y
     print(f"{'what':55s} {'samples':>10s} {'samples/s':>12s}")
     for name, n, r in rows:
@@ -265,7 +261,7 @@ def main() -> None:
         out = subprocess.run([sys.executable, __file__, "--child", str(biggest), preset],
                              capture_output=True, text=True, check=True)
         info = json.loads(out.stdout.strip().splitlines()[-1])
-        print(f"child process, compiled stage 1, {preset} preset, {biggest} samples: "
+        print(f"child process, stage 1, {preset} preset, {biggest} samples: "
               f"{info['samples_per_s']:,.0f} samples/s, peak RSS {info['peak_rss_mb']:.0f} MB "
               f"(of which the u, y arrays {info['input_arrays_mb']:.0f} MB; "
               f"{info['rss_before_stage1_mb']:.0f} MB before stage 1)")
