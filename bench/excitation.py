@@ -3,7 +3,7 @@
     python bench/excitation.py --plant servo msd --snr 50 40 30 20 --seeds 30 --first-seed 10
 
 Part 1, PRBS logs (nominal, 60 s servo / 150 s msd): the weakest direction's information
-per window (``detection.excitation``), worst window of each log; a log with any window
+per window (``stage1.excitation``), worst window of each log; a log with any window
 below the threshold counts as flagged. Part 2, a held input: nominal T, nominal with the
 input held T/3, nominal T, one fault T (T = 30 s servo, 90 s msd; the fault cycles over
 the plant's faults by seed), analysed against the same log without the hold (same seed).

@@ -1,8 +1,8 @@
 """Stage 2 alone, in patterns per CPU second (run by hand: python bench/stage2_speed.py).
 
 The patterns are stage 1's on bench/speed.py's simulated log; stage 2 is timed as the CLI
-runs it (``pipeline.classify``: the decision-directed clusterer through ``stage2.Classifier``)
-and as stage2_thread feeds it (tiles in steps of ``stage2_thread.STEP``), CPU time, min of
+runs it (``stage2.classify``: the decision-directed clusterer through ``stage2.Classifier``)
+and as analysis.beside feeds it (tiles in steps of ``beside.STEP``), CPU time, min of
 ``--repeat``. ``--profile`` prints cProfile's top calls of one run instead."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from speed import make_log  # noqa: E402
 
 def stage1_logs(samples: int, preset: str | None):
     from fdi_audit.config import load_config
-    from fdi_audit.pipeline import run_stage1
+    from fdi_audit.stage1 import run_stage1
 
     cfg = load_config(preset=preset)
     u, y = make_log(samples)
@@ -28,16 +28,16 @@ def stage1_logs(samples: int, preset: str | None):
 
 def classify_whole(cfg, logs):
     from fdi_audit.stage2 import DecisionDirectedClusterer
-    from fdi_audit.pipeline import classify
+    from fdi_audit.stage2 import classify
 
     return classify(logs, DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
 
 
 def classify_stepped(cfg, logs):
-    """As stage2_thread feeds the classifier: each stretch's tiles in steps of STEP."""
+    """As analysis.beside feeds the classifier: each stretch's tiles in steps of STEP."""
     from fdi_audit.stage2 import DecisionDirectedClusterer
     from fdi_audit.stage2 import Classifier
-    from fdi_audit.stage2_thread import STEP
+    from fdi_audit.analysis.beside import STEP
 
     c = Classifier(DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))
     for stretches in logs:
@@ -69,7 +69,7 @@ def main() -> None:
         pr.runcall(classify_stepped, cfg, logs)
         pstats.Stats(pr).sort_stats("tottime").print_stats(25)
         return
-    for name, fn in (("whole stretches (classify)", classify_whole), ("steps (stage2_thread)", classify_stepped)):
+    for name, fn in (("whole stretches (classify)", classify_whole), ("steps (analysis.beside)", classify_stepped)):
         best = float("inf")
         for _ in range(args.repeat):
             t = time.process_time()
