@@ -1,4 +1,4 @@
-/* fdi_audit.kernel._stage1: stage 1's per-sample loop (stage1_loop.h) as a CPython extension,
+/* fdi_audit.stage1._stage1: stage 1's per-sample loop (stage1_loop.h) as a CPython extension,
    built when the package is installed (hatch_build.py).
 
    advance(u, y, start, state) takes the arrays through the buffer protocol, checks their
@@ -13,7 +13,7 @@
 #define SOURCE_SHA256 ""
 #endif
 
-/* the state tuple (CompiledZoneTracker.state_arrays): name, 'f' float64 or 'i' int64, written */
+/* the state tuple (ZoneTracker.arrays): name, 'f' float64 or 'i' int64, written */
 enum {
     ICFG, FCFG, TESTS, FTHR, ISTATE, FSTATE, THETA, PMAT, U_HIST, Y_HIST, AUX, X_HIST, XF_HIST,
     YF_HIST, UF_HIST, RAW, OFFSETS, SIZES, WCOUNT, WPHI, WZ, WY, WEPS, RSUM, RVEC, YY, RZP, RZ, RZZ,
@@ -146,9 +146,8 @@ static PyMethodDef methods[] = {
      "advance(u, y, start, state) -> (next index, return code)\n\n"
      "Run stage 1 from sample index start of the block (u, y) (float64, shape (n,)) to the next\n"
      "event or the end of the block, updating state (the tuple of arrays of\n"
-     "CompiledZoneTracker.state_arrays) in place. Mirrors ZoneTracker.update + ZoneDetector.update\n"
-     "+ the tile branch of ZoneTracker.step_zones, to rounding (the window fits are updated, not\n"
-     "recomputed, see stage1_loop.h). Releases the GIL."},
+     "ZoneTracker.arrays) in place: estimator, window sums and fits, tests, tiles, trace\n"
+     "(see stage1_loop.h). Releases the GIL."},
     {NULL, NULL, 0, NULL},
 };
 

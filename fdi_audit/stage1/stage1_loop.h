@@ -1,21 +1,22 @@
 /* Stage 1's per-sample loop: estimator update (rls, iv/sriv/auto, els on its extended
    regressor, kalman as P + q I then the RLS update), moving-window sums and
    the enabled window tests, sample by sample, over a block of (u, y), on the numeric state of
-   a ZoneTracker packed into flat arrays (fdi_audit/kernel/tracker.py). It returns at the first
+   the ZoneTracker's flat arrays (fdi_audit/stage1/tracker.py). It returns at the first
    sample where something rare happens (the zone state changes, a zone is stuck for another
    4 N samples, the tile or trace buffer is full) or at the end of the block. With icfg[TRACE_EVERY]
-   > 0 it also records the plots' trace every that many samples.
+   > 0 it also records the plots' trace every that many samples (an event's row at the start
+   of the next call, after the tracker's zone logic).
 
-   Every operation follows the reference (pipeline.ZoneTracker with MovingWindow, ZoneDetector
-   and the estimators' *_step kernels, whose sums are those of fdi_audit/sequential.py), except
+   Every operation follows the frozen numpy oracle (tests/oracle: its ZoneTracker, MovingWindow,
+   ZoneDetector and the estimators' *_step kernels, whose sums are those of its sequential.py), except
    the window fits: each full window keeps the inverse of its Z'Phi (and, for IV, of Z'Z) up to
-   date by Sherman-Morrison rank-one updates, O(d^2) a sample, where the reference inverts or
+   date by Sherman-Morrison rank-one updates, O(d^2) a sample, where the oracle inverts or
    solves, O(d^3); and the energy test reads a running sum of eps^2. Both are recomputed exactly
    (Gauss-Jordan, a sequential sum) with the window sums every `size` samples; an inverse also
    every SM_EXACT samples and after an update whose denominator is not finite or is small
    against its terms (a near-singular window), so rounding never accumulates for long. The
-   results therefore equal the reference's to rounding (not bit for bit), its decisions the same
-   but for genuine near-ties; the estimator and the window sums are still the reference's bit
+   results therefore equal the oracle's to rounding (not bit for bit), its decisions the same
+   but for genuine near-ties; the estimator and the window sums are still the oracle's bit
    for bit, so no FMA contraction (-ffp-contract=off) or fast-math. No allocation, no BLAS, no
    Python: the caller (_stage1.c) checks every length once per call. Matrices are row-major,
    d x d. */
@@ -144,7 +145,7 @@ INLINE void window_cov(double nv, const double *Rzz, const double *A, double *co
 /* every SM_EXACT samples of a ring the inverses are dropped and the next use inverts the sums
    exactly (Gauss-Jordan, a few % of the time): the updates' drift, which grows with the
    window's condition number, stays that of SM_EXACT steps (SRIV at 30 dB, cond(Z'Phi) ~ 5e5:
-   window thetas 2e-10 from the reference's, 2e-9 with a window's 150 steps) */
+   window thetas 2e-10 from the oracle's, 2e-9 with a window's 150 steps) */
 #define SM_EXACT 32
 INLINE int sm_update(double *A, const double *u, const double *v, double sign, int d, const int sym) {
     double Au[DMAX], vA[DMAX];
@@ -488,7 +489,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 }
             } else {
                 /* kalman (filterpy, F = I, R = 1): the prediction P + q I, then the RLS update
-                   (the reference's Joseph form rounds differently) */
+                   (the oracle's filterpy Joseph form rounds differently) */
                 if (kind == KIND_KALMAN)
                     for (int a = 0; a < d; a++) P[a * d + a] = P[a * d + a] + process_noise;
                 matvec(P, z, g, d);
@@ -500,7 +501,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                     for (int a = 0; a < d; a++) h[a] = g[a];
                 else
                     vecmat(phi_w, P, h, d);
-                if (forget == 1.0)  /* x / 1.0 is x: the reference's doubles, without 16 divisions */
+                if (forget == 1.0)  /* x / 1.0 is x: the oracle's doubles, without 16 divisions */
                     for (int a = 0; a < d; a++)
                         for (int b = 0; b < d; b++) P[a * d + b] = P[a * d + b] - (g[a] * h[b]) / den;
                 else
