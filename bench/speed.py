@@ -150,8 +150,8 @@ def timed_child(argv: list[str]) -> tuple[float, float, str]:
 
 def read_only(path: str) -> None:
     """Stream ``path`` through the CSV reader into a sink that drops the samples."""
-    from fdi_audit.logs.csv_reader import stream_csv
-    from fdi_audit.logs.stream_align import NullSink
+    from fdi_audit.logs.reader import stream_csv
+    from fdi_audit.logs.align import NullSink
 
     stream_csv(path, NullSink)
 

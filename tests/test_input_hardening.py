@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 from fdi_audit.cli import app
 from fdi_audit.errors import LogDataError, LogReadError
 from fdi_audit.logs import read_log, stream_log, write_log
-from fdi_audit.logs.stream_align import NullSink
+from fdi_audit.logs.align import NullSink
 from fdi_audit.sim import parse_schedule, simulate
 
 REGRESSION = Path("/work/shared/regressions/ms-timeline-crash.csv")

@@ -450,7 +450,7 @@ def test_an_mcap_extension_older_than_its_source_is_not_used(tmp_path):
     with open(tmp_path / "fdi_audit" / "logs" / "_mcap.c", "a") as f:
         f.write("/* edited */\n")
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
-    assert out.returncode != 0 and "built from another _mcap.c" in out.stderr, out.stderr
+    assert out.returncode != 0 and "built from other sources" in out.stderr, out.stderr
 
 
 def _bytes_read() -> int:

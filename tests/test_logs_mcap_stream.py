@@ -8,6 +8,8 @@ from __future__ import annotations
 import io
 import json
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -18,14 +20,14 @@ from fdi_audit.analysis import Selectors, analyze
 from fdi_audit.config import load_config
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.logs import mcap_reader, mcap_stream, read_log, stream_log, write_mcap
-from fdi_audit.logs.align import GAP_FACTOR, align, piece_warnings
-from fdi_audit.logs.pair_align import stream_pair
+from fdi_audit.logs.align import align as product_align, log_of, stream_aligned
 from fdi_audit.logs.mcap_stream import stream_mcap
 from fdi_audit.report.json_report import analysis_to_json
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
 from test_logs_mcap_bulk import (JSON_SEL, LAYOUT_IDS, LAYOUTS, N, ROS2_SEL, json_source, relayout,
                                  ros2_source, signal, sources)  # noqa: F401 (sources: a fixture)
+from oracle.align import align
 from test_stream import Recorder, times
 
 F64 = b"\x00\x01\x00\x00"  # CDR little endian header of a std_msgs/msg/Float64
@@ -187,15 +189,22 @@ def test_pair_aligner_equals_align_for_any_blocks(seed, splits):
         for a, b, c, d in zip(np.r_[0, cu], np.r_[cu, nu], np.r_[0, cy], np.r_[cy, ny]):
             yield tu[a:b], u[a:b], ty[c:d], y[c:d]
 
-    ts, stats, aligner, timeline, rec = stream_pair(blocks, Recorder)
-    assert ts == whole.sample_time and aligner.pieces == whole.pieces
-    assert np.concatenate(rec.u).tobytes() == whole.u.tobytes()
-    assert np.concatenate(rec.y).tobytes() == whole.y.tobytes()
+    one = product_align(Path("the log"), tu, u, ty, y, 0.0)  # the whole log: one block
+    assert one.u.tobytes() == whole.u.tobytes() and one.y.tobytes() == whole.y.tobytes()
+    assert one.t.tobytes() == (whole.t - whole.t[0]).tobytes() and one.jitter == whole.jitter
+    assert (one.pieces, one.sample_time, one.warnings) == \
+        (whole.pieces, whole.sample_time, whole.warnings)
+    s = stream_aligned(blocks, Recorder, shared=False)
+    log = log_of(Path("the log"), s, 0.0)
+    assert log.sample_time == whole.sample_time and log.pieces == whole.pieces
+    assert np.concatenate(s.sink.u).tobytes() == whole.u.tobytes()
+    assert np.concatenate(s.sink.y).tobytes() == whole.y.tobytes()
     k = np.arange(len(whole.t))
-    assert np.array_equal(timeline.at(k), whole.t - whole.t[0])  # as LogData.t, bitwise
-    assert piece_warnings(len(aligner.pieces), aligner.dropped, GAP_FACTOR, "the log") == \
-        whole.warnings
-    assert stats.jitter()["input"]["median_step"] == whole.jitter["input"]["median_step"]
+    assert np.array_equal(log.seconds(k), whole.t - whole.t[0])  # as LogData.t, bitwise
+    assert log.warnings == whole.warnings and log.t0 == whole.t[0]
+    for side in ("output", "input"):
+        assert log.jitter[side]["median_step"] == whole.jitter[side]["median_step"]
+        assert log.jitter[side]["max_dev"] == pytest.approx(whole.jitter[side]["max_dev"], rel=1e-9)
 
 
 def test_lookahead_disorder_and_other_rates(tmp_path, monkeypatch):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from mcap.writer import Writer
@@ -51,14 +53,14 @@ def test_resolve_and_list():
 def test_align_zoh_interp_and_gap():
     ty = np.r_[np.arange(0, 1, 0.01), np.arange(2, 3, 0.01)]
     tu = np.arange(0, 3, 0.05)
-    a = align(tu, tu.copy(), ty, 3 * ty)
+    a = align(Path("a.log"), tu, tu.copy(), ty, 3 * ty, 0.0)
     assert a.sample_time == pytest.approx(0.01) and len(a.pieces) == 2
     assert np.allclose(a.y, 3 * a.t)
     assert np.allclose(a.u, np.floor(a.t / 0.05 + 1e-6) * 0.05)
-    same = align(ty[:100], ty[:100], ty[:100], ty[:100])
-    assert not same.resampled and same.pieces == [(0, 100)]
+    same = align(Path("a.log"), ty[:100], ty[:100] + 1, ty[:100], ty[:100], 0.0)
+    assert same.u.tobytes() == (ty[:100] + 1).tobytes() and same.pieces == [(0, 100)]
     with pytest.raises(LogDataError, match="do not overlap"):
-        align(np.arange(5.0) + 100, np.zeros(5), np.arange(5.0), np.zeros(5))
+        align(Path("a.log"), np.arange(5.0) + 100, np.zeros(5), np.arange(5.0), np.zeros(5), 0.0)
 
 
 def test_inspect_mcap_and_csv(tmp_path):

@@ -28,7 +28,7 @@ from fdi_audit.logs.mcap_walk import collect as collect_bulk
 from fdi_audit.logs.mcap_reader import _Collector, read_mcap
 from fdi_audit.logs.mcap_file import ScanState
 from fdi_audit.logs.mcap_walk import scan
-from fdi_audit.logs.stream_align import NullSink
+from fdi_audit.logs.align import NullSink
 
 CORPUS = Path(__file__).resolve().parents[2] / "shared" / "mcap-conformance"
 FILES = sorted(CORPUS.glob("*/*.mcap")) if CORPUS.is_dir() else []

@@ -30,7 +30,7 @@ from fdi_audit.errors import FdiAuditError, LogDataError, LogReadError
 from fdi_audit.logs import inspect_log, read_log, stream_log
 from fdi_audit.logs import mcap_file as file_mod, mcap_walk
 from fdi_audit.logs.mcap_reader import read_mcap
-from fdi_audit.logs.stream_align import NullSink
+from fdi_audit.logs.align import NullSink
 from fdi_audit.sim import parse_schedule, simulate
 
 from test_logs_mcap import JOINT_STATE

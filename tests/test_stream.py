@@ -16,8 +16,9 @@ from fdi_audit.analysis import analyze
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.config import load_config
 from fdi_audit.logs import csv_source, read_log, write_csv
-from fdi_audit.logs.csv_reader import stream_csv
+from fdi_audit.logs.reader import stream_csv
 from fdi_audit.logs.timeline import decode, encode
+from oracle.align import align as reference_align
 from fdi_audit.report.json_report import analysis_to_json
 from fdi_audit.sim import get_plant, parse_schedule, simulate
 
@@ -161,6 +162,15 @@ def test_streamed_alignment_equals_align(tmp_path, kind, block_bytes):
     p = tmp_path / "log.csv"
     write_csv(p, t, rng.standard_normal(n), np.cumsum(rng.standard_normal(n)))
     whole = read_log(p)
+    src = csv_source.CsvSource(p)
+    tr = np.concatenate([b[0] for b in src.blocks()])
+    ref_u, ref_y = (np.concatenate([b[i] for b in src.blocks()]) for i in (1, 2))
+    ref = reference_align(tr, ref_u, tr, ref_y, source="log.csv")
+    assert whole.u.tobytes() == ref.u.tobytes() and whole.y.tobytes() == ref.y.tobytes()
+    assert (whole.pieces, whole.sample_time, whole.warnings, whole.t0) == \
+        (ref.pieces, ref.sample_time, ref.warnings, src.t0 + float(ref.t[0]))
+    assert whole.t.tobytes() == (ref.t - ref.t[0]).tobytes()
+    assert whole.jitter == ref.jitter
     passes = []
     log, rec = stream_csv(p, lambda: passes.append(Recorder()) or passes[-1],
                           block_bytes=block_bytes)

@@ -36,7 +36,7 @@ def stage1(log: LogData, config: Config) -> list[Stretch]:
 
 class PieceStage1:
     """Stage 1 on each gap-free piece of a log, fed block by block (a sink of
-    ``logs.stream_align``): the estimator and the detector start afresh in every piece, so
+    ``logs.align``): the estimator and the detector start afresh in every piece, so
     nothing is estimated across a gap and no stretch spans one. The stretches, in log
     indices, go to ``target`` as they settle (``settling.Settler``; default a
     ``settling.Collector`` that keeps them). A piece too short for the detector is one

@@ -7,7 +7,7 @@ import importlib
 
 #: public name -> the module of this package that defines it
 _LAZY = {"TIME_UNITS": "data", "LogData": "data", "read_log": "reader",
-         "stream_log": "reader", "feed_log": "shared_stream", "format_inspect": "inspect",
+         "stream_log": "reader", "feed_log": "align", "format_inspect": "inspect",
          "inspect_log": "inspect", "write_csv": "writers", "write_log": "writers", "write_mcap": "writers",
          "write_truth": "writers"}
 

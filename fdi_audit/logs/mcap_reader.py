@@ -401,17 +401,15 @@ def _finish(path, sig_u, sig_y, tdiv, sample_time, warnings, source, name, damag
     if len(parts) == 1:
         (ru, u, _), (ry, y, _) = parts[0]
         base = min(ru[0], ry[0])
-        t0 = float(base) / tdiv
         tu, ty = _seconds(ru, base, tdiv, source), _seconds(ry, base, tdiv, source)
-        a = align(tu, u, ty, y, sample_time, source=source)
+        log = align(path, tu, u, ty, y, float(base) / tdiv, sample_time)
         more = []
     else:
         tu, u, ty, y, t0, gap = _laid_out(parts, tdiv, sample_time, source)
-        a = align(tu, u, ty, y, sample_time, source=source, breaks=len(parts) - 1)
+        log = align(path, tu, u, ty, y, t0, sample_time, breaks=len(parts) - 1)
         more = [restart_warning(source, sy, ey, gap, None)]
-    t0 += float(a.t[0])
-    return LogData(str(path), a.t - a.t[0], a.u, a.y, a.sample_time, t0, sha256,
-                   pieces=a.pieces, jitter=a.jitter, warnings=warnings + more + a.warnings)
+    log.sha256, log.warnings = sha256, warnings + more + log.warnings
+    return log
 
 
 def _laid_out(parts, tdiv, sample_time, source):

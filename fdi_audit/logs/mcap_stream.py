@@ -4,11 +4,11 @@ A background thread walks the file with the bulk path (``mcap_walk.walk_steps``:
 without the GIL, zstd/lz4 release it too) and, after every chunk, takes the values
 the two signals collected (``_Signal.drain``). Each signal is put in time order with a lag
 of one chunk (``_Order``); blocks of (tu, u, ty, y), times in seconds since the first
-sample, go to the calling thread, which aligns them as ``align`` does and feeds the sink
-(stage 1) while the next chunks are decoded: input and output at the same times (one
-topic, or two stamped alike) through ``shared_stream`` in one pass (two if the first
-block's plan does not hold); at their own times through ``pair_align``: one pass until
-they differ, one that only reads (the exact plan), one that aligns.
+sample, go to the calling thread, which aligns them (``align.stream_aligned``) and feeds
+the sink (stage 1) while the next chunks are decoded: input and output at the same times
+(one topic, or two stamped alike) in one pass (two if the first block's plan does not
+hold); at their own times: one pass until they differ, one that only reads (the exact
+plan), one that aligns.
 
 What this path proves, it streams (a damaged file too: the walk salvages it as the whole read
 does, with the same warnings); anything else raises ``Unusual`` and the log is read whole by
@@ -20,9 +20,12 @@ a given ``sample_time``."""
 
 from __future__ import annotations
 
+import queue
+import threading
 from concurrent.futures import Future
+from contextlib import closing
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -32,10 +35,7 @@ from fdi_audit.logs import mcap_reader
 from fdi_audit.logs.mcap_reader import open_log, read_mcap
 from fdi_audit.logs.mcap_file import CORRUPT, HashedFile
 from fdi_audit.logs.mcap_walk import walk_steps
-from fdi_audit.logs.pair_align import stream_pair
-from fdi_audit.logs.shared_stream import (NotShared, Unusual, feed_log, log_of as _log, paired,
-                                          prefetched, stream_shared)
-from fdi_audit.logs.step_stats import Plan
+from fdi_audit.logs.align import Unusual, feed_log, log_of, stream_aligned
 
 BLOCK = 1 << 16        #: samples per block handed to the aligner (at least; the last fewer)
 LOOKAHEAD = 1 << 20    #: samples a signal may hold back for ordering or for the other signal
@@ -70,23 +70,19 @@ def _try_stream(path: Path, size: int, collector, sink_factory, sha256):
     got = _Got(sha256)
 
     def blocks():
-        return prefetched(_blocks(path, size, collector(), got))
+        return _prefetched(_blocks(path, size, collector(), got))
 
     try:
         try:
-            plan, stats, aligner, timeline, sink = stream_shared(
-                lambda: paired(blocks(), LOOKAHEAD), sink_factory)
-            jitter = None
-        except NotShared:
-            ts, stats, aligner, timeline, sink = stream_pair(blocks, sink_factory)
-            plan, jitter = Plan(False, ts, None), stats.jitter()
+            s = stream_aligned(lambda: _paired(blocks(), LOOKAHEAD), sink_factory, shared=True)
+        except _NotShared:
+            s = stream_aligned(blocks, sink_factory, shared=False)
     except Unusual:
         return None
-    log: LogData = _log(path, plan, stats, aligner, timeline, got.t0)
-    log.jitter = jitter or log.jitter
+    log: LogData = log_of(path, s, got.t0)
     log.warnings = got.warnings + log.warnings
     log.sha256 = got.sha256 if isinstance(got.sha256, str) else got.sha256.result()
-    return log, sink
+    return log, s.sink
 
 
 class _Got:
@@ -234,3 +230,69 @@ def _join(arrays: list) -> np.ndarray:
     (float64) would force on int64 times; float64 if all are empty."""
     arrays = [a for a in arrays if len(a)]
     return np.concatenate(arrays) if arrays else np.empty(0)
+
+
+class _NotShared(Exception):
+    """Input and output are not at the same times: align them as two signals."""
+
+
+def _paired(items: Iterator, lookahead: int) -> Iterator:
+    """(t, u, t, y) blocks of input and output at the same times from (tu, u, ty, y) blocks
+    (each signal in time order); raises _NotShared at the first difference, Unusual if one
+    signal runs more than ``lookahead`` samples ahead."""
+    pending = [_NONE, _NONE]  # unmatched (times, values) of u and y
+    with closing(items):
+        for tu, u, ty, y in items:
+            (tu, u), (ty, y) = ((np.concatenate([t0, t]), np.concatenate([v0, v]))
+                                for (t0, v0), (t, v) in zip(pending, ((tu, u), (ty, y))))
+            m = min(len(tu), len(ty))
+            if not np.array_equal(tu[:m], ty[:m]):
+                raise _NotShared
+            if max(len(tu), len(ty)) - m > lookahead:
+                raise Unusual
+            pending = [(tu[m:], u[m:]), (ty[m:], y[m:])]
+            if m:
+                t = tu[:m]
+                yield t, u[:m], t, y[:m]
+    if len(pending[0][0]) or len(pending[1][0]):
+        raise _NotShared  # more samples of one signal than of the other
+
+
+def _prefetched(items: Iterator, depth: int = 2) -> Iterator:
+    """``items`` made in a background thread, at most ``depth`` ahead (the kernels release
+    the GIL while they decode, so decoding overlaps the consumer's work). Errors re-raise
+    here; closing the iterator stops the thread."""
+    q: queue.Queue = queue.Queue(depth)
+    stop = threading.Event()
+
+    def put(entry) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(entry, timeout=0.05)
+                return True
+            except queue.Full:
+                pass
+        return False
+
+    def produce() -> None:
+        try:
+            for item in items:
+                if not put(("item", item)):
+                    return
+            put(("done", None))
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer
+            put(("error", e))
+        finally:
+            items.close()
+
+    threading.Thread(target=produce, daemon=True).start()
+    try:
+        while True:
+            kind, item = q.get()
+            if kind == "error":
+                raise item
+            if kind == "done":
+                return
+            yield item
+    finally:
+        stop.set()

@@ -1,12 +1,19 @@
-"""``read_log``: pick the reader by content (MCAP magic) or by suffix (CSV)."""
+"""``read_log`` and ``stream_log``: pick the source by content (MCAP magic) or by suffix
+(CSV); a CSV read whole is the stream of one block, collected (``align``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
-from fdi_audit.errors import LogReadError
-from fdi_audit.logs.csv_reader import read_csv, stream_csv
+import numpy as np
+
+from fdi_audit.errors import LogDataError, LogReadError
+from fdi_audit.logs.align import (Collect, NoPiece, TooFew, collected, log_of, one_block,
+                                  stream_aligned)
+from fdi_audit.logs.csv_source import CsvSource
 from fdi_audit.logs.data import LogData, open_log_file
+from fdi_audit.logs.timeline import Timeline
 from fdi_audit.logs.validate import MagnitudeGuard, check_magnitude, largest
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -17,7 +24,7 @@ _SUPPORTED = ("supported: CSV (.csv, .tsv, .txt) and MCAP (.mcap with JSON, ROS 
 
 def stream_log(path: str | Path, sink_factory, sha256=None, **selectors):
     """(LogData, sink): the log's aligned samples fed piece by piece to a sink made by
-    ``sink_factory()`` (see ``stream_align``), whose magnitudes are checked on the way
+    ``sink_factory()`` (see ``align``), whose magnitudes are checked on the way
     (``validate.MagnitudeGuard``). CSV logs and the large MCAP logs the bulk
     path can prove (``mcap_stream``) are streamed in blocks and the LogData keeps no arrays;
     other MCAP logs are read whole (``read_log``). ``sha256``: the file's, if known (or a
@@ -28,7 +35,7 @@ def stream_log(path: str | Path, sink_factory, sha256=None, **selectors):
     names = _signal_names(kind, selectors.get("input_col", "u"), selectors.get("output_col", "y"))
     guarded = lambda: MagnitudeGuard(sink_factory(), names, p.name)  # noqa: E731
     if kind == "csv":
-        log, guard = stream_csv(p, guarded, sha256=sha256, **selectors)
+        log, guard = stream_csv(p, guarded, **selectors)
     else:
         from fdi_audit.logs.mcap_stream import stream_mcap  # the MCAP libraries: only for MCAP
 
@@ -71,7 +78,8 @@ def read_log(path: str | Path, *, time_col: str | None = "t", input_col: str = "
               time_unit=time_unit, sample_time=sample_time)
     kind = log_format(p)
     if kind == "csv":
-        return checked(read_csv(p, **kw), kind, input_col, output_col)
+        log, sink = stream_csv(p, Collect, whole=True, **kw)
+        return checked(collected(log, sink), kind, input_col, output_col)
     from fdi_audit.logs.mcap_reader import read_mcap  # the MCAP libraries: only for MCAP
 
     return checked(read_mcap(p, **kw), kind, input_col, output_col)
@@ -96,3 +104,49 @@ def log_format(p: Path) -> str:
         raise LogReadError(f"{p.name} is not an MCAP file (it does not start with the MCAP magic "
                            f"bytes); re-export it, or rename it if it is a CSV")
     raise LogReadError(f"{p.name}: unknown log format {suffix or '(no suffix)'!r}; {_SUPPORTED}")
+
+
+def stream_csv(path: str | Path, sink_factory: Callable, *, time_col: str | None = "t",
+               input_col: str = "u", output_col: str = "y", time_unit: str = "s",
+               sample_time: float | None = None, block_bytes: int | None = None,
+               whole: bool = False):
+    """(LogData without arrays, the sink that saw the samples) for the CSV at ``path``
+    (``csv_source``); ``sink_factory()`` makes a fresh sink for each pass. Arguments as
+    ``read_log``; ``block_bytes``: bytes parsed per block; ``whole``: all rows as one block
+    (one pass). With a given sample time the rows are uniformly spaced: one piece."""
+    src = CsvSource(path, time_col=time_col, input_col=input_col, output_col=output_col,
+                    time_unit=time_unit, sample_time=sample_time, block_bytes=block_bytes)
+    if whole:
+        parts = list(src.blocks())
+        t, u, y = (None if i == 0 and src.sample_time is not None else
+                   np.concatenate([p[i] for p in parts]) for i in range(3))
+        blocks = one_block(t, u, t, y)
+    else:
+        blocks = lambda: ((t, u, t, y) for t, u, y in src.blocks())  # noqa: E731
+    if src.sample_time is not None:
+        log, sink = _uniform(src, blocks(), sink_factory())
+    else:
+        try:
+            s = stream_aligned(blocks, sink_factory, shared=True)
+        except TooFew:
+            # one row (the source refuses a file without rows)
+            raise LogDataError(f"{src.source} has only 1 sample(s), too few to infer the "
+                               f"sample time; record a longer log or pass --sample-time "
+                               f"SECONDS") from None
+        except NoPiece as e:
+            raise LogDataError(e.message(src.source)) from None
+        log, sink = log_of(src.path, s, src.t0), s.sink
+    log.sha256 = src.sha256
+    return log, sink
+
+
+def _uniform(src: CsvSource, blocks, sink):
+    n = 0
+    sink.start_piece(0)
+    for _, u, _, y in blocks:
+        sink.feed(u, y)
+        n += len(y)
+    sink.end_piece()
+    timeline = Timeline(np.zeros(1, dtype=np.int64), np.zeros(1), src.sample_time, n)
+    return LogData(str(src.path), None, None, None, src.sample_time, src.t0, "",
+                   pieces=[(0, n)], timeline=timeline), sink

@@ -1,36 +1,15 @@
-"""Statistics of a log's time steps: what ``align`` computes from the whole array of steps
-(median, mean within runs, jitter), for a stream.
-
-``Steps`` keeps every time of shared timestamps (exactly, in a few bytes each) and derives
-the plan from all their steps at the end of a pass (the CSV and the MCAP streams; one
-``Steps`` per signal for input and output at their own times, ``pair_align``)."""
+"""Statistics of a signal's time steps for the aligner (``align.Stats``): the exact median,
+sums within a limit, jitter, from every time of the signal kept exactly (a few bytes each)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
-from fdi_audit.logs.align import GAP_FACTOR, REGULAR
 from fdi_audit.logs.timeline import decode, encode
 
 _BINS = 16  #: log2 of the bins of a histogram of the steps' bit patterns (``Steps``)
-
-
-@dataclass(frozen=True)
-class Limits:
-    """Steps above ``output`` [s] split the log (align's gap test on the output), as do steps
-    above ``input`` [s] (on the input, the jitter statistics' bound too)."""
-
-    output: float
-    input: float
-
-
-def limits_of(median: float, gap_factor: float = GAP_FACTOR) -> Limits:
-    """align's gap limits from the exact median step [s]."""
-    ts = float(f"{median:.9g}")
-    return Limits(gap_factor * ts, gap_factor * max(ts, median))
 
 
 class Below:
@@ -54,9 +33,12 @@ class Below:
         m, s = float(x.mean()), float(np.sum(x))
         m2 = float(np.sum((x - m) ** 2))
         n = self.n + x.size
-        delta = m - self.mean
-        self.mean += delta * x.size / n
-        self.m2 += m2 + delta * delta * self.n * x.size / n
+        if self.n:
+            delta = m - self.mean
+            self.mean += delta * x.size / n
+            self.m2 += m2 + delta * delta * self.n * x.size / n
+        else:  # one block: numpy's mean and std exactly
+            self.mean, self.m2 = m, m2
         self.n, self.sum = n, self.sum + s
         self.min, self.max = min(self.min, float(x.min())), max(self.max, float(x.max()))
 
@@ -65,22 +47,11 @@ class Below:
         return self.max <= limit < self.next_above
 
 
-@dataclass(frozen=True)
-class Plan:
-    """How shared timestamps go onto the grid: ``regular`` (samples used as recorded, sample
-    time ``ts``) or resampled on a grid of step ``ts`` [s], split where a step exceeds
-    ``limits``."""
-
-    regular: bool
-    ts: float
-    limits: Limits
-
-
 class Steps:
     """The recorded times of shared timestamps (``add``: blocks of t [s since the first
     sample], strictly increasing, shape (m,), and their steps), kept exactly and compactly:
     each block ``encode``d against the line from its first to its last time (a byte or two a
-    sample for regular times written in decimal, 8 at most). ``n`` steps; ``plan()``,
+    sample for regular times written in decimal, 8 at most). ``n`` steps; ``median()``,
     ``jitter()`` and ``cuts_alike`` are ``align``'s, from all of them, computed in pieces
     (each piece of steps made again from the times: a few passes at the end)."""
 
@@ -151,31 +122,20 @@ class Steps:
     def _above(self, x: float) -> float:
         return min((float(d[d > x].min()) for d in self.steps() if (d > x).any()), default=x)
 
-    def plan(self) -> Plan:
-        """``align``'s alignment of the whole log."""
-        median = self.median()
-        ts0 = float(f"{median:.9g}")
-        limits = limits_of(median)
-        if abs(self.lo - ts0) <= REGULAR * ts0 and abs(self.hi - ts0) <= REGULAR * ts0:
-            return Plan(True, ts0, limits)
-        below = Below(GAP_FACTOR * ts0)
-        for d in self.steps():
-            below.add(d)
-        return Plan(False, float(f"{below.sum / below.n:.9g}") if below.n else ts0, limits)
-
-    def cuts_alike(self, a: Limits, b: Limits) -> bool:
-        """True if limits ``a`` and ``b`` split the log at the same steps (a step splits where
-        it exceeds either limit)."""
-        lo, hi = sorted((min(a.output, a.input), min(b.output, b.input)))
+    def cuts_alike(self, a: float, b: float) -> bool:
+        """True if limits ``a`` and ``b`` [s] split the log at the same steps (those above)."""
+        lo, hi = sorted((a, b))
         if lo == hi or hi < self.lo or lo >= self.hi:
             return True
         return not any(np.any((d > lo) & (d <= hi)) for d in self.steps())
 
-    def jitter(self, ts: float | None = None) -> dict:
-        """``align.jitter_of`` of the steps about sample time ``ts`` [s] (None: their median
-        to 9 digits): median_step, std, max_dev [s]."""
+    def jitter(self, limit_of: Callable[[float], float]) -> dict:
+        """The steps' median_step, and std and max_dev about their mean [s], of the steps up
+        to ``limit_of(median)`` [s] (the others are gaps)."""
+        if not self.n:
+            return {"median_step": float("nan"), "std": 0.0, "max_dev": 0.0}
         median = self.median()
-        below = Below(GAP_FACTOR * max(float(f"{median:.9g}") if ts is None else ts, median))
+        below = Below(limit_of(median))
         for d in self.steps():
             below.add(d)
         if not below.n:

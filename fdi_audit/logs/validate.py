@@ -82,7 +82,7 @@ def check_magnitude(largest_value: float, name: str, *, source: str,
 
 
 class MagnitudeGuard:
-    """A sink (see ``stream_align``) that checks the magnitude of the samples before it
+    """A sink (see ``align``) that checks the magnitude of the samples before it
     hands them to ``sink``: too large ones raise before the analysis sees them, a signal
     too small is refused by ``finish_check`` once every sample has been seen. Other
     attributes are the sink's."""
