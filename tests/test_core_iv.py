@@ -93,3 +93,40 @@ def test_rls_patterns_are_biased_under_the_same_noise():
     r = simulate(parse_schedule("nominal:90"), seed=0, snr_db=30)
     X = np.array([p.theta for s in run_stage1(r.u, r.y, cfg) for p in s.patterns])
     assert abs(X.mean(0)[0] - NOMINAL[0]) > 0.1
+
+
+@pytest.mark.parametrize("na, nb, nk", [(2, 2, 1), (0, 1, 0), (3, 1, 2), (1, 3, 0), (5, 5, 3), (0, 3, 1)])
+def test_lfilter_gives_scipys_doubles(na, nb, nk):
+    """refine.lfilter (the stage-1 extension's, so that an analysis need not import
+    scipy.signal) equals scipy.signal.lfilter bit for bit, strided input included."""
+    from scipy.signal import lfilter as scipy_lfilter
+
+    from fdi_audit.stage1.refine import lfilter
+
+    rng = np.random.default_rng(na * 100 + nb * 10 + nk)
+    for _ in range(20):
+        a = np.concatenate([[1.0], rng.normal(scale=0.4, size=na)])
+        b = np.concatenate([np.zeros(nk), rng.normal(size=nb)])
+        x = rng.normal(size=(int(rng.integers(1, 700)), 2))[:, 1]
+        assert np.array_equal(lfilter(b, a, x), scipy_lfilter(b, a, x))
+    with pytest.raises(ValueError, match="a\\[0\\] = 1"):
+        lfilter([1.0], [2.0, 1.0], np.ones(3))
+
+
+def test_an_analysis_imports_neither_scipy_signal_nor_scipy_stats(tmp_path):
+    """SRIV's refinements filter with the extension's lfilter: an analysis of a noisy log
+    (auto picks SRIV) leaves out scipy.signal's 0.8 s and 50 MB."""
+    import subprocess
+    import sys
+
+    from fdi_audit.logs import write_csv
+
+    r = simulate(parse_schedule("nominal:20,a:20"), seed=2, snr_db=30)
+    write_csv(tmp_path / "log.csv", r.t, r.u, r.y)
+    code = ("import sys\nfrom fdi_audit import analyze, load_config\n"
+            f"result = analyze([{str(tmp_path / 'log.csv')!r}], load_config())\n"
+            "assert any(s.kind == 'converged' for s in result.logs[0].segments)\n"
+            "print(sorted(m for m in sys.modules if m in ('scipy.signal', 'scipy.stats')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

@@ -141,6 +141,45 @@ done:
     return result;
 }
 
+/* lfilter(b, a, x) -> y: the IIR filter y = B(q)/A(q) x with a[0] = 1, in direct form II
+   transposed with the order of operations of scipy.signal.lfilter (so the same doubles): for
+   refine.py's short records, where importing scipy.signal would cost 0.8 s and 50 MB. */
+static PyObject *py_lfilter(PyObject *self, PyObject *args) {
+    PyObject *b_obj, *a_obj, *x_obj, *out = NULL;
+    if (!PyArg_ParseTuple(args, "OOO:lfilter", &b_obj, &a_obj, &x_obj)) return NULL;
+    Py_buffer vb, va, vx;
+    if (get_array(b_obj, &vb, 'f', 0, "lfilter b") < 0) return NULL;
+    if (get_array(a_obj, &va, 'f', 0, "lfilter a") < 0) { PyBuffer_Release(&vb); return NULL; }
+    if (get_array(x_obj, &vx, 'f', 0, "lfilter x") < 0) { PyBuffer_Release(&vb); PyBuffer_Release(&va); return NULL; }
+    i64 nb = (i64)(vb.len / 8), na = (i64)(va.len / 8), n = (i64)(vx.len / 8), order = nb > na ? nb : na;
+    const double *b = vb.buf, *a = va.buf, *x = vx.buf;
+    double z[2 * DMAX + 2] = {0}, bb[2 * DMAX + 2] = {0}, aa[2 * DMAX + 2] = {0};
+    if (nb < 1 || na < 1 || order > 2 * DMAX + 2 || a[0] != 1.0) {
+        PyErr_SetString(PyExc_ValueError, "lfilter: 1 to 42 coefficients each, a[0] = 1");
+        goto done;
+    }
+    memcpy(bb, b, nb * sizeof(double));
+    memcpy(aa, a, na * sizeof(double));
+    out = PyByteArray_FromStringAndSize(NULL, n * (Py_ssize_t)sizeof(double));
+    if (out == NULL) goto done;
+    double *y = (double *)PyByteArray_AS_STRING(out);
+    for (i64 k = 0; k < n; k++) {
+        double xn = x[k];
+        if (order > 1) {
+            double yn = z[0] + bb[0] * xn;
+            for (i64 j = 0; j < order - 2; j++) z[j] = z[j + 1] + xn * bb[j + 1] - yn * aa[j + 1];
+            z[order - 2] = xn * bb[order - 1] - yn * aa[order - 1];
+            y[k] = yn;
+        } else
+            y[k] = xn * bb[0];
+    }
+done:
+    PyBuffer_Release(&vb);
+    PyBuffer_Release(&va);
+    PyBuffer_Release(&vx);
+    return out;
+}
+
 static PyMethodDef methods[] = {
     {"advance", py_advance, METH_VARARGS,
      "advance(u, y, start, state) -> (next index, return code)\n\n"
@@ -148,6 +187,8 @@ static PyMethodDef methods[] = {
      "event or the end of the block, updating state (the tuple of arrays of\n"
      "ZoneTracker.arrays) in place: estimator, window sums and fits, tests, tiles, trace\n"
      "(see stage1_loop.h). Releases the GIL."},
+    {"lfilter", py_lfilter, METH_VARARGS,
+     "lfilter(b, a, x) -> bytearray of float64 y, as scipy.signal.lfilter(b, a, x) for a[0] = 1"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 
+import fdi_audit.stage1._stage1 as K
+
 from fdi_audit.stage1.regressor import is_stable, regressor_matrix
 from fdi_audit.stage1.quantiles import chi2_isf
 
 
-def lfilter(b, a, x):
-    """``scipy.signal.lfilter``, imported on first use: scipy.signal costs ~0.5 s and tens
-    of MB to import, and the paper preset never filters."""
-    from scipy.signal import lfilter as scipy_lfilter
-
-    return scipy_lfilter(b, a, x)
+def lfilter(b, a, x: np.ndarray) -> np.ndarray:
+    """``scipy.signal.lfilter(b, a, x)`` for a[0] = 1, the same doubles (shape (n,)), from the
+    stage-1 extension: importing scipy.signal costs 0.8 s CPU and 50 MB, more than all the
+    filtering an analysis does."""
+    b, a, x = (np.ascontiguousarray(v, dtype=float) for v in (b, a, x))
+    if len(a) == 1:  # a moving average: scipy convolves
+        return np.convolve(b, x)[:len(x)]
+    return np.frombuffer(K.lfilter(b, a, x), dtype=float)
 
 
 def refine_iv(u: np.ndarray, y: np.ndarray, theta: np.ndarray, na: int, nb: int, nk: int,
