@@ -353,3 +353,34 @@ def test_no_sqlite_specific_sql_outside_the_dialect_guard():
         text = path.read_text().upper()
         if path.name != "db.py":
             assert "PRAGMA" not in text and "BEGIN IMMEDIATE" not in text, path
+
+
+def twin_with_a_real_clock(clean, out, seed=0, drop=0.003, jitter=0.01, rate_error=0.0):
+    """``clean``'s samples with ``drop`` of them lost, the timestamps jittered by ``jitter``
+    sample times (std) and the clock ``rate_error`` fast."""
+    import numpy as np
+
+    from fdi_audit.logs import read_log, write_csv
+
+    log = read_log(str(clean))
+    rng = np.random.default_rng(seed)
+    keep = rng.random(len(log.y)) > drop
+    t = log.t * (1 + rate_error) + rng.normal(scale=jitter * log.sample_time, size=len(log.y))
+    write_csv(out, t[keep], log.u[keep], log.y[keep])
+    return out
+
+
+def test_a_real_clock_keeps_the_rigs_sample_time_and_system(logs, reg, tmp_path):
+    """Dropped samples no longer lengthen the sample time (a step of two periods counts as two)
+    and the system check allows the rig's own clock (1 %), but not another rate."""
+    ok("analyze", logs / "first.csv", "--registry", reg)
+    dropped = twin_with_a_real_clock(logs / "first.csv", tmp_path / "dropped.csv", jitter=0.0)
+    doc = analyze_json(dropped, "--registry", reg)
+    assert doc["logs"][0]["sample_time"] == 0.02  # the mean step alone: 0.02006
+    drifting = twin_with_a_real_clock(logs / "first.csv", tmp_path / "drift.csv", drop=0.0, jitter=0.0,
+                                      rate_error=0.005)
+    assert analyze_json(drifting, "--registry", reg)["logs"][0]["sample_time"] == pytest.approx(0.0201)
+    other = twin_with_a_real_clock(logs / "first.csv", tmp_path / "other.csv", drop=0.0, jitter=0.0,
+                                   rate_error=0.05)
+    res = run("analyze", other, "--registry", reg)
+    assert res.exit_code == 1 and "sample time 0.021 s differs from system 'default' (0.02 s)" in res.stderr

@@ -2,8 +2,9 @@
 grid, block by block into a sink; a whole log is the stream of one block.
 
 Input u is a held command: zero-order hold. Output y is interpolated linearly. The sample
-time is the mean output step within the gap-free runs (to 9 digits; the median step gives
-the gap limits), unless given. A step longer than ``GAP_FACTOR`` sample times (in either
+time is the mean output step within the gap-free runs, a step within ``REGULAR`` of k >= 2
+median steps (k - 1 dropped samples) counted as k periods (to 9 digits; the median step
+gives the gap limits), unless given: so neither periodic jitter nor dropped samples bias it. A step longer than ``GAP_FACTOR`` sample times (in either
 signal) is a gap: the log is split into pieces and nothing is interpolated across it. When
 u and y share regular timestamps (every step within ``REGULAR`` of the median step) the
 samples are used as they are, without resampling.
@@ -32,7 +33,7 @@ import numpy as np
 
 from fdi_audit.errors import LogDataError
 from fdi_audit.logs.data import LogData
-from fdi_audit.logs.step_stats import Below, Steps
+from fdi_audit.logs.step_stats import Steps
 from fdi_audit.logs.timeline import OffGrid, Timeline
 
 REGULAR = 0.25  #: relative step deviation below which shared timestamps are used as they are
@@ -113,10 +114,14 @@ class Stats:
             return Plan(False, ts, limit_y, limit_u)
         if self.shared and abs(self.y.lo - ts) <= REGULAR * ts and abs(self.y.hi - ts) <= REGULAR * ts:
             return Plan(True, ts, limit_y, limit_u)
-        below = Below(limit_y)  # the mean step within runs: unbiased by periodic jitter
+        total = periods = 0.0  # the mean period within runs: unbiased by jitter and drops
         for d in self.y.steps():
-            below.add(d)
-        mean = _digits9(below.sum / below.n) if below.n else 0.0
+            d = d[d <= limit_y]
+            total += float(np.sum(d))
+            ratio = d / median
+            k = np.rint(ratio)
+            periods += float(np.sum(np.where((k >= 2) & (np.abs(ratio - k) <= REGULAR), k, 1.0)))
+        mean = _digits9(total / periods) if periods else 0.0
         return Plan(False, mean or ts, limit_y, limit_u)
 
     def holds(self, used: Plan, exact: Plan) -> bool:

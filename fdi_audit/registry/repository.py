@@ -21,7 +21,9 @@ from fdi_audit.stage2 import Segment
 from fdi_audit.registry import stats
 from fdi_audit.registry.models import Cluster, Counter, MalformedRow, PendingPatternRow, Run, SegmentRow, System, utcnow
 
-SAMPLE_TIME_RTOL = 1e-6
+#: a rig's own clock: its logs' sample times (mean periods, ``logs.align``) differ by jitter
+#: and drift, well under 1 %; a log of another rate differs by far more
+SAMPLE_TIME_RTOL = 0.01
 #: ids are Integer columns: 32 bits on PostgreSQL
 MAX_ID = 2**31 - 1
 

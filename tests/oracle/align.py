@@ -72,10 +72,15 @@ def _intersect(a: list, b: list) -> list[tuple[float, float]]:
 
 
 def _mean_step(t: np.ndarray, limit: float) -> float | None:
-    """Mean step of ``t`` over the runs without gaps, to 9 significant digits."""
+    """Mean period of ``t`` over the runs without gaps, to 9 significant digits: a step
+    within 25 % of k >= 2 median steps counts as k periods (issue 16: dropped samples; the
+    one change made to this frozen copy, following the product's ``logs.align``)."""
     d = np.diff(t)
     ok = d[d <= limit]
-    return float(f"{ok.mean():.9g}") if ok.size else None
+    ratio = ok / np.median(d)
+    k = np.rint(ratio)
+    periods = np.where((k >= 2) & (np.abs(ratio - k) <= 0.25), k, 1.0)
+    return float(f"{np.sum(ok) / np.sum(periods):.9g}") if ok.size else None
 
 
 def grid_count(a: float, b: float, ts: float) -> int:
