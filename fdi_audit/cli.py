@@ -157,13 +157,53 @@ def simulate(
     operating_point: Annotated[float, typer.Option(help="Mean of the PRBS input.")] = 0.0,
     set_: Annotated[Optional[list[str]], typer.Option("--set", help="Override a base plant "
                                                       "parameter, e.g. --set La=0.01 (repeatable).")] = None,
+    realistic: Annotated[bool, typer.Option("--realistic", help="Continuous-time plant with armature "
+                                            "inductance (msd: actuator lag), drive saturation, Coulomb "
+                                            "friction and an encoder, an operational command and a real "
+                                            "clock (parameters: Ra La Km J F Tc K2 K3 Vmax counts; msd: "
+                                            "m c k tau Fc Fmax counts).")] = False,
+    command: Annotated[Optional[str], typer.Option(help="With --realistic: prbs, steps, ramps, sweep or "
+                                                   "mixed (default).")] = None,
+    jitter: Annotated[Optional[float], typer.Option(help="With --realistic: clock jitter std as a fraction "
+                                                    "of the sample time (default 0.01).")] = None,
+    drop: Annotated[Optional[float], typer.Option(help="With --realistic: probability a sample is dropped "
+                                                  "(default 0.003).")] = None,
+    random_plant: Annotated[bool, typer.Option("--random-plant", help="With --realistic: draw the plant's "
+                                               "parameters from the seed; without --schedule also three "
+                                               "faults (a parameter times 0.3-0.7 or 1.5-5), 40 s each.")] = False,
+    internal_rate: Annotated[int, typer.Option(help="With --realistic: integration steps per sample "
+                                               "(>= 20).")] = 50,
 ):
     """Simulate a plant with faults (default: the paper's DC-motor position servo); write a
     log plus ground truth.
 
     Example: fdi-audit simulate --schedule nominal:30,high-friction:30 --snr 40 -o run.csv
+
+    Shaped like a real recording: fdi-audit simulate --realistic --random-plant --snr 40 -o run.mcap
+    (a schedule may scale a parameter: nominal:40,J*2:40).
     """
     from fdi_audit.logs import write_log, write_truth
+
+    if realistic:
+        result = simulate_realistic_log(plant, schedule, seed, snr, noise_std, equation_noise, sample_time,
+                                        operating_point, set_, command, jitter, drop, random_plant, internal_rate)
+    else:
+        given = [name for name, value in [("--command", command), ("--jitter", jitter), ("--drop", drop),
+                                          ("--random-plant", random_plant or None),
+                                          ("--internal-rate", None if internal_rate == 50 else internal_rate)]
+                 if value is not None]
+        if given:
+            raise ConfigError(f"{given[0]} needs --realistic (the continuous-time simulator); add --realistic")
+        result = simulate_linear_log(plant, schedule, seed, snr, noise_std, equation_noise, sample_time,
+                                     operating_point, set_)
+    write_log(output, result.t, result.u, result.y)
+    truth_path = write_truth(output, result.truth)
+    typer.echo(f"wrote {output} ({len(result.y)} samples, {len(result.names)} conditions) "
+               f"and its ground truth {truth_path}")
+
+
+def simulate_linear_log(plant, schedule, seed, snr, noise_std, equation_noise, sample_time, operating_point, set_):
+    """The exact-discretisation simulator (the paper's set-up)."""
     from fdi_audit.sim import get_plant, parse_schedule, simulate as run
     from fdi_audit.sim.faults import parse_overrides
 
@@ -171,13 +211,41 @@ def simulate(
     base = chosen.params.with_overrides(parse_overrides(set_ or [], chosen))
     conditions = parse_schedule(DEFAULT_SCHEDULES.get(chosen.name, "nominal:30") if schedule is None else schedule,
                                 chosen)
-    result = run(conditions, seed=seed, sample_time=chosen.sample_time if sample_time is None else sample_time,
-                 snr_db=snr, noise_std=noise_std, equation_noise_std=equation_noise,
-                 operating_point=operating_point, base=base)
-    write_log(output, result.t, result.u, result.y)
-    truth_path = write_truth(output, result.truth)
-    typer.echo(f"wrote {output} ({len(result.y)} samples, {len(result.names)} conditions) "
-               f"and its ground truth {truth_path}")
+    return run(conditions, seed=seed, sample_time=chosen.sample_time if sample_time is None else sample_time,
+               snr_db=snr, noise_std=noise_std, equation_noise_std=equation_noise,
+               operating_point=operating_point, base=base)
+
+
+def simulate_realistic_log(plant, schedule, seed, snr, noise_std, equation_noise, sample_time, operating_point,
+                           set_, command, jitter, drop, random_plant, internal_rate):
+    """The continuous-time simulator (``fdi_audit.sim.realistic``)."""
+    from fdi_audit.sim import parse_schedule
+    from fdi_audit.sim.faults import parse_overrides
+    from fdi_audit.sim.realistic import random_setup, real_plant, simulate_realistic
+
+    if equation_noise:
+        raise ConfigError("--equation-noise is for the linear simulator; --realistic has no ARX "
+                          "equation to add it to (use --snr)")
+    chosen = real_plant(plant)
+    ts = chosen.sample_time if sample_time is None else sample_time
+    drawn = None
+    if random_plant:
+        if seed < 0:
+            raise ConfigError(f"--seed {seed}: pass a whole number >= 0")
+        base, drawn = random_setup(chosen.name, seed, 40.0, ts)
+        chosen = real_plant(plant, base)
+    base = chosen.params.with_overrides(parse_overrides(set_ or [], chosen))
+    chosen = real_plant(plant, base)
+    if schedule is not None:
+        conditions = parse_schedule(schedule, chosen)
+    elif drawn is not None:
+        conditions = drawn
+    else:
+        conditions = parse_schedule(DEFAULT_SCHEDULES.get(chosen.name, "nominal:30"), chosen)
+    return simulate_realistic(conditions, seed=seed, sample_time=ts, snr_db=snr, noise_std=noise_std,
+                              operating_point=operating_point, command=command or "mixed",
+                              jitter=0.01 if jitter is None else jitter, drop=0.003 if drop is None else drop,
+                              internal_rate=internal_rate, base=base)
 
 
 @app.command()

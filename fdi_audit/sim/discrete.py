@@ -25,15 +25,20 @@ class PlantParams:
         return [f.name for f in fields(cls)]
 
 
+def zoh(A: np.ndarray, B: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order hold of dx/dt = A x + B w over ``step`` [s]: Ad (n, n), Bd (n, m)."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = expm(M * step)
+    return E[:n, :n], E[:n, n:]
+
+
 def discretise(p, sample_time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """x[k+1] = Ad x[k] + Bd u[k], y[k] = C x[k], with u held over each sample [s]."""
     A, B, C = p.state_space()
-    n = A.shape[0]
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = A
-    M[:n, n:] = B
-    E = expm(M * sample_time)
-    return E[:n, :n], E[:n, n:], C
+    return (*zoh(A, B, sample_time), C)
 
 
 def true_arx(p, sample_time: float) -> dict:

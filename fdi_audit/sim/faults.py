@@ -63,13 +63,27 @@ def parse_input(text: str, item: str) -> str:
 
 
 def resolve_condition(token: str, plant: Plant = PLANTS["servo"]) -> tuple[str, dict[str, float]]:
-    """``high-friction``, ``c``, ``F=0.003`` or ``c+J=6e-4`` -> (canonical name, overrides)."""
+    """``high-friction``, ``c``, ``F=0.003``, ``c+J=6e-4`` or ``J*2`` (a factor on
+    ``plant.params``) -> (canonical name, overrides)."""
     names_of = plant.params.names()
     overrides: dict[str, float] = {}
     names = []
     for part in token.split("+"):
         part = part.strip()
-        if "=" in part:
+        if "*" in part and "=" not in part:
+            key, _, factor = part.partition("*")
+            key = key.strip()
+            if key not in names_of:
+                raise ScheduleError(
+                    f"unknown {plant.name} parameter {key!r} in {token!r}; use one of "
+                    f"{', '.join(names_of)}")
+            try:
+                scale = float(factor)
+            except ValueError:
+                raise ScheduleError(f"factor of {key} in {token!r} needs a number, got {factor!r}") from None
+            overrides[key] = getattr(plant.params, key) * scale
+            names.append(f"{key}*{scale:g}")
+        elif "=" in part:
             key, _, value = part.partition("=")
             key = key.strip()
             if key not in names_of:
