@@ -384,3 +384,18 @@ def test_a_real_clock_keeps_the_rigs_sample_time_and_system(logs, reg, tmp_path)
                                    rate_error=0.05)
     res = run("analyze", other, "--registry", reg)
     assert res.exit_code == 1 and "sample time 0.021 s differs from system 'default' (0.02 s)" in res.stderr
+
+
+def test_a_jittered_twin_with_dropped_samples_is_recognised_in_the_clean_ones_system(logs, reg, tmp_path):
+    """1 % timestamp jitter and 0.3 % dropped samples (issue 16): the samples are used as
+    recorded with each drop filled in, not resampled, so the twin converges where its clean
+    twin did and is recognised in its clusters, none new."""
+    clean = analyze_json(logs / "first.csv", "--registry", reg)
+    twin = twin_with_a_real_clock(logs / "first.csv", tmp_path / "twin.csv", seed=1)
+    res = run("analyze", twin, "--registry", reg, "--json")
+    assert res.exit_code in (0, 3), res.stderr
+    doc = json.loads(res.stdout)
+    assert "dropped sample(s) filled in" in res.stderr
+    known = {c["id"] for c in clean["clusters"]}
+    assert converged(doc) and all(s["cluster"] in known and not s["new_cluster"] for s in converged(doc))
+    assert {s["cluster"] for s in converged(doc)} == {s["cluster"] for s in converged(clean)}

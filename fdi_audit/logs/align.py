@@ -6,8 +6,10 @@ time is the mean output step within the gap-free runs, a step within ``REGULAR``
 median steps (k - 1 dropped samples) counted as k periods (to 9 digits; the median step
 gives the gap limits), unless given: so neither periodic jitter nor dropped samples bias it. A step longer than ``GAP_FACTOR`` sample times (in either
 signal) is a gap: the log is split into pieces and nothing is interpolated across it. When
-u and y share regular timestamps (every step within ``REGULAR`` of the median step) the
-samples are used as they are, without resampling.
+u and y share regular timestamps (every step within ``REGULAR`` of one median step, or of
+two: a dropped sample) the samples are used as they are, without resampling, and each
+dropped sample is filled in (u held, y the mean of its neighbours): resampling a jittered
+log would mix every sample with its neighbours, filling touches one sample per drop.
 
 The grid needs statistics of the whole log (``Stats``), so ``stream_aligned`` reads the
 blocks up to twice: shared timestamps align with the plan of the first block's steps and
@@ -112,7 +114,7 @@ class Stats:
         limit_u = GAP_FACTOR * max(ts, self.u.median() if self.u.n else ts)
         if sample_time:
             return Plan(False, ts, limit_y, limit_u)
-        if self.shared and abs(self.y.lo - ts) <= REGULAR * ts and abs(self.y.hi - ts) <= REGULAR * ts:
+        if self.shared and on_grid_or_dropped(self.y, ts):
             return Plan(True, ts, limit_y, limit_u)
         total = periods = 0.0  # the mean period within runs: unbiased by jitter and drops
         for d in self.y.steps():
@@ -136,15 +138,30 @@ class Stats:
         return (self.y.cuts_alike(used.limit_y, exact.limit_y)
                 and self.u.cuts_alike(used.limit_u, exact.limit_u))
 
-    def jitter(self, sample_time: float | None = None) -> dict:
+    def jitter(self, sample_time: float | None = None, regular: bool = False) -> dict:
         """{"output"|"input": {"median_step", "std", "max_dev"} [s]}: each signal's steps
         about their own mean, steps over GAP_FACTOR * max(sample time, own median) left out
-        (sample time: given, or the output's median step to 9 digits)."""
+        (sample time: given, or the output's median step to 9 digits); with ``regular``
+        (samples used as recorded) the steps over a dropped sample too."""
         ts = sample_time or (_digits9(self.y.median()) if self.y.n else 0.0)
-        out = self.y.jitter(lambda median: GAP_FACTOR * max(ts, median))
+        factor = 1 + REGULAR if regular else GAP_FACTOR
+        out = self.y.jitter(lambda median: factor * max(ts, median))
         if self.shared:
             return {"output": out, "input": dict(out)}
         return {"output": out, "input": self.u.jitter(lambda median: GAP_FACTOR * max(ts, median))}
+
+
+def regular_steps(d: np.ndarray, ts: float) -> bool:
+    """True if every step of ``d`` [s] is within REGULAR of one sample time ``ts`` or two (a
+    dropped sample)."""
+    return bool(np.all((np.abs(d - ts) <= REGULAR * ts) | (np.abs(d - 2 * ts) <= REGULAR * ts)))
+
+
+def on_grid_or_dropped(steps: Steps, ts: float) -> bool:
+    """``regular_steps`` of all of a signal's steps (its extremes decide most logs)."""
+    if not (abs(steps.lo - ts) <= REGULAR * ts and steps.hi <= (2 + REGULAR) * ts):
+        return False
+    return steps.hi <= (1 + REGULAR) * ts or all(regular_steps(d, ts) for d in steps.steps())
 
 
 def grid_count(a: float, b: float, ts: float) -> int:
@@ -222,6 +239,8 @@ class Aligner:
         self.lo: float | None = None  # start of the intersected run being emitted
         self.j = 0                    # its next grid index
         self.off_grid = OffGrid()     # regular samples: the recorded times off the grid
+        self.last: tuple[float, float, float] | None = None  # regular: the last (t, u, y) fed
+        self.filled = 0               # regular: dropped samples filled in
 
     def push(self, tu, u, ty, y) -> None:
         if self.plan.regular:
@@ -250,11 +269,22 @@ class Aligner:
             return
         if not self.starts:
             self._start_piece(float(t[0]))
-        first = self.firsts[0]
-        on_grid = (first + self.plan.ts * np.arange(self.n, self.n + len(t))) - first
-        self.off_grid.add(self.n, t - first, on_grid)
+        first, ts = self.firsts[0], self.plan.ts
+        rel = t - first
+        before = np.diff(t, prepend=t[0] if self.last is None else self.last[0])
+        after = np.flatnonzero(before > (1 + REGULAR) * ts)  # a sample was dropped before these
+        if after.size:  # fill each: u held, y the mean of its neighbours, its time on the grid
+            u_prev = np.concatenate(([self.last[1]] if self.last else [], u))[after - (self.last is None)]
+            y_prev = np.concatenate(([self.last[2]] if self.last else [], y))[after - (self.last is None)]
+            u, y = np.insert(u, after, u_prev), np.insert(y, after, (y_prev + y[after]) / 2)
+            rel = np.insert(rel, after, np.nan)
+            self.filled += after.size
+        self.last = (float(t[-1]), float(u[-1]), float(y[-1]))
+        on_grid = (first + ts * np.arange(self.n, self.n + len(rel))) - first
+        rel = np.where(np.isnan(rel), on_grid, rel)
+        self.off_grid.add(self.n, rel, on_grid)
         self.sink.feed(u, y)
-        self.n += len(t)
+        self.n += len(rel)
 
     def _advance(self, final: bool) -> None:
         """Intersect the runs of both signals as far as known, emitting grid points."""
@@ -394,8 +424,7 @@ def _pass(items: Iterator, plan: Plan | None, sink, stats: Stats | None, sample_
                     aligner.push(*b)
                 waiting = []
             continue
-        if plan.regular and dy.size and not (abs(float(dy.min()) - plan.ts) <= REGULAR * plan.ts
-                                             and abs(float(dy.max()) - plan.ts) <= REGULAR * plan.ts):
+        if plan.regular and dy.size and not regular_steps(dy, plan.ts):
             feeding = False  # a gap or jitter: this pass cannot be right; read the steps on
             continue
         aligner.push(tu, u, ty, y)
@@ -484,10 +513,13 @@ def log_of(path: Path, s: Streamed, t0: float, sample_time: float | None = None,
     """The LogData (no arrays, ``timeline`` set) of a streamed log: its pieces, jitter and
     the warnings of its alignment; ``t0``: absolute time [s] of the time origin of the
     blocks; ``breaks``: gaps the caller put between episodes (not counted as gaps)."""
-    jitter = s.stats.jitter(sample_time)
+    jitter = s.stats.jitter(sample_time, s.plan.regular)
     source = path.name
     if s.plan.regular:
         warnings = jitter_warning(jitter["output"]["max_dev"], s.plan.ts, source)
+        if s.aligner.filled:
+            warnings.append(f"{source}: {s.aligner.filled} dropped sample(s) filled in (input held, "
+                            "output the mean of its neighbours)")
     else:
         warnings = piece_warnings(len(s.aligner.pieces) - breaks, s.aligner.dropped, source)
     return LogData(str(path), None, None, None, s.plan.ts, t0 + s.timeline.origin, "",
