@@ -15,7 +15,9 @@ order nominal, f1, f2, nominal, f3, f1, 40 s each (servo, 0.02 s) or 90 s (msd, 
 integrated at 50 internal steps per sample; a command of a kind drawn per run from
 prbs, steps, ramps, sweep, mixed (``--command`` fixes it); a clock with jitter drawn in
 0-2 % of the sample time and drops in 0-0.5 % (``--jitter``, ``--drop`` fix them). The
-log's samples (u, y) are analysed from scratch by stage 1 and stage 2 (no registry).
+log is written to a CSV with its recorded times and analysed as a user's would be
+(``fdi_audit.analyze``: reader, aligner, stage 1, stage 2; no registry); each analysed
+sample's true condition is that of the last simulated sample at or before its time.
 
 A run passes as in bench/accuracy.py: every condition in exactly one cluster, distinct
 conditions in distinct clusters, no pure/impure mix-up, no transition zone inside a steady
@@ -32,6 +34,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import sys
+import tempfile
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,10 +42,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import SUMMARY_HEADER, Cell, RunOutcome, analyse, config_for, print_confusion  # noqa: E402
+from accuracy import SUMMARY_HEADER, Cell, RunOutcome, config_for, print_confusion  # noqa: E402
+
+import fdi_audit  # noqa: E402
 
 from fdi_audit.config import Config, load_config  # noqa: E402
 from fdi_audit.errors import FdiAuditError  # noqa: E402
+from fdi_audit.logs import write_csv  # noqa: E402
 from fdi_audit.sim.commands import KINDS  # noqa: E402
 from fdi_audit.sim.faults import Condition  # noqa: E402
 from fdi_audit.sim.realistic import REAL_PLANTS, random_setup, simulate_realistic  # noqa: E402
@@ -149,18 +155,31 @@ def failure_kinds(o: RunOutcome, zones: int) -> tuple[str, ...]:
     return tuple(k for k in FAILURE_KINDS if found[k])
 
 
+def analyse_as_logged(r, cfg: Config) -> tuple[list, np.ndarray]:
+    """The log as a user has it: written to a CSV with its recorded times, then analysed by
+    ``fdi_audit.analyze`` (the reader and the aligner included: a dropped sample is filled
+    in, the sample time estimated). (segments, the true condition of each analysed sample,
+    from the last simulated sample at or before its time)."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "log.csv"
+        write_csv(path, r.t, r.u, r.y)
+        log = fdi_audit.analyze(path, cfg, keep_samples=True).logs[0]
+    at = np.searchsorted(r.t, log.log.t0 + log.log.t + 1e-9 * log.log.sample_time, side="right") - 1
+    return log.segments, r.condition[np.clip(at, 0, len(r.t) - 1)]
+
+
 def one_run(seed: int, snr: float, plant: str, setting: Setting, base: Config | None,
             zone_bound: float, without=()) -> RealOutcome:
     r = simulate_run(seed, snr, plant, setting, without)
-    segments = analyse(r, config_for(base, None))
+    segments, condition = analyse_as_logged(r, config_for(base, None))
     ts = REAL_PLANTS[plant].sample_time
-    at = np.flatnonzero(np.diff(r.condition)) + 1
-    changes = [(r.names[r.condition[c - 1]], r.names[r.condition[c]]) for c in at]
-    outcome = RunOutcome(score(segments, r.condition, r.names, ts), changes,
-                         confusion(segments, r.condition, r.names, ROLES),
-                         within_log_recurrence(segments, r.condition), r.t[-1] / 3600)
-    zones = long_zones(segments, r.condition, int(round(zone_bound / ts)))
-    unexcited = sum(s.end - s.start for s in segments if s.kind == "unexcited") / len(r.y)
+    at = np.flatnonzero(np.diff(condition)) + 1
+    changes = [(r.names[condition[c - 1]], r.names[condition[c]]) for c in at]
+    outcome = RunOutcome(score(segments, condition, r.names, ts), changes,
+                         confusion(segments, condition, r.names, ROLES),
+                         within_log_recurrence(segments, condition), r.t[-1] / 3600)
+    zones = long_zones(segments, condition, int(round(zone_bound / ts)))
+    unexcited = sum(s.end - s.start for s in segments if s.kind == "unexcited") / len(condition)
     return RealOutcome(outcome, setting, zones, failure_kinds(outcome, zones), unexcited)
 
 
