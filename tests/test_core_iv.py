@@ -130,3 +130,27 @@ def test_an_analysis_imports_neither_scipy_signal_nor_scipy_stats(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_refinement_from_an_unstable_start_does_not_blow_up():
+    """A running estimate mid-transition may have an unstable A (|a1| ~ 200 was seen): its
+    roots are reflected into the unit circle before filtering, so no overflow and a stable,
+    refined model (it raised 'overflow encountered in matmul' and refined nothing)."""
+    import warnings
+
+    from fdi_audit.stage1.regressor import is_stable, stabilised
+
+    r = simulate(parse_schedule("nominal:20"), seed=4, snr_db=30)
+    u, y = r.u[-600:], r.y[-600:]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        wild, _ = refine_iv(u, y, np.array([-200.0, 5.0, 0.01, 0.01]), 2, 2, 1, prefilter=True)
+        theta, histories = refine_iv(u, y, np.array([1.9, -0.8, 0.005, 0.005]), 2, 2, 1, prefilter=True)
+    assert is_stable(wild[:2])
+    assert histories and is_stable(theta[:2])
+    good, _ = refine_iv(u, y, np.array([1.7, -0.75, 0.005, 0.005]), 2, 2, 1, prefilter=True)
+    assert np.allclose(theta, good, rtol=0.05)
+    for a in ([1.9, -0.8], [-200.0, 5.0], [1.0]):
+        assert is_stable(stabilised(np.array(a)))
+    stable = np.array([1.5, -0.6])
+    assert stabilised(stable) is stable

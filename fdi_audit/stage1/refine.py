@@ -6,7 +6,7 @@ import numpy as np
 
 import fdi_audit.stage1._stage1 as K
 
-from fdi_audit.stage1.regressor import is_stable, regressor_matrix
+from fdi_audit.stage1.regressor import is_stable, regressor_matrix, stabilised
 from fdi_audit.stage1.quantiles import chi2_isf
 
 
@@ -26,11 +26,14 @@ def refine_iv(u: np.ndarray, y: np.ndarray, theta: np.ndarray, na: int, nb: int,
 
     Each iteration simulates the auxiliary model x = B/A u, filters by 1/A when
     ``prefilter``, and solves (Z'Phi) theta = Z'Y with z = [x(t-1).., u(t-nk)..]. An
-    unstable or singular iterate ends the loop. The first half of the record is skipped
+    unstable start (a running estimate mid-transition) has its A's roots reflected into the
+    unit circle first (``regressor.stabilised``), so no filter blows up; an unstable or
+    singular iterate ends the loop. The first half of the record is skipped
     (filter start-up). Returns (theta, histories) where histories hold the newest-first
     last values of x, xf, yf and uf needed to continue recursively."""
     skip = len(y) // 2
     histories: dict[str, np.ndarray] = {}
+    theta = np.concatenate([stabilised(theta[:na]), theta[na:]])
     for _ in range(iterations):
         a, b = theta[:na], theta[na:]
         den = np.concatenate([[1.0], -a])

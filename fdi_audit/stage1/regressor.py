@@ -23,3 +23,18 @@ def is_stable(a: np.ndarray, margin: float = 1e-6) -> bool:
         return True
     roots = np.roots(np.concatenate([[1.0], -np.asarray(a, float)]))
     return bool(np.all(np.abs(roots) < 1.0 - margin))
+
+
+def stabilised(a: np.ndarray, radius: float = 0.999) -> np.ndarray:
+    """``a`` (n,) of A(q) = 1 - a1 q^-1 - ... - a_n q^-n with every root on or outside the
+    unit circle reflected inside it (r -> 1 / conj(r), then at most ``radius``): the same
+    magnitude response up to a gain, a filter 1/A(q) that cannot blow up. ``a`` itself if
+    stable."""
+    if is_stable(a):
+        return a
+    roots = np.roots(np.concatenate([[1.0], -np.asarray(a, float)]))
+    outside = np.abs(roots) >= 1.0
+    roots[outside] = 1.0 / np.conj(roots[outside])
+    roots *= np.minimum(1.0, radius / np.maximum(np.abs(roots), 1e-300))
+    return -np.real(np.poly(roots))[1:]
+
