@@ -154,3 +154,16 @@ def test_refinement_from_an_unstable_start_does_not_blow_up():
         assert is_stable(stabilised(np.array(a)))
     stable = np.array([1.5, -0.6])
     assert stabilised(stable) is stable
+
+
+def test_a_wild_estimate_is_far_from_the_auxiliary_model_without_a_warning():
+    import warnings
+
+    from fdi_audit.stage1.instruments import mahalanobis2
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert mahalanobis2(np.array([1e200, -1e200]), np.diag([1e-200, 1e-200])) == np.inf
+        assert mahalanobis2(np.array([np.inf, 0.0]), np.eye(2)) == np.inf
+    assert mahalanobis2(np.zeros(2), np.zeros((2, 2))) == 0.0
+    assert mahalanobis2(np.array([1.0, 0.0]), np.diag([4.0, 1.0])) == 0.25

@@ -65,6 +65,8 @@ def mahalanobis2(diff: np.ndarray, cov: np.ndarray) -> float:
     """diff' cov^-1 diff for diff (d,), cov (d, d); for a singular cov (an exact fit: a
     noise-free log) 0 if diff is 0, else inf."""
     try:
-        return float(diff @ np.linalg.solve(cov, diff))
+        with np.errstate(over="ignore", invalid="ignore"):  # a wild estimate is just far away
+            q = float(diff @ np.linalg.solve(cov, diff))
     except np.linalg.LinAlgError:
         return 0.0 if not diff.any() else np.inf
+    return q if np.isfinite(q) else np.inf
