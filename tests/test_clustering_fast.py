@@ -358,24 +358,3 @@ def test_the_extension_checks_every_length_and_type():
     assert _ddc.raise_in_metric(d, eye, -eye, 1.0, f((3, 3))) == 1  # not positive definite
 
 
-@pytest.mark.slow
-def test_a_ddc_extension_older_than_its_source_is_not_used(tmp_path):
-    """_ddc.c edited since the build (a source tree, an editable install): stage 2 refuses
-    to load the stale module."""
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import fdi_audit
-    here = Path(fdi_audit.__file__).parent
-    if not (here / "clustering" / "_ddc.c").is_file():
-        pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
-    shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
-    code = "import fdi_audit.clustering"
-    ok = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
-    assert ok.returncode == 0, ok.stderr
-    with open(tmp_path / "fdi_audit" / "clustering" / "_ddc.c", "a") as f:
-        f.write("/* edited */\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
-    assert out.returncode != 0 and "built from other sources" in out.stderr, out.stderr

@@ -430,29 +430,6 @@ def test_the_c_loops_release_their_buffers():
         assert [sys.getrefcount(a) for a in args] == before, f.__name__
 
 
-@pytest.mark.slow
-def test_an_mcap_extension_older_than_its_source_is_not_used(tmp_path):
-    """_mcap.c edited since the build (a source tree, an editable install): the bulk path
-    refuses to load the stale module."""
-    import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import fdi_audit
-    here = Path(fdi_audit.__file__).parent
-    if not (here / "logs" / "_mcap.c").is_file():
-        pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
-    shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
-    code = "import fdi_audit.logs.mcap_walk"
-    ok = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
-    assert ok.returncode == 0, ok.stderr
-    with open(tmp_path / "fdi_audit" / "logs" / "_mcap.c", "a") as f:
-        f.write("/* edited */\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True)
-    assert out.returncode != 0 and "built from other sources" in out.stderr, out.stderr
-
-
 def _bytes_read() -> int:
     with open("/proc/self/io") as f:
         return int(next(line for line in f if line.startswith("rchar:")).split()[1])

@@ -51,19 +51,23 @@ def test_stage1_runs_the_built_extension(tmp_path):
 
 
 @pytest.mark.slow
-def test_an_extension_older_than_its_sources_is_refused(tmp_path):
-    """C sources edited since the build (a source tree, an editable install): importing stage
-    1 refuses, saying to rebuild; nothing runs stale code."""
+@pytest.mark.parametrize("module, source", [("fdi_audit.stage1", "stage1/stage1_loop.h"),
+                                            ("fdi_audit.stage2", "stage2/_ddc.c"),
+                                            ("fdi_audit.logs.mcap_walk", "logs/_mcap.c")])
+def test_an_extension_older_than_its_sources_is_refused(tmp_path, module, source):
+    """A C source edited since the build (a source tree, an editable install): importing
+    the module that uses the extension refuses, saying to rebuild; nothing runs stale code."""
     here = Path(fdi_audit.__file__).parent
-    if not (here / "stage1" / "_stage1.c").is_file():
+    if not (here / source).is_file():
         pytest.skip("this fdi_audit is installed without its C sources: nothing can be stale")
     shutil.copytree(here, tmp_path / "fdi_audit", ignore=shutil.ignore_patterns("__pycache__"))
-    with open(tmp_path / "fdi_audit" / "stage1" / "stage1_loop.h", "a") as f:
+    code = f"import {module}"
+    fresh = run_python(code, tmp_path, tmp_path)
+    assert fresh.returncode == 0, fresh.stderr
+    with open(tmp_path / "fdi_audit" / source, "a") as f:
         f.write("/* edited */\n")
-    out = run_python(WHICH_TRACKER, tmp_path, tmp_path)
-    assert out.returncode == 0, out.stderr
-    refused, _ = out.stdout.splitlines()
-    assert "built from other sources" in refused and "rebuild" in refused
+    out = run_python(code, tmp_path, tmp_path)
+    assert out.returncode != 0 and "built from other sources" in out.stderr and "rebuild" in out.stderr, out.stderr
 
 
 def packed_state(preset: str = "default"):

@@ -70,31 +70,20 @@ def resolve_condition(token: str, plant: Plant = PLANTS["servo"]) -> tuple[str, 
     names = []
     for part in token.split("+"):
         part = part.strip()
-        if "*" in part and "=" not in part:
-            key, _, factor = part.partition("*")
-            key = key.strip()
+        op = "*" if "*" in part and "=" not in part else "=" if "=" in part else None
+        if op:
+            key, _, text = (x.strip() for x in part.partition(op))
             if key not in names_of:
                 raise ScheduleError(
                     f"unknown {plant.name} parameter {key!r} in {token!r}; use one of "
                     f"{', '.join(names_of)}")
             try:
-                scale = float(factor)
+                number = float(text)
             except ValueError:
-                raise ScheduleError(f"factor of {key} in {token!r} needs a number, got {factor!r}") from None
-            overrides[key] = getattr(plant.params, key) * scale
-            names.append(f"{key}*{scale:g}")
-        elif "=" in part:
-            key, _, value = part.partition("=")
-            key = key.strip()
-            if key not in names_of:
-                raise ScheduleError(
-                    f"unknown {plant.name} parameter {key!r} in {token!r}; use one of "
-                    f"{', '.join(names_of)}")
-            try:
-                overrides[key] = float(value)
-            except ValueError:
-                raise ScheduleError(f"parameter {key} in {token!r} needs a number, got {value!r}") from None
-            names.append(f"{key}={overrides[key]:g}")
+                what = "factor of" if op == "*" else "parameter"
+                raise ScheduleError(f"{what} {key} in {token!r} needs a number, got {text!r}") from None
+            overrides[key] = getattr(plant.params, key) * number if op == "*" else number
+            names.append(f"{key}{op}{number if op == '*' else overrides[key]:g}")
         else:
             name = plant.aliases.get(part, part)
             if name not in plant.faults:
