@@ -12,12 +12,11 @@ from fdi_audit.analysis.beside import Stage2Thread, quick_handover
 from fdi_audit.analysis.pieces import Both, PieceStage1
 from fdi_audit.analysis.results import AnalysisResult, LogResult
 from fdi_audit.analysis.selectors import Selectors, read_args
-from fdi_audit.stage2 import ClusterState, DecisionDirectedClusterer
 from fdi_audit.config import Config
 from fdi_audit.logs import LogData, feed_log, read_log, stream_log
 from fdi_audit.stage1 import Stretch, Trace, default_every
 from fdi_audit.stage1.settling import Collector
-from fdi_audit.stage2 import Classifier
+from fdi_audit.stage2 import Classifier, ClusterState, DecisionDirectedClusterer
 
 
 def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors(),

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from fdi_audit.stage2 import ClusterState
 from fdi_audit.config import Config
 from fdi_audit.logs import LogData
 from fdi_audit.stage1 import Stretch, Trace
-from fdi_audit.stage2 import Segment
+from fdi_audit.stage2 import ClusterState, Segment
 
 
 @dataclass

@@ -9,7 +9,6 @@ import numpy as np
 from sqlalchemy import select
 
 from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log
-from fdi_audit.stage2 import DecisionDirectedClusterer
 from fdi_audit.stage2.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
@@ -18,7 +17,7 @@ from fdi_audit.registry.db import shown
 from fdi_audit.registry.models import (PATH_LENGTH, SYSTEM_NAME_LENGTH, Cluster, PendingPatternRow, Run, SegmentRow,
                                        utcnow)
 from fdi_audit.registry.stats import batch
-from fdi_audit.stage2 import Classifier, LogOutput, feed_stage2
+from fdi_audit.stage2 import Classifier, DecisionDirectedClusterer, LogOutput, feed_stage2
 from fdi_audit.report.json_report import finite
 
 

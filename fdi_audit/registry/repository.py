@@ -14,10 +14,9 @@ import numpy as np
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
-from fdi_audit.stage2 import ClusterState, apply_floor
 from fdi_audit.config import Config, ModelConfig
 from fdi_audit.errors import RegistryError
-from fdi_audit.stage2 import Segment
+from fdi_audit.stage2 import ClusterState, Segment, apply_floor
 from fdi_audit.registry import stats
 from fdi_audit.registry.models import Cluster, Counter, MalformedRow, PendingPatternRow, Run, SegmentRow, System, utcnow
 

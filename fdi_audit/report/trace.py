@@ -12,13 +12,12 @@ from typing import Callable
 
 import numpy as np
 
-from fdi_audit.stage2 import ClusterState
 from fdi_audit.config import Config
 from fdi_audit.logs.timeline import seconds_of
 from fdi_audit.stage1 import (Stretch, ZoneTracker, default_every, excitation_monitor, finish_stage1, min_samples,
                               traced_stage1)
 from fdi_audit.stage1.tracker import f_thresholds
-from fdi_audit.stage2 import Segment
+from fdi_audit.stage2 import ClusterState, Segment
 
 
 @dataclass
