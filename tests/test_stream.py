@@ -295,3 +295,32 @@ def test_mcap_logs_stream_from_their_arrays(tmp_path):
     write_mcap(p, np.arange(500) * 0.02, np.arange(500) % 3, np.arange(500) * 0.5)
     log, rec = stream_log(p, Recorder)
     assert np.array_equal(np.concatenate(rec.y), read_log(p).y) and log.u is not None
+
+
+@pytest.mark.parametrize("jitter", [0.0, 0.0002])
+@pytest.mark.parametrize("block_bytes", [700, 4099, 1 << 20])
+def test_dropped_samples_are_filled_alike_streamed_and_whole(tmp_path, jitter, block_bytes):
+    """Shared timestamps with dropped samples (and 1 % jitter) are used as recorded, each drop
+    filled in (u held, y the mean of its neighbours, the time on the grid), the same read
+    whole or streamed in blocks of any size (a drop across a block boundary included)."""
+    rng = np.random.default_rng(block_bytes)
+    n = 3000
+    keep = np.ones(n, bool)
+    keep[5 + 3 * rng.choice(np.arange((n - 10) // 3), 20, replace=False)] = False  # never two in a row
+    t = (12.5 + np.arange(n) * 0.02 + jitter * rng.uniform(-1, 1, n))[keep]
+    u, y = rng.standard_normal(n)[keep], np.cumsum(rng.standard_normal(n))[keep]
+    p = tmp_path / "log.csv"
+    write_csv(p, t, u, y)
+    whole = read_log(p)
+    assert len(whole) == n and whole.pieces == [(0, n)] and whole.sample_time == pytest.approx(0.02, rel=1e-3)
+    assert any("20 dropped sample(s) filled in" in w for w in whole.warnings)
+    filled = np.setdiff1d(np.arange(n), np.flatnonzero(keep))
+    assert np.array_equal(whole.u[filled], whole.u[filled - 1])
+    assert np.array_equal(whole.y[filled], (whole.y[filled - 1] + whole.y[filled + 1]) / 2)
+    recorded = np.flatnonzero(keep)
+    assert np.array_equal(whole.u[recorded], u) and np.array_equal(whole.y[recorded], y)
+    assert np.allclose(whole.t0 + whole.t[recorded], t, rtol=0, atol=1e-12)
+    log, rec = stream_csv(p, Recorder, block_bytes=block_bytes)
+    assert np.array_equal(np.concatenate(rec.u), whole.u) and np.array_equal(np.concatenate(rec.y), whole.y)
+    assert (log.pieces, log.warnings, len(log)) == (whole.pieces, whole.warnings, len(whole))
+    assert np.array_equal(log.seconds(np.arange(n)), whole.seconds(np.arange(n)))
