@@ -13,24 +13,18 @@ _BINS = 16  #: log2 of the bins of a histogram of the steps' bit patterns (``Ste
 
 
 class Below:
-    """Count, sum, min, max, mean and M2 (Chan et al.'s merge) of the values <= ``limit``,
-    and the nearest values on either side of it (to tell whether another limit would
-    select the same values)."""
+    """Count, min, max, mean and M2 (Chan et al.'s merge) of the values <= ``limit``."""
 
     def __init__(self, limit: float):
         self.limit = limit
-        self.n, self.sum, self.mean, self.m2 = 0, 0.0, 0.0, 0.0
+        self.n, self.mean, self.m2 = 0, 0.0, 0.0
         self.min, self.max = np.inf, -np.inf
-        self.next_above = np.inf
 
     def add(self, d: np.ndarray) -> None:
-        ok = d <= self.limit
-        if not ok.all():
-            self.next_above = min(self.next_above, float(d[~ok].min()))
-        x = d[ok]
+        x = d[d <= self.limit]
         if not x.size:
             return
-        m, s = float(x.mean()), float(np.sum(x))
+        m = float(x.mean())
         m2 = float(np.sum((x - m) ** 2))
         n = self.n + x.size
         if self.n:
@@ -39,12 +33,8 @@ class Below:
             self.m2 += m2 + delta * delta * self.n * x.size / n
         else:  # one block: numpy's mean and std exactly
             self.mean, self.m2 = m, m2
-        self.n, self.sum = n, self.sum + s
+        self.n = n
         self.min, self.max = min(self.min, float(x.min())), max(self.max, float(x.max()))
-
-    def selects_same(self, limit: float) -> bool:
-        """True if ``limit`` keeps exactly the values this one kept."""
-        return self.max <= limit < self.next_above
 
 
 class Steps:

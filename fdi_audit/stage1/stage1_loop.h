@@ -194,7 +194,7 @@ INLINE double statistic(const double *theta, const double *theta_w, double nv, c
     return dot(w, x, d) / (nv * d);
 }
 
-/* MovingWindow.estimate: theta = inv(Rzp) rz; its noise variance, or -1 for None */
+/* the oracle's MovingWindow.estimate: theta = inv(Rzp) rz; its noise variance, or -1 for None */
 INLINE double estimate(i64 size, const double *R, const double *r, double yy, const double *Rzp,
                        const double *rz, double *Ainv, i64 *aok, double *theta, int d, const int zphi) {
     if (!have_inverse(Rzp, Ainv, aok, d, zphi)) return -1.0;
@@ -204,7 +204,7 @@ INLINE double estimate(i64 size, const double *R, const double *r, double yy, co
     return fit_noise(size, R, r, yy, theta, d);
 }
 
-/* MovingWindow.update of window s; zphi (a constant where this is inlined): z is phi in every
+/* the oracle's MovingWindow.update of window s; zphi (a constant where this is inlined): z is phi in every
    sample, so Rzp, rz, Rzz are R, r, R and only those are kept. R and Rzz are symmetric (their
    upper triangle computed, mirrored: the same doubles, a product commutes). Besides the sums:
    esum[s] = sum eps^2, and, while the window is full, Ainv (inverse of Rzp, valid when
@@ -346,7 +346,7 @@ INLINE int ensure_fit(int level, Fit *f) {
     return 1;
 }
 
-/* The state arrays (CompiledZoneTracker.state_arrays) and their lengths. */
+/* The state arrays (ZoneTracker.arrays) and their lengths. */
 typedef struct {
     const i64 *icfg; const double *fcfg; const i64 *tests; const double *fthr;
     i64 *istate; double *fstate; double *theta, *P;
@@ -410,7 +410,6 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
     i64 size0 = sizes[0], off0 = offsets[0];
     double sqrt_n0 = sqrt((double)size0);
     Fit fit = {istate, fstate, size0, R, r, yy, Rzp, rz, Rzz, fit_theta, fit_cov, fit_inv, Ainv, aok, d, zphi};
-    /* the rings' positions and the tile phase, counted instead of divided per sample */
     if (istate[TRACE_PENDING] == 1) {  /* the row of the last call's event */
         istate[TRACE_PENDING] = 0;
         record_trace(st, &fit, istate[EVENT_K], d);
@@ -419,6 +418,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
             return start;
         }
     }
+    /* the rings' positions and the tile phase, counted instead of divided per sample */
     for (i64 s = 0; s < nscales; s++) wpos[s] = wcount[s] % sizes[s];
     i64 rpos = istate[RAW_COUNT] % raw_size;
     i64 tphase = (istate[K] + 1 - istate[TILE_ORIGIN]) % n_win;  /* (k + 1 - TILE_ORIGIN) % N */
@@ -438,7 +438,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
             for (i64 j = 0; j < na; j++) phi[j] = y_hist[j];
             for (i64 j = 0; j < nb; j++) phi[na + j] = u_hist[nk + j];
             double yw = yk;
-            if (kind == KIND_ELS) {  /* estimation/els.py: rls_step on [phi, e^], P its (d, d) block */
+            if (kind == KIND_ELS) {  /* the oracle's ELS: rls_step on [phi, e^], P its (d, d) block */
                 for (int j = 0; j < d; j++) { phi_w[j] = phi[j]; z[j] = phi[j]; phi_e[j] = phi[j]; }
                 for (i64 j = 0; j < nc; j++) phi_e[d + j] = resid[j];
                 yw = yk - dot(theta_ext + d, resid, nc);

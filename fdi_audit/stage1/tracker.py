@@ -207,9 +207,10 @@ class ZoneTracker:
         return change
 
     def clear_windows(self) -> None:
-        """Forget every window sample (the working regression changed)."""
+        """Forget every window sample (the working regression changed). The loop's inverses
+        and energy sums need no reset: it recomputes them when a window fills again."""
         for array in (self.wcount, self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy,
-                      self.Rzp, self.rz, self.Rzz, self.Ainv, self.Zinv, self.aok, self.zok, self.esum):
+                      self.Rzp, self.rz, self.Rzz):
             array[...] = 0
 
     def raw_record(self) -> np.ndarray:
