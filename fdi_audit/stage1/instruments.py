@@ -10,10 +10,15 @@ A(q) v(t) then becomes the white v(t), so the window tests and covariances are c
 ``auto`` is SRIV when the data show sensor noise and least squares when they show equation
 error (``refine.noise_structure``, decided once on the first 4 records of the log).
 
-The model comes from batch refined-IV iterations on the raw data since the last reset,
-repeated at each convergence until the recursive estimate no longer moves significantly from
-it; until there is one, the estimator is plain RLS (z = phi). The C loop runs the recursion
-with the model's coefficients; this decides, at the rare convergences, what they are."""
+The model comes from batch refined-IV iterations on the raw data since the last reset, at
+the first convergence of a zone where the recursive estimate has moved significantly from it;
+until there is one, the estimator is plain RLS (z = phi). It is refined at most once per
+zone at a convergence (and again only when the zone is stuck): the model only makes the
+estimate efficient, any stable one keeps it consistent, and refining at every convergence
+restarted the zone for ever on plants the ARX model does not fit exactly (each refinement on
+a short record moves the model by more than the test's threshold). The C loop runs the
+recursion with the model's coefficients; this decides, at the rare convergences, what they
+are."""
 
 from __future__ import annotations
 
@@ -31,23 +36,31 @@ class AuxiliaryModel:
         self.na, self.nb, self.nk, self.record, self.prefilter = na, nb, nk, record, prefilter
         self.theta: np.ndarray | None = None
         self.noise: str | None = None if auto else "output-error"
+        self.refined_in_zone = False
+
+    def new_zone(self) -> None:
+        """A transition zone began: the model may be refined once more at a convergence."""
+        self.refined_in_zone = False
 
     def refresh(self, theta: np.ndarray, cov: np.ndarray, threshold: float, u: np.ndarray,
-                y: np.ndarray) -> tuple[str, dict[str, np.ndarray] | None]:
-        """Called at convergence with the running estimate ``theta`` (d,), the converged
-        window estimate's covariance ``cov`` (d, d), the F threshold times d, and the raw
-        samples since the last reset u, y (shape (n,), at most 4 records).
+                y: np.ndarray, stuck: bool = False) -> tuple[str, dict[str, np.ndarray] | None]:
+        """Called at convergence (or when the zone is ``stuck``) with the running estimate
+        ``theta`` (d,), the window estimate's covariance ``cov`` (d, d), the F threshold
+        times d, and the raw samples since the last reset u, y (shape (n,), at most 4 records).
 
-        Returns ("same", None) while the estimate stays within ``threshold`` (squared
-        Mahalanobis distance) of the model (adopting it, if stable), or for equation error.
-        Otherwise refines the model on u, y and returns "changed" (the caller restarts the
-        windows and the zone) with the filter histories to continue from (newest first:
-        "x", "xf", "yf" (na,), "uf" (max(na, nb),)), or None if the refinement failed."""
+        Returns ("same", None) for equation error, once the model was refined in this zone
+        (unless ``stuck``), or while the estimate stays within ``threshold`` (squared
+        Mahalanobis distance) of the model (adopting it, if stable). Otherwise refines the
+        model on u, y and returns "changed" (the caller restarts the windows and the zone)
+        with the filter histories to continue from (newest first: "x", "xf", "yf" (na,),
+        "uf" (max(na, nb),)), or None if the refinement failed."""
         if self.noise is None:
             if len(u) < 4 * self.record:
                 return "changed", None
             self.noise = noise_structure(u, y, self.na, self.nb, self.nk)
         if self.noise == "equation-error":  # least squares is consistent and efficient
+            return "same", None
+        if self.refined_in_zone and not stuck:
             return "same", None
         if self.theta is not None and mahalanobis2(theta - self.theta, cov) <= threshold:
             if is_stable(theta[:self.na]):
@@ -57,6 +70,7 @@ class AuxiliaryModel:
             refined, histories = refine_iv(u, y, theta, self.na, self.nb, self.nk, self.prefilter)
             if histories:
                 self.theta = refined.copy()
+                self.refined_in_zone = True
                 return "changed", histories
         return "changed", None
 

@@ -152,6 +152,8 @@ class ZoneTracker:
         fit_ok = self.istate[K.FIT_OK] == 1
         if code == K.ENTERED:
             self.reset_covariance()
+            if self.model is not None:
+                self.model.new_zone()
             self.istate[K.RESET_AT] = k
             self.commit_consistent(current, k, fit_ok)
             end = current.patterns[-1].end if current.patterns else current.start
@@ -161,7 +163,7 @@ class ZoneTracker:
                 self.begin(Stretch("transition", end, end, k, test))
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
-        elif self.refresh(k, fit_ok) == "same" and code == K.CONVERGED:
+        elif self.refresh(k, fit_ok, code == K.STUCK) == "same" and code == K.CONVERGED:
             current.end = k + 1
             self.begin(Stretch("converged", k + 1, k + 1))
         self.istate[K.TILE_ORIGIN] = self.stretches[-1].start
@@ -183,16 +185,16 @@ class ZoneTracker:
         self.P[:] = p0 * np.eye(len(self.theta))
         self.P_ext[:] = p0 * np.eye(len(self.theta_ext))
 
-    def refresh(self, k: int, fit_ok: bool) -> str:
-        """Offer the IV estimators' auxiliary model the converged (or stuck) estimate and the
-        raw record since the last reset. If the working regression changed, the zone goes on
+    def refresh(self, k: int, fit_ok: bool, stuck: bool) -> str:
+        """Offer the IV estimators' auxiliary model the converged (or ``stuck``) estimate and
+        the raw record since the last reset. If the working regression changed, the zone goes on
         until the windows hold a full N samples of it; least squares never changes."""
         if self.model is None:
             return "same"
         threshold = self.f_thresholds[0] * self.config.model.dim
         raw = self.raw_record()[-(k + 1 - int(self.istate[K.RESET_AT])):]
         change, histories = self.model.refresh(self.theta, self.fit_cov if fit_ok else None, threshold,
-                                               raw[:, 1], raw[:, 0])
+                                               raw[:, 1], raw[:, 0], stuck)
         if histories is not None:
             self.theta[:] = self.model.theta
             self.x_hist[:], self.xf_hist[:], self.yf_hist[:] = histories["x"], histories["xf"], histories["yf"]

@@ -94,6 +94,8 @@ class ZoneTracker:
         current = self.stretches[-1]
         if det.entered:
             self.estimator.reset_covariance()
+            if hasattr(self.estimator, "new_zone"):
+                self.estimator.new_zone()
             self.reset_at = k
             self.commit_consistent(current)
             end = current.patterns[-1].end if current.patterns else current.start
@@ -103,7 +105,7 @@ class ZoneTracker:
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
         elif det.converged or self.stuck(k):
-            if self.refresh(k) == "same" and det.converged:
+            if self.refresh(k, not det.converged) == "same" and det.converged:
                 current.end = k + 1
                 self.begin(Stretch("converged", k + 1, k + 1))
         elif det.state == "converged" and (k + 1 - current.start) % n == 0 and det.fit is not None:
@@ -127,14 +129,14 @@ class ZoneTracker:
         return (det.state == "transition" and det.fit is not None and k + 1 > self.reset_at + n
                 and (k + 1 - self.reset_at) % (4 * n) == 0)
 
-    def refresh(self, k: int) -> str:
+    def refresh(self, k: int, stuck: bool) -> str:
         """Offer the estimator its converged (or stuck) estimate and the raw record since the
         last reset. If its working regression changed, the zone goes on until the windows
         hold a full N samples of it."""
         det = self.detector
         threshold = det.f_thresholds[0] * self.config.model.dim
         raw = self.raw.ordered(self.raw.phi)[-(k + 1 - self.reset_at):]
-        change = self.estimator.refresh(det.fit.cov, threshold, raw[:, 1], raw[:, 0])
+        change = self.estimator.refresh(det.fit.cov, threshold, raw[:, 1], raw[:, 0], stuck)
         if change == "changed":
             self.estimator.reset_covariance()
             for window in self.windows:

@@ -61,7 +61,7 @@ class ELS:
         self.residuals = push(self.residuals, y - dot(phi_ext, self.theta_ext))
         return self
 
-    def refresh(self, cov, threshold, u, y) -> str:
+    def refresh(self, cov, threshold, u, y, stuck=False) -> str:
         """Called when the estimate has converged; ELS changes nothing."""
         return "same"
 

@@ -75,15 +75,25 @@ class RecursiveIV:
                                                self.y_w, self.forgetting)
         return self
 
-    def refresh(self, cov: np.ndarray, threshold: float, u: np.ndarray, y: np.ndarray) -> str:
-        """Called at convergence. cov: (d, d) covariance of the converged window estimate;
-        u, y: raw samples since the last reset (at most 4 records), shape (n,).
+    refined_in_zone = False
 
+    def new_zone(self) -> None:
+        self.refined_in_zone = False
+
+    def refresh(self, cov: np.ndarray, threshold: float, u: np.ndarray, y: np.ndarray,
+                stuck: bool = False) -> str:
+        """Called at convergence (or when the zone is ``stuck``). cov: (d, d) covariance of
+        the window estimate; u, y: raw samples since the last reset (at most 4 records),
+        shape (n,).
+
+        Once the auxiliary model was refined in this zone, returns "same" (unless stuck).
         While the estimate stays within ``threshold`` (squared Mahalanobis distance) of the
         auxiliary model, adopts it (if stable) and returns "same". Otherwise (or with no
         auxiliary model yet) refines the auxiliary model by batch IV iterations on u, y and
         returns "changed": the working regression changed, the caller restarts the windows
-        and the zone (Young's SRIV iterations, one per convergence)."""
+        and the zone (Young's SRIV iterations, at most one per zone at a convergence)."""
+        if self.refined_in_zone and not stuck:
+            return "same"
         if self.auxiliary is not None:
             if mahalanobis2(self.theta - self.auxiliary, cov) <= threshold:
                 if is_stable(self.theta[:self.na]):
@@ -92,6 +102,7 @@ class RecursiveIV:
         if len(u) >= self.record:
             theta, hist = refine_iv(u, y, self.theta, self.na, self.nb, self.nk, self.prefilter)
             if hist:
+                self.refined_in_zone = True
                 self.theta, self.auxiliary = theta.copy(), theta.copy()
                 self.x_hist, self.xf_hist, self.yf_hist = hist["x"], hist["xf"], hist["yf"]
                 self.uf_hist = hist["uf"]
@@ -124,11 +135,12 @@ class AutoIV(SRIV):
 
     noise: str | None = None
 
-    def refresh(self, cov: np.ndarray, threshold: float, u: np.ndarray, y: np.ndarray) -> str:
+    def refresh(self, cov: np.ndarray, threshold: float, u: np.ndarray, y: np.ndarray,
+                stuck: bool = False) -> str:
         if self.noise is None:
             if len(u) < 4 * self.record:
                 return "changed"
             self.noise = noise_structure(u, y, self.na, self.nb, self.nk)
         if self.noise == "equation-error":  # least squares is consistent and efficient
             return "same"
-        return super().refresh(cov, threshold, u, y)
+        return super().refresh(cov, threshold, u, y, stuck)

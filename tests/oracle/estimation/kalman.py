@@ -46,7 +46,7 @@ class KalmanTracker:
         self.eps = float(self.kf.y[0, 0])
         return self
 
-    def refresh(self, cov, threshold, u, y) -> str:
+    def refresh(self, cov, threshold, u, y, stuck=False) -> str:
         return "same"
 
     def reset_covariance(self) -> "KalmanTracker":

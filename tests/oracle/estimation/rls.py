@@ -32,7 +32,7 @@ class RLS:
                                                 self.forgetting)
         return self
 
-    def refresh(self, cov, threshold, u, y) -> str:
+    def refresh(self, cov, threshold, u, y, stuck=False) -> str:
         """Called when the estimate has converged; least squares changes nothing."""
         return "same"
 
