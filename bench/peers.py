@@ -1,20 +1,32 @@
 """fdi-audit against peer methods on the same simulated logs (run by hand, never in the tests).
 
     pip install ruptures river statsmodels scikit-learn
-    python bench/peers.py --seeds 20 --snr 50 40 30 20 --plants servo msd [--jobs 2]
+    python bench/peers.py --bench accuracy --seeds 20 --snr 50 40 30 20 --plants servo msd [--jobs 2]
+    python bench/peers.py --bench realistic --seeds 50 --plants servo msd [--jobs 2]
 
-Every log follows bench/accuracy.py's schedule: nominal, two shuffled faults, nominal, the
-third fault, the first fault again (30 s each; the shuffle is seeded exactly as there), on the
-servo (0.02 s) and on the mass-spring-damper (0.05 s).
+``--bench`` chooses the logs; every method, fdi-audit included, is scored on exactly the
+same samples, by the same rules:
+
+- ``accuracy`` (default): bench/accuracy.py's linear PRBS logs: nominal, two shuffled faults,
+  nominal, the third fault, the first fault again (30 s each; the shuffle seeded exactly as
+  there), servo (0.02 s) and mass-spring-damper (0.05 s); fdi-audit runs stage 1 + stage 2
+  on the arrays, as there. Default seeds 200.., SNR 50 40 30 20 dB.
+- ``realistic``: bench/realistic.py's logs (issue 16): a random plant with unmodelled
+  dynamics, random faults, an operational command and a real clock drawn per seed exactly as
+  there; the log goes through a CSV and ``fdi_audit.analyze`` (reader and aligner: drops
+  filled in) and every method gets the aligned samples fdi-audit analysed, with the true
+  condition of each. Default seeds 100 000.. (report seeds), SNR 40 30 dB.
 
 Detection. Each method yields alarm samples. A change counts as detected by the first alarm
 in [change, change + 10 s) (offline change-point methods: [change - 2 s, change + 10 s), and
 their delay is |estimated change - true change|, a localisation error, since they see the
 whole log). Alarms outside those windows are false alarms, per hour of steady operation
 (log time minus the first 5 s of start-up, which is ignored for every method, minus the
-detection windows). Methods:
+detection windows). Every change counts, for every method; a second count leaves out the
+changes that ``fdi_audit.sim.scoring.score`` excuses fdi-audit from (inside input it calls
+unexcited), the same changes for every method. Methods:
 
-- fdi-audit: the default pipeline (run_stage1 + classify); alarms = transition segments'
+- fdi-audit: the default preset, as its bench runs it; alarms = transition segments'
   ``detected_at``.
 - residual peers run on the a-priori residuals eps of ONE plain RLS (ARX 2/2/1, P = 1000 I,
   never reset) over the whole log, i.e. the naive single-model residual:
@@ -38,29 +50,45 @@ scipy.optimize.linear_sum_assignment):
   seed 0) on standardised least-squares ARX estimates of disjoint 150-sample windows, windows
   straddling a true change dropped; scored per window.
 - fdi-audit: its converged segments, scored per sample; "coverage" is the share of all
-  samples it classified (transition and guard samples are not classified).
+  samples it classified (transition, guard and unexcited samples are not classified).
+
+CPU seconds per log (``time.process_time`` in the worker) are printed per method; fdi-audit's
+include, on ``realistic``, writing and reading the CSV. The header names the commit of the
+fdi_audit package that ran (with "+dirty" when that package has uncommitted changes) and the peers' versions.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import math
+import multiprocessing
+import subprocess
 import sys
 import time
 import warnings
 from collections import defaultdict
-import multiprocessing
+from dataclasses import dataclass
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import accuracy  # noqa: E402  (bench/accuracy.py: the schedule and its fault list)
+import accuracy  # noqa: E402  (bench/accuracy.py: the PRBS logs and their analysis)
+import realistic  # noqa: E402  (bench/realistic.py: the issue-16 logs, read as a user's)
 
+import fdi_audit  # noqa: E402
 from fdi_audit.config import load_config  # noqa: E402
 from fdi_audit.stage1.regressor import regressor_matrix  # noqa: E402
-from fdi_audit.sim.scoring import assignment  # noqa: E402
+from fdi_audit.sim.scoring import assignment, score  # noqa: E402
 from fdi_audit.sim import PLANTS  # noqa: E402
+from fdi_audit.sim.realistic import REAL_PLANTS  # noqa: E402
+
+BENCHES = {"accuracy": PLANTS, "realistic": REAL_PLANTS}  # the plants (and sample times) of each
+DEFAULT_SEEDS = {"accuracy": 200, "realistic": realistic.REPORT_SEEDS}
+DEFAULT_SNRS = {"accuracy": [50, 40, 30, 20], "realistic": [40, 30]}
+PEERS = ("ruptures", "river", "statsmodels", "scikit-learn")
 
 DETECT_WINDOW = 10.0  # s after a change in which the first alarm counts as its detection
 OFFLINE_LEAD = 2.0  # s before a change an offline change point may lie
@@ -68,17 +96,55 @@ WARMUP = 5.0  # s of start-up ignored for every method
 ISO_WINDOW = 150  # samples per k-means window
 NA, NB, NK = 2, 2, 1
 
+FDI = "fdi-audit (default)"
+KMEANS = "k-means (oracle k)"
 OFFLINE = {"ruptures Pelt l2 (eps^2)", "ruptures Binseg linear (ARX)", "ruptures Binseg ar(2) (y)"}
-METHODS = ["fdi-audit (default)", "ruptures Pelt l2 (eps^2)", "ruptures Binseg linear (ARX)",
+METHODS = [FDI, "ruptures Pelt l2 (eps^2)", "ruptures Binseg linear (ARX)",
            "ruptures Binseg ar(2) (y)", "river ADWIN (eps^2)", "river PageHinkley (eps^2)",
            "statsmodels RecursiveLS CUSUM-sq", "always-alarm", "never-alarm"]
 
 
 # ---------------------------------------------------------------- the logs
 
-def make_log(seed: int, snr: float, plant: str):
-    """The log bench/accuracy.py analyses for (seed, snr, plant)."""
-    return accuracy.simulate_run(seed, snr, plant)
+@dataclass
+class PeerLog:
+    """One log as every method sees it: ``u``, ``y``, ``condition`` (n,) (condition indexes
+    ``names``); ``dt`` the plant's sample time [s]; ``segments`` fdi-audit's analysis of
+    exactly these samples, in ``fdi_cpu`` CPU seconds; ``command`` the command kind."""
+
+    u: np.ndarray
+    y: np.ndarray
+    condition: np.ndarray
+    names: list[str]
+    dt: float
+    segments: list
+    fdi_cpu: float
+    command: str
+
+
+def make_log(bench: str, seed: int, snr: float, plant: str) -> PeerLog:
+    """The log ``bench`` (accuracy or realistic) makes for (seed, snr, plant), analysed by
+    fdi-audit as that bench analyses it."""
+    cfg = accuracy.config_for(load_config(preset="default"), None)
+    if bench == "accuracy":
+        r = accuracy.simulate_run(seed, snr, plant)
+        t0 = time.process_time()
+        segments = accuracy.analyse(r, cfg)
+        return PeerLog(r.u, r.y, r.condition, r.names, PLANTS[plant].sample_time, segments,
+                       time.process_time() - t0, "prbs")
+    setting = realistic.setting_of(seed, None, None, None)
+    r = realistic.simulate_run(seed, snr, plant, setting)
+    t0 = time.process_time()
+    log, condition = realistic.read_as_logged(r, cfg)
+    return PeerLog(log.log.u, log.log.y, condition, r.names, REAL_PLANTS[plant].sample_time, log.segments,
+                   time.process_time() - t0, setting.command)
+
+
+def excused(segments, changes: np.ndarray, n: int) -> np.ndarray:
+    """(len(changes),) bool: the changes ``score`` excuses as unobservable (its rule, applied
+    to one change at a time)."""
+    return np.array([score(segments, (np.arange(n) >= c).astype(np.int64), ["before", "after"], 1.0)
+                     .unexcited_changes == 1 for c in changes], bool)
 
 
 def naive_residuals(phi: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -109,11 +175,12 @@ def window_fits(phi, y, cond):
 
 # ---------------------------------------------------------------- the methods
 
-def fdi_audit_run(r):
-    segments = accuracy.analyse(r, load_config(preset="default"))
+def fdi_audit_run(log: PeerLog):
+    """(alarm samples, (true condition, cluster) of every classified sample)."""
+    segments = log.segments
     alarms = [s.detected_at for s in segments if s.kind == "transition" and s.detected_at is not None]
     conv = [s for s in segments if s.kind == "converged" and s.cluster is not None]
-    conds = [r.condition[s.start:s.end] for s in conv]
+    conds = [log.condition[s.start:s.end] for s in conv]
     clusters = [np.full(s.end - s.start, s.cluster) for s in conv]
     truth = np.concatenate(conds) if conds else np.zeros(0, int)
     pred = np.concatenate(clusters) if clusters else np.zeros(0, int)
@@ -188,57 +255,59 @@ def matched(truth: np.ndarray, pred: np.ndarray) -> tuple[int, int]:
 
 
 def detection(alarms, changes, n, dt, offline: bool):
-    """(delays of detected changes [s], missed, false alarms, steady seconds)."""
+    """((len(changes),) delays [s], inf = missed; false alarms; steady seconds)."""
     w, lead, warm = int(round(DETECT_WINDOW / dt)), int(round(OFFLINE_LEAD / dt)), int(round(WARMUP / dt))
     lo = lead if offline else 0
     alarms = np.asarray(alarms, int)
     alarms = alarms[alarms >= warm]
     used = np.zeros(len(alarms), bool)
-    delays, missed = [], 0
-    for c in changes:
+    delays = np.full(len(changes), np.inf)
+    for j, c in enumerate(changes):
         inside = (alarms >= c - lo) & (alarms < c + w)
         used |= inside
         if inside.any():
             a = alarms[inside]
-            delays.append((np.min(np.abs(a - c)) if offline else a.min() - c) * dt)
-        else:
-            missed += 1
+            delays[j] = (np.min(np.abs(a - c)) if offline else a.min() - c) * dt
     covered = np.zeros(n, bool)
     for c in changes:
         covered[max(c - lo, 0):c + w] = True
     steady = (n - warm - covered[warm:].sum()) * dt
-    return delays, missed, int((~used).sum()), steady
+    return delays, int((~used).sum()), steady
 
 
 def one_log(task):
-    plant, snr, seed = task
-    r = make_log(seed, snr, plant)
-    dt, n = PLANTS[plant].sample_time, len(r.y)
-    changes = np.flatnonzero(np.diff(r.condition)) + 1
-    phi, yr, first = regressor_matrix(r.u, r.y, NA, NB, NK)
+    """(plant, snr, seed, command, {method: (delays, excused, false, steady)},
+    {method: (correct, scored, classified, samples)}, {method: CPU s})."""
+    bench, plant, snr, seed = task
+    log = make_log(bench, seed, snr, plant)
+    dt, n = log.dt, len(log.y)
+    changes = np.flatnonzero(np.diff(log.condition)) + 1
+    phi, yr, first = regressor_matrix(log.u, log.y, NA, NB, NK)
     eps = naive_residuals(phi, yr)
-    fits = window_fits(phi, yr, r.condition[first:])
+    fits = window_fits(phi, yr, log.condition[first:])
     sigma2 = float(np.median([v for _, v, _ in fits]))
-    timings = {}
-    t0 = time.perf_counter()
-    alarms_fdi, iso_fdi = fdi_audit_run(r)
-    timings["fdi-audit (default)"] = time.perf_counter() - t0
-    alarms = {"fdi-audit (default)": alarms_fdi}
+    timings = {FDI: log.fdi_cpu}
+    alarms_fdi, iso_fdi = fdi_audit_run(log)
+    alarms = {FDI: alarms_fdi}
     for fn, args in ((ruptures_alarms, (first, eps, phi, yr, sigma2, dt)), (river_alarms, (first, eps, dt))):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         got = fn(*args)
         for k_ in got:
-            timings[k_] = (time.perf_counter() - t0) / len(got)
+            timings[k_] = (time.process_time() - t0) / len(got)
         alarms.update(got)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     alarms["statsmodels RecursiveLS CUSUM-sq"] = cusum_sq_alarms(first, phi, yr)
-    timings["statsmodels RecursiveLS CUSUM-sq"] = time.perf_counter() - t0
+    timings["statsmodels RecursiveLS CUSUM-sq"] = time.process_time() - t0
     alarms["always-alarm"] = np.arange(n)
     alarms["never-alarm"] = np.zeros(0, int)
-    det = {m: detection(a, changes, n, dt, m in OFFLINE) for m, a in alarms.items()}
-    iso = {"fdi-audit (default)": matched(*iso_fdi) + (len(iso_fdi[0]), n),
-           "k-means (oracle k)": matched(*kmeans_isolation(fits, len(r.names))) + (1, 1)}
-    return plant, snr, seed, det, iso, timings
+    skip = excused(log.segments, changes, n)
+    det = {m: (d, skip, false, steady) for m, a in alarms.items()
+           for d, false, steady in [detection(a, changes, n, dt, m in OFFLINE)]}
+    t0 = time.process_time()
+    iso = {FDI: matched(*iso_fdi) + (len(iso_fdi[0]), n),
+           KMEANS: matched(*kmeans_isolation(fits, len(log.names))) + (1, 1)}
+    timings[KMEANS] = time.process_time() - t0
+    return plant, snr, seed, log.command, det, iso, timings
 
 
 # ---------------------------------------------------------------- tables
@@ -247,64 +316,118 @@ def p95(x):
     return float(np.percentile(x, 95)) if len(x) else float("nan")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", type=int, default=20)
-    ap.add_argument("--first-seed", type=int, default=200)
-    ap.add_argument("--snr", type=float, nargs="+", default=[50, 40, 30, 20])
-    ap.add_argument("--plants", nargs="+", default=["servo", "msd"], choices=sorted(PLANTS))
-    ap.add_argument("--jobs", type=int, default=2)
-    args = ap.parse_args()
-    tasks = [(p, s, seed) for p in args.plants for s in args.snr
-             for seed in range(args.first_seed, args.first_seed + args.seeds)]
-    t0 = time.perf_counter()
-    # spawn, not fork: forked workers deadlock on the parent's BLAS threads
-    with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
-        results = pool.map(one_log, tasks, chunksize=1)
-    elapsed = time.perf_counter() - t0
-    det = defaultdict(lambda: [[], 0, 0, 0.0, 0])  # delays, missed, false, steady s, changes
+def provenance() -> str:
+    """The commit of the fdi_audit package that runs ('+dirty' with uncommitted changes in it)."""
+    where = Path(fdi_audit.__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "-C", str(where), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no", "--", "."],
+                               capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return f"{where} (not a git checkout)"
+    return f"{head}{'+dirty' if dirty else ''} ({where})"
+
+
+def run_tasks(tasks: list, jobs: int) -> list:
+    """``one_log`` of each task, in input order, in ``jobs`` spawned processes (forked workers
+    deadlock on the parent's BLAS threads)."""
+    if jobs <= 1:
+        return [one_log(t) for t in tasks]
+    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+        return pool.map(one_log, tasks, chunksize=1)
+
+
+def print_tables(results: list, plants: list[str], snrs: list[float], bench: str) -> None:
+    det = defaultdict(lambda: {"delays": [], "missed": 0, "changes": 0, "missed_x": 0, "changes_x": 0,
+                               "false": 0, "steady": 0.0})
     iso = defaultdict(lambda: [0, 0, 0, 0])
+    by_command = defaultdict(lambda: [0, 0])  # (plant, method, command): missed, changes
+    commands = sorted({r[3] for r in results})
     timing = defaultdict(float)
-    for plant, snr, _, d, i, tm in results:
-        for m, (delays, missed, false, steady) in d.items():
+    for plant, snr, _, command, d, i, tm in results:
+        for m, (delays, skip, false, steady) in d.items():
             acc = det[plant, snr, m]
-            acc[0] += delays
-            acc[1] += missed
-            acc[2] += false
-            acc[3] += steady
-            acc[4] += len(delays) + missed
+            hit = np.isfinite(delays)
+            acc["delays"] += delays[hit].tolist()
+            acc["missed"] += int((~hit).sum())
+            acc["changes"] += len(delays)
+            acc["missed_x"] += int((~hit & ~skip).sum())
+            acc["changes_x"] += int((~skip).sum())
+            acc["false"] += false
+            acc["steady"] += steady
+            cmd = by_command[plant, m, command]
+            cmd[0] += int((~hit).sum())
+            cmd[1] += len(delays)
         for m, v in i.items():
             iso[plant, snr, m] = [a + b for a, b in zip(iso[plant, snr, m], v)]
         for m, s in tm.items():
             timing[m] += s
-    print(f"seeds {args.first_seed}..{args.first_seed + args.seeds - 1} ({args.seeds} per cell), "
-          f"{len(tasks)} logs, {elapsed:.0f} s wall with {args.jobs} jobs\n")
-    for plant in args.plants:
-        print(f"### {plant} (sample time {PLANTS[plant].sample_time} s)\n")
+    for plant in plants:
+        print(f"### {plant} (sample time {BENCHES[bench][plant].sample_time} s)\n")
         print("| SNR [dB] | method | delay mean [s] | delay p95 [s] | missed / changes "
-              "| false alarms / h | isolation accuracy |")
-        print("|---|---|---|---|---|---|---|")
-        for snr in args.snr:
-            for m in METHODS + ["k-means (oracle k)"]:
-                if m == "k-means (oracle k)":
+              "| missed / changes on excited input | false alarms / h | isolation accuracy |")
+        print("|---|---|---|---|---|---|---|---|")
+        for snr in snrs:
+            for m in METHODS + [KMEANS]:
+                if m == KMEANS:
                     c, t, _, _ = iso[plant, snr, m]
-                    print(f"| {snr:g} | {m} | – | – | – | – | {100 * c / t:.1f} % ({t} windows) |")
+                    print(f"| {snr:g} | {m} | – | – | – | – | – | {100 * c / t:.1f} % ({t} windows) |")
                     continue
-                delays, missed, false, steady, total = det[plant, snr, m]
-                mean = f"{np.mean(delays):.2f}" if delays else "–"
-                p = f"{p95(delays):.2f}" if delays else "–"
+                a = det[plant, snr, m]
+                mean = f"{np.mean(a['delays']):.2f}" if a["delays"] else "–"
+                p = f"{p95(a['delays']):.2f}" if a["delays"] else "–"
                 cell = "–"
                 if (plant, snr, m) in iso:
                     c, t, covered, n = iso[plant, snr, m]
-                    cell = (f"{100 * c / t:.1f} % (coverage {100 * covered / n:.0f} %)" if t else "none classified")
+                    cell = (f"{100 * c / t:.1f} % (coverage {100 * covered / n:.0f} %)" if t else
+                            "none classified")
                 star = "*" if m in OFFLINE else ""
-                print(f"| {snr:g} | {m}{star} | {mean} | {p} | {missed} / {total} "
-                      f"| {false / (steady / 3600):.1f} | {cell} |")
+                print(f"| {snr:g} | {m}{star} | {mean} | {p} | {a['missed']} / {a['changes']} "
+                      f"| {a['missed_x']} / {a['changes_x']} | {a['false'] / (a['steady'] / 3600):.1f} | {cell} |")
         print()
-    print("\\* offline: sees the whole log; delay = |estimated - true change point|.\n")
+    print("\\* offline: sees the whole log; delay = |estimated - true change point|. \"Excited input\": the "
+          "changes fdi_audit.sim.scoring.score does not excuse as inside unexcited input.\n")
+    if len(commands) > 1:
+        print("Missed / changes by command kind (all SNRs):\n")
+        print("| plant | method | " + " | ".join(commands) + " |")
+        print("|---|---|" + "---|" * len(commands))
+        for plant in plants:
+            for m in METHODS[:-2]:
+                print(f"| {plant} | {m} | " + " | ".join("{} / {}".format(*by_command[plant, m, c]) for c in commands)
+                      + " |")
+        print()
     print("| method | CPU s per log (mean) |\n|---|---|")
     for m, s in timing.items():
-        print(f"| {m} | {s / len(tasks):.2f} |")
+        print(f"| {m} | {s / len(results):.2f} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bench", choices=sorted(BENCHES), default="accuracy", help="which benchmark's logs")
+    ap.add_argument("--seeds", type=int, default=20, help="seeds per (plant, SNR)")
+    ap.add_argument("--first-seed", type=int, default=None,
+                    help="default: 200 (accuracy), 100000 (realistic: its report seeds)")
+    ap.add_argument("--snr", type=float, nargs="+", default=None,
+                    help="default: 50 40 30 20 (accuracy), 40 30 (realistic)")
+    ap.add_argument("--plants", nargs="+", default=["servo", "msd"], choices=sorted(PLANTS))
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+    first = DEFAULT_SEEDS[args.bench] if args.first_seed is None else args.first_seed
+    snrs = DEFAULT_SNRS[args.bench] if args.snr is None else args.snr
+    seeds = range(first, first + args.seeds)
+    tasks = [(args.bench, p, s, seed) for p in args.plants for s in snrs for seed in seeds]
+    kind = ""
+    if args.bench == "realistic":
+        kind = " (REPORT seeds)" if first >= realistic.REPORT_SEEDS else " (DEVELOPMENT seeds)"
+    print(f"## peers on bench/{args.bench}.py's logs, fdi_audit at {provenance()}\n")
+    print(f"seeds {seeds.start}..{seeds.stop - 1}{kind}, {args.seeds} per cell, {len(tasks)} logs, "
+          f"started {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
+          + ", ".join(f"{p} {version(p)}" for p in PEERS))
+    t0 = time.perf_counter()
+    results = run_tasks(tasks, args.jobs)
+    print(f"{time.perf_counter() - t0:.0f} s wall with {args.jobs} jobs\n")
+    print_tables(results, args.plants, snrs, args.bench)
 
 
 if __name__ == "__main__":

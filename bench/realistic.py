@@ -155,17 +155,24 @@ def failure_kinds(o: RunOutcome, zones: int) -> tuple[str, ...]:
     return tuple(k for k in FAILURE_KINDS if found[k])
 
 
-def analyse_as_logged(r, cfg: Config) -> tuple[list, np.ndarray]:
+def read_as_logged(r, cfg: Config):
     """The log as a user has it: written to a CSV with its recorded times, then analysed by
     ``fdi_audit.analyze`` (the reader and the aligner included: a dropped sample is filled
-    in, the sample time estimated). (segments, the true condition of each analysed sample,
-    from the last simulated sample at or before its time)."""
+    in, the sample time estimated). (its ``LogResult``, with the aligned t, u, y; the true
+    condition of each analysed sample, (n,) int, from the last simulated sample at or
+    before its time)."""
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "log.csv"
         write_csv(path, r.t, r.u, r.y)
         log = fdi_audit.analyze(path, cfg, keep_samples=True).logs[0]
     at = np.searchsorted(r.t, log.log.t0 + log.log.t + 1e-9 * log.log.sample_time, side="right") - 1
-    return log.segments, r.condition[np.clip(at, 0, len(r.t) - 1)]
+    return log, r.condition[np.clip(at, 0, len(r.t) - 1)]
+
+
+def analyse_as_logged(r, cfg: Config) -> tuple[list, np.ndarray]:
+    """``read_as_logged``'s (segments, true condition per analysed sample)."""
+    log, condition = read_as_logged(r, cfg)
+    return log.segments, condition
 
 
 def one_run(seed: int, snr: float, plant: str, setting: Setting, base: Config | None,

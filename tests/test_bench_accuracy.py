@@ -65,3 +65,36 @@ def test_bench_prints_one_table_set_per_estimator(accuracy, capsys, monkeypatch)
     assert "## estimator sriv" in out and "## estimator rls" in out
     assert out.count("Confusion, ") == 2 and "Recurrence across logs" not in out
     assert "| servo | 40 | 1 |" in out
+
+
+@pytest.fixture(scope="module")
+def peers():
+    spec = importlib.util.spec_from_file_location("bench_peers", BENCH.parent / "peers.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_peers_count_each_change_once_and_offline_methods_may_lead_it(peers):
+    changes, n, dt = np.array([100, 300]), 500, 0.1  # 5 s warm-up = 50 samples, 10 s window = 100
+    alarms = [10, 120, 130, 250, 290]  # 10: in the warm-up, ignored; 130: the same detection again
+    delays, false, steady = peers.detection(alarms, changes, n, dt, offline=False)
+    assert delays.tolist() == [2.0, np.inf] and false == 2 and steady == pytest.approx((500 - 50 - 200) * dt)
+    delays, false, steady = peers.detection(alarms, changes, n, dt, offline=True)  # may lie 2 s before
+    assert delays.tolist() == [2.0, 1.0] and false == 1 and steady == pytest.approx((500 - 50 - 240) * dt)
+
+
+def test_peers_see_the_samples_each_bench_analyses(peers, accuracy):
+    log = peers.make_log("accuracy", 900, 40, "servo")
+    r = accuracy.simulate_run(900, 40, "servo")
+    assert np.array_equal(log.y, r.y) and np.array_equal(log.condition, r.condition)
+    realistic = peers.realistic
+    seed = next(s for s in range(900, 1000) if realistic.setting_of(s, None, None, None).drop > 0.002)
+    log = peers.make_log("realistic", seed, 40, "servo")
+    recorded = realistic.simulate_run(seed, 40, "servo", realistic.setting_of(seed, None, None, None))
+    n = len(log.y)
+    assert len(log.u) == len(log.condition) == n > len(recorded.y)  # the aligner filled the drops in
+    assert log.segments[0].start == 0 and log.segments[-1].end == n
+    assert len(np.flatnonzero(np.diff(log.condition))) == 5 and len(log.names) == 4
+    assert log.command == realistic.setting_of(seed, None, None, None).command
