@@ -24,7 +24,9 @@ conditions in distinct clusters, no pure/impure mix-up, no transition zone insid
 condition, every change detected within 5 s (changes inside unexcited input are not
 counted). ``--without EFFECT ...`` switches effects off (inductance, saturation, coulomb,
 quantisation, clock) to see which one failures come from. Also counted: "long zones", the transition zones that last longer than
-``--zone-bound`` seconds (default 10) within one stationary stretch, and per failure kind
+``--zone-bound`` detector windows (default 10: 30 s on the servo, 75 s on the msd; the
+bound stage 1 promises is in windows, the start-up's included) within one stationary
+stretch, and per failure kind
 the runs that show it (a run may show several).
 
 Runs are spread over ``--jobs`` spawned processes; the results do not depend on it."""
@@ -185,7 +187,8 @@ def one_run(seed: int, snr: float, plant: str, setting: Setting, base: Config | 
     outcome = RunOutcome(score(segments, condition, r.names, ts), changes,
                          confusion(segments, condition, r.names, ROLES),
                          within_log_recurrence(segments, condition), r.t[-1] / 3600)
-    zones = long_zones(segments, condition, int(round(zone_bound / ts)))
+    window = config_for(base, None).detection.window
+    zones = long_zones(segments, condition, int(round(zone_bound * window)))
     unexcited = sum(s.end - s.start for s in segments if s.kind == "unexcited") / len(condition)
     return RealOutcome(outcome, setting, zones, failure_kinds(outcome, zones), unexcited)
 
@@ -203,7 +206,7 @@ def run_tasks(tasks: list, jobs: int) -> list:
 
 
 def evaluate(plants: list[str], snrs: list[float], seeds: range, *, command=None, jitter=None, drop=None,
-             base: Config | None = None, zone_bound: float = 10.0, without=(), jobs: int = 1) -> dict:
+             base: Config | None = None, zone_bound: float = 10, without=(), jobs: int = 1) -> dict:
     """{plant: {snr: [RealOutcome per seed]}}."""
     keys = [(p, s, seed) for p in plants for s in snrs for seed in seeds]
     tasks = [(seed, s, p, setting_of(seed, command, jitter, drop), base, zone_bound, tuple(without))
@@ -216,7 +219,7 @@ def evaluate(plants: list[str], snrs: list[float], seeds: range, *, command=None
 
 def print_tables(results: dict, zone_bound: float) -> None:
     head, rule = SUMMARY_HEADER.split("\n")
-    print(f"{head} long zones (> {zone_bound:g} s) | runs with long zones |\n{rule}---|---|")
+    print(f"{head} long zones (> {zone_bound:g} windows) | runs with long zones |\n{rule}---|---|")
     for plant, cells in results.items():
         for snr, runs in cells.items():
             cell = Cell(plant, [r.outcome for r in runs])
@@ -259,7 +262,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jitter", type=float, default=None, help="fix the clock jitter (std / sample time)")
     ap.add_argument("--drop", type=float, default=None, help="fix the drop probability")
     ap.add_argument("--preset", default="default")
-    ap.add_argument("--zone-bound", type=float, default=10.0, help="long-zone bound [s]")
+    ap.add_argument("--zone-bound", type=float, default=10, help="long-zone bound [detector windows]")
     ap.add_argument("--without", nargs="+", choices=EFFECTS, default=[],
                     help="switch effects off, to see which one a failure comes from")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")

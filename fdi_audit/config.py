@@ -16,6 +16,8 @@ from fdi_audit.errors import ConfigError
 from fdi_audit.logs.regular_file import NotRegularFile, open_regular
 
 RESIDUAL_TESTS = ("whiteness", "mean", "energy", "trace", "parameter")
+#: the window estimate's covariance: its formula, or scaled by the spread of the tiles
+SPREADS = ("tiles", "formula")
 #: the estimators stage 1 runs (``stage1.tracker.KINDS`` gives each its recursion in the C loop)
 ESTIMATOR_NAMES = ("auto", "rls", "els", "iv", "sriv", "kalman")
 #: the longest window [samples]: its buffers are allocated before the log's length is known
@@ -136,7 +138,11 @@ class DetectionConfig:
     split evenly over ``parameter_scales``: window lengths in multiples of N, so that a small
     change one window cannot resolve is resolved by a longer one.
     ``commit_lag``: samples a pattern waits before it is classified, so that a pattern
-    straddling an undetected change is dropped; None = two windows."""
+    straddling an undetected change is dropped; None = two windows. ``spread``: the window
+    estimate's covariance, "formula" (lambda (Z'Phi)^-1 Z'Z (Z'Phi)^-T: white residuals
+    around an exact ARX model, the paper's assumption) or "tiles" (the parameter test's
+    thresholds scaled by how far consecutive disjoint window estimates really spread against
+    it: honest when the residuals are coloured or the model is a little wrong)."""
 
     section: ClassVar[str] = "detection"
     window: int = 150
@@ -150,8 +156,10 @@ class DetectionConfig:
     parameter_alpha: float = 1e-5
     parameter_scales: tuple[int, ...] = (1, 2)
     commit_lag: int | None = None
+    spread: str = "tiles"
 
     def __post_init__(self):
+        _require(self.spread in SPREADS, f"unknown [detection] spread {self.spread!r}; choose from {', '.join(SPREADS)}")
         _check_number(self, "window", 10, MAX_WINDOW, whole=True, hint=" samples (the paper: 100)")
         _check_number(self, "lags", 1, self.window - 1, whole=True, hint=" (below the window; e.g. 10)")
         object.__setattr__(self, "tests", _check_names(self, "tests", RESIDUAL_TESTS))
@@ -276,7 +284,7 @@ PRESETS = {
     "default": Config(),
     "paper": Config(estimator=EstimatorConfig(name="rls"),
                     detection=DetectionConfig(window=100, tests=("energy", "trace"),
-                                              energy_threshold=0.01, parameter_scales=(1,))),
+                                              energy_threshold=0.01, parameter_scales=(1,), spread="formula")),
 }
 
 

@@ -32,6 +32,11 @@ FIT_RTOL = 1e-8
 NV_RTOL = 1e-5
 
 
+def formula(cfg):
+    """``cfg`` with the window covariance of the formula: the oracle has no tile spread."""
+    return cfg.with_overrides("detection", spread="formula")
+
+
 def close(a, b, rtol=FIT_RTOL):
     return np.linalg.norm(a - b) <= rtol * np.linalg.norm(a)
 
@@ -41,6 +46,7 @@ def assert_identical(u, y, cfg, noise_free=False):
     shape (cov / trace) to FIT_RTOL and in scale (trace) to NV_RTOL. noise_free: a log without
     noise, whose windows' residual variance is what rounding leaves of its sum in either
     computation (0 where that rounds below 0): the scale is not compared."""
+    cfg = formula(cfg)
     ref = oracle.run_stage1(u, y, cfg)
     fast = run_stage1(u, y, cfg)
     assert flat(fast) == flat(ref)
@@ -127,17 +133,18 @@ def test_blocks_equal_whole_and_tile_buffer_refills():
     loop's state, its windows' inverses included, carries over between calls), and the
     oracle's to rounding."""
     r = simulate(SCHEDULE, seed=4, snr_db=40)
-    cfg = load_config()
+    for cfg in (load_config(), formula(load_config())):  # the tile spread (kappa) carries over too
+        whole = run_stage1(r.u, r.y, cfg)
+        tracker = ZoneTracker(cfg, tile_capacity=2)
+        for i in range(0, len(r.y), 997):
+            tracker.feed(r.u[i:i + 997], r.y[i:i + 997])
+        blocks = tracker.finish()
+        assert flat(blocks) == flat(whole)
+        pairs = [(p, q) for a, b in zip(whole, blocks) for p, q in zip(a.patterns, b.patterns)]
+        assert pairs and all(np.array_equal(p.theta, q.theta) and np.array_equal(p.cov, q.cov) for p, q in pairs)
     ref = oracle.run_stage1(r.u, r.y, cfg)
-    whole = run_stage1(r.u, r.y, cfg)
-    tracker = ZoneTracker(cfg, tile_capacity=2)
-    for i in range(0, len(r.y), 997):
-        tracker.feed(r.u[i:i + 997], r.y[i:i + 997])
-    blocks = tracker.finish()
-    assert flat(blocks) == flat(whole) == flat(ref)
-    pairs = [(p, q, o) for a, b, c in zip(whole, blocks, ref) for p, q, o in zip(a.patterns, b.patterns, c.patterns)]
-    assert pairs and all(np.array_equal(p.theta, q.theta) and np.array_equal(p.cov, q.cov) for p, q, _ in pairs)
-    assert all(close(o.theta, q.theta) for _, q, o in pairs)
+    assert flat(whole) == flat(ref)
+    assert all(close(o.theta, q.theta) for a, c in zip(whole, ref) for q, o in zip(a.patterns, c.patterns))
 
 
 @pytest.mark.parametrize("process_noise", [0.0, 1e-6])
@@ -145,7 +152,7 @@ def test_kalman_estimate_equals_filterpy_to_rounding(process_noise):
     """The C loop's kalman (P + q I, then the RLS update) against filterpy's KalmanFilter (its
     Joseph-form update rounds differently): the same estimate and covariance to rounding."""
     r = simulate(parse_schedule("nominal:20,a:20"), seed=3, snr_db=40)
-    cfg = load_config().with_overrides("estimator", name="kalman", process_noise=process_noise)
+    cfg = formula(load_config().with_overrides("estimator", name="kalman", process_noise=process_noise))
     ref = oracle.ZoneTracker(cfg).feed(r.u, r.y)
     fast = ZoneTracker(cfg).feed(r.u, r.y)
     assert flat(fast.finish()) == flat(ref.finish())
@@ -164,7 +171,7 @@ def test_trace_recorded_in_the_same_pass_equals_reference(estimator):
     cond(Z'Z) ~ 1e8 of its noise-free instruments, 7e-8 of the threshold seen for auto); it
     includes the points at the zone events, recorded after the zone logic."""
     r = simulate(parse_schedule("nominal:20,a:20,nominal:20"), seed=3, snr_db=40)
-    cfg = load_config().with_overrides("estimator", name=estimator)
+    cfg = formula(load_config().with_overrides("estimator", name=estimator))
     ref = oracle.ZoneTracker(cfg, 7).feed(r.u, r.y)
     fast = ZoneTracker(cfg, 7, trace_capacity=5)
     for i in range(0, len(r.y), 1999):

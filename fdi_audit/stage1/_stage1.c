@@ -82,7 +82,8 @@ static PyObject *py_advance(PyObject *self, PyObject *args) {
     i64 n = (i64)(bu.len / 8), d = LEN(THETA);
     NEED((i64)(by.len / 8) == n && 0 <= start && start <= n, "u and y differ in length or start is outside them");
     NEED(1 <= d && d <= DMAX, "theta must hold 1 to 20 parameters");
-    NEED(LEN(ICFG) == 16 && LEN(FCFG) == 7 && LEN(ISTATE) == 13 && LEN(FSTATE) == 1, "icfg, fcfg, istate, fstate");
+    NEED(LEN(ICFG) == 17 && LEN(FCFG) == 8 && LEN(ISTATE) == 15 && LEN(FSTATE) == FS_PREV + d + d * d + QCAP,
+         "icfg, fcfg, istate, fstate");
     const i64 *icfg = I64(ICFG), *istate = I64(ISTATE);
     i64 na = icfg[NA], nb = icfg[NB], nk = icfg[NK], S = icfg[NSCALES], cap = icfg[TILE_CAP], nc = icfg[NC];
     NEED(na >= 0 && nb >= 0 && nk >= 0 && na + nb == d, "na + nb must be the number of parameters");
@@ -209,7 +210,8 @@ PyMODINIT_FUNC PyInit__stage1(void) {
         {"FIT_NEED", FIT_NEED}, {"NC", NC}, {"PROCESS_NOISE", PROCESS_NOISE},
         {"KIND_RLS", KIND_RLS}, {"KIND_IV", KIND_IV}, {"KIND_ELS", KIND_ELS}, {"KIND_KALMAN", KIND_KALMAN}, {"FORGET", FORGET}, {"WHITE_Z", WHITE_Z}, {"MEAN_Z", MEAN_Z},
         {"ENERGY_THR", ENERGY_THR}, {"TRACE_THR", TRACE_THR}, {"ENERGY_FACTOR", ENERGY_FACTOR},
-        {"MAX_DIM", DMAX},
+        {"MAX_DIM", DMAX}, {"QCOUNT", QCOUNT}, {"PREV_END", PREV_END}, {"SPREAD", SPREAD}, {"QMED", QMED},
+        {"QCAP", QCAP}, {"FS_KAPPA", FS_KAPPA}, {"FS_PREV", FS_PREV},
     };
     for (size_t i = 0; i < sizeof constants / sizeof constants[0]; i++)
         if (PyModule_AddIntConstant(m, constants[i].name, constants[i].value) < 0) {

@@ -27,9 +27,15 @@
 typedef int64_t i64;
 enum { BLOCK_END, CONVERGED, ENTERED, TILES_FULL, STUCK, TRACE_FULL };
 enum { WHITENESS, MEAN, ENERGY, TRACE, PARAMETER };
-enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT, NTRACE, TRACE_PENDING };
-enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED, NC, TRACE_EVERY };
-enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR, PROCESS_NOISE };
+enum { K, STATE, TILE_ORIGIN, RAW_COUNT, HAS_AUX, EVENT_K, FAILED, NTILES, FIT_OK, FIT_LEVEL, RESET_AT, NTRACE, TRACE_PENDING,
+       QCOUNT, PREV_END };
+enum { NA, NB, NK, FIRST, KIND, PREFILTER, WINDOW, LAGS, NSCALES, ENERGY_ABS, TRACE_ABS, NTESTS, TILE_CAP, FIT_NEED, NC, TRACE_EVERY,
+       SPREAD };
+enum { FORGET, WHITE_Z, MEAN_Z, ENERGY_THR, TRACE_THR, ENERGY_FACTOR, PROCESS_NOISE, QMED };
+/* fstate: the N window fit's noise variance, kappa, then the spread's state (spread_update) */
+enum { FS_NV, FS_KAPPA, FS_PREV };
+#define QCAP 31  /* kappa: the median of the last QCAP spreads */
+#define QMIN 3   /* ... once there are QMIN */
 enum { KIND_RLS, KIND_IV, KIND_ELS, KIND_KALMAN };  /* icfg[KIND] */
 #define DMAX 20  /* config.ModelConfig: na + nb <= 20 */
 #define NCMAX 10  /* config.EstimatorConfig: els nc <= 10 */
@@ -346,6 +352,51 @@ INLINE int ensure_fit(int level, Fit *f) {
     return 1;
 }
 
+/* The spread of the window estimates (``[detection] spread = "tiles"``). Every N samples while
+   the window is full (whatever the zones), the fit theta_w (d,), cov (d, d) against the one N
+   samples before (disjoint windows of one regression; the tracker forgets it when it clears
+   the windows): q = diff' inv(cov + cov_prev) diff / d, about 1 on average
+   when the formula's covariances are honest, and far from it when the residuals are coloured or
+   the model does not fit (the formula assumes white residuals around an exact ARX model).
+   kappa = the median of the last QCAP q (an upper confidence bound of it) over the median of
+   chi2(d) / d, once there are QMIN: a median, so the few q that straddle a change do not move
+   it. The start-up zone waits for it. The parameter test's thresholds are scaled by kappa (the
+   tiles keep the formula's covariance: stage 2 learns each cluster's spread itself). */
+INLINE void spread_update(i64 *istate, double *fstate, double qmed, const double *theta_w,
+                          const double *cov, i64 k, i64 n_win, int d) {
+    double *prev_theta = fstate + FS_PREV, *prev_cov = prev_theta + d, *ring = prev_cov + d * d;
+    if (istate[PREV_END] == k + 1 - n_win) {
+        double S[DMAX * DMAX], Sinv[DMAX * DMAX], diff[DMAX], w[DMAX];
+        for (int i = 0; i < d * d; i++) S[i] = cov[i] + prev_cov[i];
+        for (int i = 0; i < d; i++) diff[i] = theta_w[i] - prev_theta[i];
+        if (exact_inverse(S, Sinv, d, 1)) {
+            matvec(Sinv, diff, w, d);
+            double q = dot(diff, w, d) / d;
+            if (isfinite(q) && q >= 0.0) {
+                i64 c = istate[QCOUNT], m = c + 1 < QCAP ? c + 1 : QCAP;
+                ring[c % QCAP] = q;
+                istate[QCOUNT] = c + 1;
+                if (c + 1 >= QMIN) {
+                    double sorted[QCAP];
+                    for (i64 i = 0; i < m; i++) {  /* insertion sort of at most QCAP */
+                        i64 j = i;
+                        for (; j > 0 && sorted[j - 1] > ring[i]; j--) sorted[j] = sorted[j - 1];
+                        sorted[j] = ring[i];
+                    }
+                    /* an upper confidence bound of the median (about 84 %, distribution-free):
+                       the order statistic of rank m / 2 + sqrt(m) / 2, so few spreads err wide */
+                    i64 rank = (i64)ceil(0.5 * (double)m + 0.5 * sqrt((double)m));
+                    double kappa = sorted[(rank < m ? rank : m) - 1] / qmed;
+                    fstate[FS_KAPPA] = kappa < 1e-3 ? 1e-3 : kappa > 1e6 ? 1e6 : kappa;
+                }
+            }
+        }
+    }
+    memcpy(prev_theta, theta_w, (size_t)d * sizeof(double));
+    memcpy(prev_cov, cov, (size_t)(d * d) * sizeof(double));
+    istate[PREV_END] = k + 1;
+}
+
 /* The state arrays (ZoneTracker.arrays) and their lengths. */
 typedef struct {
     const i64 *icfg; const double *fcfg; const i64 *tests; const double *fthr;
@@ -370,7 +421,8 @@ INLINE void record_trace(const State *st, Fit *fit, i64 k, int d) {
     if (st->wcount[0] >= size0) {
         energy = st->esum[0];
         if (ensure_fit(2, fit))
-            stat = statistic(st->theta, st->fit_theta, st->fstate[0], fit->Rzp, fit->Rzz, st->Zinv, st->zok, d, fit->zphi);
+            stat = statistic(st->theta, st->fit_theta, st->fstate[0], fit->Rzp, fit->Rzz, st->Zinv, st->zok, d, fit->zphi)
+                   / st->fstate[FS_KAPPA];
     }
     row[d] = energy;
     row[d + 1] = stat;
@@ -515,6 +567,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                 istate[FIT_OK] = -1;
                 int fit_ok = icfg[FIT_NEED] > 0 && ensure_fit((int)icfg[FIT_NEED], &fit);
                 i64 failed = -1, head = wpos[0];
+                double kappa = fstate[FS_KAPPA];
                 int have_eps = 0;
                 for (i64 ti = 0; ti < ntests; ti++) {
                     i64 test = tests[ti];
@@ -551,18 +604,23 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                         if (icfg[TRACE_ABS] == 1) thr = fcfg[TRACE_THR];
                         else if (fit_ok) thr = trace(fit_inv, d);
                         else thr = -INFINITY;
-                        ok = trace(P, d) < thr;
+                        /* the paper's rule: it gates the end of a zone only, a residual test opens
+                           one (an IV estimate's P can jump for a sample right after converging) */
+                        ok = istate[STATE] == 1 || trace(P, d) < thr;
                     } else {
                         if (!fit_ok) ok = 0;
-                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, Zinv, zok, d, zphi) > fthr[0]) ok = 0;
+                        /* hysteresis: a zone ends at half the threshold, or it flapped open again
+                           on the next samples, the statistic having only just dipped below it */
+                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, Zinv, zok, d, zphi) >
+                                 fthr[0] * kappa * (istate[STATE] == 1 ? 1.0 : 0.5)) ok = 0;
                         else if (istate[STATE] == 1)
-                            for (i64 s = 1; s < nscales; s++)
-                                if (wcount[s] >= sizes[s]) {
+                            for (i64 s = 1; s < nscales; s++)  /* once it holds only samples since the reset */
+                                if (wcount[s] >= sizes[s] && k - istate[RESET_AT] >= sizes[s]) {
                                     i64 dd = s * d * d;
                                     double nv = estimate(sizes[s], R + dd, r + s * d, yy[s], Rzp + dd, rz + s * d,
                                                          Ainv + dd, aok + s, wtheta, d, zphi);
                                     if (nv == -1.0 || statistic(theta, wtheta, nv, Rzp + dd, Rzz + dd, Zinv + dd,
-                                                                zok + s, d, zphi) > fthr[s]) {
+                                                                zok + s, d, zphi) > fthr[s] * kappa) {
                                         ok = 0;
                                         break;
                                     }
@@ -570,7 +628,10 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                     }
                     if (!ok) { failed = ti; break; }
                 }
-                if (istate[STATE] == 0 && failed < 0) {
+                if (icfg[SPREAD] == 1 && (istate[PREV_END] < 0 || k + 1 - istate[PREV_END] >= n_win) &&
+                    ensure_fit(3, &fit))
+                    spread_update(istate, fstate, fcfg[QMED], fit_theta, fit_cov, k, n_win, d);
+                if (istate[STATE] == 0 && failed < 0 && (icfg[SPREAD] == 0 || istate[QCOUNT] >= QMIN)) {
                     istate[STATE] = 1;
                     code = CONVERGED;
                 } else if (istate[STATE] == 1 && failed >= 0) {
@@ -588,7 +649,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                         i64 nt = istate[NTILES];
                         tile_end[nt] = k + 1;
                         memcpy(tile_theta + nt * d, fit_theta, d * sizeof(double));
-                        memcpy(tile_cov + nt * d * d, fit_cov, d * d * sizeof(double));
+                        for (int i = 0; i < d * d; i++) tile_cov[nt * d * d + i] = fit_cov[i];
                         istate[NTILES] = nt + 1;
                         if (nt + 1 >= cap) code = TILES_FULL;
                     }

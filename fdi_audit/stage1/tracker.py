@@ -60,7 +60,7 @@ class ZoneTracker:
         nc = (na if e.nc is None else e.nc) if kind == K.KIND_ELS else 0
         self.model = (AuxiliaryModel(na, m.nb, m.nk, d.window, e.name != "iv", e.name == "auto")
                       if kind == K.KIND_IV else None)
-        icfg = np.zeros(16, np.int64)
+        icfg = np.zeros(17, np.int64)
         icfg[K.TRACE_EVERY] = trace_every
         icfg[K.NA], icfg[K.NB], icfg[K.NK], icfg[K.FIRST] = na, m.nb, m.nk, self.first
         icfg[K.KIND], icfg[K.NC] = kind, nc
@@ -70,18 +70,23 @@ class ZoneTracker:
         icfg[K.TRACE_ABS] = d.trace_threshold is not None
         icfg[K.NTESTS] = len(d.tests)
         icfg[K.TILE_CAP] = tile_capacity
+        icfg[K.SPREAD] = d.spread == "tiles"
         # the window fit's parts the tests need: 1 theta and inverse, 2 also the noise variance
         icfg[K.FIT_NEED] = max(2 if t == "parameter" or (t == "energy" and d.energy_threshold is None) else
                                1 if t == "trace" and d.trace_threshold is None else 0 for t in d.tests)
-        fcfg = np.zeros(7)
+        fcfg = np.zeros(8)
         fcfg[K.FORGET] = 1.0 if kind == K.KIND_KALMAN else e.forgetting  # a random walk has none
         fcfg[K.PROCESS_NOISE] = e.process_noise if kind == K.KIND_KALMAN else 0.0
         fcfg[K.WHITE_Z], fcfg[K.MEAN_Z] = d.whiteness_z, d.mean_z
         fcfg[K.ENERGY_THR] = d.energy_threshold or 0.0
         fcfg[K.TRACE_THR] = d.trace_threshold or 0.0
         fcfg[K.ENERGY_FACTOR] = chi2_isf(d.energy_alpha, d.window)
-        self.istate = np.zeros(13, np.int64)
-        self.fstate = np.zeros(1)  # the N window fit's noise variance
+        fcfg[K.QMED] = chi2_isf(0.5, dim) / dim  # the median of the spread q when kappa = 1
+        self.istate = np.zeros(15, np.int64)
+        self.istate[K.PREV_END] = -1
+        # the N window fit's noise variance, kappa, the last tile's fit and the spreads
+        self.fstate = np.zeros(K.FS_PREV + dim + dim * dim + K.QCAP)
+        self.fstate[K.FS_KAPPA] = 1.0
         self.theta, self.P, self.aux = np.zeros(dim), np.zeros((dim, dim)), np.zeros(dim)
         self.theta_ext, self.P_ext, self.resid = np.zeros(dim + nc), np.zeros((dim + nc, dim + nc)), np.zeros(nc)
         self.reset_covariance()
@@ -128,6 +133,13 @@ class ZoneTracker:
     def k(self) -> int:
         """The next sample's index (samples fed so far)."""
         return int(self.istate[K.K])
+
+    @property
+    def kappa(self) -> float:
+        """How much wider the window estimates spread than their formula covariance says
+        (``[detection] spread = "tiles"``; 1 with "formula" or until known): the parameter
+        test's thresholds are scaled by it."""
+        return float(self.fstate[K.FS_KAPPA])
 
     def feed(self, u: np.ndarray, y: np.ndarray) -> "ZoneTracker":
         u = np.ascontiguousarray(u, dtype=float)
@@ -191,7 +203,7 @@ class ZoneTracker:
         until the windows hold a full N samples of it; least squares never changes."""
         if self.model is None:
             return "same"
-        threshold = self.f_thresholds[0] * self.config.model.dim
+        threshold = self.f_thresholds[0] * self.config.model.dim * self.kappa
         raw = self.raw_record()[-(k + 1 - int(self.istate[K.RESET_AT])):]
         change, histories = self.model.refresh(self.theta, self.fit_cov if fit_ok else None, threshold,
                                                raw[:, 1], raw[:, 0], stuck)
@@ -214,6 +226,7 @@ class ZoneTracker:
         for array in (self.wcount, self.wphi, self.wz, self.wy, self.weps, self.R, self.r, self.yy,
                       self.Rzp, self.rz, self.Rzz):
             array[...] = 0
+        self.istate[K.PREV_END] = -1  # the next window fit has no disjoint predecessor
 
     def raw_record(self) -> np.ndarray:
         """The raw (y, u) samples kept, oldest first: (min(count, 4 N), 2)."""
@@ -235,7 +248,7 @@ class ZoneTracker:
         change point (and a window before the detection) and still agree with the stretch's
         committed patterns (F test at the parameter test's level); drop the rest, they may
         straddle the change."""
-        threshold = self.f_thresholds[0] * self.config.model.dim
+        threshold = self.f_thresholds[0] * self.config.model.dim * self.kappa
         if stretch.patterns and fit_ok:
             reference = self.theta_sum / self.committed
             # the window that fired may straddle the change, which biases the estimate late

@@ -81,7 +81,7 @@ class ZoneTracker:
             est = self.estimator.update(phi, y)
             for window in self.windows:
                 window.update(est.phi_w, est.y_w, est.eps, est.z)
-            self.detector.update(self.windows, est.theta, est.P)
+            self.detector.update(self.windows, est.theta, est.P, self.k - self.reset_at)
             self.step_zones()
             if self.trace is not None and self.k % self.trace.every == 0:
                 record(self.trace, self.k, est.theta, self.windows[0], self.detector)

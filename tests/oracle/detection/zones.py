@@ -33,13 +33,16 @@ class ZoneDetector:
         self.failed: str | None = None
         self.fit = None
 
-    def parameter_ok(self, windows: list[MovingWindow], theta: np.ndarray) -> bool:
+    def parameter_ok(self, windows: list[MovingWindow], theta: np.ndarray, since_reset: int) -> bool:
         """The F test at every scale whose window is full (the shortest always is). Leaving
-        a transition needs only the shortest: the longer ones still hold the old regime."""
-        if self.state == "transition":
-            windows = windows[:1]
-        for window, threshold in zip(windows, self.f_thresholds):
-            if not window.full:
+        a transition needs only the shortest (the longer ones still hold the old regime), at
+        half its threshold; a longer one counts once it holds only samples after the last
+        covariance reset (``since_reset`` samples ago)."""
+        thresholds = self.f_thresholds
+        if self.state == "transition":  # hysteresis: leaving it needs half the threshold
+            windows, thresholds = windows[:1], [thresholds[0] / 2]
+        for window, threshold in zip(windows, thresholds):
+            if not window.full or (window is not windows[0] and window.size > since_reset):
                 continue
             if window is windows[0]:
                 fit = (self.fit.theta, self.fit.noise_var) if self.fit is not None else None
@@ -49,7 +52,8 @@ class ZoneDetector:
                 return False
         return True
 
-    def first_failure(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray) -> str | None:
+    def first_failure(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray,
+                      since_reset: int) -> str | None:
         """Name of the first enabled test that fails, or None if all pass."""
         c = self.config
         fit = self.fit
@@ -71,9 +75,10 @@ class ZoneDetector:
                 threshold = c.trace_threshold
                 if threshold is None:
                     threshold = sequential.trace(fit.inv_info) if fit is not None else -np.inf
-                ok = tests.trace(P, threshold)
+                # it only gates the end of a zone (the paper: a residual test opens one)
+                ok = self.state == "converged" or tests.trace(P, threshold)
             else:
-                ok = self.parameter_ok(windows, theta)
+                ok = self.parameter_ok(windows, theta, since_reset)
             if not ok:
                 return name
         return None
@@ -84,14 +89,16 @@ class ZoneDetector:
         self.converged = False
         return self
 
-    def update(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray) -> "ZoneDetector":
-        """windows: one per parameter scale, the first of N samples (the residual window)."""
+    def update(self, windows: list[MovingWindow], theta: np.ndarray, P: np.ndarray,
+               since_reset: int) -> "ZoneDetector":
+        """windows: one per parameter scale, the first of N samples (the residual window);
+        since_reset: samples since the last covariance reset at a zone's start."""
         self.entered = self.converged = False
         if not windows[0].full:
             self.fit = None
             return self
         self.fit = windows[0].fit()
-        failed = self.first_failure(windows, theta, P)
+        failed = self.first_failure(windows, theta, P, since_reset)
         if self.state == "transition" and failed is None:
             self.state = "converged"
             self.converged = True
