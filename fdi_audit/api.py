@@ -9,7 +9,10 @@
             print(s.kind, s.start, s.end, s.cluster)     # sample indices [start, end)
 
 Results: ``AnalysisResult`` (``logs``: one ``LogResult`` per path, in order; ``clusters``:
-``ClusterState`` with ``mean`` (d,), ``covariance`` (d, d), ``count``, ``label``), d = na + nb."""
+``ClusterState`` with ``mean`` (d,), ``covariance`` (d, d), ``count``, ``label``; ``model``:
+how the structure was got, ``analysis.structure.ModelChoice``), d = na + nb. With
+``Config(model=ModelConfig(auto=True))`` the structure is chosen from the head of the first
+log (``stage1.structure``), or is the registry system's."""
 
 from __future__ import annotations
 

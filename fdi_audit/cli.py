@@ -39,6 +39,17 @@ ConfigOption = Annotated[Optional[Path], typer.Option(help="TOML file with [mode
 StartPresetOption = Annotated[str, typer.Option(help="Starting configuration: default or paper.")]
 
 
+def model_auto(model: str | None, fixed_by: list[str]) -> bool | None:
+    """[model] auto from --model (auto, fixed or None = as configured); --na/--nb/--nk
+    (``fixed_by``: the ones given) fix the structure, so they go with --model fixed only."""
+    if model not in (None, "auto", "fixed"):
+        raise ConfigError(f"unknown --model {model!r}; choose auto (from the data) or fixed (--na, --nb, --nk)")
+    if model == "auto" and fixed_by:
+        raise ConfigError(f"{', '.join(fixed_by)} fix the model structure and --model auto chooses it; "
+                          "pass one or the other")
+    return True if model == "auto" else False if model == "fixed" or fixed_by else None
+
+
 def selectors_of(time: str, input_: str, output_: str, time_unit: str, sample_time: float | None):
     from fdi_audit.analysis import Selectors
 
@@ -74,7 +85,8 @@ def check_outputs(plot: Path | None = None, annotate: Path | None = None, html: 
 def with_options(cfg, options: dict[str, dict], **typed):
     """``cfg`` with the command line's settings (section -> field -> value, None = not given)
     applied at once; a ConfigError names the options, as typed (``typed``: field -> text)."""
-    given = [f"--{'estimator' if k == 'name' else k.replace('_', '-')} {typed.get(k, v)}"
+    flag = {"name": "estimator", "auto": "model"}
+    given = [f"--{flag.get(k, k.replace('_', '-'))} {typed.get(k, v)}"
              for values in options.values() for k, v in values.items() if v is not None]
     return cfg.with_settings(options, source=" ".join(given) or None)
 
@@ -267,6 +279,7 @@ def analyze(
     na: Annotated[Optional[int], typer.Option(help="ARX output order.")] = None,
     nb: Annotated[Optional[int], typer.Option(help="ARX input order.")] = None,
     nk: Annotated[Optional[int], typer.Option(help="Dead time [samples].")] = None,
+    model: Annotated[Optional[str], typer.Option("--model", help="auto: choose (na, nb, nk) from the first 8 windows of the first log (cross-validated simulation error; a registry system keeps the structure it has); fixed: --na/--nb/--nk or the config's (default: the config's [model] auto, false in the presets).")] = None,
     estimator: Annotated[Optional[str], typer.Option(help="Estimator: auto (default), rls (the paper), els (ARMAX), iv, sriv, kalman.")] = None,
     p0: Annotated[Optional[float], typer.Option(help="Initial/reset covariance P = p0 I.")] = None,
     forgetting: Annotated[Optional[float], typer.Option(help="Forgetting factor in (0, 1].")] = None,
@@ -296,13 +309,14 @@ def analyze(
     from fdi_audit.config import load_config
     from fdi_audit.report.outputs import preflight
 
-    options = {"model": {"na": na, "nb": nb, "nk": nk},
+    fixed_by = [f"--{k}" for k, v in (("na", na), ("nb", nb), ("nk", nk)) if v is not None]
+    options = {"model": {"na": na, "nb": nb, "nk": nk, "auto": model_auto(model, fixed_by)},
                "estimator": {"name": estimator, "p0": p0, "forgetting": forgetting},
                "detection": {"window": window, "lags": lags, "energy_threshold": energy_threshold,
                              "trace_threshold": trace_threshold,
                              "tests": None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip())},
                "clustering": {"accept": accept, "new": new}}
-    cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests)
+    cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests, auto=model or "fixed")
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
     from fdi_audit.api import analyze as analyze_logs
@@ -361,12 +375,14 @@ def calibrate(
     config: ConfigOption = None,
     preset: StartPresetOption = "default",
     estimator: Annotated[Optional[str], typer.Option(help="Pin the estimator (rls, els, iv, sriv, kalman) instead of choosing it from the noise structure.")] = None,
+    model: Annotated[str, typer.Option("--model", help="auto: propose (na, nb, nk) from the first 8 windows and calibrate with it (--write pins it); fixed: keep the configured structure.")] = "auto",
     write: Annotated[Optional[Path], typer.Option("--write", help="Write the calibrated config as TOML.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the calibration as JSON.")] = False,
 ):
-    """Show what the default derives from a log: noise structure and estimator, model,
-    noise variance, the thresholds in the log's units, excitation, a window of six time
-    constants (the paper's rule). --write pins it as a config for analyze --config.
+    """Show what the default derives from a log: the model structure (na, nb, nk, proposed
+    from the first 8 windows), noise structure and estimator, model, noise variance, the
+    thresholds in the log's units, excitation, a window of six time constants (the paper's
+    rule). --write pins it as a config for analyze --config.
 
     Example: fdi-audit calibrate run.csv --write fdi.toml && fdi-audit analyze run.csv --config fdi.toml
     """
@@ -374,9 +390,12 @@ def calibrate(
     from fdi_audit.stage1.calibration import calibrate as run, calibrated_config_toml
     from fdi_audit.config import load_config
 
+    model_auto(model, [])
     cfg = with_options(load_config(config, preset), {"estimator": {"name": estimator}}, estimator=estimator)
     data = read_logs([str(log)], selectors_of(time, input_, output_, time_unit, sample_time))[0]
-    report = run(data.u, data.y, data.sample_time, cfg)
+    report = run(data.u, data.y, data.sample_time, cfg, choose=model == "auto")
+    if report["model"]["warning"]:
+        typer.echo(f"fdi-audit: warning: {report['model']['warning']}", err=True)
     if write is not None:
         from fdi_audit.logs.output_file import replaced_whole
 
@@ -387,6 +406,7 @@ def calibrate(
         return
     t = report["thresholds"]
     typer.echo(f"{log}: {len(data.y)} samples, sample time {data.sample_time:g} s")
+    typer.echo(f"  model: {model_line(report['model'], cfg.model)}")
     chosen = "; configured" if cfg.estimator.name != "auto" else " ->"
     typer.echo(f"  noise: {report['noise']}{chosen} estimator {report['estimator']}; "
                f"noise variance {report['noise_variance']:.4g}")
@@ -403,6 +423,22 @@ def calibrate(
                + f", energy aT = {t['energy_aT']:.4g}, trace aP = {t['trace_aP'] or float('nan'):.4g}")
     if write is not None:
         typer.echo(f"  wrote {write}")
+
+
+def model_line(model: dict, configured) -> str:
+    """The calibrate summary's model line: the structure, where from, the runner-up."""
+    arx = f"ARX({model['na']}, {model['nb']}, {model['nk']})"
+    was = f"ARX({configured.na}, {configured.nb}, {configured.nk})"
+    if model["source"] != "data":
+        return f"{arx} as configured" + ("" if model["warning"] is None else " (not chosen: see the warning)")
+    c = model["choice"]
+    s = c["stretch"]
+    rest = [t for t in c["table"][1:] if t["score"] is not None]
+    best = c["table"][0]["score"]
+    runner = "" if not rest or not best else (f"; next ARX({rest[0]['na']}, {rest[0]['nb']}, {rest[0]['nk']}) "
+                                              f"at {rest[0]['score'] / best:.3g} x its score")
+    return (f"{arx} proposed from samples {s['start']}..{s['end']} ({s['t_start']:.3g}-{s['t_end']:.3g} s) by "
+            f"{c['criterion']}{runner} (configured: {was})")
 
 
 @app.command()

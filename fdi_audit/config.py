@@ -78,14 +78,19 @@ def _check_names(cfg, name: str, choices: tuple[str, ...]) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """ARX structure: na output lags, nb input lags, dead time nk [samples]."""
+    """ARX structure: na output lags, nb input lags, dead time nk [samples]. ``auto``: the
+    analysis chooses (na, nb, nk) from the head of the first log before stage 1 starts
+    (``stage1.structure``; a registry system keeps the structure it was created with), and
+    the config it reports holds the chosen structure with ``auto`` still true."""
 
     section: ClassVar[str] = "model"
     na: int = 2
     nb: int = 2
     nk: int = 1
+    auto: bool = False
 
     def __post_init__(self):
+        _require(isinstance(self.auto, bool), f"[model] auto must be true or false, not {self.auto!r}")
         paper = " (the paper: na = nb = 2, nk = 1)"
         _check_number(self, "na", 0, 20, whole=True, hint=paper)
         _check_number(self, "nb", 1, 20, whole=True, hint=paper)

@@ -12,6 +12,7 @@ from fdi_audit.analysis.beside import Stage2Thread, quick_handover
 from fdi_audit.analysis.pieces import Both, PieceStage1
 from fdi_audit.analysis.results import AnalysisResult, LogResult
 from fdi_audit.analysis.selectors import Selectors, read_args
+from fdi_audit.analysis.structure import resolve_model
 from fdi_audit.config import Config
 from fdi_audit.logs import LogData, feed_log, read_log, stream_log
 from fdi_audit.stage1 import Stretch, Trace, default_every
@@ -25,7 +26,10 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
             trace_every: int | None = 0) -> AnalysisResult:
     """Analyse the logs at ``paths`` in order (``analyse_log``), clustering from
     ``clusters`` (default: none known). ``arrays``: keep each log's samples (``LogData.t``,
-    ``u``, ``y``; for plots and annotations); ``trace_every``: see ``analyse_log``."""
+    ``u``, ``y``; for plots and annotations); ``trace_every``: see ``analyse_log``. With
+    ``[model] auto`` the structure is chosen from the head of the first log first
+    (``structure.resolve_model``)."""
+    config, model = resolve_model(paths, config, selectors)
     classifier = Classifier(DecisionDirectedClusterer(config.clustering, config.model.dim, clusters))
     results = []
     for path in paths:
@@ -35,7 +39,7 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
         results.append(LogResult(log, stretches, trace=trace))
     for result, segments in zip(results, classifier.finish()):
         result.segments = segments
-    return AnalysisResult(results, classifier.clusterer.clusters, classifier.clusterer.founded, config)
+    return AnalysisResult(results, classifier.clusterer.clusters, classifier.clusterer.founded, config, model=model)
 
 
 def analyse_log(path: str, selectors: Selectors, config: Config, before: Classifier, arrays: bool = False,

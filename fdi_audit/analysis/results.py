@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from fdi_audit.analysis.structure import ModelChoice
 from fdi_audit.config import Config
 from fdi_audit.logs import LogData
 from fdi_audit.stage1 import Stretch, Trace
@@ -26,12 +27,16 @@ class LogResult:
 
 @dataclass
 class AnalysisResult:
+    """``config``: the one every log was analysed with, its [model] settled; ``model``: how
+    that structure was got (``analysis.structure.ModelChoice``)."""
+
     logs: list[LogResult]
     clusters: list[ClusterState]
     new_clusters: set[int]
     config: Config
     registry: str | None = None
     system: str | None = None
+    model: ModelChoice | None = None
 
     def has_new_or_unlabelled(self) -> bool:
         """True if any converged segment is in a cluster new in this run or without a label."""

@@ -9,6 +9,7 @@ import numpy as np
 from sqlalchemy import select
 
 from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log
+from fdi_audit.analysis.structure import resolve_model
 from fdi_audit.stage2.ddc import PendingPattern
 from fdi_audit.config import Config
 from fdi_audit.errors import RegistryError
@@ -50,8 +51,16 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     first taken out of their clusters (``repository.remove_run``: exact counts and means,
     covariance by the pooled-statistics inverse, re-floored), then the log is clustered
     afresh. ``arrays``: keep the logs' samples (plots, annotations); ``trace_every``: keep
-    stage 1's trace (``analysis.analyse_log``)."""
+    stage 1's trace (``analysis.analyse_log``). With ``[model] auto`` a system that exists
+    keeps its structure; a new one gets the structure chosen from the head of the first
+    log (``analysis.structure.resolve_model``), stored with it for later runs."""
     check_names(paths, system)
+    known = None  # with [model] auto the system's structure wins; else the first log's head chooses
+    if config.model.auto:
+        with registry.session() as session:
+            row = repo.get_system(session, system)
+            known = None if row is None else (row.name, row.na, row.nb, row.nk)
+    config, model = resolve_model(paths, config, selectors, known)
     how = asdict(selectors), config.as_dict()  # stored with each run; a stored run must match them
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
@@ -153,7 +162,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                 result.run_id, result.segments, result.stretches = run.id, repo.segments_of_run(run), []
     results = [fresh.get(r.log.sha256, r) for r in analysed]
     return AnalysisResult(results, final, set(clusterer.founded) & {c.id for c in final}, config,
-                          registry=registry.display, system=system)
+                          registry=registry.display, system=system, model=model)
 
 
 def registry_clusterer(session, sysrow, config: Config):

@@ -16,7 +16,9 @@ def finite(value: float | None) -> float | None:
 def analysis_to_json(result: AnalysisResult) -> dict:
     """Segments are contiguous over each log, start/end sample indices (end exclusive),
     t_start/t_end seconds since the log's first sample. ``stored``: the log had been
-    analysed before (same sha256, selectors and config) and this is its stored run."""
+    analysed before (same sha256, selectors and config) and this is its stored run.
+    ``model``: the ARX structure and how it was got ("configured", "data": chosen from the
+    head of ``path``, with the criterion's table, or "system": the registry system's)."""
     labels = {c.id: c.label for c in result.clusters}
     logs = []
     for r in result.logs:
@@ -38,4 +40,8 @@ def analysis_to_json(result: AnalysisResult) -> dict:
     clusters = [{"id": c.id, "label": c.label, "count": c.count,
                  "mean": c.mean.tolist(), "covariance": c.covariance.tolist(),
                  "new": c.id in result.new_clusters} for c in result.clusters]
-    return {"schema": SCHEMA, "config": result.config.as_dict(), "logs": logs, "clusters": clusters}
+    m = result.config.model
+    model = (result.model.as_dict(result.logs[0].log.sample_time if result.logs else None) if result.model
+             else {"na": m.na, "nb": m.nb, "nk": m.nk, "source": "configured", "path": None, "system": None,
+                   "choice": None})
+    return {"schema": SCHEMA, "config": result.config.as_dict(), "model": model, "logs": logs, "clusters": clusters}

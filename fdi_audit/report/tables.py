@@ -101,7 +101,10 @@ def cluster_seen(registry: str | None) -> dict[int, tuple[str | None, str | None
 
 
 def print_summary(result: AnalysisResult, con, seen=None) -> None:
-    """Every log's segment table, then the cluster table, then the registry line."""
+    """The model line when the structure was not simply configured, every log's segment
+    table, then the cluster table, then the registry line."""
+    if result.model is not None and result.model.source != "configured":
+        con.print(result.model.line(result.logs[0].log.sample_time if result.logs else None), markup=False)
     for i in range(len(result.logs)):
         con.print(segments_table(result, i, con))
     con.print(clusters_table(result, con, seen))

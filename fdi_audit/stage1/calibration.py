@@ -3,7 +3,7 @@ excitation and a window length. Pure computation on arrays (no I/O)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import replace
 
 import numpy as np
 
@@ -12,6 +12,7 @@ from fdi_audit.stage1.excitation import ExcitationMonitor
 from fdi_audit.stage1.refine import noise_structure, refine_iv
 from fdi_audit.stage1.regressor import regressor_matrix
 from fdi_audit.stage1.run import check_samples
+from fdi_audit.stage1.structure import StructureError, choose_structure, head_samples
 from fdi_audit.stage1.quantiles import chi2_isf, f_isf
 
 
@@ -46,10 +47,14 @@ def window_traces(u: np.ndarray, y: np.ndarray, config: Config) -> list[float]:
     return traces
 
 
-def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) -> dict:
+def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config, choose: bool = False) -> dict:
     """What the default pipeline derives from u, y (shape (n,)) at ``sample_time`` [s].
 
-    Returns a JSON-ready dict: the noise structure, the estimator (the configured one; for
+    ``choose``: propose the model structure from the first ``structure.head_samples(N)``
+    samples (``structure.choose_structure``) and calibrate the rest with it; where they
+    cannot tell (too short, not excited) the configured structure stays, with a warning.
+    Returns a JSON-ready dict: ``model`` (na, nb, nk, ``source`` "data" or "configured",
+    the ``choice`` with its table, a ``warning`` or None), the noise structure, the estimator (the configured one; for
     "auto" sriv under sensor noise, rls under equation error), the model estimate, the
     noise variance, the thresholds as numbers in the log's units (A, B, the parameter
     test's F bounds, an equivalent absolute aT and aP), the excitation of the input per
@@ -57,6 +62,7 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     information in samples, worst over windows, the threshold, and the unexcited spans in
     seconds) and a window length of about six slowest time constants (the paper's rule)."""
     check_samples(len(y), config)  # what analyze needs; fewer rows broke the fits below
+    config, model = proposed_model(u, y, sample_time, config, choose)
     m, d = config.model, config.detection
     n = min(len(y), 4 * d.window)
     u0, y0 = u[:n], y[:n]
@@ -79,6 +85,7 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     if estimator == "auto":
         estimator = "sriv" if noise == "output-error" else "rls"
     return {
+        "model": model,
         "noise": noise,
         "estimator": estimator,
         "theta": theta.tolist(),
@@ -104,18 +111,41 @@ def calibrate(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config) 
     }
 
 
+def proposed_model(u: np.ndarray, y: np.ndarray, sample_time: float, config: Config,
+                   choose: bool) -> tuple[Config, dict]:
+    """(config with the structure calibration goes on with, the report's ``model``)."""
+    m = config.model
+    out = {"na": m.na, "nb": m.nb, "nk": m.nk, "source": "configured", "choice": None, "warning": None}
+    if not choose:
+        return config, out
+    n = head_samples(config.detection.window)
+    try:
+        choice = choose_structure(u[:n], y[:n], where=f"the first {min(n, len(y))} samples")
+    except StructureError as err:
+        out["warning"] = f"{err}; calibrated with the configured ARX({m.na}, {m.nb}, {m.nk})"
+        return config, out
+    out.update(na=choice.na, nb=choice.nb, nk=choice.nk, source="data", choice=choice.as_dict(sample_time))
+    return replace(config, model=replace(m, na=choice.na, nb=choice.nb, nk=choice.nk, auto=False)), out
+
+
 def calibrated_config_toml(report: dict, config: Config) -> str:
     """A TOML config that pins what calibration found: the estimator and the clustering
-    thresholds as numbers. The window stays as configured (the suggestion is a comment);
-    aT and aP stay derived per window, since their scale depends on the estimator."""
-    t = report["thresholds"]
+    thresholds as numbers, and the model structure calibrated with (chosen from the data:
+    pinned, ``auto = false``). The window stays as configured (the suggestion is a
+    comment); aT and aP stay derived per window, since their scale depends on the estimator."""
+    t, model = report["thresholds"], report["model"]
     lines = ["# written by fdi-audit calibrate",
              f"# noise: {report['noise']}; noise variance {report['noise_variance']:.6g}; "
              f"slowest time constant {report['slowest_time_constant_s']:.4g} s",
              f"# the paper's rule (window = 6 time constants) suggests window = {report['suggested_window']}",
-             f"# energy test at this noise level: energy_threshold = {t['energy_aT']:.6g}",
-             "[model]"]
-    lines += [f"{k} = {v}" for k, v in asdict(config.model).items()]
+             f"# energy test at this noise level: energy_threshold = {t['energy_aT']:.6g}"]
+    if model["source"] == "data":
+        c = model["choice"]
+        lines.append(f"# structure chosen from samples {c['stretch']['start']}..{c['stretch']['end']} "
+                     f"({c['criterion']})")
+    lines.append("[model]")
+    lines += [f"{k} = {model[k]}" for k in ("na", "nb", "nk")]
+    lines.append(f"auto = {'false' if model['source'] == 'data' else str(config.model.auto).lower()}")
     lines += ["[estimator]", f'name = "{report["estimator"]}"']
     if config.estimator.nc is not None:
         lines.append(f"nc = {config.estimator.nc}")
