@@ -24,8 +24,9 @@ conditions in distinct clusters, no pure/impure mix-up, no transition zone insid
 condition, every change detected within 5 s (changes inside unexcited input are not
 counted). ``--without EFFECT ...`` switches effects off (inductance, saturation, coulomb,
 quantisation, clock) to see which one failures come from. Also counted: "long zones", the transition zones that last longer than
-``--zone-bound`` detector windows (default 10: 30 s on the servo, 75 s on the msd; the
-bound stage 1 promises is in windows, the start-up's included) within one stationary
+``--zone-bound`` detector windows (default stage 1's bound ``ZONE_BOUND_WINDOWS``, 10: 30 s
+on the servo, 75 s on the msd, the start-up's included; stage 1 reports such a zone with the
+reason "model-mismatch") within one stationary
 stretch, and per failure kind
 the runs that show it (a run may show several).
 
@@ -54,6 +55,7 @@ from fdi_audit.logs import write_csv  # noqa: E402
 from fdi_audit.sim.commands import KINDS  # noqa: E402
 from fdi_audit.sim.faults import Condition  # noqa: E402
 from fdi_audit.sim.realistic import REAL_PLANTS, random_setup, simulate_realistic  # noqa: E402
+from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS  # noqa: E402
 from fdi_audit.sim.scoring import confusion, score, within_log_recurrence  # noqa: E402
 
 SECONDS = {"servo": 40.0, "msd": 90.0}  # per condition
@@ -206,7 +208,7 @@ def run_tasks(tasks: list, jobs: int) -> list:
 
 
 def evaluate(plants: list[str], snrs: list[float], seeds: range, *, command=None, jitter=None, drop=None,
-             base: Config | None = None, zone_bound: float = 10, without=(), jobs: int = 1) -> dict:
+             base: Config | None = None, zone_bound: float = ZONE_BOUND_WINDOWS, without=(), jobs: int = 1) -> dict:
     """{plant: {snr: [RealOutcome per seed]}}."""
     keys = [(p, s, seed) for p in plants for s in snrs for seed in seeds]
     tasks = [(seed, s, p, setting_of(seed, command, jitter, drop), base, zone_bound, tuple(without))
@@ -262,7 +264,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--jitter", type=float, default=None, help="fix the clock jitter (std / sample time)")
     ap.add_argument("--drop", type=float, default=None, help="fix the drop probability")
     ap.add_argument("--preset", default="default")
-    ap.add_argument("--zone-bound", type=float, default=10, help="long-zone bound [detector windows]")
+    ap.add_argument("--zone-bound", type=float, default=ZONE_BOUND_WINDOWS, help="long-zone bound [detector windows]")
     ap.add_argument("--without", nargs="+", choices=EFFECTS, default=[],
                     help="switch effects off, to see which one a failure comes from")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")

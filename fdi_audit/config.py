@@ -158,7 +158,7 @@ class DetectionConfig:
     energy_threshold: float | None = None
     energy_alpha: float = 1e-6
     trace_threshold: float | None = None
-    parameter_alpha: float = 1e-5
+    parameter_alpha: float = 1e-4
     parameter_scales: tuple[int, ...] = (1, 2)
     commit_lag: int | None = None
     spread: str = "tiles"

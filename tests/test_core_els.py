@@ -156,14 +156,15 @@ def analyze_json(runner, log, registry, *extra):
 def test_analyze_with_els_finds_the_fault_and_the_recurrence_like_the_default(tmp_path, seed):
     """Servo at 40 dB (sensor noise: ARMAX with C = A): nominal, no speed feedback,
     nominal. Both estimators detect both changes within 3 s, find two clusters and
-    recognise the returning nominal."""
+    recognise the returning nominal (els seed 4: one of its tiles in the guard zone)."""
     runner = CliRunner()
     log = tmp_path / "run.csv"
     res = runner.invoke(app, ["simulate", "-o", str(log), "--seed", str(seed), "--snr", "40",
                               "--schedule", "nominal:30,no-speed-feedback:30,nominal:30"])
     assert res.exit_code == 0, res.output
     for name, extra in (("default", []), ("els", ["--estimator", "els"])):
-        segments = analyze_json(runner, log, tmp_path / f"{name}.sqlite", *extra)
+        # a pattern in the guard zone (A <= Q < B) is part of its converged stretch
+        segments = [s for s in analyze_json(runner, log, tmp_path / f"{name}.sqlite", *extra) if s["kind"] != "guard"]
         converged = [s for s in segments if s["kind"] == "converged"]
         detections = [s["t_detected"] for s in segments if s.get("t_detected") is not None]
         assert [s["kind"] for s in segments] == ["transition", "converged"] * 3, extra

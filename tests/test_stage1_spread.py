@@ -25,7 +25,7 @@ def test_kappa_near_one_where_the_model_is_exact(seed):
     cfg = load_config().with_overrides("estimator", name="rls")
     tracker = tracker_after(r.u, r.y, cfg)
     assert tracker.istate[K.QCOUNT] >= 30
-    assert 0.6 < tracker.kappa < 1.8
+    assert 1.0 <= tracker.kappa < 1.8
 
 
 def test_kappa_one_with_the_formula_and_in_the_paper_preset():
@@ -39,8 +39,8 @@ def test_kappa_one_with_the_formula_and_in_the_paper_preset():
 def test_kappa_measures_a_spread_the_formula_misses():
     """On a continuous-time plant with Coulomb friction, saturation, inductance and an
     encoder, SRIV's window estimates spread several times wider than their formula says (dev
-    seeds 0-5: kappa 8-30 at the end of the log; RLS's formula errs the other way): kappa
-    must see it."""
+    seeds 0-5: kappa 8-30 at the end of the log; RLS's formula errs the other way, and its
+    kappa stays at 1): kappa must see it."""
     base, schedule = random_setup("servo", 3, 120.0)
     r = simulate_realistic(schedule[:1], seed=3, snr_db=40, command="prbs", base=base)
     sriv = tracker_after(r.u, r.y, load_config().with_overrides("estimator", name="sriv"))
@@ -57,11 +57,15 @@ def test_patterns_carry_the_formula_covariance():
     against 89 % on the msd)."""
     from fdi_audit.stage1.regressor import regressor_matrix
 
-    r = simulate(parse_schedule("nominal:90"), seed=5, snr_db=40)
-    tracker = tracker_after(r.u, r.y, load_config().with_overrides("estimator", name="rls"))
+    rng = np.random.default_rng(0)  # an ARX(2, 2) plant whose a1 wanders a little: kappa >> 1
+    u, y = np.sign(rng.standard_normal(6000)), np.zeros(6000)
+    for k in range(2, 6000):
+        a1 = 1.2 + 0.02 * np.sin(2 * np.pi * k / 450)
+        y[k] = a1 * y[k - 1] - 0.5 * y[k - 2] + 0.1 * u[k - 1] + 0.05 * u[k - 2] + 0.01 * rng.standard_normal()
+    tracker = tracker_after(u, y, load_config().with_overrides("estimator", name="rls"))
     patterns = [p for s in tracker.finish() for p in s.patterns]
-    assert len(patterns) > 5 and tracker.kappa != 1.0
-    Phi, Y, first = regressor_matrix(r.u, r.y, 2, 2, 1)
+    assert len(patterns) > 5 and tracker.kappa > 2
+    Phi, Y, first = regressor_matrix(u, y, 2, 2, 1)
     for p in patterns:
         A, b = Phi[p.start - first:p.end - first], Y[p.start - first:p.end - first]
         theta = np.linalg.solve(A.T @ A, A.T @ b)

@@ -32,7 +32,7 @@ def analysis_to_json(result: AnalysisResult) -> dict:
             "distance": finite(s.distance),
             "detected_at": s.detected_at,
             "t_detected": None if s.detected_at is None else seconds(s.detected_at),
-            "test": s.test, "patterns": s.patterns,
+            "test": s.test, "patterns": s.patterns, "reason": s.reason,
         } for s in r.segments]
         logs.append({"path": r.log.path, "sha256": r.log.sha256, "stored": r.stored, "samples": len(r.log),
                      "sample_time": ts, "pieces": [list(p) for p in r.log.pieces],

@@ -10,6 +10,7 @@ import sys
 from typing import IO
 
 from fdi_audit.analysis import AnalysisResult
+from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS
 
 KIND_STYLE = {"transition": "yellow", "converged": "green", "guard": "magenta", "unexcited": "blue"}
 
@@ -36,12 +37,15 @@ def format_distance(d: float | None) -> str:
 
 def segment_note(s, seconds) -> str:
     """The note of segment ``s``: new cluster, the test that fired (``seconds(k)`` turns a
-    sample index into seconds), unexcited input and what follows it."""
+    sample index into seconds), a zone that did not end, unexcited input and what follows it."""
     note = []
     if s.new_cluster:
         note.append("NEW cluster")
     if s.detected_at is not None:
         note.append(f"{s.test} test fired at {seconds(s.detected_at):.2f} s")
+    if s.reason == "model-mismatch":
+        note.append(f"no fit for over {ZONE_BOUND_WINDOWS} windows: the model does not fit here (try --model auto "
+                    "or a larger --na) or the plant kept changing")
     if s.kind == "unexcited":
         note.append("input does not excite the model: not classified")
     elif s.test == "unexcited":

@@ -360,7 +360,8 @@ INLINE int ensure_fit(int level, Fit *f) {
    the model does not fit (the formula assumes white residuals around an exact ARX model).
    kappa = the median of the last QCAP q (an upper confidence bound of it) over the median of
    chi2(d) / d, once there are QMIN: a median, so the few q that straddle a change do not move
-   it. The start-up zone waits for it. The parameter test's thresholds are scaled by kappa (the
+   it; never below 1: a window is not trusted beyond its formula (from a few spreads kappa fell
+   to 0.2 and the test fired on noise). The start-up zone waits for it. The parameter test's thresholds are scaled by kappa (the
    tiles keep the formula's covariance: stage 2 learns each cluster's spread itself). */
 INLINE void spread_update(i64 *istate, double *fstate, double qmed, const double *theta_w,
                           const double *cov, i64 k, i64 n_win, int d) {
@@ -387,7 +388,7 @@ INLINE void spread_update(i64 *istate, double *fstate, double qmed, const double
                        the order statistic of rank m / 2 + sqrt(m) / 2, so few spreads err wide */
                     i64 rank = (i64)ceil(0.5 * (double)m + 0.5 * sqrt((double)m));
                     double kappa = sorted[(rank < m ? rank : m) - 1] / qmed;
-                    fstate[FS_KAPPA] = kappa < 1e-3 ? 1e-3 : kappa > 1e6 ? 1e6 : kappa;
+                    fstate[FS_KAPPA] = kappa < 1.0 ? 1.0 : kappa > 1e6 ? 1e6 : kappa;
                 }
             }
         }
@@ -609,10 +610,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                         ok = istate[STATE] == 1 || trace(P, d) < thr;
                     } else {
                         if (!fit_ok) ok = 0;
-                        /* hysteresis: a zone ends at half the threshold, or it flapped open again
-                           on the next samples, the statistic having only just dipped below it */
-                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, Zinv, zok, d, zphi) >
-                                 fthr[0] * kappa * (istate[STATE] == 1 ? 1.0 : 0.5)) ok = 0;
+                        else if (statistic(theta, fit_theta, fstate[0], Rzp, Rzz, Zinv, zok, d, zphi) > fthr[0] * kappa) ok = 0;
                         else if (istate[STATE] == 1)
                             for (i64 s = 1; s < nscales; s++)  /* once it holds only samples since the reset */
                                 if (wcount[s] >= sizes[s] && k - istate[RESET_AT] >= sizes[s]) {

@@ -24,7 +24,7 @@ from fdi_audit.errors import refuse_stale_build
 import fdi_audit.stage1._stage1 as K
 from fdi_audit.stage1.instruments import AuxiliaryModel
 from fdi_audit.stage1.quantiles import chi2_isf, f_isf
-from fdi_audit.stage1.stretches import Pattern, Stretch
+from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS, Pattern, Stretch
 from fdi_audit.stage1.trace import Trace
 
 refuse_stale_build(K, "_stage1.c", "stage1_loop.h")
@@ -137,8 +137,8 @@ class ZoneTracker:
     @property
     def kappa(self) -> float:
         """How much wider the window estimates spread than their formula covariance says
-        (``[detection] spread = "tiles"``; 1 with "formula" or until known): the parameter
-        test's thresholds are scaled by it."""
+        (``[detection] spread = "tiles"``; at least 1; 1 with "formula" or until known): the
+        parameter test's thresholds are scaled by it."""
         return float(self.fstate[K.FS_KAPPA])
 
     def feed(self, u: np.ndarray, y: np.ndarray) -> "ZoneTracker":
@@ -176,7 +176,7 @@ class ZoneTracker:
             else:  # nothing committed: the stretch was a continuation of the transition
                 self.stretches.pop()
         elif self.refresh(k, fit_ok, code == K.STUCK) == "same" and code == K.CONVERGED:
-            current.end = k + 1
+            self.close(current, k + 1)
             self.begin(Stretch("converged", k + 1, k + 1))
         self.istate[K.TILE_ORIGIN] = self.stretches[-1].start
         self.commit(k + 1)
@@ -293,5 +293,11 @@ class ZoneTracker:
         last = self.stretches[-1]
         if last.kind == "converged" and not last.patterns:
             self.stretches.pop()
-        self.stretches[-1].end = self.k
+        self.close(self.stretches[-1], self.k)
         return self.stretches
+
+    def close(self, stretch: Stretch, end: int) -> None:
+        """End ``stretch`` at sample ``end``; a transition longer than the bound gets its reason."""
+        stretch.end = end
+        if stretch.kind == "transition" and end - stretch.start > ZONE_BOUND_WINDOWS * self.config.detection.window:
+            stretch.reason = "model-mismatch"

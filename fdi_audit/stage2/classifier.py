@@ -29,7 +29,7 @@ EXACT_FIT = ("the ARX model fits the output exactly (zero residuals: a noise-fre
 @dataclass
 class Segment:
     """One row of the analysis: kind "transition" | "converged" | "guard" | "unexcited",
-    [start, end)."""
+    [start, end); ``reason``: why a transition lasted so long (``stage1.Stretch.reason``)."""
 
     kind: str
     start: int
@@ -40,6 +40,7 @@ class Segment:
     detected_at: int | None = None
     test: str | None = None
     patterns: int = 0
+    reason: str | None = None
 
 
 @dataclass
@@ -177,7 +178,7 @@ def append_segments(segments: list[Segment], s, starts: list[int], ends: list[in
     into runs of tiles (starts, ends) with the same decision kind and cluster (``final``);
     founder_of: tile index -> the cluster it founded."""
     if s.kind != "converged":
-        segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test))
+        segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test, reason=s.reason))
         return
     prev = segments[-1] if segments else None
     for pi, d in enumerate(final):

@@ -35,13 +35,12 @@ class ZoneDetector:
 
     def parameter_ok(self, windows: list[MovingWindow], theta: np.ndarray, since_reset: int) -> bool:
         """The F test at every scale whose window is full (the shortest always is). Leaving
-        a transition needs only the shortest (the longer ones still hold the old regime), at
-        half its threshold; a longer one counts once it holds only samples after the last
-        covariance reset (``since_reset`` samples ago)."""
-        thresholds = self.f_thresholds
-        if self.state == "transition":  # hysteresis: leaving it needs half the threshold
-            windows, thresholds = windows[:1], [thresholds[0] / 2]
-        for window, threshold in zip(windows, thresholds):
+        a transition needs only the shortest (the longer ones still hold the old regime); a
+        longer one counts once it holds only samples after the last covariance reset
+        (``since_reset`` samples ago)."""
+        if self.state == "transition":
+            windows = windows[:1]
+        for window, threshold in zip(windows, self.f_thresholds):
             if not window.full or (window is not windows[0] and window.size > since_reset):
                 continue
             if window is windows[0]:
