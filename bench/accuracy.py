@@ -225,13 +225,14 @@ def _run_task(task):
     return one_run(*args) if kind == "run" else across_logs(*args)
 
 
-def run_tasks(tasks: list, jobs: int) -> list:
-    """Results of ``tasks`` in input order, in ``jobs`` spawned processes (forked workers
-    deadlock on the parent's BLAS threads)."""
+def run_tasks(tasks: list, jobs: int, worker=_run_task) -> list:
+    """``worker`` (a module-level function) of each task, in input order, in ``jobs`` spawned
+    processes (forked workers deadlock on the parent's BLAS threads). The other benches use it
+    too."""
     if jobs <= 1:
-        return [_run_task(t) for t in tasks]
+        return [worker(t) for t in tasks]
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-        return pool.map(_run_task, tasks, chunksize=1)
+        return pool.map(worker, tasks, chunksize=1)
 
 
 def evaluate(plants: list[str], snrs: list[float], seeds: range, estimators: list[str],

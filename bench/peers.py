@@ -62,7 +62,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import math
-import multiprocessing
 import subprocess
 import sys
 import time
@@ -329,15 +328,6 @@ def provenance() -> str:
     return f"{head}{'+dirty' if dirty else ''} ({where})"
 
 
-def run_tasks(tasks: list, jobs: int) -> list:
-    """``one_log`` of each task, in input order, in ``jobs`` spawned processes (forked workers
-    deadlock on the parent's BLAS threads)."""
-    if jobs <= 1:
-        return [one_log(t) for t in tasks]
-    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-        return pool.map(one_log, tasks, chunksize=1)
-
-
 def print_tables(results: list, plants: list[str], snrs: list[float], bench: str) -> None:
     det = defaultdict(lambda: {"delays": [], "missed": 0, "changes": 0, "missed_x": 0, "changes_x": 0,
                                "false": 0, "steady": 0.0})
@@ -425,7 +415,7 @@ def main(argv: list[str] | None = None) -> None:
           f"started {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
           + ", ".join(f"{p} {version(p)}" for p in PEERS))
     t0 = time.perf_counter()
-    results = run_tasks(tasks, args.jobs)
+    results = accuracy.run_tasks(tasks, args.jobs, one_log)
     print(f"{time.perf_counter() - t0:.0f} s wall with {args.jobs} jobs\n")
     print_tables(results, args.plants, snrs, args.bench)
 

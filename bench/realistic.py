@@ -35,7 +35,6 @@ Runs are spread over ``--jobs`` spawned processes; the results do not depend on 
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import sys
 import tempfile
 from collections import Counter
@@ -45,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import SUMMARY_HEADER, Cell, RunOutcome, config_for, print_confusion  # noqa: E402
+from accuracy import SUMMARY_HEADER, Cell, RunOutcome, config_for, print_confusion, run_tasks  # noqa: E402
 
 import fdi_audit  # noqa: E402
 
@@ -199,14 +198,6 @@ def _run_task(args):
     return one_run(*args)
 
 
-def run_tasks(tasks: list, jobs: int) -> list:
-    """Results of ``tasks`` in input order, in ``jobs`` spawned processes."""
-    if jobs <= 1:
-        return [_run_task(t) for t in tasks]
-    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
-        return pool.map(_run_task, tasks, chunksize=1)
-
-
 def evaluate(plants: list[str], snrs: list[float], seeds: range, *, command=None, jitter=None, drop=None,
              base: Config | None = None, zone_bound: float = ZONE_BOUND_WINDOWS, without=(), jobs: int = 1) -> dict:
     """{plant: {snr: [RealOutcome per seed]}}."""
@@ -214,7 +205,7 @@ def evaluate(plants: list[str], snrs: list[float], seeds: range, *, command=None
     tasks = [(seed, s, p, setting_of(seed, command, jitter, drop), base, zone_bound, tuple(without))
              for p, s, seed in keys]
     out: dict = {p: {s: [] for s in snrs} for p in plants}
-    for (p, s, _), result in zip(keys, run_tasks(tasks, jobs)):
+    for (p, s, _), result in zip(keys, run_tasks(tasks, jobs, _run_task)):
         out[p][s].append(result)
     return out
 

@@ -50,3 +50,13 @@ def test_the_reason_is_in_the_json_and_the_table(tmp_path):
     assert any(s["kind"] == "transition" and s["reason"] == "model-mismatch" for s in segments)
     table = CliRunner().invoke(app, ["analyze", str(path), "--registry", str(tmp_path / "r2.sqlite")])
     assert "no fit for over 10 windows" in table.output
+
+
+def test_unexcited_pieces_of_a_long_zone_carry_no_reason():
+    from fdi_audit.stage1.stretches import Stretch
+    from fdi_audit.stage1.unexcited import mark_unexcited
+
+    zone = Stretch("transition", 0, 6000, reason="model-mismatch")
+    marked = mark_unexcited([zone], [(1000, 1500)], 300)
+    assert [(s.kind, s.reason) for s in marked] == [
+        ("transition", "model-mismatch"), ("unexcited", None), ("transition", "model-mismatch")]

@@ -35,7 +35,8 @@ def pieces(stretch, spans: list[tuple[int, int]]) -> list:
         if lo >= hi:
             continue
         out.append(part(stretch, at, lo, first=not out))
-        out.append(replace(stretch, kind=UNEXCITED, start=lo, end=hi, detected_at=None, test=None, patterns=[]))
+        out.append(replace(stretch, kind=UNEXCITED, start=lo, end=hi, detected_at=None, test=None, patterns=[],
+                           reason=None))
         at = hi
     out.append(part(stretch, at, stretch.end, first=not out))
     return [p for p in out if p.end > p.start]
