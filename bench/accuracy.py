@@ -103,7 +103,7 @@ class RunOutcome:
     def passed(self) -> bool:
         d = self.score.delays
         return (not self.isolation_error and self.score.false_transitions == 0
-                and all(np.isfinite(d)) and max(d) <= 5.0)
+                and all(np.isfinite(d)) and max(d, default=0.0) <= 5.0)  # no change counted: none late
 
 
 def one_run(seed: int, snr: float, base: Config | None = None, estimator: str | None = None,
