@@ -355,14 +355,14 @@ INLINE int ensure_fit(int level, Fit *f) {
 /* The spread of the window estimates (``[detection] spread = "tiles"``). Every N samples while
    the window is full (whatever the zones), the fit theta_w (d,), cov (d, d) against the one N
    samples before (disjoint windows of one regression; the tracker forgets it when it clears
-   the windows): q = diff' inv(cov + cov_prev) diff / d, about 1 on average
-   when the formula's covariances are honest, and far from it when the residuals are coloured or
-   the model does not fit (the formula assumes white residuals around an exact ARX model).
-   kappa = the median of the last QCAP q (an upper confidence bound of it) over the median of
-   chi2(d) / d, once there are QMIN: a median, so the few q that straddle a change do not move
-   it; never below 1: a window is not trusted beyond its formula (from a few spreads kappa fell
-   to 0.2 and the test fired on noise). The start-up zone waits for it. The parameter test's thresholds are scaled by kappa (the
-   tiles keep the formula's covariance: stage 2 learns each cluster's spread itself). */
+   the windows): q = diff' inv(cov + cov_prev) diff / d, about 1 on average when the formula's
+   covariances are honest, and far from it when the residuals are coloured or the model does
+   not fit (the formula assumes white residuals around an exact ARX model). kappa = an upper
+   confidence bound of the median of the last QCAP q over the median of chi2(d) / d, once there
+   are QMIN: a median, so the few q that straddle a change do not move it; never below 1, a
+   window is not trusted beyond its formula (from a few spreads kappa fell to 0.2 and the test
+   fired on noise). The start-up zone waits for it. The parameter test's thresholds are scaled
+   by kappa; the tiles keep the formula's covariance (stage 2 learns each cluster's spread). */
 INLINE void spread_update(i64 *istate, double *fstate, double qmed, const double *theta_w,
                           const double *cov, i64 k, i64 n_win, int d) {
     double *prev_theta = fstate + FS_PREV, *prev_cov = prev_theta + d, *ring = prev_cov + d * d;
@@ -647,7 +647,7 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                         i64 nt = istate[NTILES];
                         tile_end[nt] = k + 1;
                         memcpy(tile_theta + nt * d, fit_theta, d * sizeof(double));
-                        for (int i = 0; i < d * d; i++) tile_cov[nt * d * d + i] = fit_cov[i];
+                        memcpy(tile_cov + nt * d * d, fit_cov, d * d * sizeof(double));
                         istate[NTILES] = nt + 1;
                         if (nt + 1 >= cap) code = TILES_FULL;
                     }
