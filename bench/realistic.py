@@ -181,15 +181,15 @@ def analyse_as_logged(r, cfg: Config) -> tuple[list, np.ndarray]:
 def one_run(seed: int, snr: float, plant: str, setting: Setting, base: Config | None,
             zone_bound: float, without=()) -> RealOutcome:
     r = simulate_run(seed, snr, plant, setting, without)
-    segments, condition = analyse_as_logged(r, config_for(base, None))
+    cfg = config_for(base, None)
+    segments, condition = analyse_as_logged(r, cfg)
     ts = REAL_PLANTS[plant].sample_time
     at = np.flatnonzero(np.diff(condition)) + 1
     changes = [(r.names[condition[c - 1]], r.names[condition[c]]) for c in at]
     outcome = RunOutcome(score(segments, condition, r.names, ts), changes,
                          confusion(segments, condition, r.names, ROLES),
                          within_log_recurrence(segments, condition), r.t[-1] / 3600)
-    window = config_for(base, None).detection.window
-    zones = long_zones(segments, condition, int(round(zone_bound * window)))
+    zones = long_zones(segments, condition, int(round(zone_bound * cfg.detection.window)))
     unexcited = sum(s.end - s.start for s in segments if s.kind == "unexcited") / len(condition)
     return RealOutcome(outcome, setting, zones, failure_kinds(outcome, zones), unexcited)
 

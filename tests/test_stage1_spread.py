@@ -10,6 +10,7 @@ from fdi_audit.sim import parse_schedule, simulate
 from fdi_audit.sim.realistic import random_setup, simulate_realistic
 import fdi_audit.stage1._stage1 as K
 from fdi_audit.stage1 import ZoneTracker
+from test_zone_reason import drifting_plant
 
 
 def tracker_after(u, y, cfg):
@@ -57,11 +58,7 @@ def test_patterns_carry_the_formula_covariance():
     against 89 % on the msd)."""
     from fdi_audit.stage1.regressor import regressor_matrix
 
-    rng = np.random.default_rng(0)  # an ARX(2, 2) plant whose a1 wanders a little: kappa >> 1
-    u, y = np.sign(rng.standard_normal(6000)), np.zeros(6000)
-    for k in range(2, 6000):
-        a1 = 1.2 + 0.02 * np.sin(2 * np.pi * k / 450)
-        y[k] = a1 * y[k - 1] - 0.5 * y[k - 2] + 0.1 * u[k - 1] + 0.05 * u[k - 2] + 0.01 * rng.standard_normal()
+    u, y = drifting_plant(0.02)  # a1 wanders a little: kappa >> 1
     tracker = tracker_after(u, y, load_config().with_overrides("estimator", name="rls"))
     patterns = [p for s in tracker.finish() for p in s.patterns]
     assert len(patterns) > 5 and tracker.kappa > 2

@@ -14,13 +14,14 @@ from fdi_audit.stage1 import ZoneTracker
 from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS
 
 
-def drifting_plant(n=6000, seed=0):
-    """u, y of an ARX(2, 2) plant whose a1 drifts with a 9 s period (0.02 s samples)."""
+def drifting_plant(amplitude=0.5, n=6000, seed=0):
+    """u, y of an ARX(2, 2) plant whose a1 drifts by +-``amplitude`` with a 9 s period (0.02 s
+    samples)."""
     rng = np.random.default_rng(seed)
     u = np.sign(rng.standard_normal(n))
     y = np.zeros(n)
     for k in range(2, n):
-        a1 = 1.2 + 0.5 * np.sin(2 * np.pi * k / 450)
+        a1 = 1.2 + amplitude * np.sin(2 * np.pi * k / 450)
         y[k] = a1 * y[k - 1] - 0.5 * y[k - 2] + 0.1 * u[k - 1] + 0.05 * u[k - 2] + 0.01 * rng.standard_normal()
     return u, y
 

@@ -141,6 +141,12 @@ class ZoneTracker:
         parameter test's thresholds are scaled by it."""
         return float(self.fstate[K.FS_KAPPA])
 
+    def agreement_threshold(self) -> float:
+        """The squared Mahalanobis distance within which two estimates agree: the parameter
+        test's N-window F threshold times d, times kappa (the tiles' commit, the auxiliary
+        model's refresh)."""
+        return self.f_thresholds[0] * self.config.model.dim * self.kappa
+
     def feed(self, u: np.ndarray, y: np.ndarray) -> "ZoneTracker":
         u = np.ascontiguousarray(u, dtype=float)
         y = np.ascontiguousarray(y, dtype=float)
@@ -203,7 +209,7 @@ class ZoneTracker:
         until the windows hold a full N samples of it; least squares never changes."""
         if self.model is None:
             return "same"
-        threshold = self.f_thresholds[0] * self.config.model.dim * self.kappa
+        threshold = self.agreement_threshold()
         raw = self.raw_record()[-(k + 1 - int(self.istate[K.RESET_AT])):]
         change, histories = self.model.refresh(self.theta, self.fit_cov if fit_ok else None, threshold,
                                                raw[:, 1], raw[:, 0], stuck)
@@ -248,7 +254,7 @@ class ZoneTracker:
         change point (and a window before the detection) and still agree with the stretch's
         committed patterns (F test at the parameter test's level); drop the rest, they may
         straddle the change."""
-        threshold = self.f_thresholds[0] * self.config.model.dim * self.kappa
+        threshold = self.agreement_threshold()
         if stretch.patterns and fit_ok:
             reference = self.theta_sum / self.committed
             # the window that fired may straddle the change, which biases the estimate late
