@@ -19,7 +19,7 @@ _API = {"analyze": "fdi_audit.api", "Config": "fdi_audit.config", "load_config":
         "AnalysisResult": "fdi_audit.analysis", "LogResult": "fdi_audit.analysis",
         "Segment": "fdi_audit.stage2", "ClusterState": "fdi_audit.stage2",
         "Registry": "fdi_audit.registry", "simulate": "fdi_audit.sim", "parse_schedule": "fdi_audit.sim",
-        "FdiAuditError": "fdi_audit.errors"}
+        "FdiAuditError": "fdi_audit.errors", "audit": "fdi_audit.fleet", "AuditResult": "fdi_audit.fleet"}
 
 __all__ = sorted(_API)
 

@@ -343,6 +343,58 @@ def analyze(
         raise typer.Exit(3)
 
 
+@app.command()
+@guarded
+def audit(
+    paths: Annotated[list[Path], typer.Argument(help="Log files, folders (searched for .csv, .tsv and .mcap at any depth) or glob patterns.")],
+    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://host:8786, or local to start a LocalCluster (needs the fleet extra). Default: every log in this process.")] = None,
+    workers: Annotated[Optional[int], typer.Option(min=1, help="Worker processes of --scheduler local (default: one a core).")] = None,
+    time: TimeOption = "t",
+    time_unit: TimeUnitOption = "s",
+    input_: InputOption = "u",
+    output_: OutputOption = "y",
+    sample_time: SampleTimeOption = None,
+    config: ConfigOption = None,
+    preset: StartPresetOption = "default",
+    registry: RegistryOption = None,
+    system: Annotated[str, typer.Option(help="System the logs belong to.")] = "default",
+    force: Annotated[bool, typer.Option("--force", help="Re-analyse logs already in the registry (their runs are replaced).")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print progress and the summary as JSON lines.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors (and --json).")] = False,
+):
+    """Audit a fleet's logs: stage 1 of each log as a task (on a Dask cluster with
+    --scheduler), clustering into the registry in the order of the logs' start times, then
+    paths, so the registry ends as a sequential analyze of them in that order leaves it.
+
+    Logs already stored (same sha256) are skipped, so an interrupted audit run again
+    resumes. A log that fails is reported with its reason and the rest goes on; the exit
+    code is then 1.
+
+    Example: fdi-audit audit recordings/ --scheduler local --registry fleet.sqlite
+
+    Example: fdi-audit audit 'robots/**/*.mcap' --scheduler tcp://dask:8786 --registry postgresql+psycopg://fdi@db/fdi --json
+    """
+    from fdi_audit.config import load_config
+    from fdi_audit.fleet import audit as audit_logs
+    from fdi_audit.report.audit_view import AuditBar, print_audit_summary, progress_json, summary_json
+    from fdi_audit.report.tables import console
+
+    cfg = load_config(config, preset)
+    selectors = selectors_of(time, input_, output_, time_unit, sample_time)
+    emit = (lambda p: typer.echo(json.dumps(progress_json(p)))) if as_json else None
+    with AuditBar(quiet or as_json) as bar:
+        result = audit_logs(paths, cfg, registry=registry, system=system, scheduler=scheduler, workers=workers,
+                            force=force, progress=emit or bar, **asdict(selectors))
+    if as_json:
+        typer.echo(json.dumps(summary_json(result)))
+    elif not quiet:
+        print_audit_summary(result, console())
+    for o in result.failed:
+        typer.echo(f"fdi-audit: failed: {o.path}: {o.reason}", err=True)
+    if result.failed:
+        raise typer.Exit(1)
+
+
 @app.command("inspect")
 @guarded
 def inspect_(

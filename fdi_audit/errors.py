@@ -35,6 +35,10 @@ class RegistryError(FdiAuditError):
     """The cluster registry cannot be opened, migrated or written."""
 
 
+class SchedulerError(FdiAuditError):
+    """The Dask scheduler of an audit cannot be reached or started."""
+
+
 class LogWriteError(FdiAuditError):
     """A log or its ground truth cannot be written (missing directory, permissions)."""
 

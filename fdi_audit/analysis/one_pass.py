@@ -42,6 +42,14 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
     return AnalysisResult(results, classifier.clusterer.clusters, classifier.clusterer.founded, config, model=model)
 
 
+def stage1_log(path: str, selectors: Selectors, config: Config) -> tuple[LogData, list[Stretch]]:
+    """Stage 1 alone over the log at ``path``, streamed as ``analyse_log`` streams it: (its
+    LogData, without samples; its stretches with their patterns). What a fleet worker runs:
+    stage 2 then runs where the registry is (``registry.persist.store``)."""
+    log, sink = stream_log(path, lambda: PieceStage1(config, str(path)), **read_args(selectors))
+    return log, sink.finish().stretches
+
+
 def analyse_log(path: str, selectors: Selectors, config: Config, before: Classifier, arrays: bool = False,
                 trace_every: int | None = 0) -> tuple[LogData, list[Stretch], Classifier, Trace | None]:
     """One log in one pass: (its LogData, its stretches with their patterns, the Classifier

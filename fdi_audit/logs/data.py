@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
-import numpy as np
-
+import hashlib
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
+
+import numpy as np
 
 from fdi_audit.errors import LogReadError
 from fdi_audit.logs.regular_file import NotRegularFile, open_regular
@@ -112,3 +112,13 @@ def open_log_file(path: str | Path, fix: str) -> IO[bytes]:
     except OSError as e:
         raise LogReadError(f"cannot read {p}: {e.strerror or e}; check that the file is "
                            f"readable") from None
+
+
+def file_sha256(path: str | Path) -> str:
+    """The hex sha256 of the bytes of the log file at ``path`` (as ``LogData.sha256``), the
+    file opened as ``open_log_file`` opens it (never a FIFO or a device)."""
+    with open_log_file(path, "pass a log file") as f:
+        try:
+            return hashlib.file_digest(f, "sha256").hexdigest()
+        except OSError as e:
+            raise LogReadError(f"cannot read {path}: {e.strerror or e}; check that the file is readable") from None

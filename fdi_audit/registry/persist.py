@@ -55,13 +55,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     keeps its structure; a new one gets the structure chosen from the head of the first
     log (``analysis.structure.resolve_model``), stored with it for later runs."""
     check_names(paths, system)
-    known = None  # with [model] auto the system's structure wins; else the first log's head chooses
-    if config.model.auto:
-        with registry.session() as session:
-            row = repo.get_system(session, system)
-            known = None if row is None else (row.name, row.na, row.nb, row.nk)
-    config, model = resolve_model(paths, config, selectors, known)
-    how = asdict(selectors), config.as_dict()  # stored with each run; a stored run must match them
+    config, model = settled_model(paths, config, registry, system, selectors)
     with registry.session() as session:
         stored_system = repo.get_system(session, system)
         if stored_system is not None and paths:  # the model now; sample times once read
@@ -74,14 +68,33 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
             progress(path)
         log, stretches, classifier, trace = analyse_log(path, selectors, config, classifier, arrays, trace_every)
         analysed.append(LogResult(log, stretches, trace=trace))
-    ref_ts = stored_system.sample_time if stored_system else (analysed[0].log.sample_time if analysed else None)
+    return store(registry, system, config, selectors, analysed, model, force, (classifier, start_state))
+
+
+def settled_model(paths: list[str], config: Config, registry, system: str, selectors: Selectors):
+    """(config, ModelChoice): with ``[model] auto`` a system that exists keeps its
+    structure; a new one gets the one chosen from the head of the first log."""
+    known = None
+    if config.model.auto:
+        with registry.session() as session:
+            row = repo.get_system(session, system)
+            known = None if row is None else (row.name, row.na, row.nb, row.nk)
+    return resolve_model(paths, config, selectors, known)
+
+
+def store(registry, system: str, config: Config, selectors: Selectors, analysed: list[LogResult],
+          model=None, force: bool = False, beside: tuple | None = None) -> AnalysisResult:
+    """Write the logs ``analysed`` (stage 1 done: their stretches) into ``registry`` in ONE
+    write transaction, clustering them there in order from the clusters it holds then.
+    ``beside``: (Classifier, state) of a stage 2 already run beside stage 1 from the
+    registry ``state``; it is kept if the registry still holds that state, else (or when
+    None) stage 2 runs over the stretches (``stage2.feed_stage2``), with the same result."""
+    how = asdict(selectors), config.as_dict()  # stored with each run; a stored run must match them
+    with registry.session() as session:
+        stored_system = repo.get_system(session, system)
     for result in analysed:
-        log = result.log
-        if stored_system is None and abs(log.sample_time - ref_ts) > repo.SAMPLE_TIME_RTOL * ref_ts:
-            raise RegistryError(f"{log.path}: sample time {log.sample_time:g} s differs from "
-                                f"{analysed[0].log.path} ({ref_ts:g} s); analyse logs of different rates "
-                                f"under different --system NAMEs")
-        repo.check_system(stored_system, config.model, log.sample_time, log.path)
+        admit(result.log, stored_system, config, analysed[0].log)
+    ref_ts = stored_system.sample_time if stored_system else (analysed[0].log.sample_time if analysed else None)
 
     with registry.write() as session:
         sysrow = repo.get_system(session, system)
@@ -104,7 +117,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
             fresh[sha] = result
         clusterer, rows, pending_rows, now_state = registry_clusterer(session, sysrow, config)
         order = list(fresh.values())
-        if now_state != start_state or len(order) != len(analysed):
+        classifier, start_state = beside or (None, None)
+        if classifier is None or now_state != start_state or len(order) != len(analysed):
             classifier = feed_stage2([r.stretches for r in order], Classifier(clusterer, keep_thetas=True))
         clusterer = classifier.clusterer
         for result, segments in zip(order, classifier.finish()):
@@ -163,6 +177,17 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     results = [fresh.get(r.log.sha256, r) for r in analysed]
     return AnalysisResult(results, final, set(clusterer.founded) & {c.id for c in final}, config,
                           registry=registry.display, system=system, model=model)
+
+
+def admit(log, stored_system, config: Config, first) -> None:
+    """Refuse the log ``log`` (a LogData) if its model or sample time differs from its
+    system's or, for a system not created yet (``stored_system`` None), if its sample time
+    differs from that of ``first``, the first log stored with it."""
+    if stored_system is None and abs(log.sample_time - first.sample_time) > repo.SAMPLE_TIME_RTOL * first.sample_time:
+        raise RegistryError(f"{log.path}: sample time {log.sample_time:g} s differs from {first.path} "
+                            f"({first.sample_time:g} s); analyse logs of different rates under different "
+                            f"--system NAMEs")
+    repo.check_system(stored_system, config.model, log.sample_time, log.path)
 
 
 def registry_clusterer(session, sysrow, config: Config):

@@ -1,0 +1,97 @@
+"""Where an audit's tasks run: in this process, one after another (no scheduler), or on a
+Dask cluster (``--scheduler ADDRESS``; ``local`` starts a ``distributed.LocalCluster``).
+Both give ``submit(fn, *args)`` and ``as_completed(futures)`` over futures with
+``result()``."""
+
+from __future__ import annotations
+
+import logging
+import os
+from contextlib import contextmanager
+from typing import Iterator
+
+from fdi_audit.errors import SchedulerError
+
+#: times Dask runs a task again after it raised (a worker fault, not a bad log)
+RETRIES = 2
+#: seconds to wait for a remote scheduler
+CONNECT_TIMEOUT = 10
+
+
+class Deferred:
+    """A task of ``InProcess``: run when its result is first asked for."""
+
+    def __init__(self, fn, args):
+        self.fn, self.args, self.done = fn, args, False
+
+    def result(self):
+        if not self.done:
+            self.value, self.done = self.fn(*self.args), True
+        return self.value
+
+
+class InProcess:
+    """No scheduler: each task runs in this process when its result is asked for, in order."""
+
+    workers = 1
+
+    def submit(self, fn, *args) -> Deferred:
+        return Deferred(fn, args)
+
+    def as_completed(self, futures) -> Iterator[Deferred]:
+        return iter(list(futures))
+
+
+class OnDask:
+    """A Dask ``distributed.Client`` on the scheduler at ``address``, or on a new
+    LocalCluster of ``workers`` single-threaded worker processes (default: one a core)."""
+
+    def __init__(self, address: str, workers: int | None = None):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise SchedulerError("--scheduler needs Dask distributed; install it with "
+                                 "pip install 'fdi-audit[fleet]'") from None
+        self.cluster = None
+        try:
+            if address == "local":
+                self.cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                            processes=True, dashboard_address=None, silence_logs=logging.ERROR)
+                self.client = Client(self.cluster)
+            else:
+                self.client = Client(address, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as e:
+            self.close()
+            raise SchedulerError(f"cannot reach the Dask scheduler at {address} ({e}); start one "
+                                 f"(dask scheduler) and pass its address, e.g. --scheduler "
+                                 f"tcp://host:8786, or pass --scheduler local") from None
+        self.workers = len(self.client.scheduler_info().get("workers", {})) or workers or 1
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, pure=False, retries=RETRIES)
+
+    def as_completed(self, futures):
+        from distributed import as_completed
+
+        return as_completed(futures)
+
+    def close(self) -> None:
+        for part in (getattr(self, "client", None), self.cluster):
+            if part is not None:
+                part.close()
+
+
+@contextmanager
+def executor(scheduler: str | None = None, workers: int | None = None):
+    """``InProcess`` without ``scheduler``, else ``OnDask``; closed on leaving."""
+    if scheduler is None:
+        if workers not in (None, 1):
+            raise SchedulerError(f"--workers {workers} needs a cluster; add --scheduler local "
+                                 f"(or the address of yours)")
+        yield InProcess()
+        return
+    ex = OnDask(scheduler, workers)
+    try:
+        yield ex
+    finally:
+        ex.close()

@@ -1,0 +1,49 @@
+"""What a fleet worker runs, one log per task: its ``Probe`` (sha256 and start time), or its
+stage 1. A
+log that cannot be analysed comes back as ``Failed`` with its one-line reason, so it is not
+retried; anything else raised is a fault of the worker, which Dask retries."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from fdi_audit.analysis import LogResult, Selectors, stage1_log
+from fdi_audit.analysis.selectors import read_args
+from fdi_audit.config import Config
+from fdi_audit.errors import FdiAuditError
+from fdi_audit.logs.data import file_sha256
+from fdi_audit.logs.start import start_time
+
+
+@dataclass(frozen=True)
+class Failed:
+    """A log that failed: its path and the one line that says why and how to fix it."""
+
+    path: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class Probe:
+    """What is known of a log before it is read whole: the hex sha256 of its bytes and its
+    start time [s] (``logs.start.start_time``)."""
+
+    sha256: str
+    start: float
+
+
+def probe(path: str, selectors: Selectors) -> Probe | Failed:
+    """The Probe of the log at ``path``."""
+    try:
+        return Probe(file_sha256(path), start_time(path, **read_args(selectors)))
+    except FdiAuditError as e:
+        return Failed(path, str(e))
+
+
+def stage1_task(path: str, selectors: Selectors, config: Config) -> LogResult | Failed:
+    """Stage 1 of the log at ``path``: a LogResult with its LogData (no samples) and
+    stretches, no segments yet."""
+    try:
+        return LogResult(*stage1_log(path, selectors, config))
+    except FdiAuditError as e:
+        return Failed(path, str(e))
