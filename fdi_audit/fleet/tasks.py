@@ -41,9 +41,10 @@ def probe(path: str, selectors: Selectors) -> Probe | Failed:
 
 
 def stage1_task(path: str, selectors: Selectors, config: Config) -> LogResult | Failed:
-    """Stage 1 of the log at ``path``: a LogResult with its LogData (no samples) and
-    stretches, no segments yet."""
+    """Stage 1 of the log at ``path``: a LogResult with its LogData (``compact``: no
+    samples, no times) and stretches, no segments yet."""
     try:
-        return LogResult(*stage1_log(path, selectors, config))
+        log, stretches = stage1_log(path, selectors, config)
+        return LogResult(log.compact(), stretches)
     except FdiAuditError as e:
         return Failed(path, str(e))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO
 
@@ -28,7 +28,8 @@ class LogData:
     ``jitter``: {"input"|"output": {"median_step", "std", "max_dev"} [s]}, empty if unknown.
     ``warnings``: lines for the user (salvaged damage, gaps, jitter).
     A streamed log (``timeline`` set) keeps no per-sample arrays: ``t``, ``u``, ``y`` are
-    None and ``timeline`` maps sample indices to the same seconds."""
+    None and ``timeline`` maps sample indices to the same seconds. A ``compact`` log keeps
+    neither, only its number of samples (``samples``)."""
 
     path: str
     t: np.ndarray | None
@@ -41,13 +42,21 @@ class LogData:
     jitter: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     timeline: Timeline | None = None
+    samples: int | None = None
 
     def __post_init__(self):
         if not self.pieces:
             self.pieces = [(0, len(self))]
 
     def __len__(self) -> int:
-        return self.timeline.samples if self.t is None else len(self.t)
+        if self.t is not None:
+            return len(self.t)
+        return self.timeline.samples if self.timeline is not None else self.samples
+
+    def compact(self) -> "LogData":
+        """This log without its samples and their times (what a fleet worker sends back):
+        ``seconds`` is then unknown, the rest is kept."""
+        return replace(self, t=None, u=None, y=None, timeline=None, samples=len(self))
 
     def seconds(self, k):
         """Seconds since the first sample of sample index ``k`` (int or int array); gaps in

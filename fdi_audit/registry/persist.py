@@ -6,7 +6,7 @@ from dataclasses import asdict
 from typing import Callable
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import insert, select
 
 from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log
 from fdi_audit.analysis.structure import resolve_model
@@ -151,13 +151,14 @@ def store(registry, system: str, config: Config, selectors: Selectors, analysed:
                 row.last_run_id = seen[-1]
         repo.advance_cluster_counter(session, clusterer.next_id)  # ids given are never given again
         session.flush()
-        for result, run in zip(order, runs):  # after the clusters: segments reference them
-            for i, s in enumerate(result.segments):
-                session.add(SegmentRow(run_id=run.id, position=i, kind=s.kind, start=s.start, end=s.end,
-                                       cluster_id=s.cluster, new_cluster=s.new_cluster,
-                                       distance=finite(s.distance), detected_at=s.detected_at,
-                                       test=s.test, patterns=s.patterns))
-        session.flush()
+        # after the clusters (segments reference them); rows, not objects: a one-hour log has
+        # hundreds of segments, and the ORM's per-object work was most of a write
+        segments = [dict(run_id=run.id, position=i, kind=s.kind, start=s.start, end=s.end, cluster_id=s.cluster,
+                         new_cluster=s.new_cluster, distance=finite(s.distance), detected_at=s.detected_at,
+                         test=s.test, patterns=s.patterns)
+                    for result, run in zip(order, runs) for i, s in enumerate(result.segments)]
+        if segments:  # Core's executemany: the ORM's bulk insert splits the rows where a None moves
+            session.connection().execute(insert(SegmentRow.__table__), segments)
         run_of = {i: run.id for i, run in enumerate(runs)}
         keep = {p.key[1] for p in clusterer.pending if p.key[0] == -1}
         for p in pending_rows:
