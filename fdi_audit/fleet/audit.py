@@ -14,7 +14,7 @@ registry."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from time import perf_counter
 from typing import Callable, Iterable
 
@@ -37,14 +37,22 @@ BATCH = 64
 class LogOutcome:
     """How one log of an audit ended. ``status``: "analysed" (stored now as run
     ``run_id``), "stored" (its content was in the registry already: run ``run_id``, not
-    analysed again), "failed" (``reason``: the one line that says why)."""
+    analysed again), "failed" (``reason``: the one line that says why). ``segments``: how
+    many its run has; ``clusters``: the ids of its converged segments (the segments
+    themselves are in the registry: a fleet's would not fit in the client's memory)."""
 
     path: str
     status: str
     reason: str | None = None
     run_id: int | None = None
     samples: int = 0
-    segments: list[Segment] = field(default_factory=list)
+    segments: int = 0
+    clusters: tuple[int, ...] = ()
+
+    @classmethod
+    def of_run(cls, path: str, status: str, run_id: int, samples: int, segments: list[Segment]) -> "LogOutcome":
+        seen = sorted({s.cluster for s in segments if s.kind == "converged" and s.cluster is not None})
+        return cls(path, status, None, run_id, samples, len(segments), tuple(seen))
 
 
 @dataclass
@@ -239,7 +247,7 @@ class Writer:
                     continue
                 try:
                     repo.refuse_other_analysis(run, path, *how)
-                    out.append(LogOutcome(path, "stored", None, run.id, run.samples, repo.segments_of_run(run)))
+                    out.append(LogOutcome.of_run(path, "stored", run.id, run.samples, repo.segments_of_run(run)))
                 except FdiAuditError as e:
                     out.append(LogOutcome(path, "failed", str(e)))
         return out
@@ -265,8 +273,8 @@ class Writer:
             return 0
         result = store(self.reg, self.system, self.config, self.selectors, admitted, self.model, self.force)
         for r in result.logs:
-            self.outcomes.append(LogOutcome(r.log.path, "stored" if r.stored else "analysed", None, r.run_id,
-                                            len(r.log), r.segments))
+            self.outcomes.append(LogOutcome.of_run(r.log.path, "stored" if r.stored else "analysed", r.run_id,
+                                                   len(r.log), r.segments))
         self.clusters, self.founded = result.clusters, self.founded | result.new_clusters
         return len(admitted)
 

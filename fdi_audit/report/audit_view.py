@@ -22,9 +22,8 @@ def progress_json(p: Progress) -> dict:
 
 
 def outcome_json(o: LogOutcome) -> dict:
-    clusters = sorted({s.cluster for s in o.segments if s.kind == "converged" and s.cluster is not None})
     return {"path": o.path, "status": o.status, "reason": o.reason, "run_id": o.run_id, "samples": o.samples,
-            "segments": len(o.segments), "clusters": clusters}
+            "segments": o.segments, "clusters": list(o.clusters)}
 
 
 def summary_json(result: AuditResult) -> dict:
