@@ -4,6 +4,7 @@
     python bench/fleet.py --logs 10000             # the large fleet
     python bench/fleet.py --registry postgresql+psycopg://fdi@127.0.0.1:5432/{name}
     python bench/fleet.py --kill-worker 20         # SIGKILL one worker 20 s into the 2-worker audit
+    python bench/fleet.py --logs 4 --robots 4 --seconds 3600 --costs   # per-log costs of one-hour logs
 
 The fleet: ``--robots`` servos drawn at random (``sim.random_plants``), each with two faults
 drawn as a change of a random physical parameter; each log is one robot's recording of
@@ -22,7 +23,13 @@ runs and segments exactly). Reported: logs/s of each audit overall (wall time of
 the cluster's start and the probes included) and from its first log analysed to its last
 (the rate a long audit runs at: the speed-up of 2 workers over 1 is of this rate),
 samples/s, and the peak RSS of the client and of the largest worker (psutil, sampled every
-0.1 s)."""
+0.1 s).
+
+``--costs`` measures instead, in this process, the CPU time of each part of a log's audit
+(min of 3): its probe and its stage 1 (on a worker), its write (on the client, in one
+transaction with the others), and estimates from them the hours an audit of 10 000 such
+logs takes on N workers: the workers' share divided by N, or the client's part, which
+does not divide, whichever is longer."""
 
 from __future__ import annotations
 
@@ -194,6 +201,7 @@ def main(argv: list[str] | None = None) -> None:
                          "(PostgreSQL: the database is created); default: SQLite files in --dir")
     ap.add_argument("--kill-worker", type=float, default=None, metavar="SECONDS",
                     help="SIGKILL one worker this long into the audit with the most workers")
+    ap.add_argument("--costs", action="store_true", help="measure the per-log costs instead (see above)")
     args = ap.parse_args(argv)
 
     t = time.perf_counter()
@@ -204,6 +212,9 @@ def main(argv: list[str] | None = None) -> None:
     from fdi_audit import analyze
     from fdi_audit.analysis import Selectors
     from fdi_audit.fleet.tasks import probe  # the start times, as the audit orders by them
+
+    if args.costs:
+        return print_costs([str(p) for p in paths])
 
     reference = args.dir / f"reference-{args.logs}.sqlite"
     if not reference.exists():
@@ -241,6 +252,43 @@ def main(argv: list[str] | None = None) -> None:
         most = max(rates)
         print(f"speed-up of {most} workers over 1 (logs/s from the first log analysed to the last): "
               f"{rates[most] / rates[1]:.2f}x")
+
+
+def cpu(fn, repeat: int = 3) -> tuple[float, object]:
+    """(least CPU seconds of ``repeat`` calls of ``fn``, its result)."""
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.process_time()
+        out = fn()
+        best = min(best, time.process_time() - t)
+    return best, out
+
+
+def print_costs(paths: list[str]) -> None:
+    from fdi_audit import Config
+    from fdi_audit.analysis import Selectors
+    from fdi_audit.fleet.tasks import probe, stage1_task
+    from fdi_audit.registry.persist import store
+
+    cfg, sel = Config(), Selectors()
+    probes, stage1s, results = [], [], []
+    for p in paths:
+        probes.append(cpu(lambda: probe(p, sel))[0])
+        t, r = cpu(lambda: stage1_task(p, sel, cfg))
+        stage1s.append(t)
+        results.append(r)
+        print(f"{Path(p).name}: {len(r.log)} samples, probe {probes[-1] * 1e3:.0f} ms, stage 1 {t:.3f} s "
+              f"({len(r.log) / t / 1e6:.2f} M samples/s)")
+    with tempfile.TemporaryDirectory() as d:
+        fresh = [Registry(str(Path(d) / f"costs{i}.sqlite")) for i in range(3)]  # created before the clock
+        writes = cpu(lambda: store(fresh.pop(), "default", cfg, sel, results))[0] / len(results)
+    worker, client = float(np.mean(probes) + np.mean(stage1s)), writes
+    print(f"per log: {worker:.3f} s on a worker, {client:.3f} s on the client (SQLite, {len(results)} logs a "
+          f"transaction)")
+    for n in (1, 2, 8, 32):
+        hours = max(10_000 * worker / n, 10_000 * client) / 3600
+        print(f"10 000 such logs on {n:2d} workers: {hours:.2f} h "
+              f"({'the client' if 10_000 * client > 10_000 * worker / n else 'the workers'} bound)")
 
 
 def create_database(url: str) -> None:

@@ -5,7 +5,6 @@ the numeric work is in ``stage1`` and ``stage2``."""
 
 from __future__ import annotations
 
-import copy
 from typing import Callable
 
 from fdi_audit.analysis.beside import Stage2Thread, quick_handover
@@ -64,7 +63,7 @@ def analyse_log(path: str, selectors: Selectors, config: Config, before: Classif
     stage1s: list[PieceStage1] = []
 
     def begun() -> Classifier:
-        classifier = copy.deepcopy(before)
+        classifier = before.fork()
         classifier.begin_log()
         return classifier
 

@@ -12,6 +12,7 @@ logs. So stage 2 can run beside stage 1 (``settling``), holding only the open st
 
 from __future__ import annotations
 
+import copy
 from collections import defaultdict
 from dataclasses import dataclass, field
 
@@ -90,6 +91,18 @@ class Classifier:
         self.founded_at: dict[int, tuple[int, int, int]] = {}  # cluster id -> its founding key
         self.logs: list[LogOutput] = []
         self.open: OpenStretch | None = None
+
+    def fork(self) -> "Classifier":
+        """A copy to feed the next log to, leaving this one as it is (a stream pass that
+        does not hold starts again from it): the clusterer copied deeply, the earlier logs'
+        outputs shared, as feeding a log only changes that log's output until ``finish``.
+        (A deep copy of everything grew with every log analysed before: quadratic in a
+        call of thousands of logs.)"""
+        twin = copy.copy(self)
+        twin.clusterer = copy.deepcopy(self.clusterer)
+        twin.decided = None if self.decided is None else dict(self.decided)
+        twin.founded_at, twin.logs = dict(self.founded_at), list(self.logs)
+        return twin
 
     def begin_log(self) -> None:
         self.logs.append(LogOutput())

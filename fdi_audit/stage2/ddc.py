@@ -78,7 +78,7 @@ class DecisionDirectedClusterer:
         self.pending_stack: tuple | None = None  # see ``stacked_pending``
 
     def __setstate__(self, state: dict) -> None:
-        """After copy.deepcopy (analysis.analyse_log copies the classifier) or unpickling: the
+        """After copy.deepcopy (``Classifier.fork`` copies the clusterer) or unpickling: the
         clusters' arrays came apart from the stack's rows (numpy copies each array on its
         own), so the stack is made again from them and they become its views again."""
         self.__dict__.update(state)
