@@ -1,5 +1,6 @@
 """The persistent registry: the new-user workflow, no double counting, --force, atomicity,
-concurrency, systems, commands. Real SQLite files in tmp_path."""
+concurrency, systems, commands. Real SQLite files in tmp_path; the tests taking
+``any_registry`` run on a PostgreSQL database too (conftest.py)."""
 
 import json
 import sqlite3
@@ -61,16 +62,16 @@ def reg(tmp_path):
     return tmp_path / "reg.sqlite"
 
 
-def test_new_user_workflow(logs, reg):
-    doc = analyze_json(logs / "first.csv", "--registry", reg)
+def test_new_user_workflow(logs, any_registry):
+    doc = analyze_json(logs / "first.csv", "--registry", any_registry)
     first = converged(doc)
     assert [s["new_cluster"] for s in first] == [True, True]
     nominal, friction = first[0]["cluster"], first[-1]["cluster"]
     assert nominal != friction
-    ok("label", friction, "high friction", "--registry", reg)
-    ok("label", nominal, "nominal", "--registry", reg)
+    ok("label", friction, "high friction", "--registry", any_registry)
+    ok("label", nominal, "nominal", "--registry", any_registry)
 
-    res = run("analyze", logs / "second.csv", "--registry", reg, "--json", "--fail-on-new")
+    res = run("analyze", logs / "second.csv", "--registry", any_registry, "--json", "--fail-on-new")
     assert res.exit_code == 3  # no-speed-feedback is new
     doc = json.loads(res.stdout)
     second = converged(doc)
@@ -82,15 +83,15 @@ def test_new_user_workflow(logs, reg):
     assert new == [second[2]["cluster"]]
 
     # once everything is labelled, --fail-on-new passes
-    ok("label", second[2]["cluster"], "no speed feedback", "--registry", reg)
-    assert run("analyze", logs / "second.csv", "--registry", reg, "--fail-on-new").exit_code == 0
+    ok("label", second[2]["cluster"], "no speed feedback", "--registry", any_registry)
+    assert run("analyze", logs / "second.csv", "--registry", any_registry, "--fail-on-new").exit_code == 0
 
-    listing = json.loads(ok("clusters", "--registry", reg, "--json").stdout)
+    listing = json.loads(ok("clusters", "--registry", any_registry, "--json").stdout)
     assert {c["label"] for c in listing["clusters"]} == {"nominal", "high friction", "no speed feedback"}
-    shown = json.loads(ok("show", friction, "--registry", reg, "--json").stdout)
+    shown = json.loads(ok("show", friction, "--registry", any_registry, "--json").stdout)
     assert {s["path"] for s in shown["segments"]} == {str(logs / "first.csv"), str(logs / "second.csv")}
     assert len(shown["covariance"]) == 4
-    assert str(reg) in ok("analyze", logs / "first.csv", "--registry", reg).stdout
+    assert str(any_registry) in ok("analyze", logs / "first.csv", "--registry", any_registry).stdout
 
 
 def counts(reg):
@@ -114,13 +115,13 @@ def test_same_log_twice_is_not_double_counted(logs, reg):
     assert len(runs(reg)) == 2
 
 
-def test_force_replaces_the_run(logs, reg):
-    ok("analyze", logs / "first.csv", "--registry", reg)
-    before, (run_before,) = counts(reg), runs(reg)
-    ok("analyze", logs / "first.csv", "--registry", reg, "--force")
-    (run_after,) = runs(reg)
+def test_force_replaces_the_run(logs, any_registry):
+    ok("analyze", logs / "first.csv", "--registry", any_registry)
+    before, (run_before,) = counts(any_registry), runs(any_registry)
+    ok("analyze", logs / "first.csv", "--registry", any_registry, "--force")
+    (run_after,) = runs(any_registry)
     # its clusters held only its patterns: emptied, deleted, founded again under new ids (never reused)
-    assert sorted(counts(reg).values()) == sorted(before.values())
+    assert sorted(counts(any_registry).values()) == sorted(before.values())
     assert run_after["analysed_at"] > run_before["analysed_at"] and run_after["sha256"] == run_before["sha256"]
 
 
@@ -241,20 +242,20 @@ def test_registry_location_env_and_default(logs, tmp_path, monkeypatch):
     assert f"revision {HEAD_REVISION}" in ok("db", "current", "--registry", url).stdout
 
 
-def test_label_clear_forget_merge(logs, reg):
+def test_label_clear_forget_merge(logs, any_registry):
     import numpy as np
 
-    ok("analyze", logs / "first.csv", logs / "second.csv", "--registry", reg)
-    rows = json.loads(ok("clusters", "--registry", reg, "--json").stdout)["clusters"]
+    ok("analyze", logs / "first.csv", logs / "second.csv", "--registry", any_registry)
+    rows = json.loads(ok("clusters", "--registry", any_registry, "--json").stdout)["clusters"]
     a, b = rows[0]["id"], rows[1]["id"]
-    ok("label", a, "nominal", "--registry", reg)
-    ok("label", a, "--clear", "--registry", reg)
-    assert json.loads(ok("show", a, "--registry", reg, "--json").stdout)["label"] is None
-    assert run("label", a, "--registry", reg).exit_code == 1
-    sa = json.loads(ok("show", a, "--registry", reg, "--json").stdout)
-    sb = json.loads(ok("show", b, "--registry", reg, "--json").stdout)
-    ok("merge", a, b, "--registry", reg)
-    merged = json.loads(ok("show", a, "--registry", reg, "--json").stdout)
+    ok("label", a, "nominal", "--registry", any_registry)
+    ok("label", a, "--clear", "--registry", any_registry)
+    assert json.loads(ok("show", a, "--registry", any_registry, "--json").stdout)["label"] is None
+    assert run("label", a, "--registry", any_registry).exit_code == 1
+    sa = json.loads(ok("show", a, "--registry", any_registry, "--json").stdout)
+    sb = json.loads(ok("show", b, "--registry", any_registry, "--json").stdout)
+    ok("merge", a, b, "--registry", any_registry)
+    merged = json.loads(ok("show", a, "--registry", any_registry, "--json").stdout)
     n1, n2 = sa["count"], sb["count"]
     m1, m2 = np.array(sa["mean"]), np.array(sb["mean"])
     m = (n1 * m1 + n2 * m2) / (n1 + n2)
@@ -264,12 +265,12 @@ def test_label_clear_forget_merge(logs, reg):
     np.testing.assert_allclose(merged["mean"], m)
     np.testing.assert_allclose(merged["covariance"], R, atol=1e-15)
     assert len(merged["segments"]) == len(sa["segments"]) + len(sb["segments"])
-    res = run("show", b, "--registry", reg)
+    res = run("show", b, "--registry", any_registry)
     assert res.exit_code == 1 and "no cluster" in res.stderr
-    ok("forget", a, "--registry", reg)
-    assert a not in counts(reg)
-    assert run("forget", a, "--registry", reg).exit_code == 1
-    assert run("merge", rows[2]["id"], rows[2]["id"], "--registry", reg).exit_code == 1
+    ok("forget", a, "--registry", any_registry)
+    assert a not in counts(any_registry)
+    assert run("forget", a, "--registry", any_registry).exit_code == 1
+    assert run("merge", rows[2]["id"], rows[2]["id"], "--registry", any_registry).exit_code == 1
 
 
 def test_merge_matches_pooling_the_patterns():
@@ -320,27 +321,27 @@ def test_bad_registry_location_is_one_line(tmp_path):
     assert res.exit_code == 1 and res.stderr.count("\n") == 1 and "directory" in res.stderr
 
 
-def test_pending_guard_pattern_is_decided_in_a_later_run(logs, reg):
+def test_pending_guard_pattern_is_decided_in_a_later_run(logs, any_registry):
     """A guard-zone pattern kept aside by one run is stored and re-decided by the next."""
     from sqlalchemy import select
 
     from fdi_audit.registry import Registry
     from fdi_audit.registry.models import Cluster, PendingPatternRow, System
 
-    ok("analyze", logs / "first.csv", "--registry", reg)
-    with Registry(str(reg)) as r, r.write() as s:
+    ok("analyze", logs / "first.csv", "--registry", any_registry)
+    with Registry(str(any_registry)) as r, r.write() as s:
         system = s.scalars(select(System)).one()
         c = s.scalars(select(Cluster).order_by(Cluster.id)).first()
         s.add(PendingPatternRow(system_id=system.id, x=c.mean, cov=c.r0))  # Q = 0 to cluster c
         target = c.id
-    before = counts(reg)
-    doc = analyze_json(logs / "third.csv", "--registry", reg)
-    with Registry(str(reg)) as r, r.session() as s:
+    before = counts(any_registry)
+    doc = analyze_json(logs / "third.csv", "--registry", any_registry)
+    with Registry(str(any_registry)) as r, r.session() as s:
         assert s.scalars(select(PendingPatternRow)).all() == []
     this_run = {}
     for seg in converged(doc):
         this_run[seg["cluster"]] = this_run.get(seg["cluster"], 0) + seg["patterns"]
-    after = counts(reg)
+    after = counts(any_registry)
     assert after[target] == before[target] + this_run.get(target, 0) + 1
 
 

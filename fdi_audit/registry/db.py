@@ -8,14 +8,25 @@ an empty registry and is not created; SQLite opens with ``mode=ro``, falling bac
 ``immutable=1`` when a WAL file's shared-memory file cannot be created). A registry file in
 WAL mode and write transactions starting with ``BEGIN IMMEDIATE`` let concurrent writers
 queue instead of failing with 'database is locked' at commit. Everything SQLite-specific is
-behind ``if dialect == 'sqlite'``."""
+behind ``if dialect == 'sqlite'``.
+
+PostgreSQL (``postgresql+psycopg://USER[:PASSWORD]@HOST[:PORT]/DB``, psycopg 3; a plain
+``postgresql://`` means the same): writes run at READ COMMITTED and serialise on the
+``counters`` row "cluster", locked FOR UPDATE as a write transaction's first statement
+(``Registry.write``); migrations serialise on a transaction-level advisory lock (the
+counters table may not exist yet). Reads run in one REPEATABLE READ snapshot (READ ONLY for a
+``read_only`` registry), so that an export or a listing never mixes two commits. Server and
+login problems become one line naming the fix (``postgres_problem``); the password is never
+shown."""
 
 from __future__ import annotations
 
 import importlib.resources
+import importlib.util
 import os
 import sqlite3
 import stat
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -23,7 +34,8 @@ from urllib.parse import quote, unquote, urlsplit
 
 from sqlalchemy import Engine, create_engine, event, inspect, select, text
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError, DatabaseError, IntegrityError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import (ArgumentError, DatabaseError, DBAPIError, IntegrityError, OperationalError,
+                            SQLAlchemyError)
 from sqlalchemy.orm import Session
 
 from fdi_audit.errors import RegistryError
@@ -32,6 +44,12 @@ from fdi_audit.registry.models import MalformedRow
 ENV_VAR = "FDI_AUDIT_REGISTRY"
 DEFAULT_FILE = "fdi-registry.sqlite"
 BUSY_TIMEOUT_MS = 60_000
+#: seconds to wait for a PostgreSQL server to answer a connection (libpq waits for ever)
+CONNECT_TIMEOUT_S = 10
+#: pg_advisory_xact_lock key of registry migrations ("fdi-audi" in ASCII), per database
+MIGRATION_LOCK = 0x6664692D61756469
+#: alembic keeps its migration context in module globals: one upgrade at a time per process
+MIGRATING = threading.Lock()
 #: the tables every revision of our schema has (a database with other tables is not ours)
 OUR_TABLES = frozenset({"systems", "runs", "clusters", "segments", "pending_patterns"})
 
@@ -114,13 +132,47 @@ def open_read_only(path: Path) -> sqlite3.Connection:
     return sqlite3.connect(uri + "&immutable=1", uri=True, check_same_thread=False)
 
 
+POSTGRES_DRIVER = "postgresql+psycopg"
+INSTALL_POSTGRES = "pip install 'fdi-audit[postgres]'"
+
+
+def engine_url(url: str):
+    """The SQLAlchemy URL to connect to: SQLite, or PostgreSQL through psycopg 3 (a plain
+    ``postgresql://`` is taken as ``postgresql+psycopg://``, whatever SQLAlchemy's default
+    driver); any other back end or driver is refused (fdi-audit is tested on these two)."""
+    parsed = make_url(url)
+    shown_url = parsed.render_as_string(hide_password=True)
+    backend = parsed.get_backend_name()
+    if backend == "sqlite":
+        return parsed
+    if backend != "postgresql":
+        raise RegistryError(f"registry {shown_url!r}: fdi-audit keeps its registry in SQLite or PostgreSQL, not "
+                            f"{backend}; pass a file path or a URL like {POSTGRES_DRIVER}://USER@HOST/DB")
+    if parsed.drivername == "postgresql":
+        parsed = parsed.set(drivername=POSTGRES_DRIVER)
+    if parsed.drivername != POSTGRES_DRIVER:
+        raise RegistryError(f"registry {shown_url!r}: fdi-audit talks to PostgreSQL through psycopg 3 only; "
+                            f"write the URL as {POSTGRES_DRIVER}://... ({INSTALL_POSTGRES})")
+    if importlib.util.find_spec("psycopg") is None:
+        raise RegistryError(f"registry {shown_url!r} needs the PostgreSQL driver psycopg 3, which is not "
+                            f"installed; install it with {INSTALL_POSTGRES} (or pip install 'psycopg[binary]')")
+    return parsed
+
+
 def make_engine(url: str, read_only_file: Path | None = None) -> Engine:
     """An engine for ``url``; with ``read_only_file``, one whose connections cannot write it."""
+    parsed = engine_url(url)
+    options: dict = {}
+    if read_only_file is not None:
+        options["creator"] = lambda: open_read_only(read_only_file)
+    if parsed.get_backend_name() == "postgresql":
+        options["connect_args"] = {k: v for k, v in (("connect_timeout", CONNECT_TIMEOUT_S),
+                                                     ("application_name", "fdi-audit"))
+                                   if k not in parsed.query}
     try:
-        engine = create_engine(url, **({"creator": lambda: open_read_only(read_only_file)}
-                                       if read_only_file is not None else {}))
+        engine = create_engine(parsed, **options)
     except (ArgumentError, SQLAlchemyError, ImportError) as err:
-        raise RegistryError(f"cannot open registry {make_url(url).render_as_string(hide_password=True)!r}: "
+        raise RegistryError(f"cannot open registry {parsed.render_as_string(hide_password=True)!r}: "
                             f"{err}; pass --registry PATH or a valid SQLAlchemy URL") from None
     if engine.dialect.name == "sqlite":
         @event.listens_for(engine, "connect")
@@ -136,6 +188,45 @@ def make_engine(url: str, read_only_file: Path | None = None) -> Engine:
             write = conn.get_execution_options().get("fdi_write", False)
             conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
     return engine
+
+
+def one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def postgres_problem(display: str, url, reason: Exception) -> RegistryError:
+    """One line for an error of a PostgreSQL server or of psycopg (``reason``): what went
+    wrong and how to fix it, with the URL's password (if any) starred out."""
+    message = one_line(reason)
+    if url.password:
+        for secret in {str(url.password), quote(str(url.password), safe="")}:
+            message = message.replace(secret, "***")
+    state = getattr(reason, "sqlstate", None) or ""
+    low = message.lower()
+    where = f"{url.host or url.query.get('host') or 'the local socket'}{f':{url.port}' if url.port else ''}"
+    if state == "3D000" or ('database "' in low and "does not exist" in low):
+        fix = (f"the database does not exist on the server; create it (createdb {url.database}, or CREATE "
+               f"DATABASE as a user who may) or fix the database name in the URL")
+    elif state in ("28P01", "28000") or any(k in low for k in ("password authentication failed", "no password supplied",
+                                                               "authentication failed", "role \"")):
+        fix = (f"the server refused the login of user {url.username!r}; check the user and password (in the URL, "
+               f"PGPASSWORD or ~/.pgpass) and the server's pg_hba.conf")
+    elif state == "42501" or "permission denied" in low:
+        fix = (f"user {url.username!r} lacks a right it needs here; use a database it owns (createdb -O "
+               f"{url.username} DB) or GRANT it CREATE and USAGE on the schema")
+    elif state in ("53300", "57P03") or "too many clients" in low:
+        fix = "the server takes no more connections now; retry later, or raise its max_connections"
+    elif state.startswith("08") or state.startswith("57P") or any(k in low for k in (
+            "connection refused", "could not connect", "no such file or directory", "resolve host",
+            "translate host name", "timeout expired", "network is unreachable", "server closed the connection",
+            "connection is lost", "connection failed", "terminating connection", "is the server running")):
+        fix = (f"cannot reach the PostgreSQL server at {where}, or it went away; start it, or fix the host and "
+               f"port in the URL")
+    elif state == "22003" or "out of range" in low:
+        fix = "a number does not fit the registry's 32-bit integer columns; nothing was written"
+    else:
+        fix = "check the URL, the server and your rights, or pass another --registry"
+    return RegistryError(f"registry {display} cannot be used: {message}; {fix}")
 
 
 def migrations_dir() -> Path:
@@ -214,6 +305,15 @@ class Registry:
         if upgrade and not read_only:
             self.ensure_current()
 
+    @property
+    def postgres(self) -> bool:
+        return self.engine.dialect.name == "postgresql"
+
+    def isolation(self, level: str) -> dict:
+        """Execution options for a transaction at ``level`` on PostgreSQL (whatever the
+        server's default_transaction_isolation); none on SQLite (its locks decide)."""
+        return {"isolation_level": level} if self.postgres else {}
+
     def close(self) -> None:
         self.engine.dispose()
 
@@ -264,8 +364,10 @@ class Registry:
             raise RuntimeError("Registry(read_only=True).upgrade()")
         self.empty, self.revision = self.examine()
         self.use_wal()
-        with self.translate():
-            with self.engine.execution_options(fdi_write=True).begin() as conn:
+        with MIGRATING, self.translate():
+            with self.engine.execution_options(fdi_write=True, **self.isolation("READ COMMITTED")).begin() as conn:
+                if self.postgres:  # concurrent first uses: one migrates, the others then find it current
+                    conn.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
                 try:
                     command.upgrade(alembic_config(conn), revision)
                 except CommandError as err:
@@ -321,8 +423,7 @@ class Registry:
     def damaged(self, err: Exception) -> RegistryError:
         reason = getattr(err, "orig", None) or err
         if self.engine.dialect.name != "sqlite":
-            return RegistryError(f"registry {self.display} cannot be used: {reason}; check the URL, "
-                                 f"the server and your rights, or pass another --registry")
+            return postgres_problem(self.display, make_url(self.url), reason)
         return RegistryError(f"registry {self.display} is damaged or not an SQLite database ({reason}); "
                              f"pass another --registry, or restore the file from a backup (`sqlite3 FILE "
                              f".recover` may save what is left)")
@@ -333,34 +434,68 @@ class Registry:
             yield
         except IntegrityError:
             raise
-        except (OperationalError, sqlite3.OperationalError) as err:
-            reason = getattr(err, "orig", None) or err
-            if "malformed" in str(reason) or "not a database" in str(reason):
+        except DBAPIError as err:
+            if self.postgres:  # every error of the server or the driver: one line naming the fix
                 raise self.damaged(err) from None
-            raise RegistryError(f"registry {self.display} cannot be used: {reason}; check the path "
-                                f"and permissions, or pass another --registry") from None
-        except (DatabaseError, sqlite3.DatabaseError) as err:
-            raise self.damaged(err) from None
+            if not isinstance(err, DatabaseError):
+                raise
+            self.sqlite_problem(err)
+        except sqlite3.DatabaseError as err:
+            self.sqlite_problem(err)
         except MalformedRow as err:
             raise RegistryError(f"registry {self.display} holds a value fdi-audit did not write: {err}; "
                                 f"restore a backup, or pass another --registry") from None
+
+    def sqlite_problem(self, err: Exception):
+        reason = getattr(err, "orig", None) or err
+        if isinstance(err, (OperationalError, sqlite3.OperationalError)) and not (
+                "malformed" in str(reason) or "not a database" in str(reason)):
+            raise RegistryError(f"registry {self.display} cannot be used: {reason}; check the path "
+                                f"and permissions, or pass another --registry") from None
+        raise self.damaged(err) from None
 
     @contextmanager
     def session(self) -> Iterator[Session]:
         if self.read_only:
             self.require_current()
-        with self.translate(), Session(self.engine, expire_on_commit=False) as session:
+        # one snapshot for all a read's statements (PostgreSQL's READ COMMITTED takes one each)
+        engine = self.engine.execution_options(**self.isolation("REPEATABLE READ"),
+                                               **({"postgresql_readonly": True} if self.postgres and self.read_only
+                                                  else {}))
+        with self.translate(), Session(engine, expire_on_commit=False) as session:
             yield session
 
     @contextmanager
     def write(self) -> Iterator[Session]:
+        """The one way to write: a transaction that holds the registry's write lock from its
+        first statement to its commit, so that writers run one after another.
+
+        SQLite: ``BEGIN IMMEDIATE`` takes the database's write lock. PostgreSQL: the first
+        statement locks the ``counters`` row "cluster" FOR UPDATE, at READ COMMITTED: a
+        second writer waits there until the first commits, then (READ COMMITTED takes a new
+        snapshot per statement) every later statement of it sees all the first wrote, and
+        nothing can change under it before it commits. Every writer (analyze, label, merge,
+        forget, import) comes through here, so reading the state after the lock is enough.
+        REPEATABLE READ would not do: its snapshot is the lock statement's, taken before
+        the wait, and PostgreSQL fails the lock ("could not serialize access") instead.
+
+        Cluster ids come from that same row, not from a SEQUENCE: stage 2 numbers the new
+        clusters of a write in order before inserting them, so a registry built by
+        concurrent writers is the registry of the same writes run one by one, ids included.
+        A sequence hands out ids outside the transaction (a rolled-back write burns them, two
+        writers interleave them) and would not be the same on SQLite. ids stay below 2^31
+        (``repository.MAX_ID``: PostgreSQL's INTEGER)."""
         from fdi_audit.registry.models import Counter
 
         if self.read_only:
             raise RuntimeError("Registry(read_only=True).write()")
-        with self.translate(), Session(self.engine.execution_options(fdi_write=True),
-                                       expire_on_commit=False) as session:
+        engine = self.engine.execution_options(fdi_write=True, **self.isolation("READ COMMITTED"))
+        with self.translate(), Session(engine, expire_on_commit=False) as session:
             with session.begin():
                 # the write lock on back ends without BEGIN IMMEDIATE (SQLite renders no FOR UPDATE)
-                session.execute(select(Counter).where(Counter.name == "cluster").with_for_update())
+                locked = session.execute(select(Counter).where(Counter.name == "cluster").with_for_update())
+                if locked.first() is None and self.postgres:  # a row to lock (every revision >= 0002 has it)
+                    raise RegistryError(f"registry {self.display} has no cluster counter (its counters table "
+                                        f"was changed outside fdi-audit); restore a backup, or pass another "
+                                        f"--registry")
                 yield session

@@ -83,6 +83,8 @@ def string(limit: int, pattern: re.Pattern | None = None, length: int | None = N
             value.encode("utf-8")
         except UnicodeEncodeError:
             raise Invalid(where, "is not valid UTF-8 text (a lone surrogate escape)") from None
+        if "\x00" in value:
+            raise Invalid(where, "holds a NUL character (PostgreSQL's text cannot)")
         if len(value) > limit or (length is not None and len(value) != length):
             raise Invalid(where, f"must be at most {limit} characters" if length is None
                           else f"must be {length} characters")

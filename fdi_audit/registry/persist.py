@@ -82,6 +82,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
                                 f"{analysed[0].log.path} ({ref_ts:g} s); analyse logs of different rates "
                                 f"under different --system NAMEs")
         repo.check_system(stored_system, config.model, log.sample_time, log.path)
+        repo.check_integer(len(log), f"the number of samples of {shown(log.path)}")
 
     with registry.write() as session:
         sysrow = repo.get_system(session, system)
@@ -132,7 +133,7 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
             elif row.count == c.count and np.array_equal(row.mean, c.mean):
                 continue
             row.mean, row.covariance, row.r0 = c.mean.tolist(), c.covariance.tolist(), c.r0.tolist()
-            row.count, row.updated_at = c.count, now
+            row.count, row.updated_at = repo.check_integer(c.count, f"the count of cluster {c.id}"), now
             if seen:
                 row.last_run_id = seen[-1]
         repo.advance_cluster_counter(session, clusterer.next_id)  # ids given are never given again
@@ -170,8 +171,9 @@ def registry_clusterer(session, sysrow, config: Config):
     not created yet) as the registry holds them now: the clusterer starts from the rows,
     and ``state`` compares equal while the registry still holds the same."""
     rows = repo.clusters_of(session, sysrow.id) if sysrow else []
-    pending_rows = list(session.scalars(select(PendingPatternRow)
-                                        .where(PendingPatternRow.system_id == sysrow.id))) if sysrow else []
+    pending_rows = list(session.scalars(select(PendingPatternRow)  # in id order: PostgreSQL has no rowid order
+                                        .where(PendingPatternRow.system_id == sysrow.id)
+                                        .order_by(PendingPatternRow.id))) if sysrow else []
     next_id = repo.next_cluster_id(session)
     clusterer = DecisionDirectedClusterer(config.clustering, config.model.dim,
                                           [repo.to_state(r) for r in rows], next_id)

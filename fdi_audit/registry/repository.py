@@ -23,8 +23,17 @@ from fdi_audit.registry.models import Cluster, Counter, MalformedRow, PendingPat
 #: a rig's own clock: its logs' sample times (mean periods, ``logs.align``) differ by jitter
 #: and drift, well under 1 %; a log of another rate differs by far more
 SAMPLE_TIME_RTOL = 0.01
-#: ids are Integer columns: 32 bits on PostgreSQL
+#: ids, counts and sample indices are Integer columns: 32 bits on PostgreSQL (64 on SQLite;
+#: the same limit on both, checked before a write)
 MAX_ID = 2**31 - 1
+
+
+def check_integer(value: int, what: str) -> int:
+    """``value`` if an Integer column can hold it on every back end, else a RegistryError."""
+    if not -MAX_ID - 1 <= value <= MAX_ID:
+        raise RegistryError(f"{what} is {value}, more than the registry's integer columns hold "
+                            f"({MAX_ID}, PostgreSQL's INTEGER); nothing was written")
+    return value
 
 
 def check_text(value: str, what: str, limit: int, fix: str = "pass it in UTF-8") -> str:
@@ -34,6 +43,8 @@ def check_text(value: str, what: str, limit: int, fix: str = "pass it in UTF-8")
         value.encode("utf-8")
     except UnicodeEncodeError:  # undecodable command-line bytes arrive as surrogate escapes
         raise RegistryError(f"the {what} is not valid UTF-8 text; {fix}") from None
+    if "\x00" in value:  # PostgreSQL's text cannot hold one
+        raise RegistryError(f"the {what} holds a NUL character, which the registry cannot keep; remove it")
     if len(value) > limit:
         raise RegistryError(f"the {what} has {len(value)} characters, more than the {limit} the registry "
                             f"keeps; shorten it")
@@ -138,16 +149,27 @@ def next_cluster_id(session: Session) -> int:
     return max(row.value if row else 1, (session.scalar(select(func.max(Cluster.id))) or 0) + 1)
 
 
+IDS_EXHAUSTED = (f"the registry has given every cluster id below {MAX_ID} (the largest its integer "
+                 f"columns hold) and ids are never reused; start a new registry (--registry)")
+
+
 def advance_cluster_counter(session: Session, next_id: int) -> None:
-    """Record that ids below ``next_id`` are given (inside the write that inserts them)."""
+    """Record that ids below ``next_id`` are given (inside the write that inserts them);
+    the counter itself must fit (so the largest id ever given is MAX_ID - 1)."""
     row = cluster_counter(session)
-    row.value = max(row.value, next_id, next_cluster_id(session))
+    value = max(row.value, next_id, next_cluster_id(session))
+    if value > MAX_ID:
+        raise RegistryError(IDS_EXHAUSTED)
+    row.value = value
 
 
 def allocate_cluster_id(session: Session, wanted: int) -> int:
-    """``wanted`` if no cluster ever had it here, else the next new id; given either way."""
+    """``wanted`` if no cluster ever had it here (and the counter can pass it), else the
+    next new id; given either way."""
     given = next_cluster_id(session)
-    chosen = wanted if wanted >= given else given
+    chosen = wanted if given <= wanted < MAX_ID else given
+    if chosen >= MAX_ID:
+        raise RegistryError(IDS_EXHAUSTED)
     cluster_counter(session).value = chosen + 1
     return chosen
 
@@ -204,7 +226,8 @@ def remove_run(session: Session, run: Run, floor: float) -> None:
             continue
         n, m, R = rest
         R = apply_floor(R, np.array(row.r0), floor)
-        row.count, row.mean, row.covariance, row.updated_at = n, m.tolist(), R.tolist(), utcnow()
+        row.count, row.mean, row.covariance, row.updated_at = (check_integer(n, f"the count of cluster {row.id}"),
+                                                            m.tolist(), R.tolist(), utcnow())
     session.flush()
     for column in (Cluster.first_run_id, Cluster.last_run_id):
         session.execute(update(Cluster).where(column == run.id).values({column.key: None}))
@@ -224,6 +247,7 @@ def merge_clusters(session: Session, keep_id: int, other_id: int) -> Cluster:
                             f"({keep.system.name!r}, {other.system.name!r}) and cannot be merged")
     n, m, R = stats.pool(keep.count, np.array(keep.mean), np.array(keep.covariance),
                          other.count, np.array(other.mean), np.array(other.covariance))
+    check_integer(n, f"the count of the merged cluster {keep_id}")
     r0 = (keep.count * np.array(keep.r0) + other.count * np.array(other.r0)) / n
     keep.mean, keep.covariance, keep.r0, keep.count = m.tolist(), R.tolist(), r0.tolist(), n
     keep.label = keep.label or other.label
@@ -253,13 +277,12 @@ def merge_clusters(session: Session, keep_id: int, other_id: int) -> Cluster:
 
 
 def as_aware(dt: datetime) -> datetime:
-    from datetime import timezone
-
     return dt if dt.tzinfo else dt.replace(tzinfo=timezone.utc)
 
 
 def iso(dt: datetime | None) -> str | None:
-    return None if dt is None else as_aware(dt).isoformat()
+    """ISO 8601 in UTC (PostgreSQL hands timestamps back in the server's time zone)."""
+    return None if dt is None else as_aware(dt).astimezone(timezone.utc).isoformat()
 
 
 def cluster_summary(row: Cluster) -> dict:
@@ -336,7 +359,8 @@ def export_data(session: Session) -> dict:
 
 
 def parse_time(value: str | None) -> datetime:
-    return utcnow() if value is None else as_aware(datetime.fromisoformat(value))
+    """An export's time as UTC (SQLite keeps no offset: it stores what it is given as UTC)."""
+    return utcnow() if value is None else as_aware(datetime.fromisoformat(value)).astimezone(timezone.utc)
 
 
 def import_data(session: Session, data: dict) -> dict[int, int]:
@@ -417,4 +441,5 @@ def pool_into(row: Cluster, part: dict) -> None:
     """Add the patterns ``part`` ({count, mean, covariance}) to cluster ``row``."""
     n, m, R = stats.pool(row.count, np.array(row.mean), np.array(row.covariance),
                          part["count"], np.array(part["mean"], float), np.array(part["covariance"], float))
-    row.count, row.mean, row.covariance, row.updated_at = n, m.tolist(), R.tolist(), utcnow()
+    row.count, row.mean, row.covariance, row.updated_at = (check_integer(n, f"the count of cluster {row.id}"),
+                                                            m.tolist(), R.tolist(), utcnow())
