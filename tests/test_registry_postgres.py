@@ -466,3 +466,22 @@ def test_a_user_without_the_right_to_create_tables_is_told_so(postgres_url, pass
     line = one_error_line(run("db", "upgrade", "--registry", url))
     assert "lacks a right" in line and "createdb -O" in line and secret not in line
     assert tables(postgres_url) == {}
+
+
+@pytest.mark.slow
+def test_concurrent_analyses_equal_the_same_analyses_one_by_one(logs, more_logs, postgres_url, tmp_path):
+    """Writers serialised by the lock: the registry 4 concurrent analyses build is the one
+    the same analyses build one by one in their commit order (the run ids: taken inside the
+    lock), cluster ids and every number included."""
+    ok("analyze", logs / "first.csv", "--registry", postgres_url, "-q")
+    procs = [analyze_process(log, postgres_url) for log in more_logs]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    concurrent = export(postgres_url, tmp_path / "concurrent.json")
+    order = [r["path"] for r in sorted(concurrent["systems"][0]["runs"], key=lambda r: r["id"])]
+    one_by_one = tmp_path / "one-by-one.sqlite"
+    for path in order:
+        ok("analyze", path, "--registry", one_by_one, "-q")
+    assert without(export(one_by_one, tmp_path / "sequential.json"), TIMES + ("uid",)) == \
+        without(concurrent, TIMES + ("uid",))
