@@ -67,6 +67,13 @@ def tables(url) -> dict[str, int]:
         return {n: con.execute(f'select count(*) from "{n}"').fetchone()[0] for n in sorted(names)}
 
 
+def contents(url) -> dict:
+    """Every row of every table of the database at ``url``, for before/after comparison."""
+    with admin_connection(url) as con:
+        names = [r[0] for r in con.execute("select tablename from pg_tables where schemaname = 'public'")]
+        return {n: sorted(map(repr, con.execute(f'select * from "{n}"').fetchall())) for n in sorted(names)}
+
+
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("logs")
@@ -416,13 +423,6 @@ print(i - 1)
     assert contributed == {cid: c.count for cid, c in clusters.items()}
 
 
-def contents(url) -> dict:
-    """Every row of every table of the database at ``url``, for before/after comparison."""
-    with admin_connection(url) as con:
-        names = [r[0] for r in con.execute("select tablename from pg_tables where schemaname = 'public'")]
-        return {n: sorted(map(repr, con.execute(f'select * from "{n}"').fetchall())) for n in sorted(names)}
-
-
 @pytest.mark.slow
 def test_a_writer_killed_in_the_middle_of_its_write_leaves_the_registry_and_its_lock(logs, postgres_url, tmp_path):
     ok("analyze", logs / "first.csv", "--registry", postgres_url, "-q")
@@ -485,3 +485,25 @@ def test_concurrent_analyses_equal_the_same_analyses_one_by_one(logs, more_logs,
         ok("analyze", path, "--registry", one_by_one, "-q")
     assert without(export(one_by_one, tmp_path / "sequential.json"), TIMES + ("uid",)) == \
         without(concurrent, TIMES + ("uid",))
+
+
+def test_a_server_that_drops_the_connection_mid_write_is_one_line_and_nothing_is_written(
+        logs, postgres_url, monkeypatch):
+    """The server ends the writer's session (as a restart or an administrator does) inside
+    its write transaction: one line, and the registry is as before."""
+    import fdi_audit.registry.persist as persist
+
+    ok("analyze", logs / "first.csv", "--registry", postgres_url, "-q")
+    before = contents(postgres_url)
+    real, name = persist.contribution, make_url(postgres_url).database
+
+    def cut(log):
+        with admin_connection(postgres_url) as con:
+            con.execute("select pg_terminate_backend(pid) from pg_stat_activity where datname = %s "
+                        "and application_name = 'fdi-audit'", (name,))
+        return real(log)
+
+    monkeypatch.setattr(persist, "contribution", cut)
+    line = one_error_line(run("analyze", logs / "second.csv", "--registry", postgres_url))
+    assert "ended the connection" in line and "run the command again" in line, line
+    assert contents(postgres_url) == before

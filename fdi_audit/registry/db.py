@@ -216,12 +216,15 @@ def postgres_problem(display: str, url, reason: Exception) -> RegistryError:
                f"{url.username} DB) or GRANT it CREATE and USAGE on the schema")
     elif state in ("53300", "57P03") or "too many clients" in low:
         fix = "the server takes no more connections now; retry later, or raise its max_connections"
-    elif state.startswith("08") or state.startswith("57P") or any(k in low for k in (
+    elif state.startswith("57P") or any(k in low for k in ("terminating connection", "server closed the connection",
+                                                           "connection is lost", "consuming input failed")):
+        fix = (f"the server at {where} ended the connection (a restart, or an administrator); run the command "
+               f"again (a write is committed whole or not at all)")
+    elif state.startswith("08") or any(k in low for k in (
             "connection refused", "could not connect", "no such file or directory", "resolve host",
-            "translate host name", "timeout expired", "network is unreachable", "server closed the connection",
-            "connection is lost", "connection failed", "terminating connection", "is the server running")):
-        fix = (f"cannot reach the PostgreSQL server at {where}, or it went away; start it, or fix the host and "
-               f"port in the URL")
+            "translate host name", "timeout expired", "network is unreachable", "connection failed",
+            "is the server running")):
+        fix = f"cannot reach the PostgreSQL server at {where}; start it, or fix the host and port in the URL"
     elif state == "22003" or "out of range" in low:
         fix = "a number does not fit the registry's 32-bit integer columns; nothing was written"
     else:
