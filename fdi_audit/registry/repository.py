@@ -226,8 +226,7 @@ def remove_run(session: Session, run: Run, floor: float) -> None:
             continue
         n, m, R = rest
         R = apply_floor(R, np.array(row.r0), floor)
-        row.count, row.mean, row.covariance, row.updated_at = (check_integer(n, f"the count of cluster {row.id}"),
-                                                            m.tolist(), R.tolist(), utcnow())
+        row.count, row.mean, row.covariance, row.updated_at = n, m.tolist(), R.tolist(), utcnow()
     session.flush()
     for column in (Cluster.first_run_id, Cluster.last_run_id):
         session.execute(update(Cluster).where(column == run.id).values({column.key: None}))
