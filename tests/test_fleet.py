@@ -1,7 +1,8 @@
 """The fleet audit (``fdi_audit.fleet``, ``fdi-audit audit``): stage 1 as tasks, stage 2 and
 the registry on the client in start-time order; the registry ends as a sequential analyze
 of the same logs in that order leaves it, whatever the executor, the batching or the
-interruptions. Real SQLite files, real CSV and MCAP logs, a real Dask LocalCluster."""
+interruptions. Real SQLite files, a real PostgreSQL server, real CSV and MCAP logs, a real Dask
+LocalCluster."""
 
 import json
 import os
@@ -108,8 +109,9 @@ def test_in_process_audit_equals_the_sequential_analyze(fleet, sequential, tmp_p
     assert stage1[-1].samples == sum(o.samples for o in result.logs) > 0
 
 
-def test_local_cluster_audit_equals_the_sequential_analyze(fleet, sequential, tmp_path):
-    url = tmp_path / "audit.sqlite"
+def test_local_cluster_audit_equals_the_sequential_analyze(fleet, sequential, any_registry):
+    """2 workers into SQLite or a PostgreSQL server, against the sequential SQLite run."""
+    url = any_registry
     result = audit([fleet], registry=str(url), scheduler="local", workers=2, batch=2)
     assert result.workers == 2
     assert [o.path for o in result.logs] == in_start_order(fleet)

@@ -1,6 +1,6 @@
 """Four audits of disjoint fleets at once into one registry, with `label` and `merge` run
 while they write: no run lost, every pattern counted once, cluster ids never given twice.
-Real processes on a real SQLite file (and PostgreSQL server, when the suite has one)."""
+Real processes on a real SQLite file and a real PostgreSQL server."""
 
 import json
 import subprocess
@@ -44,9 +44,9 @@ def concurrent_audits_with_label_and_merge(folders, url):
 
 
 @pytest.mark.slow
-def test_four_concurrent_audits_lose_nothing(tmp_path):
+def test_four_concurrent_audits_lose_nothing(tmp_path, any_registry):
     folders = [write_fleet(tmp_path / f"fleet{f}", fleet) for f, fleet in enumerate(FLEETS)]
-    url = str(tmp_path / "shared.sqlite")
+    url = str(any_registry)
     merged, labelled = concurrent_audits_with_label_and_merge(folders, url)
     assert merged and labelled, "the label and merge ran during the audits"
     with Registry(url, read_only=True) as reg, reg.session() as s:
