@@ -23,7 +23,7 @@ from fdi_audit.config import Config
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.fleet.discover import discover
 from fdi_audit.fleet.executors import executor
-from fdi_audit.fleet.tasks import Failed, Probe, probe, stage1_task
+from fdi_audit.fleet.tasks import Failed, Probe, probe_logs, stage1_task
 from fdi_audit.registry import Registry
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.persist import admit, check_names, settled_model, store
@@ -31,6 +31,8 @@ from fdi_audit.stage2 import ClusterState, Segment
 
 #: logs per write transaction: a registry write costs milliseconds, a log's stage 2 less
 BATCH = 64
+#: logs per probe task at most
+PROBES_A_TASK = 32
 
 
 @dataclass
@@ -176,16 +178,19 @@ def audit_into(reg: Registry, files: list[str], config: Config, selectors: Selec
 
 
 def probe_all(ex, files: list[str], selectors: Selectors, tally: Tally) -> tuple[dict[str, Probe], list[LogOutcome]]:
-    """({path: Probe}, the outcomes of the logs that failed it): a task each."""
+    """({path: Probe}, the outcomes of the logs that failed it): tasks of up to
+    PROBES_A_TASK logs, so that every worker gets some."""
     tally.phase("probe", len(files))
+    size = max(1, min(PROBES_A_TASK, -(-len(files) // (4 * ex.workers))))
+    chunks = [files[i:i + size] for i in range(0, len(files), size)]
     probes, failed = {}, []
-    for path, future in zip(files, [ex.submit(probe, f, selectors) for f in files]):
-        got = future.result()
-        if isinstance(got, Failed):
-            failed.append(LogOutcome(path, "failed", got.reason))
-        else:
-            probes[path] = got
-        tally.log(path, "failed" if isinstance(got, Failed) else "ok")
+    for chunk, future in zip(chunks, [ex.submit(probe_logs, c, selectors) for c in chunks]):
+        for path, got in zip(chunk, future.result()):
+            if isinstance(got, Failed):
+                failed.append(LogOutcome(path, "failed", got.reason))
+            else:
+                probes[path] = got
+            tally.log(path, "failed" if isinstance(got, Failed) else "ok")
     return probes, failed
 
 

@@ -40,6 +40,12 @@ def probe(path: str, selectors: Selectors) -> Probe | Failed:
         return Failed(path, str(e))
 
 
+def probe_logs(paths: list[str], selectors: Selectors) -> list[Probe | Failed]:
+    """The Probes of several logs in one task (a probe takes milliseconds, about what a
+    task costs the scheduler)."""
+    return [probe(p, selectors) for p in paths]
+
+
 def stage1_task(path: str, selectors: Selectors, config: Config) -> LogResult | Failed:
     """Stage 1 of the log at ``path``: a LogResult with its LogData (``compact``: no
     samples, no times) and stretches, no segments yet."""
