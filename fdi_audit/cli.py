@@ -119,6 +119,9 @@ def guarded(fn):
         except KeyboardInterrupt:
             typer.echo("fdi-audit: interrupted", err=True)
             raise typer.Exit(130) from None
+        except BrokenPipeError:  # stdout closed early (`| head`): stop quietly, as a Unix tool does
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise typer.Exit(141) from None
         except Exception as err:  # a bug: say so briefly
             if state["debug"]:
                 raise

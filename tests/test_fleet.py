@@ -209,3 +209,18 @@ def test_a_killed_worker_is_retried_and_the_registry_is_the_same(fleet, sequenti
     assert killed and not result.failed
     assert comparable(url) == sequential
 
+
+
+def test_a_closed_stdout_stops_the_audit_quietly(fleet, tmp_path):
+    """`fdi-audit audit ... --json | head -1`: no traceback, no error line, exit 141; what
+    was committed stays (a run again resumes)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "fdi_audit", "audit", str(fleet), "--registry",
+                             str(tmp_path / "r.sqlite"), "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = proc.stdout.readline()
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141
+    assert json.loads(first)["event"] == "progress" and err == ""
