@@ -169,8 +169,8 @@ def run_audit(folder: Path, registry: str, workers: int, kill_after: float | Non
     killed = None
     if kill_after is not None:
         time.sleep(kill_after)
-        workers_now = [c for c in psutil.Process(proc.pid).children(recursive=True)
-                       if c.parent() is not None and c.parent().pid != proc.pid]  # a nanny's child
+        workers_now = [c for c in psutil.Process(proc.pid).children(recursive=True)  # the nannies' processes
+                       if "spawn_main" in " ".join(c.cmdline()) and "resource_tracker" not in " ".join(c.cmdline())]
         if workers_now:
             killed = workers_now[0].pid
             os.kill(killed, signal.SIGKILL)

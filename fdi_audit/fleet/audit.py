@@ -184,7 +184,7 @@ def probe_all(ex, files: list[str], selectors: Selectors, tally: Tally) -> tuple
     size = max(1, min(PROBES_A_TASK, -(-len(files) // (4 * ex.workers))))
     chunks = [files[i:i + size] for i in range(0, len(files), size)]
     probes, failed = {}, []
-    for chunk, future in zip(chunks, [ex.submit(probe_logs, c, selectors) for c in chunks]):
+    for chunk, future in zip(chunks, ex.map(probe_logs, chunks, selectors=selectors)):
         for path, got in zip(chunk, future.result()):
             if isinstance(got, Failed):
                 failed.append(LogOutcome(path, "failed", got.reason))
@@ -199,7 +199,7 @@ def run_in_order(ex, order: list[str], selectors: Selectors, config: Config, tal
     """Stage 1 of the logs ``order`` as tasks (submitted in that order); each result, once
     every log before it is in, joins the next write of up to ``batch`` logs."""
     tally.phase("stage1", len(order))
-    futures = [ex.submit(stage1_task, path, selectors, config) for path in order]
+    futures = ex.map(stage1_task, order, selectors=selectors, config=config)
     index = {future: i for i, future in enumerate(futures)}
     ahead: dict[int, LogResult | Failed] = {}
     turn, due = 0, []

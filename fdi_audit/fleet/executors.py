@@ -1,10 +1,11 @@
 """Where an audit's tasks run: in this process, one after another (no scheduler), or on a
 Dask cluster (``--scheduler ADDRESS``; ``local`` starts a ``distributed.LocalCluster``).
-Both give ``submit(fn, *args)`` and ``as_completed(futures)`` over futures with
-``result()``."""
+Both give ``map(fn, items, **common)`` (the futures of ``fn(item, **common)``, in order) and
+``as_completed(futures)`` over futures with ``result()``."""
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from contextlib import contextmanager
@@ -35,8 +36,8 @@ class InProcess:
 
     workers = 1
 
-    def submit(self, fn, *args) -> Deferred:
-        return Deferred(fn, args)
+    def map(self, fn, items, **common) -> list[Deferred]:
+        return [Deferred(functools.partial(fn, **common), (item,)) for item in items]
 
     def as_completed(self, futures) -> Iterator[Deferred]:
         return iter(list(futures))
@@ -67,8 +68,11 @@ class OnDask:
                                  f"tcp://host:8786, or pass --scheduler local") from None
         self.workers = len(self.client.scheduler_info().get("workers", {})) or workers or 1
 
-    def submit(self, fn, *args):
-        return self.client.submit(fn, *args, pure=False, retries=RETRIES)
+    def map(self, fn, items, **common):
+        """One graph for all ``items`` (a submit each cost the scheduler, which shares the
+        client's cores on a LocalCluster, as much again); ``common`` sent to the workers once."""
+        shared = {k: self.client.scatter(v, broadcast=True) for k, v in common.items()}
+        return self.client.map(fn, list(items), pure=False, retries=RETRIES, **shared)
 
     def as_completed(self, futures):
         from distributed import as_completed

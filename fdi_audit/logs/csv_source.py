@@ -225,10 +225,11 @@ class CsvSource:
         cell = None if self.ti is None or d.sample is None or self.ti >= len(d.sample) \
             else d.sample[self.ti]
         self.iso = cell is not None and not is_number(cell) and _looks_iso(cell)
-        self.t0 = 0.0
-        if self.sample_time is not None and cell is not None and (is_number(cell) or self.iso):
+        self.first_time = None  # [s] the first data row's time, if the head holds it
+        if cell is not None and (is_number(cell) or self.iso):
             raw = iso_seconds(cell) if self.iso else float(cell)
-            self.t0 = raw / (1.0 if self.iso else self.divisor) if np.isfinite(raw) else 0.0
+            self.first_time = raw / (1.0 if self.iso else self.divisor) if np.isfinite(raw) else None
+        self.t0 = (self.first_time or 0.0) if self.sample_time is not None else 0.0
         self.read_time = self.ti is not None and self.sample_time is None
         self.sha256 = ""
 

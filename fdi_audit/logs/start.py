@@ -23,7 +23,9 @@ def start_time(path: str | Path, **selectors) -> float:
         src = CsvSource(p, **selectors)
         if src.ti is None:
             return 0.0
-        with closing(src.blocks()) as blocks:
+        if src.first_time is not None:
+            return src.first_time
+        with closing(src.blocks()) as blocks:  # a head too short for the first row
             next(blocks, None)  # the first block sets t0
         return src.t0
     with open(p, "rb") as f:
