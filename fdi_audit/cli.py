@@ -441,13 +441,42 @@ def model_line(model: dict, configured) -> str:
             f"{c['criterion']}{runner} (configured: {was})")
 
 
+AgainstOption = Annotated[Optional[int], typer.Option(
+    "--against", metavar="ID", help="Reference cluster for the changes (default: the one labelled nominal).")]
+PlantOption = Annotated[Optional[str], typer.Option(
+    help="The system's physical structure for the diagnosis hint: servo or msd (built-in plants, their "
+         "default parameters as the nominal values).")]
+
+
+def cluster_meanings(registry, only, against, plant) -> dict[int, dict]:
+    """``meaning.assemble.system_meanings`` of the registry's clusters (or of ``only``)."""
+    from fdi_audit.meaning import known_plant
+    from fdi_audit.meaning.assemble import system_meanings
+    from fdi_audit.registry.service import system_clusters
+
+    _, systems = system_clusters(registry)
+    return system_meanings(systems, only, against, None if plant is None else known_plant(plant))
+
+
+def suggestion_text(registry, cluster_id, against, plant) -> str:
+    """label --suggest: the changes against the reference and, with a plant, the hint."""
+    from fdi_audit.meaning.assemble import check_suggestion
+    from fdi_audit.meaning.text import suggestion_lines
+
+    m = check_suggestion(cluster_meanings(registry, cluster_id, against, plant)[cluster_id], cluster_id)
+    return "\n".join(suggestion_lines(m, cluster_id))
+
+
 @app.command()
 @guarded
 def clusters(
     registry: RegistryOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    against: AgainstOption = None,
+    plant: PlantOption = None,
 ):
-    """List the clusters the registry has learned.
+    """List the clusters the registry has learned (--json: with each one's continuous-time
+    model, its changes against the nominal cluster and, with --plant, the diagnosis hint).
 
     Example: fdi-audit clusters --registry bench.sqlite --json
     """
@@ -455,6 +484,9 @@ def clusters(
     from fdi_audit.registry.text import clusters_table
 
     display, rows = list_clusters(registry)
+    if as_json:
+        meanings = cluster_meanings(registry, None, against, plant)
+        rows = [r | meanings.get(r["id"], {}) for r in rows]
     typer.echo(json.dumps({"registry": display, "clusters": rows}, indent=2) if as_json
                else clusters_table(display, rows))
 
@@ -465,16 +497,24 @@ def show(
     cluster_id: Annotated[int, typer.Argument(metavar="ID", help="Cluster id (see `fdi-audit clusters`).")],
     registry: RegistryOption = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    against: AgainstOption = None,
+    plant: PlantOption = None,
 ):
-    """Show one cluster: parameters, covariance, and the runs and segments where it was seen.
+    """Show one cluster: parameters, covariance, the runs and segments where it was seen,
+    its continuous-time model (poles, damping, DC gain, bandwidth, step figures with 95 %
+    intervals), the changes against the nominal cluster (or --against ID) and, with
+    --plant, which physical parameter change explains it.
 
-    Example: fdi-audit show 2 --json
+    Example: fdi-audit show 2 --plant servo
     """
+    from fdi_audit.meaning.text import meaning_lines
     from fdi_audit.registry.service import show_cluster
     from fdi_audit.registry.text import cluster_text
 
     detail = show_cluster(registry, cluster_id)
-    typer.echo(json.dumps(detail, indent=2) if as_json else cluster_text(detail))
+    meaning = cluster_meanings(registry, cluster_id, against, plant)[cluster_id]
+    typer.echo(json.dumps(detail | meaning, indent=2) if as_json
+               else "\n".join([cluster_text(detail), *meaning_lines(meaning)]))
 
 
 @app.command()
@@ -484,14 +524,24 @@ def label(
     text: Annotated[Optional[str], typer.Argument(help="The physical meaning, e.g. \"increased friction\".")] = None,
     clear: Annotated[bool, typer.Option("--clear", help="Remove the label.")] = False,
     registry: RegistryOption = None,
+    suggest: Annotated[bool, typer.Option("--suggest", help="Print what changed against the nominal cluster "
+                                          "and, with --plant, the ranked physical explanations; label nothing.")] = False,
+    against: AgainstOption = None,
+    plant: PlantOption = None,
 ):
-    """Attach the physical meaning to a cluster (or remove it with --clear).
+    """Attach the physical meaning to a cluster (or remove it with --clear; --suggest
+    proposes one).
 
-    Example: fdi-audit label 2 "increased bearing friction"
+    Example: fdi-audit label 2 --suggest --plant servo, then fdi-audit label 2 "increased bearing friction"
     """
     from fdi_audit.errors import RegistryError
     from fdi_audit.registry.service import label_cluster
 
+    if suggest:
+        if clear or text is not None:
+            raise RegistryError("--suggest labels nothing; pass it without TEXT or --clear")
+        typer.echo(suggestion_text(registry, cluster_id, against, plant))
+        return
     if clear == (text is not None):
         raise RegistryError("pass either a label TEXT or --clear, e.g. fdi-audit label 2 \"high friction\"")
     row = label_cluster(registry, cluster_id, None if clear else text)
@@ -555,7 +605,8 @@ PresetOption = Annotated[str, typer.Option(help="Configuration when RUN is a log
 def plot(
     run_or_log: RunArgument,
     output: Annotated[Path, typer.Option("-o", "--output", help="Image to write (.png; .svg, .pdf work too).")],
-    figure: Annotated[str, typer.Option(help="overview, residuals (paper Figs 3-5), parameters, or ellipses (Fig 1).")] = "overview",
+    figure: Annotated[str, typer.Option(help="overview, residuals (paper Figs 3-5), parameters, ellipses (Fig 1), or the clusters' "
+                                                 "continuous-time models overlaid: bode or step.")] = "overview",
     pair: Annotated[Optional[str], typer.Option(help="Two parameters for the ellipses, e.g. a1,b1.")] = None,
     preset: PresetOption = "default",
     registry: RegistryOption = None,

@@ -218,9 +218,11 @@ def test_html_page_is_self_contained(servo):
 
     result, view = servo
     doc = page([view], result.config.as_dict())
-    assert doc.startswith("<!doctype html>") and doc.count("data:image/png;base64,") == 1
+    # the overview, then the clusters' step and Bode figures (issue 19)
+    assert doc.startswith("<!doctype html>") and doc.count("data:image/png;base64,") == 3
     assert "http://" not in doc and "https://" not in doc
     assert "transition" in doc and "<h2>Clusters</h2>" in doc
+    assert "<h2>Clusters as continuous-time models</h2>" in doc and "damping ratio" in doc
 
 
 def test_output_names_and_pairs():

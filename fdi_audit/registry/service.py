@@ -127,3 +127,20 @@ def db_current(registry: str | None) -> tuple[str, str | None, str | None]:
     with Registry(registry, read_only=True) as reg:
         return reg.display, reg.current_revision(), head_revision()
 
+
+
+def system_clusters(registry: str | None) -> tuple[str, list[dict]]:
+    """(display, per system: name, na, nb, nk, sample_time [s] and its clusters as dicts of
+    id, label, count, mean (d,), covariance (d, d)): what ``fdi_audit.meaning`` reads."""
+    with Registry(registry, read_only=True) as reg:
+        if reg.empty:
+            return reg.display, []
+        with reg.session() as s:
+            systems: dict[int, dict] = {}
+            for c in s.scalars(select(Cluster).order_by(Cluster.id)):
+                sy = c.system
+                entry = systems.setdefault(sy.id, {"system": sy.name, "na": sy.na, "nb": sy.nb, "nk": sy.nk,
+                                                   "sample_time": sy.sample_time, "clusters": []})
+                entry["clusters"].append({"id": c.id, "label": c.label, "count": c.count, "mean": c.mean,
+                                          "covariance": c.covariance})
+            return reg.display, list(systems.values())

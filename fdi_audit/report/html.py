@@ -40,6 +40,31 @@ def clusters_html(view: LogView) -> str:
             + _e(", ".join(view.names)) + f")</th><th>new</th></tr>{rows}</table>")
 
 
+def models_html(view: LogView, model: dict, dpi: int = 80) -> str:
+    """The clusters as continuous-time models: step and Bode figures overlaid, and each
+    cluster's figures with 95 % intervals and its changes against the nominal cluster."""
+    from fdi_audit.meaning import Structure
+    from fdi_audit.meaning.assemble import meaning_of
+    from fdi_audit.meaning.text import change_text, figure_line
+    from fdi_audit.report import plots
+
+    structure = Structure(model["na"], model["nb"], model["nk"], view.sample_time)
+    clusters = [{"id": c.id, "label": c.label, "count": c.count, "mean": c.mean, "covariance": c.covariance}
+                for c in view.clusters]
+    parts = [img(plots.png_bytes(plots.step_figure(view, structure), dpi), "step responses of the clusters"),
+             img(plots.png_bytes(plots.bode_figure(view, structure), dpi), "Bode plots of the clusters")]
+    rows, cache = [], {}
+    for c in clusters:
+        m = meaning_of(c, clusters, structure, cache=cache)
+        figs = ("none: " + m["no_continuous_model"]) if m["continuous"] is None else \
+            "<br>".join(_e(figure_line(k, f)) for k, f in m["continuous"]["figures"].items())
+        changes = "<br>".join(_e(change_text(k, v)) for k, v in (m["changes"] or {}).items()) or "-"
+        rows.append(f"<tr><td>{c['id']}</td><td>{_e(c['label'])}</td><td>{figs}</td><td>{changes}</td></tr>")
+    parts.append("<table><tr><th>id</th><th>label</th><th>continuous-time figures (95 % intervals)</th>"
+                 f"<th>against the nominal cluster</th></tr>{''.join(rows)}</table>")
+    return "\n".join(parts)
+
+
 def img(png: bytes, alt: str) -> str:
     return f'<img alt="{_e(alt)}" src="data:image/png;base64,{base64.b64encode(png).decode()}">'
 
@@ -59,5 +84,7 @@ def page(views: list[LogView], config: dict, title: str = "fdi-audit report", pa
         parts.append(segments_html(v))
     if views:
         parts.append("<h2>Clusters</h2>" + clusters_html(views[-1]))
+        if views[-1].clusters and "model" in config:
+            parts.append("<h2>Clusters as continuous-time models</h2>" + models_html(views[-1], config["model"], dpi))
     parts.append("<h2>Configuration</h2><pre>" + _e(json.dumps(config, indent=2)) + "</pre></body></html>")
     return "\n".join(parts)

@@ -14,7 +14,7 @@ from fdi_audit.errors import ConfigError
 from fdi_audit.logs.output_file import check_target, replaced_whole
 from fdi_audit.report.trace import LogView, log_view, view_of
 
-FIGURES = ("overview", "residuals", "parameters", "ellipses")
+FIGURES = ("overview", "residuals", "parameters", "ellipses", "bode", "step")
 
 
 def per_log(out: Path, log_path: str, several: bool) -> Path:
@@ -37,12 +37,18 @@ def parse_pair(text: str | None, names: list[str]) -> tuple[int, int]:
     return idx
 
 
-def figure(view: LogView, kind: str = "overview", pair: tuple[int, int] = (0, 1)):
-    """The Figure ``kind`` (one of FIGURES) of ``view``."""
+def figure(view: LogView, kind: str = "overview", pair: tuple[int, int] = (0, 1), model=None):
+    """The Figure ``kind`` (one of FIGURES) of ``view``; bode and step need ``model``, the
+    ARX structure (a ModelConfig: na, nb, nk)."""
     from fdi_audit.report import plots
 
     if kind not in FIGURES:
         raise ConfigError(f"unknown figure {kind!r}; choose from {', '.join(FIGURES)}")
+    if kind in ("bode", "step"):
+        from fdi_audit.meaning import Structure
+
+        structure = Structure(model.na, model.nb, model.nk, view.sample_time)
+        return plots.bode_figure(view, structure) if kind == "bode" else plots.step_figure(view, structure)
     if kind == "overview":
         return plots.overview_figure(view, pair)
     if kind == "ellipses":
@@ -77,7 +83,7 @@ def write_outputs(result, *, plot: Path | None = None, annotate: Path | None = N
         idx = parse_pair(pair, view.names)
         done.append(view)
         if plot:
-            written.append(plots.save(figure(view, kind, idx), per_log(Path(plot), r.log.path, several)))
+            written.append(plots.save(figure(view, kind, idx, result.config.model), per_log(Path(plot), r.log.path, several)))
         if annotate:
             written.append(write_annotated(view, r.log, per_log(Path(annotate), r.log.path, several),
                                            result.config.as_dict()))

@@ -179,3 +179,49 @@ def png_bytes(fig, dpi: int = 100) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     return buf.getvalue()
+
+
+def cluster_curves(view: LogView, structure):
+    """``meaning.curves`` of the view's clusters (structure: ``meaning.Structure``)."""
+    from fdi_audit.meaning.curves import curves
+
+    return curves([c.id for c in view.clusters], [c.mean for c in view.clusters], structure)
+
+
+def _curve_label(view: LogView, cid: int) -> str:
+    label = view.labels.get(cid)
+    return f"{cid}" + (f" {label}" if label else "")
+
+
+def step_figure(view: LogView, structure):
+    """The clusters' continuous-time unit step responses overlaid."""
+    c = cluster_curves(view, structure)
+    fig = _figure(8, 4.5)
+    ax = fig.subplots()
+    for cid, y in zip(c.ids, c.step):
+        ax.plot(c.t, y, lw=1.5, color=_colour(cid), label=_curve_label(view, cid))
+    ax.set_xlabel("time since the step [s]")
+    ax.set_ylabel("output per unit input")
+    ax.set_title("step responses of the clusters (ZOH d2c of each mean)"
+                 + (f"; no model for {', '.join(map(str, c.skipped))}" if c.skipped else ""))
+    if c.ids:
+        ax.legend(loc="best", fontsize="small")
+    return fig
+
+
+def bode_figure(view: LogView, structure):
+    """The clusters' continuous-time frequency responses (magnitude, phase) up to Nyquist."""
+    c = cluster_curves(view, structure)
+    fig = _figure(8, 6)
+    mag, phase = fig.subplots(2, 1, sharex=True)
+    for cid, m, p in zip(c.ids, c.magnitude, c.phase):
+        mag.loglog(c.w, m, lw=1.5, color=_colour(cid), label=_curve_label(view, cid))
+        phase.semilogx(c.w, p, lw=1.5, color=_colour(cid))
+    mag.set_ylabel("|G(jw)|")
+    phase.set_ylabel("phase [deg]")
+    phase.set_xlabel("frequency [rad/s] (to Nyquist)")
+    mag.set_title("Bode plots of the clusters (ZOH d2c of each mean)"
+                  + (f"; no model for {', '.join(map(str, c.skipped))}" if c.skipped else ""))
+    if c.ids:
+        mag.legend(loc="best", fontsize="small")
+    return fig
