@@ -145,8 +145,7 @@ class Fit:
         return np.concatenate([r0, r1, z / PRIOR_SD])
 
     def solve(self, idx: tuple[int, ...], x0: np.ndarray):
-        res = least_squares(self.residuals, x0, args=(idx,), method="lm", x_scale=1.0)
-        return res
+        return least_squares(self.residuals, x0, args=(idx,), method="lm")
 
     def start(self, z: np.ndarray, i: int) -> float:
         """A starting log factor of parameter i: the best of 1-D fits to the fault cluster

@@ -111,7 +111,10 @@ def hint_lines(h: dict | None, top: int = 5) -> list[str]:
 
 
 def meaning_lines(m: dict) -> list[str]:
-    return continuous_lines(m) + changes_line(m) + hint_lines(m.get("hint"))
+    none = [] if m.get("reference") is not None else [
+        "  no reference cluster: label the nominal one (fdi-audit label ID nominal) or pass --against ID "
+        "to see what changed"]
+    return continuous_lines(m) + changes_line(m) + none + hint_lines(m.get("hint"))
 
 
 def suggestion_lines(m: dict, cluster_id: int) -> list[str]:
