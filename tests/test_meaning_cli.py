@@ -16,6 +16,13 @@ def run(*args):
     return runner.invoke(app, [str(a) for a in args])
 
 
+def strict_json(text: str):
+    """JSON with no NaN or Infinity (which json.dumps would write for a non-finite figure)."""
+    def refuse(name):
+        raise AssertionError(f"{name} in the JSON output")
+    return json.loads(text, parse_constant=refuse)
+
+
 def one_clean_error(res, *words):
     err = res.stderr.strip()
     assert res.exit_code == 1, (res.exit_code, res.output)
@@ -53,7 +60,7 @@ def test_show_gives_the_continuous_model_and_the_changes(registry):
 
 def test_show_json_adds_keys_and_keeps_the_old(registry):
     cid = fault_id(registry)
-    doc = json.loads(run("show", cid, "--registry", registry, "--json", "--plant", "servo").stdout)
+    doc = strict_json(run("show", cid, "--registry", registry, "--json", "--plant", "servo").stdout)
     assert {"id", "mean", "covariance", "r0", "segments", "count", "label"} <= set(doc)
     assert NEW_KEYS | {"hint"} <= set(doc)
     figs = doc["continuous"]["figures"]
@@ -66,7 +73,7 @@ def test_show_json_adds_keys_and_keeps_the_old(registry):
 
 
 def test_clusters_json_keeps_its_contract_and_adds_keys(registry):
-    doc = json.loads(run("clusters", "--registry", registry, "--json").stdout)
+    doc = strict_json(run("clusters", "--registry", registry, "--json").stdout)
     for row in doc["clusters"]:
         assert {"id", "system", "label", "count", "mean", "created_at", "updated_at", "first_seen",
                 "last_seen"} <= set(row)
