@@ -224,3 +224,39 @@ def test_a_closed_stdout_stops_the_audit_quietly(fleet, tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141
     assert json.loads(first)["event"] == "progress" and err == ""
+
+
+def test_a_task_that_raises_is_that_logs_failure(fleet, tmp_path, monkeypatch):
+    """Not bad input but a fault (here an exception no reader raises): retried, then
+    reported as the log's failure with its one line; the other logs are stored."""
+    from fdi_audit.fleet import executors
+
+    def faulty(path, selectors, config):
+        if path.endswith("run2.mcap"):
+            raise ZeroDivisionError("a fault")
+        return stage1_task(path, selectors, config)
+
+    import sys
+
+    from fdi_audit.fleet.tasks import stage1_task
+
+    monkeypatch.setattr(sys.modules["fdi_audit.fleet.audit"], "stage1_task", faulty)
+    for scheduler in (None, "local"):
+        result = audit([fleet], registry=str(tmp_path / f"{scheduler}.sqlite"), scheduler=scheduler,
+                       workers=None if scheduler is None else 1)
+        failed = {os.path.basename(os.path.dirname(o.path)) + "/" + os.path.basename(o.path): o.reason
+                  for o in result.failed}
+        assert set(failed) == {"a/run2.mcap", "b/run2.mcap"}
+        assert all("ZeroDivisionError: a fault" in r and "--debug" in r for r in failed.values())
+        assert len([o for o in result.logs if o.status == "analysed"]) == len(FLEET) - 2
+    assert executors.RETRIES >= 1
+
+
+def test_a_log_stored_with_other_selectors_is_refused_not_analysed_again(fleet, tmp_path):
+    url = str(tmp_path / "r.sqlite")
+    one = str(fleet / "a" / "run1.csv")
+    analyze(one, registry=url, sample_time=0.02)  # rows taken as uniformly spaced
+    result = audit([fleet], registry=url)
+    refused = [o for o in result.logs if o.path == one]
+    assert len(refused) == 1 and refused[0].status == "failed" and "--sample-time" in refused[0].reason
+    assert sum(o.status == "analysed" for o in result.logs) == len(FLEET) - 1

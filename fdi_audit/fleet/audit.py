@@ -163,18 +163,17 @@ def audit_into(reg: Registry, files: list[str], config: Config, selectors: Selec
     writer = Writer(reg, system, config, selectors, model, force)
     with executor(scheduler, workers) as ex:
         tally = Tally(progress, ex.workers)
-        probes, skipped = probe_all(ex, files, selectors, tally)
-        if not force:
-            skipped += writer.stored_before(probes)
-            tally.stored = sum(o.status == "stored" for o in skipped)
-            tally.failed = sum(o.status == "failed" for o in skipped)
-        order = sorted((p for p in probes if p not in {o.path for o in skipped}),
-                       key=lambda p: (probes[p].start, p))
+        probes, failed = probe_all(ex, files, selectors, tally)
+        stored = [] if force else writer.stored_before(probes)
+        tally.stored, tally.failed = len(stored), len(failed) + len(writer.failed)
+        done = {o.path for o in stored + writer.failed}
+        order = sorted((p for p in probes if p not in done), key=lambda p: (probes[p].start, p))
         run_in_order(ex, order, selectors, config, tally, writer, batch)
     clusters = writer.clusters if writer.clusters is not None else system_clusters(reg, system)
-    return AuditResult(writer.outcomes + skipped + writer.failed, clusters,
-                       writer.founded & {c.id for c in clusters}, perf_counter() - tally.began, tally.workers,
-                       reg.display, system)
+    by_path = lambda o: o.path  # noqa: E731 - these come in the order their tasks finished
+    return AuditResult(writer.outcomes + sorted(stored, key=by_path) + sorted(failed + writer.failed, key=by_path),
+                       clusters, writer.founded & {c.id for c in clusters}, perf_counter() - tally.began,
+                       tally.workers, reg.display, system)
 
 
 def probe_all(ex, files: list[str], selectors: Selectors, tally: Tally) -> tuple[dict[str, Probe], list[LogOutcome]]:
@@ -183,15 +182,25 @@ def probe_all(ex, files: list[str], selectors: Selectors, tally: Tally) -> tuple
     tally.phase("probe", len(files))
     size = max(1, min(PROBES_A_TASK, -(-len(files) // (4 * ex.workers))))
     chunks = [files[i:i + size] for i in range(0, len(files), size)]
+    futures = ex.map(probe_logs, chunks, selectors=selectors)
+    index = {future: i for i, future in enumerate(futures)}
     probes, failed = {}, []
-    for chunk, future in zip(chunks, ex.map(probe_logs, chunks, selectors=selectors)):
-        for path, got in zip(chunk, future.result()):
-            if isinstance(got, Failed):
-                failed.append(LogOutcome(path, "failed", got.reason))
+    for future, got in ex.as_completed(futures):
+        chunk = chunks[index[future]]
+        for path, one in zip(chunk, [task_failure(p, got) for p in chunk] if isinstance(got, BaseException) else got):
+            if isinstance(one, Failed):
+                failed.append(LogOutcome(path, "failed", one.reason))
             else:
-                probes[path] = got
-            tally.log(path, "failed" if isinstance(got, Failed) else "ok")
+                probes[path] = one
+            tally.log(path, "failed" if isinstance(one, Failed) else "ok")
     return probes, failed
+
+
+def task_failure(path: str, error: BaseException) -> Failed:
+    """The failure of a log whose task raised ``error`` RETRIES + 1 times (a fault, not bad
+    input), or whose workers kept dying."""
+    return Failed(path, f"its task failed on the workers ({type(error).__name__}: {error}); run "
+                        f"`fdi-audit analyze {path} --debug` to see why")
 
 
 def run_in_order(ex, order: list[str], selectors: Selectors, config: Config, tally: Tally, writer: "Writer",
@@ -203,14 +212,11 @@ def run_in_order(ex, order: list[str], selectors: Selectors, config: Config, tal
     index = {future: i for i, future in enumerate(futures)}
     ahead: dict[int, LogResult | Failed] = {}
     turn, due = 0, []
-    for future in ex.as_completed(futures):
+    for future, got in ex.as_completed(futures):
         i = index[future]
-        try:
-            ahead[i] = future.result()
-        except Exception as e:  # noqa: BLE001 - the task's worker failed RETRIES + 1 times
-            ahead[i] = Failed(order[i], f"its task failed on the workers ({type(e).__name__}: {e}); run "
-                                        f"`fdi-audit analyze {order[i]} --debug` to see why")
-        got = ahead[i]
+        if isinstance(got, BaseException):
+            got = task_failure(order[i], got)
+        ahead[i] = got
         if isinstance(got, Failed):
             writer.failed.append(LogOutcome(got.path, "failed", got.reason))
             tally.log(got.path, "failed")
@@ -239,8 +245,8 @@ class Writer:
         self.first = None  # the LogData of the first log admitted (a new system's sample time)
 
     def stored_before(self, probes: dict[str, Probe]) -> list[LogOutcome]:
-        """The outcomes of the logs whose content the system holds: its stored run (if
-        stored with the same selectors and config, else failed)."""
+        """The outcomes of the logs whose content the system holds: its stored run; a log
+        stored with other selectors or another config fails (into ``failed``)."""
         out = []
         how = asdict(self.selectors), self.config.as_dict()
         with self.reg.session() as session:
@@ -254,7 +260,7 @@ class Writer:
                     repo.refuse_other_analysis(run, path, *how)
                     out.append(LogOutcome.of_run(path, "stored", run.id, run.samples, repo.segments_of_run(run)))
                 except FdiAuditError as e:
-                    out.append(LogOutcome(path, "failed", str(e)))
+                    self.failed.append(LogOutcome(path, "failed", str(e)))
         return out
 
     def write(self, due: list) -> int:

@@ -1,7 +1,8 @@
 """Where an audit's tasks run: in this process, one after another (no scheduler), or on a
 Dask cluster (``--scheduler ADDRESS``; ``local`` starts a ``distributed.LocalCluster``).
 Both give ``map(fn, items, **common)`` (the futures of ``fn(item, **common)``, in order) and
-``as_completed(futures)`` over futures with ``result()``."""
+``as_completed(futures)``: (future, its result or the exception it raised) as each
+finishes."""
 
 from __future__ import annotations
 
@@ -39,8 +40,12 @@ class InProcess:
     def map(self, fn, items, **common) -> list[Deferred]:
         return [Deferred(functools.partial(fn, **common), (item,)) for item in items]
 
-    def as_completed(self, futures) -> Iterator[Deferred]:
-        return iter(list(futures))
+    def as_completed(self, futures) -> Iterator[tuple[Deferred, object]]:
+        for future in list(futures):
+            try:
+                yield future, future.result()
+            except Exception as e:  # noqa: BLE001 - handed to the caller, as Dask hands it
+                yield future, e
 
 
 class OnDask:
@@ -70,14 +75,18 @@ class OnDask:
 
     def map(self, fn, items, **common):
         """One graph for all ``items`` (a submit each cost the scheduler, which shares the
-        client's cores on a LocalCluster, as much again); ``common`` sent to the workers once."""
-        shared = {k: self.client.scatter(v, broadcast=True) for k, v in common.items()}
-        return self.client.map(fn, list(items), pure=False, retries=RETRIES, **shared)
+        client's cores on a LocalCluster, as much again). ``common`` goes with each task
+        rather than scattered once: scattered data has no recipe, so the results lost with
+        a dead worker could not be computed again."""
+        return self.client.map(fn, list(items), pure=False, retries=RETRIES, **common)
 
     def as_completed(self, futures):
+        """The results fetched in batches as they finish (one request each cost the
+        client's event loop a round trip a log)."""
         from distributed import as_completed
 
-        return as_completed(futures)
+        for future, result in as_completed(futures, with_results=True, raise_errors=False):
+            yield future, result[1] if future.status == "error" else result  # (type, exception, traceback)
 
     def close(self) -> None:
         for part in (getattr(self, "client", None), self.cluster):
