@@ -147,11 +147,9 @@ def test_exception_in_the_write_leaves_registry_untouched(logs, reg, monkeypatch
     assert dump(reg) == before
 
 
-@pytest.mark.slow
-def test_sigkill_in_the_middle_of_a_write(logs, reg, tmp_path):
-    ok("analyze", logs / "first.csv", "--registry", reg)
-    before = dump(reg)
-    marker = tmp_path / "in-write"
+def kill_mid_write(log, registry: str, marker) -> None:
+    """Run `fdi-audit analyze LOG --registry REGISTRY` in a process that stops inside its
+    write transaction (its run row flushed, ``marker`` written) and SIGKILL it there."""
     script = f"""
 import sys, time, pathlib
 import fdi_audit.registry.persist as persist
@@ -163,21 +161,27 @@ def slow(result):
     return out
 persist.contribution = slow
 from fdi_audit.cli import main
-sys.argv = ["fdi-audit", "analyze", {str(logs / "third.csv")!r}, "--registry", {str(reg)!r}]
+sys.argv = ["fdi-audit", "analyze", {str(log)!r}, "--registry", {registry!r}]
 main()
 """
     proc = subprocess.Popen([sys.executable, "-c", script])
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         while not marker.exists():
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
-        # the run row is flushed inside the open transaction: the process is mid-write
         proc.kill()
         proc.wait(10)
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.slow
+def test_sigkill_in_the_middle_of_a_write(logs, reg, tmp_path):
+    ok("analyze", logs / "first.csv", "--registry", reg)
+    before = dump(reg)
+    kill_mid_write(logs / "third.csv", str(reg), tmp_path / "in-write")
     assert dump(reg) == before
     ok("analyze", logs / "third.csv", "--registry", reg)
     assert len(runs(reg)) == 2

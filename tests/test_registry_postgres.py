@@ -13,37 +13,15 @@ import time
 import pytest
 from sqlalchemy import select, text
 from sqlalchemy.engine import make_url
-from typer.testing import CliRunner
 
-from fdi_audit.cli import app
 from postgres_server import PASSWORD_ROLE, admin_connection, free_port
+from test_registry import kill_mid_write
+from test_registry_hardening import ok, one_error_line, run
 from fdi_audit.registry import Registry
 from fdi_audit.registry import repository as repo
 from fdi_audit.registry.models import Cluster, Counter
 
-runner = CliRunner()
 TIMES = ("created_at", "updated_at", "analysed_at")
-
-
-def run(*args, **kwargs):
-    return runner.invoke(app, [str(a) for a in args], **kwargs)
-
-
-def ok(*args):
-    res = run(*args)
-    assert res.exit_code == 0, res.output
-    return res
-
-
-def one_error_line(res) -> str:
-    """The single ``fdi-audit: error:`` line of a failed run (no traceback, no internal error)."""
-    assert res.exit_code not in (0, None), res.output
-    assert not isinstance(res.exception, Exception) or isinstance(res.exception, SystemExit), repr(res.exception)
-    lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith("fdi-audit: error: ") and "internal error" not in lines[0], lines[0]
-    assert "Traceback" not in res.output
-    return lines[0]
 
 
 def export(registry, path) -> dict:
@@ -415,8 +393,8 @@ print(i - 1)
         patterns = dict(s.execute(text("select cluster_id, sum(patterns) from segments where kind = 'converged' "
                                        "and cluster_id is not null group by cluster_id")).all())
         contributed = {}
-        for run in s.scalars(select(repo.Run)):
-            for k, part in run.contribution.items():
+        for stored in s.scalars(select(repo.Run)):
+            for k, part in stored.contribution.items():
                 contributed[int(k)] = contributed.get(int(k), 0) + part["count"]
     assert set(patterns) <= set(clusters)
     assert {cid: c.count for cid, c in clusters.items()} == {cid: patterns.get(cid, 0) for cid in clusters}
@@ -427,32 +405,7 @@ print(i - 1)
 def test_a_writer_killed_in_the_middle_of_its_write_leaves_the_registry_and_its_lock(logs, postgres_url, tmp_path):
     ok("analyze", logs / "first.csv", "--registry", postgres_url, "-q")
     before = contents(postgres_url)
-    marker = tmp_path / "in-write"
-    script = f"""
-import pathlib, sys, time
-import fdi_audit.registry.persist as persist
-real = persist.contribution
-def slow(result):
-    out = real(result)
-    pathlib.Path({str(marker)!r}).write_text("x")
-    time.sleep(60)
-    return out
-persist.contribution = slow
-from fdi_audit.cli import main
-sys.argv = ["fdi-audit", "analyze", {str(logs / "second.csv")!r}, "--registry", {postgres_url!r}]
-main()
-"""
-    proc = subprocess.Popen([sys.executable, "-c", script])
-    try:
-        deadline = time.monotonic() + 120
-        while not marker.exists():  # the process holds the write lock, its run row is flushed
-            assert proc.poll() is None and time.monotonic() < deadline
-            time.sleep(0.05)
-        proc.kill()
-        proc.wait(10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    kill_mid_write(logs / "second.csv", postgres_url, tmp_path / "in-write")  # holding the write lock
     assert contents(postgres_url) == before
     ok("label", 1, "after", "--registry", postgres_url)  # the server let the lock go with the connection
     ok("analyze", logs / "second.csv", "--registry", postgres_url, "-q")
