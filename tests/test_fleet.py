@@ -260,3 +260,15 @@ def test_a_log_stored_with_other_selectors_is_refused_not_analysed_again(fleet, 
     refused = [o for o in result.logs if o.path == one]
     assert len(refused) == 1 and refused[0].status == "failed" and "--sample-time" in refused[0].reason
     assert sum(o.status == "analysed" for o in result.logs) == len(FLEET) - 1
+
+
+def test_resume_asks_for_the_stored_contents_in_chunks(fleet, tmp_path, monkeypatch):
+    """A fleet larger than one IN (...) may hold (SQLite: 32 766 bound values): here the
+    chunk made 2 so that 6 logs need 3 queries, and every stored log is still found."""
+    from fdi_audit.registry import repository
+
+    url = str(tmp_path / "r.sqlite")
+    audit([fleet], registry=url)
+    monkeypatch.setattr(repository, "IN_CHUNK", 2)
+    again = audit([fleet], registry=url)
+    assert [o.status for o in again.logs] == ["stored"] * len(FLEET)

@@ -2,9 +2,9 @@
 executor (``executors``: this process or a Dask cluster), results streaming back as they
 finish; stage 2 and the writes on the client, in a deterministic order.
 
-First every log is probed (a task each: its sha256 and start time, ``tasks.Probe``); a log
-whose content the system holds is not analysed again, so an interrupted audit, run again,
-resumes. The rest are ordered by start time, then path, whatever the number of workers and
+First every log is probed (its sha256 and start time, ``tasks.Probe``, in tasks of up to
+``PROBES_A_TASK`` logs); a log whose content the system holds is not analysed again, so an
+interrupted audit, run again, resumes. The rest are ordered by start time, then path, whatever the number of workers and
 the order tasks finish in, and stored in that order as soon as the logs before them are
 done, in write transactions of up to ``BATCH`` logs (``registry.persist.store``): the
 registry ends as a sequential ``analyze`` of the same logs in that order leaves it, and the

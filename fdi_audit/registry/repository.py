@@ -174,9 +174,18 @@ def allocate_cluster_id(session: Session, wanted: int) -> int:
     return chosen
 
 
+#: values in one IN (...): SQLite allows 32 766 bound parameters a statement
+IN_CHUNK = 1000
+
+
 def runs_by_sha(session: Session, system_id: int, shas) -> dict[str, Run]:
-    rows = session.scalars(select(Run).where(Run.system_id == system_id, Run.sha256.in_(list(shas))))
-    return {r.sha256: r for r in rows}
+    """{sha256: run} of the system's runs of these contents (a fleet's audit asks for
+    tens of thousands at once)."""
+    shas, found = list(shas), {}
+    for i in range(0, len(shas), IN_CHUNK):
+        rows = session.scalars(select(Run).where(Run.system_id == system_id, Run.sha256.in_(shas[i:i + IN_CHUNK])))
+        found.update((r.sha256, r) for r in rows)
+    return found
 
 
 def segments_of_run(run: Run) -> list[Segment]:
