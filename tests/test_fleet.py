@@ -272,3 +272,16 @@ def test_resume_asks_for_the_stored_contents_in_chunks(fleet, tmp_path, monkeypa
     monkeypatch.setattr(repository, "IN_CHUNK", 2)
     again = audit([fleet], registry=url)
     assert [o.status for o in again.logs] == ["stored"] * len(FLEET)
+
+
+def test_workers_with_another_fdi_audit_are_refused(fleet, tmp_path, monkeypatch):
+    """The workers' code_digest differs from the client's (here: made of the process id,
+    as two installs' would differ): one line, nothing written."""
+    from fdi_audit.errors import SchedulerError
+    from fdi_audit.fleet import tasks
+
+    monkeypatch.setattr(tasks, "code_digest", lambda: f"pid {os.getpid()}")
+    url = tmp_path / "r.sqlite"
+    with pytest.raises(SchedulerError, match="run another fdi-audit than this client"):
+        audit([fleet], registry=str(url), scheduler="local", workers=1)
+    assert comparable(url) == []

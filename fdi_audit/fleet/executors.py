@@ -72,6 +72,25 @@ class OnDask:
                                  f"(dask scheduler) and pass its address, e.g. --scheduler "
                                  f"tcp://host:8786, or pass --scheduler local") from None
         self.workers = len(self.client.scheduler_info().get("workers", {})) or workers or 1
+        self.check_same_code()
+
+    def check_same_code(self) -> None:
+        """Refuse workers that run another fdi-audit than this client: their results would
+        not be this version's (and the registry not what a sequential analyze gives)."""
+        from fdi_audit.fleet.tasks import code_digest
+
+        mine = code_digest()
+        try:
+            theirs = self.client.run(code_digest)
+        except Exception as e:  # noqa: BLE001 - e.g. fdi_audit not importable on a worker
+            self.close()
+            raise SchedulerError(f"the Dask workers cannot run fdi-audit ({type(e).__name__}: {e}); install "
+                                 f"this fdi-audit in the workers' environment") from None
+        other = sorted(w for w, d in theirs.items() if d != mine)
+        if other:
+            self.close()
+            raise SchedulerError(f"{len(other)} Dask worker(s) run another fdi-audit than this client (e.g. "
+                                 f"{other[0]}); install the same version on the workers and here")
 
     def map(self, fn, items, **common):
         """One graph for all ``items`` (a submit each cost the scheduler, which shares the

@@ -5,7 +5,9 @@ retried; anything else raised is a fault of the worker, which Dask retries."""
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 
 from fdi_audit.analysis import LogResult, Selectors, stage1_log
 from fdi_audit.analysis.selectors import read_args
@@ -54,3 +56,19 @@ def stage1_task(path: str, selectors: Selectors, config: Config) -> LogResult | 
         return LogResult(log.compact(), stretches)
     except FdiAuditError as e:
         return Failed(path, str(e))
+
+
+def code_digest() -> str:
+    """The sha256 of this fdi-audit: its Python files and the sources its C extensions were
+    built from, so that an editable install and a wheel of the same code agree."""
+    from fdi_audit.logs import mcap_layout
+    from fdi_audit.stage1 import tracker
+    from fdi_audit.stage2 import ddc
+
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    for module in (tracker.K, ddc.K, mcap_layout.K):
+        digest.update(module.SOURCE_SHA256.encode())
+    return digest.hexdigest()
