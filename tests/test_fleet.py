@@ -180,7 +180,10 @@ def test_cli_progress_lines_and_summary(fleet, tmp_path):
     (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler at tcp://127.0.0.1:9"),
     (["--workers", "2"], "--workers 2 needs a cluster"),
 ])
-def test_scheduler_errors_are_one_line(fleet, tmp_path, args, message):
+def test_scheduler_errors_are_one_line(fleet, tmp_path, monkeypatch, args, message):
+    from fdi_audit.fleet import executors
+
+    monkeypatch.setattr(executors, "CONNECT_TIMEOUT", 1)  # refused at once, but Dask retries until then
     url = tmp_path / "audit.sqlite"
     res = runner.invoke(app, ["audit", str(fleet), "--registry", str(url), *args])
     assert res.exit_code == 1

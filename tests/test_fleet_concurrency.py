@@ -25,30 +25,51 @@ def cli(*args, check=True):
     return res
 
 
-def concurrent_audits_with_label_and_merge(folders, url):
+#: an audit that, once its first log is written, says so (``marker``) and waits for ``go``
+PAUSING_AUDIT = """
+import pathlib, sys, time
+from fdi_audit import audit
+folder, url, marker, go = sys.argv[1:]
+def hold(p):
+    if p.phase == "stage1" and p.committed >= 1 and not pathlib.Path(marker).exists():
+        pathlib.Path(marker).write_text("x")
+        while not pathlib.Path(go).exists():
+            time.sleep(0.05)
+sys.exit(1 if audit([folder], registry=url, batch=1, progress=hold).failed else 0)
+"""
+
+
+def concurrent_audits_with_label_and_merge(folders, url, tmp_path):
+    """Four audits in their own processes; once each has written its first log (and while
+    all four still have logs to write), `label` and `merge`; then the audits go on."""
     cli("db", "upgrade", "--registry", url)
-    audits = [subprocess.Popen([sys.executable, "-m", "fdi_audit", "audit", str(d), "--registry", url],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for d in folders]
-    merged = labelled = None
-    while merged is None and any(a.poll() is None for a in audits):
-        clusters = json.loads(cli("clusters", "--registry", url, "--json", check=False).stdout or "{}")
-        ids = sorted(c["id"] for c in clusters.get("clusters", []))
-        if len(ids) >= 2:
-            labelled = cli("label", ids[0], "nominal", "--registry", url).returncode == 0
-            merged = (ids[0], ids[1]) if cli("merge", ids[0], ids[1], "--registry", url).returncode == 0 else None
-        time.sleep(0.2)
+    go = tmp_path / "go"
+    markers = [tmp_path / f"written{i}" for i in range(len(folders))]
+    audits = [subprocess.Popen([sys.executable, "-c", PAUSING_AUDIT, str(d), url, str(m), str(go)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+              for d, m in zip(folders, markers)]
+    try:
+        deadline = time.monotonic() + 240
+        while not all(m.exists() for m in markers):
+            assert all(a.poll() is None for a in audits) and time.monotonic() < deadline
+            time.sleep(0.1)
+        ids = sorted(c["id"] for c in json.loads(cli("clusters", "--registry", url, "--json").stdout)["clusters"])
+        assert len(ids) >= 2, ids
+        cli("label", ids[0], "nominal", "--registry", url)
+        cli("merge", ids[0], ids[1], "--registry", url)
+    finally:
+        go.write_text("x")
     for a in audits:
         _, err = a.communicate(timeout=300)
         assert a.returncode == 0, err
-    return merged, labelled
+    return ids[0], ids[1]
 
 
 @pytest.mark.slow
 def test_four_concurrent_audits_lose_nothing(tmp_path, any_registry):
     folders = [write_fleet(tmp_path / f"fleet{f}", fleet) for f, fleet in enumerate(FLEETS)]
     url = str(any_registry)
-    merged, labelled = concurrent_audits_with_label_and_merge(folders, url)
-    assert merged and labelled, "the label and merge ran during the audits"
+    merged = concurrent_audits_with_label_and_merge(folders, url, tmp_path)
     with Registry(url, read_only=True) as reg, reg.session() as s:
         system = export_data(s)["systems"][0]
     assert len(system["runs"]) == sum(map(len, FLEETS))
