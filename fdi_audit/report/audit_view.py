@@ -37,8 +37,9 @@ def summary_json(result: AuditResult) -> dict:
 
 
 def progress_line(p: Progress) -> str:
-    return (f"{PHASES[p.phase]} {p.done}/{p.total}: {p.committed} stored, {p.failed} failed, {p.stored} stored "
-            f"before; {p.logs_per_s:.1f} logs/s, {p.samples_per_s / 1e6:.2f} M samples/s on {p.workers} worker(s)")
+    before = f", {p.stored} stored before" if p.stored else ""
+    return (f"{PHASES[p.phase]} {p.done}/{p.total}: {p.committed} stored, {p.failed} failed{before}; "
+            f"{p.logs_per_s:.1f} logs/s, {p.samples_per_s / 1e6:.2f} M samples/s")
 
 
 class AuditBar:
