@@ -1,6 +1,7 @@
 """Issue 19: does the diagnosis hint name the faulted physical parameter? (run by hand)
 
-    python bench/meaning.py --plant servo msd --snr 40 30 --seeds 25 --first-seed 100000 --jobs 2
+    python bench/meaning.py --plant servo msd --snr 40 30 --seeds 30 --first-seed 100000 --jobs 2
+    python bench/meaning.py ... --datasheet truth     # the hint told the true nominal parameters
 
 Seeds: REPORT seeds are 100 000 and up; seeds below 100 000 are for development.
 
@@ -15,15 +16,18 @@ linear model (``random_plants.MIN_DISTANCE``). The log is analysed from scratch 
 stage 2, the default configuration); clusters are matched to conditions by the samples
 (``sim.scoring.match_clusters``). For each fault condition whose cluster is not the
 nominal's, the hint (``fdi_audit.meaning.suggest``) is asked with the plant's structure and
-its true nominal parameters as the stated ("datasheet") values.
+a "datasheet" of stated nominal values: ``--datasheet default`` (the default) the family's
+built-in parameters, exactly what ``fdi-audit show --plant NAME`` uses, i.e. what a user
+has; ``--datasheet truth`` the drawn plant's true nominal parameters (an oracle no user has,
+kept to show how much of the result the datasheet's error costs).
 
 Counted per (plant, SNR), over the fault clusters:
 - named: the hint explains the cluster and its best entry is the true parameter alone, or
   a group of parameters not separately identifiable from the ARX model containing it;
 - alone: ... and the true parameter is identifiable by itself (a group of one);
 - covered: the true factor lies inside the interval the hint gives for the true parameter
-  (counted over the named ones);
-- not explained: the hint says no candidate explains the cluster."""
+  (of all fault clusters; "of named": over the named ones);
+- no claim: the hint says no candidate explains the cluster."""
 
 from __future__ import annotations
 
@@ -91,8 +95,13 @@ def faults(plant: str, base, rng: np.random.Generator) -> list[tuple[str, float,
     return out
 
 
+def datasheet_plant(plant: str, datasheet: str, truth):
+    """The KnownPlant the hint is given: the built-in defaults (as the CLI) or ``truth``."""
+    return known_plant(plant) if datasheet == "default" else known_plant(plant, truth)
+
+
 def one_run(task) -> list[dict]:
-    seed, plant, snr = task
+    seed, plant, snr, datasheet = task
     rng = np.random.default_rng([19, seed])
     base = linear_plant(plant, rng)
     drawn = faults(plant, base, rng)
@@ -110,10 +119,11 @@ def one_run(task) -> list[dict]:
     structure = Structure(cfg.model.na, cfg.model.nb, cfg.model.nk, ts)
     out = []
     nominal = matched.get("nominal")
-    known = known_plant(plant, base)
+    known = datasheet_plant(plant, datasheet, base)
     for name, (key, factor, _) in zip(names, drawn):
         cid = matched.get(name)
-        row = {"seed": seed, "plant": plant, "snr": snr, "param": key, "factor": factor, "status": "ok"}
+        row = {"seed": seed, "plant": plant, "snr": snr, "datasheet": datasheet, "param": key, "factor": factor,
+               "status": "ok"}
         if nominal is None or cid is None or cid == nominal:
             row["status"] = "no cluster"
             out.append(row)
@@ -142,18 +152,18 @@ def one_run(task) -> list[dict]:
 def summary(rows: list[dict]) -> None:
     cells = defaultdict(list)
     for r in rows:
-        cells[(r["plant"], r["snr"])].append(r)
-    print("| plant | SNR [dB] | fault clusters | named [%] | alone (identifiable) | covered [%] | not explained "
-          "| faults without own cluster |")
-    print("|---|---|---|---|---|---|---|---|")
-    for (plant, snr), rs in sorted(cells.items()):
+        cells[(r["datasheet"], r["plant"], r["snr"])].append(r)
+    print("| datasheet | plant | SNR [dB] | fault clusters | named [%] | alone [%] | covered [%] | covered of named [%] "
+          "| no claim [%] | faults without own cluster |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for (datasheet, plant, snr), rs in sorted(cells.items()):
         ok = [r for r in rs if r["status"] == "ok"]
         named = [r for r in ok if r["named"]]
-        cov = [r for r in named if r["covered"] is not None]
+        covered = sum(bool(r["covered"]) for r in ok)
         pct = (lambda a, b: f"{100 * a / b:.1f} ({a}/{b})" if b else "-")
-        print(f"| {plant} | {snr:g} | {len(ok)} | {pct(len(named), len(ok))} | {sum(r['alone'] for r in ok)} "
-              f"| {pct(sum(r['covered'] for r in cov), len(cov))} | {sum(not r['explained'] for r in ok)} "
-              f"| {len(rs) - len(ok)} |")
+        print(f"| {datasheet} | {plant} | {snr:g} | {len(ok)} | {pct(len(named), len(ok))} "
+              f"| {pct(sum(r['alone'] for r in ok), len(ok))} | {pct(covered, len(ok))} | {pct(covered, len(named))} "
+              f"| {pct(sum(not r['explained'] for r in ok), len(ok))} | {len(rs) - len(ok)} |")
 
 
 def misses(rows: list[dict]) -> None:
@@ -161,17 +171,18 @@ def misses(rows: list[dict]) -> None:
     for r in rows:
         if r["status"] == "ok" and (not r["named"] or r["covered"] is False):
             iv = r.get("interval")
-            print(f"- seed {r['seed']} {r['plant']} {r['snr']:g} dB: true {r['param']} x{r['factor']:g}; hint "
+            print(f"- {r['datasheet']} datasheet, seed {r['seed']} {r['plant']} {r['snr']:g} dB: "
+                  f"true {r['param']} x{r['factor']:g}; hint "
                   f"{r['top']} explained={r['explained']}"
                   + (f", estimate x{r['estimate']:.3g} ({iv[0]:.3g}-{iv[1]:.3g})" if iv else ""))
 
 
-def realistic(seed: int, plant: str, snr: float) -> None:
+def realistic(seed: int, plant: str, snr: float, datasheet: str) -> None:
     """One plant of bench/realistic.py (unmodelled dynamics: armature inductance or actuator
     lag, saturation, Coulomb friction, an encoder, a real clock), analysed as a user would;
     per fault cluster the changes against the nominal cluster and the hint's ranking, the
-    hint given the plant's second-order linear parameters (La = 0 / no actuator lag) as
-    its datasheet, which is all an ARX(2, 2, 1) model can be compared with."""
+    hint given the built-in defaults (``datasheet`` "default") or the plant's true
+    second-order linear parameters (La = 0 / no actuator lag; "truth") as its datasheet."""
     import realistic as rb
     from fdi_audit.meaning.assemble import meaning_of
     from fdi_audit.meaning.text import changes_line, hint_lines
@@ -183,7 +194,7 @@ def realistic(seed: int, plant: str, snr: float) -> None:
     log = result.logs[0]
     base, schedule = rb.random_setup(plant, seed, rb.SECONDS[plant])
     lin = base.linearised()
-    datasheet = (ServoParams(Ra=lin.Ra, La=0.0, Kt=lin.Kt, Kb=lin.Kb, J=lin.J, F=lin.F, K2=lin.K2, K3=lin.K3)
+    truth_sheet = (ServoParams(Ra=lin.Ra, La=0.0, Kt=lin.Kt, Kb=lin.Kb, J=lin.J, F=lin.F, K2=lin.K2, K3=lin.K3)
                  if plant == "servo" else MassSpringDamperParams(m=lin.m, c=lin.c, k=lin.k))
     truth = {rb.ROLES[i]: c.name for i, c in enumerate(dict((c.name, c) for c in schedule).values())}
     matched = match_clusters(log.segments, condition, r.names)
@@ -193,9 +204,9 @@ def realistic(seed: int, plant: str, snr: float) -> None:
                  "mean": c.mean, "covariance": c.covariance} for c in result.clusters]
     print(f"\n### realistic {plant}, seed {seed}, {snr:g} dB, command {setting.command}: "
           f"{', '.join(f'{k} = {v}' for k, v in truth.items())}\n")
-    print(f"datasheet (linear, second order): {datasheet}\n")
+    known = datasheet_plant(plant, datasheet, truth_sheet)
+    print(f"datasheet ({datasheet}): {known.params}\n")
     print("```")
-    known = known_plant(plant, datasheet)
     for role in rb.ROLES[1:]:
         cid = matched.get(role)
         c = next((c for c in clusters if c["id"] == cid), None)
@@ -232,6 +243,9 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--first-seed", type=int, default=100_000)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--datasheet", nargs="+", default=["default"], choices=["default", "truth"],
+                    help="the nominal values the hint is given: the plant family's built-in defaults (what the "
+                         "CLI uses; default) or the drawn plant's true ones (an oracle)")
     ap.add_argument("--realistic", type=int, nargs="*", metavar="SEED",
                     help="instead: the realistic plants of these seeds (bench/realistic.py)")
     args = ap.parse_args(argv)
@@ -239,10 +253,11 @@ def main(argv=None) -> None:
         for seed in args.realistic:
             for plant in args.plant:
                 for snr in args.snr:
-                    realistic(seed, plant, snr)
+                    for datasheet in args.datasheet:
+                        realistic(seed, plant, snr, datasheet)
         return
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    tasks = [(s, p, snr) for p in args.plant for snr in args.snr for s in seeds]
+    tasks = [(s, p, snr, d) for d in args.datasheet for p in args.plant for snr in args.snr for s in seeds]
     rows = [r for rs in run_tasks(tasks, args.jobs, one_run) for r in rs]
     print(f"seeds {seeds.start}..{seeds.stop - 1}\n")
     summary(rows)

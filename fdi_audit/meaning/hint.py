@@ -213,23 +213,29 @@ def candidate(fit: Fit, idx: tuple[int, ...], res, penalty: float) -> Candidate:
 
 
 def at_bound(fit: Fit, idx: tuple[int, ...], x: np.ndarray, j: int, rise: float) -> tuple[float, float]:
-    """The interval of a factor fitted to 0 (or infinity): from the bound to where chi2,
-    the other variables held, rises by ``rise`` (conditional: a little narrower than the
-    profile)."""
+    """The interval of a factor fitted to 0 (or infinity): from the bound to where the
+    profile chi2 (every other variable, the nominal parameters included, refitted) rises by
+    ``rise``. Profiled, not conditional: a factor at a bound often only is there because the
+    prior holds the nominal share of its parameter (the servo's F of a1) at the stated value;
+    holding the nominal fixed would give a falsely narrow interval."""
     P = len(fit.names)
+    k = P + j
     base = float(np.sum(fit.residuals(x, idx) ** 2))
-    sign = -1.0 if x[P + j] < 0 else 1.0
+    sign = -1.0 if x[k] < 0 else 1.0
+    others = np.delete(x, k)
 
     def excess(y):
-        v = x.copy()
-        v[P + j] = y
-        return float(np.sum(fit.residuals(v, idx) ** 2)) - base - rise
+        def r(w):
+            return fit.residuals(np.insert(w, k, y), idx)
+        # from the bound's fit: the profile is never above the conditional chi2
+        res = least_squares(r, others, method="lm")
+        return 2.0 * float(res.cost) - base - rise
 
-    toward = x[P + j] - sign * 24.0  # 10^-10 of the way back from the bound
+    toward = x[k] - sign * 24.0  # 10^-10 of the way back from the bound
     if excess(toward) < 0:
         return (0.0, np.inf)
     from scipy.optimize import brentq
-    edge = float(np.exp(brentq(excess, toward, x[P + j])))
+    edge = float(np.exp(brentq(excess, toward, x[k], xtol=1e-3)))
     return (0.0, edge) if sign < 0 else (edge, np.inf)
 
 
