@@ -20,32 +20,20 @@ RETRIES = 2
 CONNECT_TIMEOUT = 10
 
 
-class Deferred:
-    """A task of ``InProcess``: run when its result is first asked for."""
-
-    def __init__(self, fn, args):
-        self.fn, self.args, self.done = fn, args, False
-
-    def result(self):
-        if not self.done:
-            self.value, self.done = self.fn(*self.args), True
-        return self.value
-
-
 class InProcess:
-    """No scheduler: each task runs in this process when its result is asked for, in order."""
+    """No scheduler: each task is a call made in this process when its turn comes, in order."""
 
     workers = 1
 
-    def map(self, fn, items, **common) -> list[Deferred]:
-        return [Deferred(functools.partial(fn, **common), (item,)) for item in items]
+    def map(self, fn, items, **common) -> list[functools.partial]:
+        return [functools.partial(fn, item, **common) for item in items]
 
-    def as_completed(self, futures) -> Iterator[tuple[Deferred, object]]:
-        for future in list(futures):
+    def as_completed(self, calls) -> Iterator[tuple[functools.partial, object]]:
+        for call in list(calls):
             try:
-                yield future, future.result()
+                yield call, call()
             except Exception as e:  # noqa: BLE001 - handed to the caller, as Dask hands it
-                yield future, e
+                yield call, e
 
 
 class OnDask:
