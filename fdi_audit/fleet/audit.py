@@ -112,6 +112,11 @@ class AuditResult:
     def samples(self) -> int:
         return sum(o.samples for o in self.logs if o.status == "analysed")
 
+    @property
+    def counts(self) -> dict[str, int]:
+        """{"analysed", "stored", "failed": how many logs ended so}."""
+        return {k: sum(o.status == k for o in self.logs) for k in ("analysed", "stored", "failed")}
+
 
 class Tally:
     """The counts behind ``Progress``, reported to ``callback`` after each log."""

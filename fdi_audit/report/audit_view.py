@@ -28,7 +28,7 @@ def outcome_json(o: LogOutcome) -> dict:
 
 def summary_json(result: AuditResult) -> dict:
     """The last JSON line: event "summary", every log's outcome, the clusters."""
-    counts = {k: sum(o.status == k for o in result.logs) for k in ("analysed", "stored", "failed")}
+    counts = result.counts
     return {"event": "summary", "registry": result.registry, "system": result.system, "workers": result.workers,
             "elapsed": round(result.elapsed, 3), "samples": result.samples, **counts,
             "logs": [outcome_json(o) for o in result.logs],
@@ -76,7 +76,7 @@ class AuditBar:
 
 def print_audit_summary(result: AuditResult, con) -> None:
     """One line of counts and throughput, the cluster table, the registry line."""
-    counts = {k: sum(o.status == k for o in result.logs) for k in ("analysed", "stored", "failed")}
+    counts = result.counts
     rate = counts["analysed"] / result.elapsed if result.elapsed > 0 else 0.0
     con.print(f"audited {len(result.logs)} logs in {result.elapsed:.1f} s on {result.workers} worker(s): "
               f"{counts['analysed']} analysed ({rate:.1f} logs/s, {result.samples / max(result.elapsed, 1e-9) / 1e6:.2f}"
