@@ -35,8 +35,9 @@ TimeUnitOption = Annotated[str, typer.Option(help="Unit of the time column: s, m
 InputOption = Annotated[str, typer.Option("--input", help="Input column/field u; MCAP: TOPIC:FIELD, e.g. /cmd:data (see `fdi-audit inspect`).")]
 OutputOption = Annotated[str, typer.Option("--output", help="Output column/field y, e.g. /joint_states:position[name=servo].")]
 SampleTimeOption = Annotated[Optional[float], typer.Option(help="Sample time [s]; rows are taken as uniformly spaced.")]
-ConfigOption = Annotated[Optional[Path], typer.Option(help="TOML file with [model], [estimator], [detection], [clustering].")]
+ConfigOption = Annotated[Optional[Path], typer.Option(help="TOML file with [model], [estimator], [detection], [clustering], [segmentation].")]
 StartPresetOption = Annotated[str, typer.Option(help="Starting configuration: default or paper.")]
+CausalOption = Annotated[bool, typer.Option("--causal", help="One causal pass, as an online monitor (the paper; --preset paper too): no change points located from both sides, the start-up zone left as it is.")]
 
 
 def model_auto(model: str | None, fixed_by: list[str]) -> bool | None:
@@ -86,7 +87,7 @@ def with_options(cfg, options: dict[str, dict], **typed):
     """``cfg`` with the command line's settings (section -> field -> value, None = not given)
     applied at once; a ConfigError names the options, as typed (``typed``: field -> text)."""
     flag = {"name": "estimator", "auto": "model"}
-    given = [f"--{flag.get(k, k.replace('_', '-'))} {typed.get(k, v)}"
+    given = [typed[k] if k == "two_sided" else f"--{flag.get(k, k.replace('_', '-'))} {typed.get(k, v)}"
              for values in options.values() for k, v in values.items() if v is not None]
     return cfg.with_settings(options, source=" ".join(given) or None)
 
@@ -296,6 +297,7 @@ def analyze(
     plot: Annotated[Optional[Path], typer.Option("--plot", help="Write a PNG: residual energy, parameter test, decisions, parameters, cluster ellipses (needs the plot extra).")] = None,
     annotate: Annotated[Optional[Path], typer.Option("--annotate", help="Write an MCAP: the input log plus channels for parameters, residuals, zones, decisions and foxglove.Log events.")] = None,
     pair: Annotated[Optional[str], typer.Option(help="Two parameters for the cluster ellipses in --plot, e.g. a1,a2.")] = None,
+    causal: CausalOption = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors (and --json).")] = False,
 ):
     """Identify, find transition zones and classify every converged stretch of each log.
@@ -318,8 +320,10 @@ def analyze(
                "detection": {"window": window, "lags": lags, "energy_threshold": energy_threshold,
                              "trace_threshold": trace_threshold,
                              "tests": None if tests is None else tuple(t.strip() for t in tests.split(",") if t.strip())},
-               "clustering": {"accept": accept, "new": new}}
-    cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests, auto=model or "fixed")
+               "clustering": {"accept": accept, "new": new},
+               "segmentation": {"two_sided": False if causal else None}}
+    cfg = with_options(load_config(config, preset), options, estimator=estimator, tests=tests, auto=model or "fixed",
+                       two_sided="--causal")
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     preflight(logs, cfg, plot=plot, annotate=annotate, pair=pair)
     from fdi_audit.api import analyze as analyze_logs
@@ -363,6 +367,7 @@ def audit(
     system: Annotated[str, typer.Option(help="System the logs belong to.")] = "default",
     force: Annotated[bool, typer.Option("--force", help="Re-analyse logs already in the registry (their runs are replaced).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print progress and the summary as JSON lines.")] = False,
+    causal: CausalOption = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Print nothing but errors (and --json).")] = False,
 ):
     """Audit a fleet's logs: stage 1 of each log as a task (on a Dask cluster with
@@ -382,7 +387,7 @@ def audit(
     from fdi_audit.report.audit_view import AuditBar, print_audit_summary, progress_json, summary_json
     from fdi_audit.report.tables import console
 
-    cfg = load_config(config, preset)
+    cfg = load_config(config, preset).with_overrides("segmentation", two_sided=False if causal else None)
     selectors = selectors_of(time, input_, output_, time_unit, sample_time)
     emit = (lambda p: typer.echo(json.dumps(progress_json(p)))) if as_json else None
     with AuditBar(quiet or as_json) as bar:

@@ -1,7 +1,7 @@
 """Every tunable, as frozen and validated dataclasses, loadable from TOML.
 
 Two presets: ``default`` (robust, thresholds derived from the data) and ``paper`` (the
-paper's literal set-up: window 100, energy + trace tests, aT = 0.01)."""
+paper's literal set-up: window 100, energy + trace tests, aT = 0.01, causal segmentation)."""
 
 from __future__ import annotations
 
@@ -235,11 +235,29 @@ class ClusteringConfig:
 
 
 @dataclass(frozen=True)
+class SegmentationConfig:
+    """``two_sided``: use the whole log (``offline``): each change located between the
+    models of the stretches on both sides, with a confidence interval at ``level``, and the
+    start-up zone classified from the first sample the model explains; false: stage 1's
+    causal zones as they are (the paper's online method)."""
+
+    section: ClassVar[str] = "segmentation"
+    two_sided: bool = True
+    level: float = 0.95
+
+    def __post_init__(self):
+        _require(isinstance(self.two_sided, bool),
+                 f"[segmentation] two_sided must be true or false, not {self.two_sided!r}")
+        _check_number(self, "level", 0, 1, low_open=True, high_open=True, hint=" (0.95 = 95 %)")
+
+
+@dataclass(frozen=True)
 class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     clustering: ClusteringConfig = field(default_factory=ClusteringConfig)
+    segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
 
     def __post_init__(self):
         lag = max(self.model.na, self.model.nk + self.model.nb - 1)
@@ -289,7 +307,8 @@ PRESETS = {
     "default": Config(),
     "paper": Config(estimator=EstimatorConfig(name="rls"),
                     detection=DetectionConfig(window=100, tests=("energy", "trace"),
-                                              energy_threshold=0.01, parameter_scales=(1,), spread="formula")),
+                                              energy_threshold=0.01, parameter_scales=(1,), spread="formula"),
+                    segmentation=SegmentationConfig(two_sided=False)),
 }
 
 
@@ -323,7 +342,8 @@ def read_config_file(path: str | Path) -> dict:
 
 def load_config(path: str | Path | None = None, preset: str = "default") -> Config:
     """Start from ``preset`` (or the file's top-level ``preset = "..."``) and apply the
-    file's [model], [estimator], [detection] and [clustering] sections, if a file is given."""
+    file's [model], [estimator], [detection], [clustering] and [segmentation] sections, if a
+    file is given."""
     data: dict = {}
     where = f"config file {path}"
     if path is not None:

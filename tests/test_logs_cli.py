@@ -77,6 +77,6 @@ def test_gap_pieces_no_segment_spans_the_gap(tmp_path):
     segs = result.logs[0].segments
     assert segs[0].start == 0 and segs[-1].end == int(keep.sum())
     assert all(a.end == b.start for a, b in zip(segs, segs[1:]))
-    assert any(seg.start == 1400 and seg.kind == "transition" for seg in segs)  # restart
+    assert any(seg.start == 1400 for seg in segs)  # stage 1 restarts at the piece
     assert not any(seg.start < 1400 < seg.end for seg in segs)
     assert {seg.cluster for seg in segs if seg.kind == "converged"} == {1, 2}

@@ -78,7 +78,7 @@ def filled(logs, tmp_path_factory):
 def test_analyze_into_postgres_gives_what_sqlite_gives_and_every_command_works(logs, filled, postgres_url, tmp_path):
     pg = postgres_url
     ok("db", "upgrade", "--registry", pg)
-    assert "revision 0002" in ok("db", "current", "--registry", pg).stdout
+    assert "revision 0003" in ok("db", "current", "--registry", pg).stdout
     ok("analyze", logs / "first.csv", logs / "second.csv", "--registry", pg, "-q")
     ok("label", 1, "nominal", "--registry", pg)
     last = max(c["id"] for c in json.loads(ok("clusters", "--registry", pg, "--json").stdout)["clusters"])

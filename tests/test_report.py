@@ -69,7 +69,9 @@ def test_parameter_and_ellipse_figures(paper):
     _, view = paper
     ax, = plots.parameter_figure(view).axes
     assert len(ax.get_lines()) == 4  # one trajectory per parameter
-    assert len(ax.collections) == 4 * sum(s.kind == "converged" for s in view.segments)  # mean lines
+    changes = [c for c in ax.collections if c.get_label().startswith("change point")]
+    assert len(changes) == 1 and len(changes[0].get_segments()) == sum(s.change_at is not None for s in view.segments) > 0
+    assert len(ax.collections) == 4 * sum(s.kind == "converged" for s in view.segments) + 1  # mean lines
     ax, = plots.ellipse_figure(view, (0, 1)).axes
     ellipses = [p for p in ax.patches if type(p).__name__ == "Ellipse"]
     assert len(ellipses) == len(view.clusters) == 4

@@ -13,8 +13,9 @@ from fdi_audit.analysis.results import AnalysisResult, LogResult
 from fdi_audit.analysis.selectors import Selectors, read_args
 from fdi_audit.analysis.structure import resolve_model
 from fdi_audit.config import Config
-from fdi_audit.logs import LogData, feed_log, read_log, stream_log
-from fdi_audit.stage1 import Stretch, Trace, default_every
+from fdi_audit.logs import feed_log, read_log, stream_log
+from fdi_audit.offline import two_sided
+from fdi_audit.stage1 import default_every
 from fdi_audit.stage1.settling import Collector
 from fdi_audit.stage2 import Classifier, ClusterState, DecisionDirectedClusterer
 
@@ -34,25 +35,35 @@ def analyze(paths: list[str], config: Config, selectors: Selectors = Selectors()
     for path in paths:
         if progress:
             progress(path)
-        log, stretches, classifier, trace = analyse_log(path, selectors, config, classifier, arrays, trace_every)
-        results.append(LogResult(log, stretches, trace=trace))
-    for result, segments in zip(results, classifier.finish()):
-        result.segments = segments
+        result, classifier = analyse_log(path, selectors, config, classifier, arrays, trace_every)
+        results.append(result)
+    finish_segments(results, classifier, config)
     return AnalysisResult(results, classifier.clusterer.clusters, classifier.clusterer.founded, config, model=model)
 
 
-def stage1_log(path: str, selectors: Selectors, config: Config) -> tuple[LogData, list[Stretch]]:
-    """Stage 1 alone over the log at ``path``, streamed as ``analyse_log`` streams it: (its
-    LogData, without samples; its stretches with their patterns). What a fleet worker runs:
-    stage 2 then runs where the registry is (``registry.persist.store``)."""
+def finish_segments(results: list[LogResult], classifier: Classifier, config: Config) -> None:
+    """Stage 2's final segments of each log (``Classifier.finish``) into ``results``, made
+    two-sided (``offline.two_sided``) unless the config is causal."""
+    for result, segments in zip(results, classifier.finish()):
+        if config.segmentation.two_sided and result.zones is not None:
+            segments = two_sided(segments, result.zones, config.model, result.log.pieces, config.segmentation.level)
+        result.segments = segments
+
+
+def stage1_log(path: str, selectors: Selectors, config: Config) -> LogResult:
+    """Stage 1 alone over the log at ``path``, streamed as ``analyse_log`` streams it: its
+    LogData (without samples), its stretches with their patterns and the samples kept around
+    its zones. What a fleet worker runs: stage 2 then runs where the registry is
+    (``registry.persist.store``)."""
     log, sink = stream_log(path, lambda: PieceStage1(config, str(path)), **read_args(selectors))
-    return log, sink.finish().stretches
+    return LogResult(log, sink.finish().stretches, zones=sink.zones)
 
 
 def analyse_log(path: str, selectors: Selectors, config: Config, before: Classifier, arrays: bool = False,
-                trace_every: int | None = 0) -> tuple[LogData, list[Stretch], Classifier, Trace | None]:
-    """One log in one pass: (its LogData, its stretches with their patterns, the Classifier
-    after it, stage 1's ``Trace`` or None). Stage 1 reads the log block by block
+                trace_every: int | None = 0) -> tuple[LogResult, Classifier]:
+    """One log in one pass: (its LogResult: LogData, stretches with their patterns, stage
+    1's ``Trace`` or None, the samples kept around its zones; the Classifier after it; its
+    segments come from ``finish_segments``). Stage 1 reads the log block by block
     (``logs.stream_log``; whole with ``arrays``); stage 2 clusters the stretches as they settle, in a thread, from a copy of
     ``before`` (left as it was). The stretches are kept so that stage 2 can run again
     without stage 1 (``stage2.feed_stage2``: the registry changed meanwhile). A stream
@@ -93,4 +104,4 @@ def analyse_log(path: str, selectors: Selectors, config: Config, before: Classif
     kept, beside = passes[-1]
     after = beside.join()
     after.end_log()
-    return log, kept.stretches, after, stage1s[-1].trace
+    return LogResult(log, kept.stretches, trace=stage1s[-1].trace, zones=stage1s[-1].zones), after

@@ -8,6 +8,7 @@ from fdi_audit.analysis.beside import Stage2Thread
 from fdi_audit.config import Config
 from fdi_audit.errors import LogDataError
 from fdi_audit.logs import LogData, feed_log
+from fdi_audit.offline import ZoneKeeper, ZoneSamples
 from fdi_audit.stage1 import Stretch, Trace, ZoneTracker, check_samples, excitation_monitor, min_samples, unexcited_reach
 from fdi_audit.stage1.settling import Collector, Settler
 
@@ -41,11 +42,15 @@ class PieceStage1:
     indices, go to ``target`` as they settle (``settling.Settler``; default a
     ``settling.Collector`` that keeps them). A piece too short for the detector is one
     transition stretch (test "gap"); a log with no piece long enough fails like a short log.
-    With ``trace_every`` > 0 the pieces' traces are joined in ``trace`` (log indices)."""
+    With ``trace_every`` > 0 the pieces' traces are joined in ``trace`` (log indices). With
+    ``[segmentation] two_sided`` the samples around the transition zones are kept in
+    ``zones`` (``offline.ZoneSamples``), else it is None."""
 
     def __init__(self, config: Config, path: str, target=None, trace_every: int = 0):
         self.config, self.path, self.trace_every = config, path, trace_every
         self.trace = Trace(trace_every) if trace_every > 0 else None
+        self.zones = ZoneSamples() if config.segmentation.two_sided else None
+        self.keeper = None
         self.target = Collector() if target is None else target
         self.beside = getattr(self.target, "beside", nullcontext)  # see ``analysis.beside``
         self.short: LogDataError | None = None
@@ -56,10 +61,15 @@ class PieceStage1:
         self.tracker = ZoneTracker(self.config, self.trace_every)
         self.monitor = excitation_monitor(self.config)
         self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
+        if self.zones is not None:
+            d = self.config.detection  # a detection backdates its zone by at most a tile and the commit lag
+            self.keeper = ZoneKeeper(start, d.window, unexcited_reach(self.config) + d.lag + d.window)
 
     def feed(self, u, y) -> None:
         with self.beside():
             self.tracker.feed(u, y)
+        if self.keeper is not None:
+            self.keeper.feed(u, y, self.tracker.stretches)
         self.monitor.feed(u)
         self.samples += len(y)
         if self.samples >= min_samples(self.config):  # a shorter piece is one "gap" stretch
@@ -75,7 +85,11 @@ class PieceStage1:
             self.short = e
             self.target.stretch(Stretch("transition", self.start, self.start + self.samples, None, "gap"))
             return
-        self.settler.finish(self.tracker.finish())
+        stretches = self.tracker.finish()
+        if self.keeper is not None:
+            self.keeper.finish(stretches)
+            self.zones.chunks += self.keeper.chunks
+        self.settler.finish(stretches)
         self.analysed += 1
 
     def finish(self):

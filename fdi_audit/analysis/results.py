@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from fdi_audit.analysis.structure import ModelChoice
 from fdi_audit.config import Config
 from fdi_audit.logs import LogData
+from fdi_audit.offline import ZoneSamples
 from fdi_audit.stage1 import Stretch, Trace
 from fdi_audit.stage2 import ClusterState, Segment
 
@@ -15,7 +16,9 @@ from fdi_audit.stage2 import ClusterState, Segment
 class LogResult:
     """``run_id``: the registry run (None without a registry); ``stored``: True when the
     log had been analysed before and its stored run is reported instead; ``trace``: stage 1's
-    per-sample history (``stage1.Trace``, log indices) when it was asked for."""
+    per-sample history (``stage1.Trace``, log indices) when it was asked for; ``zones``: the
+    samples stage 1 kept around its transition zones for the two-sided analysis (None when
+    causal)."""
 
     log: LogData
     stretches: list[Stretch]
@@ -23,6 +26,7 @@ class LogResult:
     run_id: int | None = None
     stored: bool = False
     trace: Trace | None = None
+    zones: ZoneSamples | None = None
 
 
 @dataclass

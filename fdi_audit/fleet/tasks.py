@@ -50,10 +50,11 @@ def probe_logs(paths: list[str], selectors: Selectors) -> list[Probe | Failed]:
 
 def stage1_task(path: str, selectors: Selectors, config: Config) -> LogResult | Failed:
     """Stage 1 of the log at ``path``: a LogResult with its LogData (``compact``: no
-    samples, no times) and stretches, no segments yet."""
+    samples, no times), stretches and the samples kept around its zones, no segments yet."""
     try:
-        log, stretches = stage1_log(path, selectors, config)
-        return LogResult(log.compact(), stretches)
+        result = stage1_log(path, selectors, config)
+        result.log = result.log.compact()
+        return result
     except FdiAuditError as e:
         return Failed(path, str(e))
 

@@ -250,7 +250,7 @@ def migrations_dir() -> Path:
 
 #: the newest migration in migrations/versions (tests/test_registry_migrations.py checks it
 #: against alembic's head): a registry stamped with it needs no alembic at all
-HEAD_REVISION = "0002"
+HEAD_REVISION = "0003"
 
 
 def alembic_config(connection=None, stdout=None):

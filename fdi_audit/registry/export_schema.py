@@ -24,7 +24,8 @@ key is allowed; d = na + nb; ids are whole numbers in 1..2^31-1; times are ISO 8
                             "segments": [{"kind": KIND, "start": int, "end": int,
                                           "cluster": cluster id | null, "new_cluster": bool,
                                           "distance": float >= 0 | null, "detected_at": int | null,
-                                          "test": str | null, "patterns": int >= 0}]}],
+                                          "test": str | null, "patterns": int >= 0,
+                                          "change_at"?: int | null, "change_ci"?: [int, int] | null}]}],
                   "pending": [{"x": [d], "cov": [d][d], "run": run id | null, "created_at": time}]}]}
 """
 
@@ -172,7 +173,8 @@ def brief(value) -> str:
 def config_check(na: int, nb: int, nk: int) -> Check:
     """A ``Config.as_dict()`` the Config classes accept, with the system's model."""
     def check(value, where):
-        record(value, where, {}, {k: section_check for k in ("model", "estimator", "detection", "clustering")})
+        record(value, where, {}, {k: section_check for k in ("model", "estimator", "detection", "clustering",
+                                                             "segmentation")})
         try:
             config = Config.from_dict(value)
         except (ConfigError, TypeError, ValueError) as err:
@@ -250,15 +252,29 @@ def check_system(s, where: str, cluster_ids: set[int], run_ids: set[int], uids: 
             record(v, f"{w}.contribution.{key}", part)
         for j, g in enumerate(r["segments"]):
             wg = f"{w}.segments[{j}]"
-            record(g, wg, {"kind": member(KINDS, "one of " + ", ".join(KINDS)), "start": integer(0, r["samples"]),
-                           "end": integer(0, r["samples"]), "cluster": cluster_ref, "new_cluster": boolean,
-                           "distance": nullable(number(lo=0)), "detected_at": nullable(integer(0, r["samples"])),
-                           "test": nullable(string(40)), "patterns": integer(0)})
+            sample = integer(0, r["samples"])
+            record(g, wg, {"kind": member(KINDS, "one of " + ", ".join(KINDS)), "start": sample,
+                           "end": sample, "cluster": cluster_ref, "new_cluster": boolean,
+                           "distance": nullable(number(lo=0)), "detected_at": nullable(sample),
+                           "test": nullable(string(40)), "patterns": integer(0)},
+                   {"change_at": nullable(sample), "change_ci": nullable(interval(sample))})
             if g["end"] < g["start"]:
                 raise Invalid(wg, f"ends ({g['end']}) before it starts ({g['start']})")
     for i, p in enumerate(s["pending"]):
         record(p, f"{where}.pending[{i}]", {"x": vector(d), "cov": covariance(d), "run": run_ref,
                                             "created_at": timestamp})
+
+
+def interval(bound: Check) -> Check:
+    """[lo, hi], each checked by ``bound``, lo <= hi."""
+    def check(value, where):
+        if type(value) is not list or len(value) != 2:
+            raise Invalid(where, f"must be a list [lo, hi], not {brief(value)}")
+        lo, hi = bound(value[0], f"{where}[0]"), bound(value[1], f"{where}[1]")
+        if hi < lo:
+            raise Invalid(where, f"ends ({hi}) before it starts ({lo})")
+        return value
+    return check
 
 
 def member(allowed, what: str) -> Check:

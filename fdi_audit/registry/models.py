@@ -158,7 +158,8 @@ class Cluster(Base):
 
 
 class SegmentRow(Base):
-    """One segment of a run, in order (``position``); sample indices [start, end)."""
+    """One segment of a run, in order (``position``); sample indices [start, end); a
+    two-sided transition's change point ``change_at`` and its interval [change_lo, change_hi]."""
 
     __tablename__ = "segments"
 
@@ -175,6 +176,9 @@ class SegmentRow(Base):
     detected_at: Mapped[int | None] = mapped_column(Integer, nullable=True)
     test: Mapped[str | None] = mapped_column(String(40), nullable=True)
     patterns: Mapped[int] = mapped_column(Integer, default=0)
+    change_at: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    change_lo: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    change_hi: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
     run: Mapped[Run] = relationship(back_populates="segments")
 

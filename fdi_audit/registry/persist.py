@@ -8,7 +8,7 @@ from typing import Callable
 import numpy as np
 from sqlalchemy import insert, select
 
-from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log
+from fdi_audit.analysis import AnalysisResult, LogResult, Selectors, analyse_log, finish_segments
 from fdi_audit.analysis.structure import resolve_model
 from fdi_audit.stage2.ddc import PendingPattern
 from fdi_audit.config import Config
@@ -66,8 +66,8 @@ def analyze_with_registry(paths: list[str], config: Config, registry, system: st
     for path in paths:
         if progress:
             progress(path)
-        log, stretches, classifier, trace = analyse_log(path, selectors, config, classifier, arrays, trace_every)
-        analysed.append(LogResult(log, stretches, trace=trace))
+        result, classifier = analyse_log(path, selectors, config, classifier, arrays, trace_every)
+        analysed.append(result)
     return store(registry, system, config, selectors, analysed, model, force, (classifier, start_state))
 
 
@@ -121,8 +121,7 @@ def store(registry, system: str, config: Config, selectors: Selectors, analysed:
         if classifier is None or now_state != start_state or len(order) != len(analysed):
             classifier = feed_stage2([r.stretches for r in order], Classifier(clusterer, keep_thetas=True))
         clusterer = classifier.clusterer
-        for result, segments in zip(order, classifier.finish()):
-            result.segments = segments
+        finish_segments(order, classifier, config)
         runs = []
         for result, output in zip(order, classifier.logs):
             run = Run(system_id=sysrow.id, path=result.log.path, sha256=result.log.sha256,
@@ -155,7 +154,9 @@ def store(registry, system: str, config: Config, selectors: Selectors, analysed:
         # hundreds of segments, and the ORM's per-object work was most of a write
         segments = [dict(run_id=run.id, position=i, kind=s.kind, start=s.start, end=s.end, cluster_id=s.cluster,
                          new_cluster=s.new_cluster, distance=finite(s.distance), detected_at=s.detected_at,
-                         test=s.test, patterns=s.patterns)
+                         test=s.test, patterns=s.patterns, change_at=s.change_at,
+                         change_lo=s.change_ci[0] if s.change_ci else None,
+                         change_hi=s.change_ci[1] if s.change_ci else None)
                     for result, run in zip(order, runs) for i, s in enumerate(result.segments)]
         if segments:  # Core's executemany: the ORM's bulk insert splits the rows where a None moves
             session.connection().execute(insert(SegmentRow.__table__), segments)

@@ -190,7 +190,8 @@ def runs_by_sha(session: Session, system_id: int, shas) -> dict[str, Run]:
 
 def segments_of_run(run: Run) -> list[Segment]:
     return [Segment(s.kind, s.start, s.end, s.cluster_id, False, s.distance, s.detected_at, s.test,
-                    s.patterns) for s in run.segments]
+                    s.patterns, change_at=s.change_at,
+                    change_ci=None if s.change_lo is None else (s.change_lo, s.change_hi)) for s in run.segments]
 
 
 def get_cluster(session: Session, cluster_id: int) -> Cluster:
@@ -356,7 +357,9 @@ def export_data(session: Session) -> dict:
                       "contribution": r.contribution,
                       "segments": [{"kind": s.kind, "start": s.start, "end": s.end, "cluster": s.cluster_id,
                                     "new_cluster": s.new_cluster, "distance": s.distance,
-                                    "detected_at": s.detected_at, "test": s.test, "patterns": s.patterns}
+                                    "detected_at": s.detected_at, "test": s.test, "patterns": s.patterns,
+                                    "change_at": s.change_at,
+                                    "change_ci": None if s.change_lo is None else [s.change_lo, s.change_hi]}
                                    for s in r.segments]} for r in runs],
             "pending": [{"x": p.x, "cov": p.cov, "run": p.run_id, "created_at": iso(p.created_at)}
                         for p in session.scalars(select(PendingPatternRow)
@@ -409,7 +412,8 @@ def import_data(session: Session, data: dict) -> dict[int, int]:
                     position=i, kind=g["kind"], start=g["start"], end=g["end"],
                     cluster_id=None if g["cluster"] is None else mapping[g["cluster"]],
                     new_cluster=g["new_cluster"], distance=g["distance"], detected_at=g["detected_at"],
-                    test=g["test"], patterns=g["patterns"]))
+                    test=g["test"], patterns=g["patterns"], change_at=g.get("change_at"),
+                    change_lo=(g.get("change_ci") or (None, None))[0], change_hi=(g.get("change_ci") or (None, None))[1]))
         held = {(json.dumps(p.x), json.dumps(p.cov)) for p in session.scalars(
             select(PendingPatternRow).where(PendingPatternRow.system_id == system.id))}
         for p in s["pending"]:

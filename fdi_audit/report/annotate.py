@@ -7,7 +7,7 @@ publish_time, sequence, data bytes) of the input, in file order. Added (JSON, js
     /fdi_audit/residuals   {"k", "energy", "statistic"}   window energy, parameter-test F
     /fdi_audit/zone        {"k", "state", "converged"}    transition | converged | guard | unexcited
     /fdi_audit/decision    {"k", "cluster", "label", "new"} cluster id, -1 outside clusters
-    /fdi_audit/events      foxglove.Log                   zone entered / cluster decided / unexcited
+    /fdi_audit/events      foxglove.Log                   zone entered / change point / cluster decided / unexcited
 
 and metadata records ``fdi_audit`` (tool, version), ``fdi_audit.config`` (JSON) and
 ``fdi_audit.source`` (path, sha256). For CSV input the new file holds the aligned u, y on
@@ -78,6 +78,11 @@ def events(view: LogView, t0_ns: int) -> list[tuple[int, dict]]:
                     else "start-up transient")
             out.append((at, log_message(at, "WARNING", f"transition zone {view.seconds(s.start):.2f}-"
                                         f"{view.seconds(s.end):.2f} s: {what}", name)))
+            if s.change_at is not None:
+                when = t0_ns + round(view.seconds(s.change_at) * 1e9)
+                lo, hi = (view.seconds(k) for k in s.change_ci)
+                out.append((when, log_message(when, "WARNING", f"change point at {view.seconds(s.change_at):.2f} s "
+                                              f"(interval {lo:.2f}-{hi:.2f} s)", name)))
         elif s.kind == "guard":
             out.append((at, log_message(at, "INFO", f"guard zone from {view.seconds(s.start):.2f} s: "
                                         "not decided yet", name)))
@@ -123,7 +128,7 @@ class _Annotator:
         v = self.view
         decision, kinds, labels = v.decision(), v.kind_at(), v.labels
         new = v.new_clusters
-        evs = events(v, t0_ns)
+        evs = sorted(events(v, t0_ns), key=lambda ev: ev[0])  # a change point lies inside its zone
         e = 0
         for i, k in enumerate(v.k.tolist()):
             ns = t0_ns + round(v.t[i] * 1e9)

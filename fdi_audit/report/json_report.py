@@ -15,7 +15,10 @@ def finite(value: float | None) -> float | None:
 
 def analysis_to_json(result: AnalysisResult) -> dict:
     """Segments are contiguous over each log, start/end sample indices (end exclusive),
-    t_start/t_end seconds since the log's first sample. ``stored``: the log had been
+    t_start/t_end seconds since the log's first sample. A two-sided transition (between two
+    clusters) carries ``change_at``, the most likely first sample of the new condition, and
+    ``change_ci`` [lo, hi], its confidence interval (``[segmentation] level``), with
+    ``t_change`` / ``t_change_ci`` in seconds; ``detected_at`` is the causal detection. ``stored``: the log had been
     analysed before (same sha256, selectors and config) and this is its stored run.
     ``model``: the ARX structure and how it was got ("configured", "data": chosen from the
     head of ``path``, with the criterion's table, or "system": the registry system's)."""
@@ -33,6 +36,10 @@ def analysis_to_json(result: AnalysisResult) -> dict:
             "detected_at": s.detected_at,
             "t_detected": None if s.detected_at is None else seconds(s.detected_at),
             "test": s.test, "patterns": s.patterns, "reason": s.reason,
+            "change_at": s.change_at,
+            "t_change": None if s.change_at is None else seconds(s.change_at),
+            "change_ci": None if s.change_ci is None else list(s.change_ci),
+            "t_change_ci": None if s.change_ci is None else [seconds(k) for k in s.change_ci],
         } for s in r.segments]
         logs.append({"path": r.log.path, "sha256": r.log.sha256, "stored": r.stored, "samples": len(r.log),
                      "sample_time": ts, "pieces": [list(p) for p in r.log.pieces],

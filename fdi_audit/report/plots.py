@@ -17,6 +17,8 @@ from fdi_audit.report.trace import LogView
 #: confidence of the cluster ellipses (chi-square, 2 degrees of freedom)
 CONFIDENCE = 0.95
 ZONE_COLOUR = "#f4c7a1"
+#: a located change point: a line inside its interval (the zone's shade)
+CHANGE_COLOUR = "#b5451b"
 #: unexcited input: grey-blue and hatched, so it is not read as a transition zone
 UNEXCITED_COLOUR = "#9fb3d1"
 
@@ -38,11 +40,16 @@ def _colour(cluster_id: int):
 
 
 def shade_zones(ax, view: LogView) -> None:
-    """Shade the transition zones and, hatched in another colour, the unexcited spans
-    (seconds on the x axis)."""
+    """Shade the transition zones (a two-sided one is its change point's interval, the
+    change point a line in it) and, hatched in another colour, the unexcited spans (seconds
+    on the x axis)."""
     for i, s in enumerate(s for s in view.segments if s.kind == "transition"):
         ax.axvspan(view.seconds(s.start), view.seconds(s.end), color=ZONE_COLOUR, alpha=0.5, lw=0,
                    label="transition zone" if i == 0 else None)
+    changes = [view.seconds(s.change_at) for s in view.segments if s.change_at is not None]
+    if changes:  # one collection, not a line each: the axes' lines are the data
+        ax.vlines(changes, 0, 1, transform=ax.get_xaxis_transform(), color=CHANGE_COLOUR, lw=1,
+                  label="change point (zone: its interval)")
     for i, s in enumerate(s for s in view.segments if s.kind == "unexcited"):
         ax.axvspan(view.seconds(s.start), view.seconds(s.end), facecolor=UNEXCITED_COLOUR, alpha=0.4,
                    hatch="//", edgecolor="#5a6f8f", lw=0, label="unexcited input" if i == 0 else None)

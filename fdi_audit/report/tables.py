@@ -35,12 +35,17 @@ def format_distance(d: float | None) -> str:
     return "-" if d is None or not math.isfinite(d) else f"{d:.3g}"
 
 
-def segment_note(s, seconds) -> str:
-    """The note of segment ``s``: new cluster, the test that fired (``seconds(k)`` turns a
-    sample index into seconds), a zone that did not end, unexcited input and what follows it."""
+def segment_note(s, seconds, level: float = 0.95) -> str:
+    """The note of segment ``s``: new cluster, the change point and its interval at ``level``,
+    the test that fired (``seconds(k)`` turns a sample index into seconds), a zone that did
+    not end, unexcited input and what follows it."""
     note = []
     if s.new_cluster:
         note.append("NEW cluster")
+    if s.change_at is not None:
+        lo, hi = s.change_ci
+        note.append(f"changed at {seconds(s.change_at):.2f} s ({level:.0%} interval {seconds(lo):.2f}-"
+                    f"{seconds(hi):.2f} s)")
     if s.detected_at is not None:
         note.append(f"{s.test} test fired at {seconds(s.detected_at):.2f} s")
     if s.reason == "model-mismatch":
@@ -72,7 +77,8 @@ def segments_table(result: AnalysisResult, index: int, con):
     for s in r.segments:
         cells = [f"{r.log.seconds(s.start):.2f}", f"{r.log.seconds(s.end):.2f}", s.kind,
                  "-" if s.cluster is None else str(s.cluster), labels.get(s.cluster) or "-",
-                 format_distance(s.distance), segment_note(s, r.log.seconds)]
+                 format_distance(s.distance),
+                 segment_note(s, r.log.seconds, result.config.segmentation.level)]
         table.add_row(*map(Text, cells), style=KIND_STYLE.get(s.kind))
     return table
 

@@ -30,7 +30,11 @@ EXACT_FIT = ("the ARX model fits the output exactly (zero residuals: a noise-fre
 @dataclass
 class Segment:
     """One row of the analysis: kind "transition" | "converged" | "guard" | "unexcited",
-    [start, end); ``reason``: why a transition lasted so long (``stage1.Stretch.reason``)."""
+    [start, end); ``reason``: why a transition lasted so long (``stage1.Stretch.reason``);
+    ``change_at``: a transition's most likely change point, the first sample of the new
+    condition, and ``change_ci`` (lo, hi) its confidence interval (two-sided analysis,
+    ``offline``), None otherwise. All in sample indices. ``theta``: a converged segment's
+    mean window estimate (d,) over its tiles, as this analysis made it (not stored)."""
 
     kind: str
     start: int
@@ -42,6 +46,9 @@ class Segment:
     test: str | None = None
     patterns: int = 0
     reason: str | None = None
+    change_at: int | None = None
+    change_ci: tuple[int, int] | None = None
+    theta: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass
@@ -177,7 +184,8 @@ class Classifier:
             self.decided.update(((li, s.index, pi), d) for pi, d in enumerate(final))
         log = self.logs[li]
         append_segments(log.segments, s.header, s.joined("starts").tolist(), s.joined("ends").tolist(), final,
-                        {key[2]: c for c, key in self.founded_at.items() if key[:2] == (li, s.index)})
+                        {key[2]: c for c, key in self.founded_at.items() if key[:2] == (li, s.index)},
+                        s.joined("thetas"))
         if self.keep_thetas:
             clusters, thetas = np.array([-1 if d.action == "guard" else d.cluster for d in final]), s.joined("thetas")
             for c in dict.fromkeys(clusters.tolist()):
@@ -186,10 +194,10 @@ class Classifier:
 
 
 def append_segments(segments: list[Segment], s, starts: list[int], ends: list[int],
-                    final: list[Decision], founder_of: dict[int, int]) -> None:
+                    final: list[Decision], founder_of: dict[int, int], thetas: np.ndarray) -> None:
     """Append stretch ``s``'s segments to its log's ``segments``: a converged stretch is cut
-    into runs of tiles (starts, ends) with the same decision kind and cluster (``final``);
-    founder_of: tile index -> the cluster it founded."""
+    into runs of tiles (starts, ends, thetas (n, d)) with the same decision kind and cluster
+    (``final``); founder_of: tile index -> the cluster it founded."""
     if s.kind != "converged":
         segments.append(Segment(s.kind, s.start, s.end, detected_at=s.detected_at, test=s.test, reason=s.reason))
         return
@@ -202,9 +210,10 @@ def append_segments(segments: list[Segment], s, starts: list[int], ends: list[in
             prev.patterns += 1
             prev.distance = max(prev.distance, d.distance)
             prev.new_cluster = prev.new_cluster or new
+            prev.theta = prev.theta + (thetas[pi] - prev.theta) / prev.patterns
         else:
             prev = Segment(kind, s.start if pi == 0 else starts[pi], ends[pi], cluster, new,
-                           d.distance, patterns=1)
+                           d.distance, patterns=1, theta=thetas[pi])
             segments.append(prev)
     segments[-1].end = s.end
 

@@ -1,0 +1,98 @@
+"""Where a change happened, by maximum likelihood over a bracket of samples, with a
+bootstrap confidence interval; and where a model starts (or stops) explaining the output.
+No I/O.
+
+A change between two known models A and B at sample tau has log-likelihood
+l(tau) = sum_{t < tau} l_A(t) + sum_{t >= tau} l_B(t), so l(tau) - l(0) is the running sum
+of the per-sample log-likelihood ratio x(t) = l_A(t) - l_B(t), and tau-hat its argmax. Its
+error tau-hat - tau is distributed as the argmax of the two-sided random walk of these
+increments around the change: drawn by resampling the increments on either side of tau-hat
+in blocks (a circular block bootstrap, blocks of n^(1/3) samples, so that residuals coloured
+by a model that fits only approximately keep some of their correlation)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fdi_audit.stage1.quantiles import chi2_isf
+
+#: bootstrap draws of the change point's error: the interval's ends are the 2.5 and 97.5 %
+#: quantiles of 400 draws (each within about 1 % in probability)
+DRAWS = 400
+#: at most this many walk steps are drawn at once (memory: 8 bytes each)
+BATCH = 1 << 21
+
+
+@dataclass(frozen=True)
+class ChangePoint:
+    """The most likely first sample of the new regime (``at``) and the confidence interval
+    [lo, hi] of it (indices into the arrays given); ``gain``: the log-likelihood of the
+    split over model B throughout (at = lo = 0 gives 0) [nats]."""
+
+    at: int
+    lo: int
+    hi: int
+    gain: float
+
+
+def loglik(e: np.ndarray, var: float) -> np.ndarray:
+    """Gaussian log-likelihood of each residual of ``e`` (n,) at variance ``var``, up to a
+    constant [nats]."""
+    return -0.5 * (e * e / var + np.log(var))
+
+
+def locate_change(x: np.ndarray, lo: int, hi: int, level: float = 0.95, seed: int = 0,
+                  draws: int = DRAWS) -> ChangePoint:
+    """The change point in [lo, hi] of ``x`` (n,): per-sample log-likelihood of the model
+    before over the model after, 0 <= lo <= hi <= n; the interval at ``level``."""
+    walk = np.concatenate([[0.0], np.cumsum(x)])
+    at = lo + int(np.argmax(walk[lo:hi + 1]))
+    rng = np.random.default_rng(seed)
+    left, right = at - lo, hi - at
+    errors = np.empty(0, np.int64)
+    for n in chunks(draws, max(left + right, 1)):
+        parts = []
+        if left:
+            parts.append(-np.cumsum(resample(x[:at][::-1], left, rng, n), axis=1)[:, ::-1])
+        parts.append(np.zeros((n, 1)))
+        if right:
+            parts.append(np.cumsum(resample(x[at:], right, rng, n), axis=1))
+        errors = np.concatenate([errors, np.argmax(np.concatenate(parts, axis=1), axis=1) - left])
+    tail = (1.0 - level) / 2
+    e_lo, e_hi = np.quantile(errors, tail, method="lower"), np.quantile(errors, 1 - tail, method="higher")
+    return ChangePoint(at, max(lo, at - int(e_hi)), min(hi, at - int(e_lo)), float(walk[at]))
+
+
+def chunks(draws: int, steps: int):
+    """Numbers of draws per batch so that a batch holds at most BATCH walk steps."""
+    per = max(1, BATCH // steps)
+    for start in range(0, draws, per):
+        yield min(per, draws - start)
+
+
+def resample(x: np.ndarray, length: int, rng: np.random.Generator, draws: int) -> np.ndarray:
+    """``draws`` series of ``length`` increments drawn from ``x`` (m,) in circular blocks
+    of about m^(1/3): (draws, length)."""
+    m = len(x)
+    block = max(1, min(m, round(m ** (1 / 3))))
+    starts = rng.integers(0, m, size=(draws, -(-length // block)))
+    index = (starts[:, :, None] + np.arange(block)) % m
+    return x[index.reshape(draws, -1)[:, :length]]
+
+
+def locate_onset(e: np.ndarray, var: float, alpha: float = 0.01) -> int:
+    """The first sample from which the residuals ``e`` (n,) of a model are those of its
+    noise variance ``var``: 0 unless a larger variance before some tau is significant
+    (likelihood ratio tau * (r - 1 - log r), r the variance ratio before tau, against the
+    chi-square(1) quantile at ``alpha`` / n, the search over n positions bounded by
+    Bonferroni); then the most likely tau."""
+    n = len(e)
+    if n == 0:
+        return 0
+    tau = np.arange(1, n + 1)
+    ratio = np.cumsum(e * e) / tau / var
+    lr = np.where(ratio > 1, tau * (ratio - 1 - np.log(np.maximum(ratio, 1e-300))), 0.0)
+    best = int(np.argmax(lr))
+    return best + 1 if lr[best] > chi2_isf(alpha / n, 1) else 0

@@ -1,0 +1,132 @@
+"""Two-sided segmentation (``fdi_audit.offline``): change points located between the models
+on both sides with a confidence interval that holds its level, the start-up stretch
+classified from the first sample, and the causal mode kept as it was."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fdi_audit import Config, analyze
+from fdi_audit.config import SegmentationConfig, load_config
+from fdi_audit.logs import write_log
+from fdi_audit.offline import locate_change, locate_onset
+from fdi_audit.offline.split import loglik
+from fdi_audit.report.json_report import analysis_to_json
+from fdi_audit.sim import parse_schedule, simulate
+
+CAUSAL = Config(segmentation=SegmentationConfig(two_sided=False))
+
+
+def arx_residuals(rng, n, change, a_before, a_after, noise=1.0):
+    """Equation errors of models A and B over an AR(1)-with-input series whose coefficient
+    changes from a_before to a_after at ``change``: (e_a, e_b) (n,) each."""
+    u = rng.standard_normal(n)
+    y = np.zeros(n)
+    a = np.where(np.arange(n) < change, a_before, a_after)
+    for t in range(1, n):
+        y[t] = a[t] * y[t - 1] + u[t - 1] + noise * rng.standard_normal()
+    e_a = y[1:] - a_before * y[:-1] - u[:-1]
+    e_b = y[1:] - a_after * y[:-1] - u[:-1]
+    return e_a, e_b
+
+
+def test_the_change_interval_holds_its_level():
+    """Over 200 simulated changes the nominal 95 % interval covers the true change point
+    most of the time, and is not trivially wide. The block bootstrap under-covers a little
+    (measured 90-92 % on these series, seeds 1 and 7; docs/accuracy.md), so the bound is
+    85 %: below it, the interval is wrong."""
+    rng = np.random.default_rng(1)
+    covered, widths, errors = 0, [], []
+    for i in range(200):
+        change = int(rng.integers(150, 450))
+        e_a, e_b = arx_residuals(rng, 601, change + 1, 0.5, 0.8)
+        cp = locate_change(loglik(e_a, 1.0) - loglik(e_b, 1.0), 100, 500, 0.95, seed=i)
+        covered += cp.lo <= change <= cp.hi
+        widths.append(cp.hi - cp.lo)
+        errors.append(abs(cp.at - change))
+    assert covered >= 170
+    assert np.median(widths) < 100 and np.median(errors) < 20
+
+
+def test_a_larger_change_is_located_more_tightly():
+    rng = np.random.default_rng(2)
+    def width(after):
+        e_a, e_b = arx_residuals(rng, 601, 300, 0.5, after)
+        cp = locate_change(loglik(e_a, 1.0) - loglik(e_b, 1.0), 100, 500, seed=0)
+        return cp.hi - cp.lo
+    assert np.median([width(0.9) for _ in range(20)]) < np.median([width(0.6) for _ in range(20)])
+
+
+def test_onset_finds_where_a_model_starts_to_explain_the_output():
+    rng = np.random.default_rng(3)
+    stationary = rng.standard_normal(600)
+    assert sum(locate_onset(rng.standard_normal(600), 1.0) > 0 for _ in range(100)) <= 5
+    assert locate_onset(stationary, 1.0) == 0
+    late = np.concatenate([3.0 * rng.standard_normal(200), rng.standard_normal(400)])
+    assert abs(locate_onset(late, 1.0) - 200) < 20
+
+
+@pytest.fixture(scope="module")
+def friction_log(tmp_path_factory):
+    """The issue's seed-5 servo: nominal, high friction, nominal, 40 s each at 40 dB."""
+    path = tmp_path_factory.mktemp("offline") / "s5.csv"
+    r = simulate(parse_schedule("nominal:40,high-friction:40,nominal:40"), seed=5, snr_db=40)
+    write_log(path, r.t, r.u, r.y)
+    return path, r
+
+
+def classified_correctly(segments, condition, n):
+    """Fraction of each condition's samples in the cluster most of its samples went to."""
+    cluster = np.full(n, -1)
+    for s in segments:
+        if s.kind == "converged":
+            cluster[s.start:s.end] = s.cluster
+    out = []
+    for c in np.unique(condition):
+        got = cluster[condition == c]
+        ids, counts = np.unique(got[got >= 0], return_counts=True)
+        out.append(counts.max() / len(got) if len(ids) else 0.0)
+    return out
+
+
+def test_two_sided_classifies_nearly_every_sample_and_brackets_each_change(friction_log):
+    path, r = friction_log
+    two, causal = analyze(path), analyze(path, CAUSAL)
+    seg2, seg1 = two.logs[0].segments, causal.logs[0].segments
+    for segments in (seg1, seg2):  # contiguous, covering the log
+        assert segments[0].start == 0 and segments[-1].end == len(r.y)
+        assert all(a.end == b.start and a.end > a.start for a, b in zip(segments, segments[1:]))
+    condition = np.array([0] * 2000 + [1] * 2000 + [2] * 2000)
+    assert min(classified_correctly(seg2, condition, len(r.y))) > 0.95
+    assert min(classified_correctly(seg2, condition, len(r.y))) > min(classified_correctly(seg1, condition, len(r.y)))
+    assert seg2[0].kind == "converged" and seg2[0].start == 0  # start-up classified from sample 0
+    changes = [s for s in seg2 if s.change_at is not None]
+    assert [s.detected_at for s in changes] == [s.detected_at for s in seg1 if s.detected_at is not None]
+    for s, truth in zip(changes, (2000, 4000)):
+        lo, hi = s.change_ci
+        assert s.start == lo and s.end == max(hi, lo + 1) and lo <= s.change_at <= hi
+        assert abs(s.change_at - truth) <= 25  # 0.5 s
+    assert all(s.change_at is None for s in seg1)
+    # patterns and clusters are the causal run's: only where segments begin and end moved
+    assert [(c.id, c.count) for c in two.clusters] == [(c.id, c.count) for c in causal.clusters]
+    assert [c.mean.tolist() for c in two.clusters] == [c.mean.tolist() for c in causal.clusters]
+
+
+def test_change_points_in_the_json_and_the_registry(friction_log, tmp_path):
+    path, _ = friction_log
+    registry = str(tmp_path / "r.sqlite")
+    result = analyze(path, registry=registry)
+    rows = [s for s in analysis_to_json(result)["logs"][0]["segments"] if s["change_at"] is not None]
+    assert len(rows) == 2
+    for row in rows:
+        assert row["t_change"] == pytest.approx(row["change_at"] * 0.02)
+        assert row["t_change_ci"] == pytest.approx([k * 0.02 for k in row["change_ci"]])
+    stored = analyze(path, registry=registry).logs[0]
+    assert stored.stored and [(s.change_at, s.change_ci) for s in stored.segments] == \
+        [(s.change_at, s.change_ci) for s in result.logs[0].segments]
+
+
+def test_the_paper_preset_is_causal():
+    assert load_config(None, "paper").segmentation.two_sided is False
+    assert Config().segmentation.two_sided is True
