@@ -130,3 +130,41 @@ def test_change_points_in_the_json_and_the_registry(friction_log, tmp_path):
 def test_the_paper_preset_is_causal():
     assert load_config(None, "paper").segmentation.two_sided is False
     assert Config().segmentation.two_sided is True
+
+
+def test_the_zone_samples_do_not_depend_on_the_blocks(friction_log):
+    """Stage 1 fed in blocks of 997 samples keeps the same samples around its zones as fed
+    whole, and they hold each zone with a margin on either side."""
+    from fdi_audit.analysis import PieceStage1
+
+    _, r = friction_log
+    kept = []
+    for block in (len(r.y), 997):
+        sink = PieceStage1(Config(), "log")
+        sink.start_piece(0)
+        for a in range(0, len(r.y), block):
+            sink.feed(r.u[a:a + block], r.y[a:a + block])
+        sink.end_piece()
+        stretches = sink.finish().stretches
+        kept.append([(c.start, c.y.tolist(), c.u.tolist()) for c in sink.zones.chunks])
+    assert kept[0] == kept[1]
+    zones = [s for s in stretches if s.kind == "transition"]
+    assert len(kept[0]) == len(zones) >= 3
+    for (start, y, _), zone in zip(kept[0], zones):
+        assert start == max(zone.start - 300, 0) and start + len(y) == min(zone.end + 300, len(r.y))
+        assert y == r.y[start:start + len(y)].tolist()
+
+
+def test_a_zone_longer_than_the_bound_is_not_kept():
+    """A transition that never ends (the model does not fit) is not held in memory."""
+    from fdi_audit.offline import ZoneKeeper
+    from fdi_audit.stage1 import Stretch
+
+    keeper = ZoneKeeper(0, pad=10, reach=50, longest=200)
+    stretches = [Stretch("transition", 0, 0)]
+    for _ in range(100):
+        keeper.feed(np.zeros(100), np.zeros(100), stretches)
+        assert sum(len(y) for _, _, y in keeper.recent) <= 50 + 10 + 2 * 100
+    stretches[0].end = keeper.k
+    keeper.finish(stretches)
+    assert keeper.chunks == []

@@ -46,7 +46,8 @@ def finish_segments(results: list[LogResult], classifier: Classifier, config: Co
     two-sided (``offline.two_sided``) unless the config is causal."""
     for result, segments in zip(results, classifier.finish()):
         if config.segmentation.two_sided and result.zones is not None:
-            segments = two_sided(segments, result.zones, config.model, result.log.pieces, config.segmentation.level)
+            segments = two_sided(segments, result.zones, config.model, result.log.pieces, config.detection.window,
+                                 config.segmentation.level)
         result.segments = segments
 
 

@@ -11,6 +11,7 @@ from fdi_audit.logs import LogData, feed_log
 from fdi_audit.offline import ZoneKeeper, ZoneSamples
 from fdi_audit.stage1 import Stretch, Trace, ZoneTracker, check_samples, excitation_monitor, min_samples, unexcited_reach
 from fdi_audit.stage1.settling import Collector, Settler
+from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS
 
 
 class Both:
@@ -62,8 +63,11 @@ class PieceStage1:
         self.monitor = excitation_monitor(self.config)
         self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
         if self.zones is not None:
-            d = self.config.detection  # a detection backdates its zone by at most a tile and the commit lag
-            self.keeper = ZoneKeeper(start, d.window, unexcited_reach(self.config) + d.lag + d.window)
+            # a zone is located from a tile before it (``offline.refine``), with a tile more to
+            # estimate the noise from; its start is backdated by at most a tile and the commit lag
+            d = self.config.detection
+            self.keeper = ZoneKeeper(start, 2 * d.window, unexcited_reach(self.config) + d.lag + d.window,
+                                     ZONE_BOUND_WINDOWS * d.window)
 
     def feed(self, u, y) -> None:
         with self.beside():

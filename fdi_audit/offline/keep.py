@@ -49,11 +49,13 @@ class ZoneKeeper:
     stretches)`` after each block is fed to the tracker (its ``stretches``, before a
     ``settling.Settler`` touches them), and ``finish(stretches)`` with the finished ones.
     ``reach`` [samples]: how far before the current sample a new zone can begin (a detection
-    backdates the zone to the last committed tile). Holds the last ``reach + pad`` samples
-    plus the open zone, and the kept chunks (``chunks``)."""
+    backdates the zone to the last committed tile). A zone longer than ``longest`` samples
+    (the model does not fit there, ``stage1.stretches.ZONE_BOUND_WINDOWS``) is not kept, so
+    memory stays bounded on a log that never converges: the last ``reach + pad`` samples,
+    the open zone up to ``longest``, and the kept chunks (``chunks``)."""
 
-    def __init__(self, offset: int, pad: int, reach: int):
-        self.offset, self.pad, self.reach = offset, pad, reach
+    def __init__(self, offset: int, pad: int, reach: int, longest: int):
+        self.offset, self.pad, self.reach, self.longest = offset, pad, reach, longest
         self.recent: list[tuple[int, np.ndarray, np.ndarray]] = []  # (piece index, u, y) blocks
         self.k = 0
         self.closed = 0  # stretches [0, closed) can no longer change
@@ -67,8 +69,10 @@ class ZoneKeeper:
             self.closed += 1
         self.take(stretches, self.closed, at_end=False)
         horizon = self.k - self.reach - self.pad
-        for s in stretches[self.taken:]:
-            if s.kind == "transition":
+        for i in range(self.taken, len(stretches)):
+            s = stretches[i]
+            extent = (s.end if i < self.closed else self.k) - s.start
+            if s.kind == "transition" and extent <= self.longest:
                 horizon = min(horizon, s.start - self.pad)
         while self.recent and self.recent[0][0] + len(self.recent[0][2]) <= horizon:
             self.recent.pop(0)
@@ -80,7 +84,7 @@ class ZoneKeeper:
     def take(self, stretches: list, upto: int, at_end: bool) -> None:
         while self.taken < upto:
             s = stretches[self.taken]
-            if s.kind == "transition":
+            if s.kind == "transition" and s.end - s.start <= self.longest:
                 end = s.end + self.pad
                 if end > self.k and not at_end:
                     return  # its right pad is still to come

@@ -20,12 +20,12 @@ MIN_PAD = 20
 
 
 def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, pieces: list[tuple[int, int]],
-              level: float = 0.95) -> list[Segment]:
+              window: int, level: float = 0.95) -> list[Segment]:
     """``segments`` (one log's, contiguous) with every transition zone whose samples
     ``zones`` kept refined from both sides, using the models of its converged neighbours
     (``Segment.theta``: the log's own estimates, so the result depends on nothing but the
     log and its segments): between two clusters, the zone becomes the interval at
-    ``level`` of the change point (``change_at``, ``change_ci``); after the start of a
+    ``level`` of the change point, searched from a tile (``window`` N samples) before it (``change_at``, ``change_ci``); after the start of a
     gap-free piece (``pieces``: [start, end) log indices) the next cluster's segment
     begins where its model explains the output; before a piece's end the previous one
     ends where its model stops explaining it. The causal detection (``detected_at``) is
@@ -42,7 +42,7 @@ def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, p
         if chunk is None:
             continue
         if before is not None and after is not None and before.cluster != after.cluster:
-            change(s, before, after, chunk, model, level)
+            change(s, before, after, chunk, model, level, window)
         elif after is not None and s.start in starts:
             onset(s, after, chunk, model)
         elif before is not None and s.end in ends:
@@ -57,11 +57,15 @@ def residuals(chunk: Chunk, theta: np.ndarray, model: ModelConfig) -> tuple[np.n
     return y - phi @ theta, chunk.start + first
 
 
-def change(s: Segment, before: Segment, after: Segment, chunk: Chunk, model: ModelConfig, level: float) -> None:
-    """Locate the change in zone ``s`` between the models of ``before`` and ``after``."""
+def change(s: Segment, before: Segment, after: Segment, chunk: Chunk, model: ModelConfig, level: float,
+           reach: int) -> None:
+    """Locate the change in zone ``s`` between the models of ``before`` and ``after``, from
+    ``reach`` samples before the zone on."""
     e_a, first = residuals(chunk, before.theta, model)
     e_b, _ = residuals(chunk, after.theta, model)
-    lo, hi = max(s.start - first, 0), s.end - first
+    # the zone begins where stage 1's last committed tile ended, and that tile may straddle
+    # the change: the search reaches one tile (``reach``) into the stretch before
+    lo, hi = max(s.start - reach, before.start + 1, first) - first, s.end - first
     if hi <= lo:
         return
     var_a = np.mean(e_a[:lo] ** 2) if lo >= MIN_PAD else None
