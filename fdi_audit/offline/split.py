@@ -21,8 +21,8 @@ from fdi_audit.stage1.quantiles import chi2_isf
 #: bootstrap draws of the change point's error: the interval's ends are the 2.5 and 97.5 %
 #: quantiles of 400 draws (each within about 1 % in probability)
 DRAWS = 400
-#: at most this many walk steps are drawn at once (memory: 8 bytes each)
-BATCH = 1 << 21
+#: at most this many walk steps are drawn at once (8 bytes each: a few MB of temporaries)
+BATCH = 1 << 17
 
 
 @dataclass(frozen=True)
@@ -51,35 +51,40 @@ def locate_change(x: np.ndarray, lo: int, hi: int, level: float = 0.95, seed: in
     at = lo + int(np.argmax(walk[lo:hi + 1]))
     rng = np.random.default_rng(seed)
     left, right = at - lo, hi - at
+    before, after = Blocks(x[:at][::-1], left, rng, draws), Blocks(x[at:], right, rng, draws)
     errors = np.empty(0, np.int64)
-    for n in chunks(draws, max(left + right, 1)):
-        parts = []
-        if left:
-            parts.append(-np.cumsum(resample(x[:at][::-1], left, rng, n), axis=1)[:, ::-1])
-        parts.append(np.zeros((n, 1)))
-        if right:
-            parts.append(np.cumsum(resample(x[at:], right, rng, n), axis=1))
+    for a, b in batches(draws, max(left + right, 1)):
+        parts = [-np.cumsum(before.draw(a, b), axis=1)[:, ::-1], np.zeros((b - a, 1)),
+                 np.cumsum(after.draw(a, b), axis=1)]
         errors = np.concatenate([errors, np.argmax(np.concatenate(parts, axis=1), axis=1) - left])
     tail = (1.0 - level) / 2
     e_lo, e_hi = np.quantile(errors, tail, method="lower"), np.quantile(errors, 1 - tail, method="higher")
     return ChangePoint(at, max(lo, at - int(e_hi)), min(hi, at - int(e_lo)), float(walk[at]))
 
 
-def chunks(draws: int, steps: int):
-    """Numbers of draws per batch so that a batch holds at most BATCH walk steps."""
+def batches(draws: int, steps: int):
+    """[a, b) ranges of draws so that a batch holds at most BATCH walk steps."""
     per = max(1, BATCH // steps)
-    for start in range(0, draws, per):
-        yield min(per, draws - start)
+    for a in range(0, draws, per):
+        yield a, min(a + per, draws)
 
 
-def resample(x: np.ndarray, length: int, rng: np.random.Generator, draws: int) -> np.ndarray:
-    """``draws`` series of ``length`` increments drawn from ``x`` (m,) in circular blocks
-    of about m^(1/3): (draws, length)."""
-    m = len(x)
-    block = max(1, min(m, round(m ** (1 / 3))))
-    starts = rng.integers(0, m, size=(draws, -(-length // block)))
-    index = (starts[:, :, None] + np.arange(block)) % m
-    return x[index.reshape(draws, -1)[:, :length]]
+class Blocks:
+    """``draws`` series of ``length`` increments drawn from ``x`` (m,) in circular blocks of
+    about m^(1/3) (the blocks' starts drawn at once, so that a draw does not depend on how
+    the draws are batched); ``draw(a, b)``: series a..b-1, (b - a, length)."""
+
+    def __init__(self, x: np.ndarray, length: int, rng: np.random.Generator, draws: int):
+        m = len(x)
+        self.x, self.length = x, length
+        self.block = max(1, min(m, round(m ** (1 / 3)))) if m else 1
+        self.starts = rng.integers(0, m, size=(draws, -(-length // self.block))) if m and length else None
+
+    def draw(self, a: int, b: int) -> np.ndarray:
+        if self.starts is None:
+            return np.zeros((b - a, 0))
+        index = (self.starts[a:b, :, None] + np.arange(self.block)) % len(self.x)
+        return self.x[index.reshape(b - a, -1)[:, :self.length]]
 
 
 def locate_onset(e: np.ndarray, var: float, alpha: float = 0.01) -> int:

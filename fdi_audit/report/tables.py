@@ -44,8 +44,7 @@ def segment_note(s, seconds, level: float = 0.95) -> str:
         note.append("NEW cluster")
     if s.change_at is not None:
         lo, hi = s.change_ci
-        note.append(f"changed at {seconds(s.change_at):.2f} s ({level:.0%} interval {seconds(lo):.2f}-"
-                    f"{seconds(hi):.2f} s)")
+        note.append(f"change at {seconds(s.change_at):.2f} s, {level:.0%} in {seconds(lo):.2f}-{seconds(hi):.2f} s")
     if s.detected_at is not None:
         note.append(f"{s.test} test fired at {seconds(s.detected_at):.2f} s")
     if s.reason == "model-mismatch":
