@@ -149,22 +149,65 @@ def test_the_zone_samples_do_not_depend_on_the_blocks(friction_log):
         kept.append([(c.start, c.y.tolist(), c.u.tolist()) for c in sink.zones.chunks])
     assert kept[0] == kept[1]
     zones = [s for s in stretches if s.kind == "transition"]
-    assert len(kept[0]) == len(zones) >= 3
-    for (start, y, _), zone in zip(kept[0], zones):
-        assert start == max(zone.start - 300, 0) and start + len(y) == min(zone.end + 300, len(r.y))
+    assert len(zones) >= 3
+    for zone in zones:  # each zone with three tiles either side, nothing else
+        a, b = max(zone.start - 450, 0), min(zone.end + 450, len(r.y))
+        assert any(start <= a and b <= start + len(y) for start, y, _ in kept[0])
+    wanted = np.zeros(len(r.y), bool)
+    for zone in zones:
+        wanted[max(zone.start - 450, 0):zone.end + 450] = True
+    assert sum(len(y) for _, y, _ in kept[0]) == wanted.sum()
+    for start, y, _ in kept[0]:
         assert y == r.y[start:start + len(y)].tolist()
 
 
-def test_a_zone_longer_than_the_bound_is_not_kept():
-    """A transition that never ends (the model does not fit) is not held in memory."""
+def test_the_kept_samples_are_bounded():
+    """A transition that never ends (the model never fits) holds at most the keeper's
+    budget, and the recent samples it holds are bounded by its reach."""
     from fdi_audit.offline import ZoneKeeper
     from fdi_audit.stage1 import Stretch
 
-    keeper = ZoneKeeper(0, pad=10, reach=50, longest=200)
+    keeper = ZoneKeeper(0, pad=10, reach=50, budget=1000)
     stretches = [Stretch("transition", 0, 0)]
     for _ in range(100):
-        keeper.feed(np.zeros(100), np.zeros(100), stretches)
+        keeper.feed(np.arange(100.0), np.arange(100.0), stretches)
         assert sum(len(y) for _, _, y in keeper.recent) <= 50 + 10 + 2 * 100
     stretches[0].end = keeper.k
     keeper.finish(stretches)
-    assert keeper.chunks == []
+    chunks = keeper.chunks
+    assert len(chunks) == 1 and chunks[0].start == 0 and len(chunks[0].y) == 1000
+    assert chunks[0].y.tolist() == (np.arange(1000) % 100).tolist()
+
+
+def stationary_log(rng, n, theta, noise=0.05):
+    """u, y (n,) of the ARX(2, 2, 1) model ``theta`` driven by a white input."""
+    u = rng.standard_normal(n)
+    y = np.zeros(n)
+    for t in range(2, n):
+        y[t] = theta @ [y[t - 1], y[t - 2], u[t - 1], u[t - 2]] + noise * rng.standard_normal()
+    return u, y
+
+
+@pytest.mark.parametrize("excursion", [False, True])
+def test_a_zone_between_two_stretches_of_one_condition(excursion):
+    """A zone between two segments of one cluster joins them when their model explains it
+    (a false alarm), and stays where the output departs from that model."""
+    from fdi_audit.config import ModelConfig
+    from fdi_audit.offline import ZoneSamples, two_sided
+    from fdi_audit.offline.keep import Chunk
+    from fdi_audit.stage2 import Segment
+
+    theta = np.array([1.5, -0.7, 1.0, 0.5])
+    u, y = stationary_log(np.random.default_rng(4), 3000, theta)
+    if excursion:
+        y[1500:1600] += 0.5 * np.random.default_rng(5).standard_normal(100)
+    segments = [Segment("converged", 0, 1400, 1, patterns=9, theta=theta),
+                Segment("transition", 1400, 1700, detected_at=1550, test="parameter"),
+                Segment("converged", 1700, 3000, 1, patterns=8, theta=theta)]
+    out = two_sided(segments, ZoneSamples([Chunk(1100, u[1100:2000], y[1100:2000], 0)]), ModelConfig(),
+                    [(0, 3000)], 150)
+    if not excursion:
+        assert [(s.kind, s.start, s.end, s.cluster, s.patterns) for s in out] == [("converged", 0, 3000, 1, 17)]
+    else:
+        assert [s.kind for s in out] == ["converged", "transition", "converged"]
+        assert 1400 <= out[1].start <= 1510 and 1590 <= out[1].end <= 1700 and out[1].detected_at == 1550

@@ -11,7 +11,6 @@ from fdi_audit.logs import LogData, feed_log
 from fdi_audit.offline import ZoneKeeper, ZoneSamples
 from fdi_audit.stage1 import Stretch, Trace, ZoneTracker, check_samples, excitation_monitor, min_samples, unexcited_reach
 from fdi_audit.stage1.settling import Collector, Settler
-from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS
 
 
 class Both:
@@ -63,11 +62,10 @@ class PieceStage1:
         self.monitor = excitation_monitor(self.config)
         self.settler = Settler(self.tracker, self.monitor, unexcited_reach(self.config), start, self.target)
         if self.zones is not None:
-            # a zone is located from a tile before it (``offline.refine``), with a tile more to
-            # estimate the noise from; its start is backdated by at most a tile and the commit lag
+            # a zone is located from a tile before it (``offline.refine``), with two tiles more
+            # to fit each side's model; its start is backdated by at most a tile and the commit lag
             d = self.config.detection
-            self.keeper = ZoneKeeper(start, 2 * d.window, unexcited_reach(self.config) + d.lag + d.window,
-                                     ZONE_BOUND_WINDOWS * d.window)
+            self.keeper = ZoneKeeper(start, 3 * d.window, unexcited_reach(self.config) + d.lag + d.window)
 
     def feed(self, u, y) -> None:
         with self.beside():

@@ -1,5 +1,5 @@
 """The samples around stage 1's transition zones, kept as a log streams (the rest of the
-log is not held), so that each change can be located afterwards from both sides."""
+log is not held), so that each zone can be attributed afterwards from both sides."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fdi_audit.stage1.settling import final
+#: at most this many samples are kept per log (16 MB); zones after that are left causal
+MAX_KEPT = 1 << 20
 
 
 @dataclass
@@ -44,62 +45,62 @@ class ZoneSamples:
 
 
 class ZoneKeeper:
-    """Keeps the samples of one gap-free piece (starting at log sample ``offset``) within
-    ``pad`` samples of each transition stretch of its ``ZoneTracker``. Call ``feed(u, y,
-    stretches)`` after each block is fed to the tracker (its ``stretches``, before a
-    ``settling.Settler`` touches them), and ``finish(stretches)`` with the finished ones.
-    ``reach`` [samples]: how far before the current sample a new zone can begin (a detection
-    backdates the zone to the last committed tile). A zone longer than ``longest`` samples
-    (the model does not fit there, ``stage1.stretches.ZONE_BOUND_WINDOWS``) is not kept, so
-    memory stays bounded on a log that never converges: the last ``reach + pad`` samples,
-    the open zone up to ``longest``, and the kept chunks (``chunks``)."""
+    """Keeps the samples of one gap-free piece (starting at log sample ``offset``) that lie
+    within ``pad`` samples of a transition stretch of its ``ZoneTracker``, contiguous runs
+    as one chunk, at most ``budget`` samples. Call ``feed(u, y, stretches)`` after each
+    block is fed to the tracker (its ``stretches``), and ``finish(stretches)`` at the
+    piece's end. A sample's fate is decided once it is ``reach`` + ``pad`` samples old: by
+    then no zone can be backdated over it (a detection backdates its zone by at most a tile
+    and the commit lag). Holds those last samples and the kept chunks (``chunks``)."""
 
-    def __init__(self, offset: int, pad: int, reach: int, longest: int):
-        self.offset, self.pad, self.reach, self.longest = offset, pad, reach, longest
+    def __init__(self, offset: int, pad: int, reach: int, budget: int = MAX_KEPT):
+        self.offset, self.pad, self.reach, self.budget = offset, pad, reach, budget
         self.recent: list[tuple[int, np.ndarray, np.ndarray]] = []  # (piece index, u, y) blocks
         self.k = 0
-        self.closed = 0  # stretches [0, closed) can no longer change
-        self.taken = 0  # stretches [0, taken) have had their samples kept (or needed none)
-        self.chunks: list[Chunk] = []
+        self.kept = 0
+        self.zone_from = 0  # the first stretch that may still matter
+        self.runs: list[tuple[int, list, list]] = []  # (piece start index, u parts, y parts)
 
     def feed(self, u: np.ndarray, y: np.ndarray, stretches: list) -> None:
         self.recent.append((self.k, np.array(u, float), np.array(y, float)))
         self.k += len(y)
-        while self.closed < len(stretches) - 1 and final(stretches, self.closed):
-            self.closed += 1
-        self.take(stretches, self.closed, at_end=False)
         horizon = self.k - self.reach - self.pad
-        for i in range(self.taken, len(stretches)):
-            s = stretches[i]
-            extent = (s.end if i < self.closed else self.k) - s.start
-            if s.kind == "transition" and extent <= self.longest:
-                horizon = min(horizon, s.start - self.pad)
         while self.recent and self.recent[0][0] + len(self.recent[0][2]) <= horizon:
-            self.recent.pop(0)
+            self.decide(*self.recent.pop(0), stretches)
 
     def finish(self, stretches: list) -> None:
-        self.take(stretches, len(stretches), at_end=True)
+        for block in self.recent:
+            self.decide(*block, stretches)
         self.recent = []
 
-    def take(self, stretches: list, upto: int, at_end: bool) -> None:
-        while self.taken < upto:
-            s = stretches[self.taken]
-            if s.kind == "transition" and s.end - s.start <= self.longest:
-                end = s.end + self.pad
-                if end > self.k and not at_end:
-                    return  # its right pad is still to come
-                self.chunks.append(self.cut(max(0, s.start - self.pad), min(end, self.k)))
-            self.taken += 1
-
-    def cut(self, start: int, end: int) -> Chunk:
-        """Samples [start, end) of the piece from the recent blocks."""
-        us, ys, first = [], [], None
-        for k0, u, y in self.recent:
-            lo, hi = max(start - k0, 0), min(end - k0, len(y))
+    def decide(self, k0: int, u: np.ndarray, y: np.ndarray, stretches: list) -> None:
+        """Keep the wanted samples of block [k0, k0 + len(y))."""
+        k1 = k0 + len(y)
+        wanted = np.zeros(len(y), bool)
+        # blocks come in order: what ends a pad before this one never matters again
+        while self.zone_from < len(stretches) - 1 and stretches[self.zone_from].end + self.pad <= k0:
+            self.zone_from += 1
+        zones = [(s.start, self.k if i == len(stretches) - 1 else s.end)
+                 for i, s in enumerate(stretches[self.zone_from:], self.zone_from) if s.kind == "transition"]
+        for a, b in zones:
+            if a - self.pad >= k1:
+                continue
+            lo, hi = max(a - self.pad, k0), min(b + self.pad, k1)
             if lo < hi:
-                first = k0 + lo if first is None else first
-                us.append(u[lo:hi])
-                ys.append(y[lo:hi])
-        if first is None:
-            return Chunk(start + self.offset, np.zeros(0), np.zeros(0), self.offset)
-        return Chunk(first + self.offset, np.concatenate(us), np.concatenate(ys), self.offset)
+                wanted[lo - k0:hi - k0] = True
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], wanted.view(np.int8), [0]])))
+        for lo, hi in zip(edges[::2], edges[1::2]):
+            if self.kept + hi - lo > self.budget:
+                return
+            self.kept += hi - lo
+            start = int(k0 + lo)
+            if self.runs and self.runs[-1][0] + sum(len(p) for p in self.runs[-1][2]) == start:
+                self.runs[-1][1].append(u[lo:hi])
+                self.runs[-1][2].append(y[lo:hi])
+            else:
+                self.runs.append((start, [u[lo:hi]], [y[lo:hi]]))
+
+    @property
+    def chunks(self) -> list[Chunk]:
+        return [Chunk(start + self.offset, np.concatenate(us), np.concatenate(ys), self.offset)
+                for start, us, ys in self.runs]

@@ -1,7 +1,19 @@
-"""A log's segments made two-sided: each transition zone between two classified stretches
-shrinks to the confidence interval of its change point, and the zones at the start and
-the end of a piece shrink to where the neighbouring model stops explaining the output.
-Patterns and clusters are not touched: only where segments begin and end."""
+"""A log's segments made two-sided. Each transition zone is attributed from the classified
+segments on either side within its gap-free piece, using their own models
+(``Segment.theta``: each segment's mean tile estimate):
+
+- between two different conditions, the change is located by maximum likelihood with a
+  confidence interval (``split.locate_change``), and only that interval stays a transition;
+- between two segments of one condition, the bracket joins them where that model explains
+  the output throughout (a false alarm), else each takes what its model explains and the
+  rest stays as it was;
+- a bracket with one classified side (a piece's start or end) joins that side as far as
+  its model explains the output (``split.locate_onset``).
+
+Unexcited input is left as it is: a neighbour's model that fits there is no evidence, since
+every model fits input that excites none of them (measured: on the realistic plants such
+spans joined neighbours across three conditions). Patterns and clusters are not touched:
+only where segments begin and end, and which unclassified samples join a neighbour."""
 
 from __future__ import annotations
 
@@ -11,7 +23,7 @@ import numpy as np
 
 from fdi_audit.config import ModelConfig
 from fdi_audit.offline.keep import Chunk, ZoneSamples
-from fdi_audit.offline.split import locate_change, locate_onset, loglik
+from fdi_audit.offline.split import locate_change, locate_onset, loglik, square_inflation
 from fdi_audit.stage1.regressor import regressor_matrix
 from fdi_audit.stage2 import Segment
 
@@ -21,33 +33,83 @@ MIN_PAD = 20
 
 def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, pieces: list[tuple[int, int]],
               window: int, level: float = 0.95) -> list[Segment]:
-    """``segments`` (one log's, contiguous) with every transition zone whose samples
-    ``zones`` kept refined from both sides, using the models of its converged neighbours
-    (``Segment.theta``: the log's own estimates, so the result depends on nothing but the
-    log and its segments): between two clusters, the zone becomes the interval at
-    ``level`` of the change point, searched from a tile (``window`` N samples) before it (``change_at``, ``change_ci``); after the start of a
-    gap-free piece (``pieces``: [start, end) log indices) the next cluster's segment
-    begins where its model explains the output; before a piece's end the previous one
-    ends where its model stops explaining it. The causal detection (``detected_at``) is
-    kept. Returns new segments, still contiguous."""
+    """``segments`` (one log's, contiguous) with every transition zone whose samples ``zones``
+    kept attributed from both sides (module docstring); a located change is searched from a tile
+    (``window`` N samples) before the bracket, with its interval at ``level``
+    (``change_at``, ``change_ci``). ``pieces``: the log's gap-free [start, end) ranges: no
+    model reaches across a gap. The causal detection (``detected_at``) is kept. Returns new
+    segments, still contiguous."""
     out = [replace(s) for s in segments]
-    starts, ends = {a for a, _ in pieces}, {b for _, b in pieces}
+    starts = {a for a, _ in pieces}
+    result: list[Segment] = []
+    joined_next = False
     for i, s in enumerate(out):
-        if s.kind != "transition" or s.end <= s.start:
+        if joined_next:  # the segment after a zone that joined it to the one before
+            joined_next = False
             continue
-        # no model reaches across a gap: a piece's first zone has nothing before it
-        before = out[i - 1] if i > 0 and out[i - 1].theta is not None and s.start not in starts else None
-        after = out[i + 1] if i + 1 < len(out) and out[i + 1].theta is not None and s.end not in ends else None
-        chunk = zones.around(s.start, s.end)
-        if chunk is None:
+        before = result[-1] if result and result[-1].theta is not None and s.start not in starts else None
+        after = out[i + 1] if i + 1 < len(out) and out[i + 1].theta is not None and s.end not in starts else None
+        chunk = zones.around(s.start, s.end) if s.kind == "transition" else None
+        if chunk is None or (before is None and after is None):
+            result.append(s)
             continue
-        if before is not None and after is not None and before.cluster != after.cluster:
-            change(s, before, after, chunk, model, level, window)
-        elif after is not None and s.start in starts:
-            onset(s, after, chunk, model)
-        elif before is not None and s.end in ends:
-            ending(s, before, chunk, model)
-    return [s for s in out if s.end > s.start]
+        middle = attribute(s, before, after, chunk, model, window, level)
+        if middle is None:
+            result[-1], joined_next = joined(before, after), True
+        else:
+            result += middle
+    return [s for s in result if s.end > s.start]
+
+
+def attribute(zone: Segment, before: Segment | None, after: Segment | None, chunk: Chunk,
+              model: ModelConfig, window: int, level: float) -> list[Segment] | None:
+    """What is left of transition ``zone`` once ``before`` and ``after`` (moved in place)
+    have taken what their models explain; None when both are one condition that explains
+    all of it."""
+    b0, b1 = zone.start, zone.end
+    e_a = e_b = None
+    if before is not None:
+        e_a, first = residuals(chunk, before.theta, model)
+    if after is not None:
+        e_b, first = residuals(chunk, after.theta, model)
+    lo, hi = max(b0 - first, 0), b1 - first  # the zone in residual rows
+    var_a, inf_a = noise(e_a, max(before.start - first, 0) if before else 0, lo)
+    var_b, inf_b = noise(e_b, hi, min(after.end - first, len(e_b)) if after else 0)
+
+    def reach_a(a: int, b: int) -> int:  # how far before's model explains rows [a, b)
+        return a if var_a is None or b <= a else b - locate_onset(e_a[a:b][::-1], var_a, inflation=inf_a)
+
+    def reach_b(a: int, b: int) -> int:  # from where after's model explains rows [a, b)
+        return b if var_b is None or b <= a else a + locate_onset(e_b[a:b], var_b, inflation=inf_b)
+
+    def sample(row: int) -> int:  # a residual row as a log index; the zone's ends as they are
+        return b0 if row <= lo else b1 if row >= hi else first + row
+
+    if before is None or after is None or var_a is None or var_b is None:
+        return extend(zone, before, after, sample(reach_a(lo, hi)), sample(reach_b(lo, hi)))
+    if before.cluster == after.cluster is not None:
+        upto, since = reach_a(lo, hi), reach_b(lo, hi)
+        return None if upto >= since else extend(zone, before, after, sample(upto), sample(since))
+    start = max(b0 - window, before.start + 1, first) - first  # the last tile may straddle the change
+    phi, y, _ = regressor_matrix(chunk.u, chunk.y, model.na, model.nb, model.nk)
+    a0 = max(before.start - first, 0)
+    fit_a, fit_b = least_squares(phi[a0:start], y[a0:start]), least_squares(phi[hi:after.end - first], y[hi:after.end - first])
+    if fit_a is None or fit_b is None:
+        return extend(zone, before, after, b0, b1)
+    e_a, e_b = y - phi @ fit_a, y - phi @ fit_b
+    # one noise variance for both: the equation error's variance follows the signal's level
+    # wherever a model is a little wrong, and a variance term would locate that instead
+    # (dev seeds 0-7, servo, 40 dB: p95 error 0.84 -> 0.52 s)
+    var = (np.mean(e_a[a0:start] ** 2) + np.mean(e_b[hi:after.end - first] ** 2)) / 2
+    # the walk's increments from the search range only: the rows the fits were made on
+    # favour their own model, and would make the interval too narrow
+    cp = locate_change((loglik(e_a, var) - loglik(e_b, var))[start:hi], 0, hi - start, level, seed=b0)
+    cp = replace(cp, at=cp.at + start, lo=cp.lo + start, hi=cp.hi + start)
+    # one change: a side's absolute fit is no test of a second one inside (the same reason)
+    upto, since = cp.lo, max(cp.hi, cp.lo + 1)
+    extend(zone, before, after, first + upto, first + since)
+    return [replace(zone, start=first + upto, end=first + since, change_at=first + cp.at,
+                    change_ci=(first + cp.lo, first + cp.hi))]
 
 
 def residuals(chunk: Chunk, theta: np.ndarray, model: ModelConfig) -> tuple[np.ndarray, int]:
@@ -57,45 +119,41 @@ def residuals(chunk: Chunk, theta: np.ndarray, model: ModelConfig) -> tuple[np.n
     return y - phi @ theta, chunk.start + first
 
 
-def change(s: Segment, before: Segment, after: Segment, chunk: Chunk, model: ModelConfig, level: float,
-           reach: int) -> None:
-    """Locate the change in zone ``s`` between the models of ``before`` and ``after``, from
-    ``reach`` samples before the zone on."""
-    e_a, first = residuals(chunk, before.theta, model)
-    e_b, _ = residuals(chunk, after.theta, model)
-    # the zone begins where stage 1's last committed tile ended, and that tile may straddle
-    # the change: the search reaches one tile (``reach``) into the stretch before
-    lo, hi = max(s.start - reach, before.start + 1, first) - first, s.end - first
-    if hi <= lo:
-        return
-    var_a = np.mean(e_a[:lo] ** 2) if lo >= MIN_PAD else None
-    var_b = np.mean(e_b[hi:] ** 2) if len(e_b) - hi >= MIN_PAD else None
-    if var_a is None and var_b is None:
-        return
-    var_a = var_b if var_a is None else var_a
-    var_b = var_a if var_b is None else var_b
-    cp = locate_change(loglik(e_a, var_a) - loglik(e_b, var_b), lo, hi, level, seed=s.start)
-    s.change_at, s.change_ci = first + cp.at, (first + cp.lo, first + cp.hi)
-    s.start = before.end = first + cp.lo
-    s.end = after.start = max(first + cp.hi, s.start + 1)
+def least_squares(phi: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """The least-squares fit theta (d,) of y (m,) on phi (m, d), None with fewer than
+    MIN_PAD rows or a rank-deficient phi. The change is located between the two sides'
+    least-squares fits, not their stage-1 estimates: under sensor noise an IV estimate is
+    consistent but predicts worse than least squares, so the wrong side's model could fit
+    better (dev seeds 0-7, servo, 30 dB: median error 5 s with the segments' estimates)."""
+    if len(y) < max(MIN_PAD, 5 * phi.shape[1]):
+        return None
+    theta, _, rank, _ = np.linalg.lstsq(phi, y, rcond=None)
+    return theta if rank == phi.shape[1] else None
 
 
-def onset(s: Segment, after: Segment, chunk: Chunk, model: ModelConfig) -> None:
-    """The start-up zone ``s``: ``after``'s segment begins where its model explains the output."""
-    e, first = residuals(chunk, after.theta, model)
-    hi = s.end - first
-    if len(e) - hi < MIN_PAD or hi <= 0:
-        return
-    at = locate_onset(e[:hi], np.mean(e[hi:] ** 2))
-    s.end = after.start = s.start if at == 0 else first + at
+def noise(e: np.ndarray | None, a: int, b: int) -> tuple[float | None, float]:
+    """(mean square, ``split.square_inflation``) of residuals e[a:b], a classified side's
+    noise; (None, 1) if too few."""
+    if e is None or b - a < MIN_PAD:
+        return None, 1.0
+    return float(np.mean(e[a:b] ** 2)), square_inflation(e[a:b])
 
 
-def ending(s: Segment, before: Segment, chunk: Chunk, model: ModelConfig) -> None:
-    """A zone ``s`` that runs to the end of its piece: ``before``'s segment ends where its
-    model stops explaining the output (``locate_onset`` backwards)."""
-    e, first = residuals(chunk, before.theta, model)
-    lo = max(s.start - first, 0)
-    if lo < MIN_PAD or lo >= len(e):
-        return
-    at = locate_onset(e[lo:][::-1], np.mean(e[:lo] ** 2))
-    s.start = before.end = s.end if at == 0 else first + len(e) - at
+def extend(zone: Segment, before: Segment | None, after: Segment | None, upto: int, since: int) -> list[Segment]:
+    """``before`` extended to sample ``upto``, ``after`` back to ``since``, ``zone`` clipped
+    to [upto, since) in between (none if empty)."""
+    if before is not None:
+        before.end = upto
+    if after is not None:
+        after.start = since
+    start, end = max(zone.start, upto), min(zone.end, since)
+    return [replace(zone, start=start, end=end)] if start < end else []
+
+
+def joined(before: Segment, after: Segment) -> Segment:
+    """One converged segment of their cluster from ``before``'s start to ``after``'s end."""
+    n = before.patterns + after.patterns
+    theta = (before.theta * before.patterns + after.theta * after.patterns) / max(n, 1)
+    distance = max((d for d in (before.distance, after.distance) if d is not None), default=None)
+    return replace(before, end=after.end, patterns=n, theta=theta, distance=distance,
+                   new_cluster=before.new_cluster or after.new_cluster)

@@ -87,12 +87,12 @@ class Blocks:
         return self.x[index.reshape(b - a, -1)[:, :self.length]]
 
 
-def locate_onset(e: np.ndarray, var: float, alpha: float = 0.01) -> int:
+def locate_onset(e: np.ndarray, var: float, alpha: float = 0.01, inflation: float = 1.0) -> int:
     """The first sample from which the residuals ``e`` (n,) of a model are those of its
     noise variance ``var``: 0 unless a larger variance before some tau is significant
-    (likelihood ratio tau * (r - 1 - log r), r the variance ratio before tau, against the
-    chi-square(1) quantile at ``alpha`` / n, the search over n positions bounded by
-    Bonferroni); then the most likely tau."""
+    (likelihood ratio tau * (r - 1 - log r), r the variance ratio before tau, divided by
+    ``inflation``, against the chi-square(1) quantile at ``alpha`` / n, the search over n
+    positions bounded by Bonferroni); then the most likely tau."""
     n = len(e)
     if n == 0:
         return 0
@@ -100,4 +100,20 @@ def locate_onset(e: np.ndarray, var: float, alpha: float = 0.01) -> int:
     ratio = np.cumsum(e * e) / tau / var
     lr = np.where(ratio > 1, tau * (ratio - 1 - np.log(np.maximum(ratio, 1e-300))), 0.0)
     best = int(np.argmax(lr))
-    return best + 1 if lr[best] > chi2_isf(alpha / n, 1) else 0
+    return best + 1 if lr[best] > inflation * chi2_isf(alpha / n, 1) else 0
+
+
+def square_inflation(e: np.ndarray, lags: int = 20) -> float:
+    """How much wider a mean of squared residuals spreads than for independent ones: for
+    Gaussian e (n,) with autocorrelations rho_k, 1 + 2 sum_k rho_k^2 over ``lags`` lags
+    (at most n / 4); coloured equation errors (a model fitted under sensor noise) give 2-3."""
+    n = len(e)
+    m = min(lags, n // 4)
+    if m < 1:
+        return 1.0
+    x = e - e.mean()
+    c0 = x @ x
+    if c0 <= 0:
+        return 1.0
+    rho = np.array([x[:-k] @ x[k:] for k in range(1, m + 1)]) / c0
+    return float(1.0 + 2.0 * np.sum(rho ** 2))
