@@ -1,14 +1,14 @@
 """A log's segments made two-sided. Each transition zone is attributed from the classified
-segments on either side within its gap-free piece, using their own models
-(``Segment.theta``: each segment's mean tile estimate):
+segments on either side within its gap-free piece, from the log's own samples only:
 
-- between two different conditions, the change is located by maximum likelihood with a
-  confidence interval (``split.locate_change``), and only that interval stays a transition;
-- between two segments of one condition, the bracket joins them where that model explains
-  the output throughout (a false alarm), else each takes what its model explains and the
-  rest stays as it was;
-- a bracket with one classified side (a piece's start or end) joins that side as far as
-  its model explains the output (``split.locate_onset``).
+- between two different conditions, the change is located by maximum likelihood between
+  least-squares fits of the two sides' samples, with a confidence interval
+  (``split.locate_change``), and only that interval stays a transition;
+- between two segments of one condition, the zone joins them where that model
+  (``Segment.theta``, the segment's mean tile estimate) explains the output throughout (a
+  false alarm), else each takes what its model explains and the rest stays as it was;
+- a zone with one classified side (a piece's start or end) joins that side as far as its
+  model explains the output (``split.locate_onset``).
 
 Unexcited input is left as it is: a neighbour's model that fits there is no evidence, since
 every model fits input that excites none of them (measured: on the realistic plants such
@@ -34,8 +34,8 @@ MIN_PAD = 20
 def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, pieces: list[tuple[int, int]],
               window: int, level: float = 0.95) -> list[Segment]:
     """``segments`` (one log's, contiguous) with every transition zone whose samples ``zones``
-    kept attributed from both sides (module docstring); a located change is searched from a tile
-    (``window`` N samples) before the bracket, with its interval at ``level``
+    kept attributed from both sides (module docstring); a located change is searched from a
+    tile (``window`` N samples) before the zone, with its interval at ``level``
     (``change_at``, ``change_ci``). ``pieces``: the log's gap-free [start, end) ranges: no
     model reaches across a gap. The causal detection (``detected_at``) is kept. Returns new
     segments, still contiguous."""
