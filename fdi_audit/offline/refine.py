@@ -35,7 +35,7 @@ def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, p
               window: int, level: float = 0.95) -> list[Segment]:
     """``segments`` (one log's, contiguous) with every transition zone whose samples ``zones``
     kept attributed from both sides (module docstring); a located change is searched from a
-    tile (``window`` N samples) before the zone, with its interval at ``level``
+    tile (``window`` N samples) before the zone to its detection, with its interval at ``level``
     (``change_at``, ``change_ci``). ``pieces``: the log's gap-free [start, end) ranges: no
     model reaches across a gap. The causal detection (``detected_at``) is kept. Returns new
     segments, still contiguous."""
@@ -101,9 +101,16 @@ def attribute(zone: Segment, before: Segment | None, after: Segment | None, chun
     # wherever a model is a little wrong, and a variance term would locate that instead
     # (dev seeds 0-7, servo, 40 dB: p95 error 0.84 -> 0.52 s)
     var = (np.mean(e_a[a0:start] ** 2) + np.mean(e_b[hi:after.end - first] ** 2)) / 2
-    # the walk's increments from the search range only: the rows the fits were made on
-    # favour their own model, and would make the interval too narrow
-    cp = locate_change((loglik(e_a, var) - loglik(e_b, var))[start:hi], 0, hi - start, level, seed=b0)
+    if not (np.isfinite(var) and var > 0):  # no noise to weigh the fits by
+        return extend(zone, before, after, b0, b1)
+    # the change came before the test that detected it fired (a fit of local data alone
+    # could put it later: on the realistic msd, 27 s after the change)
+    top = hi if zone.detected_at is None else min(hi, zone.detected_at + 1 - first)
+    if top <= start:
+        return extend(zone, before, after, b0, b1)
+    # the walk's increments from the zone only: the rows the fits were made on favour
+    # their own model, and would make the interval too narrow
+    cp = locate_change((loglik(e_a, var) - loglik(e_b, var))[start:hi], 0, top - start, level, seed=b0)
     cp = replace(cp, at=cp.at + start, lo=cp.lo + start, hi=cp.hi + start)
     # one change: a side's absolute fit is no test of a second one inside (the same reason)
     upto, since = cp.lo, max(cp.hi, cp.lo + 1)
@@ -133,10 +140,11 @@ def least_squares(phi: np.ndarray, y: np.ndarray) -> np.ndarray | None:
 
 def noise(e: np.ndarray | None, a: int, b: int) -> tuple[float | None, float]:
     """(mean square, ``split.square_inflation``) of residuals e[a:b], a classified side's
-    noise; (None, 1) if too few."""
+    noise; (None, 1) if too few or without noise."""
     if e is None or b - a < MIN_PAD:
         return None, 1.0
-    return float(np.mean(e[a:b] ** 2)), square_inflation(e[a:b])
+    var = float(np.mean(e[a:b] ** 2))
+    return (var, square_inflation(e[a:b])) if np.isfinite(var) and var > 0 else (None, 1.0)
 
 
 def extend(zone: Segment, before: Segment | None, after: Segment | None, upto: int, since: int) -> list[Segment]:

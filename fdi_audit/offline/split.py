@@ -46,11 +46,14 @@ def loglik(e: np.ndarray, var: float) -> np.ndarray:
 def locate_change(x: np.ndarray, lo: int, hi: int, level: float = 0.95, seed: int = 0,
                   draws: int = DRAWS) -> ChangePoint:
     """The change point in [lo, hi] of ``x`` (n,): per-sample log-likelihood of the model
-    before over the model after, 0 <= lo <= hi <= n; the interval at ``level``."""
+    before over the model after, 0 <= lo <= hi <= n; the interval at ``level``, within
+    [lo, hi]. The bootstrap's walks reach as far either way (up to the ends of x), so that a
+    bound of the search near the estimate does not narrow the interval on its other side."""
     walk = np.concatenate([[0.0], np.cumsum(x)])
     at = lo + int(np.argmax(walk[lo:hi + 1]))
     rng = np.random.default_rng(seed)
-    left, right = at - lo, hi - at
+    span = max(at - lo, hi - at, 1)
+    left, right = min(span, at), min(span, len(x) - at)
     before, after = Blocks(x[:at][::-1], left, rng, draws), Blocks(x[at:], right, rng, draws)
     errors = np.empty(0, np.int64)
     for a, b in batches(draws, max(left + right, 1)):
