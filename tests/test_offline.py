@@ -174,6 +174,7 @@ def test_the_kept_samples_are_bounded():
         assert sum(len(y) for _, _, y in keeper.recent) <= 50 + 10 + 2 * 100
     stretches[0].end = keeper.k
     keeper.finish(stretches)
+    assert all(part.base is None for _, us, ys in keeper.runs for part in us + ys)  # no view holds a block
     chunks = keeper.chunks
     assert len(chunks) == 1 and chunks[0].start == 0 and len(chunks[0].y) == 1000
     assert chunks[0].y.tolist() == (np.arange(1000) % 100).tolist()

@@ -91,6 +91,7 @@ class PieceStage1:
         if self.keeper is not None:
             self.keeper.finish(stretches)
             self.zones.chunks += self.keeper.chunks
+            self.keeper = None  # its parts are in the chunks now
         self.settler.finish(stretches)
         self.analysed += 1
 

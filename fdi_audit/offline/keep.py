@@ -62,7 +62,7 @@ class ZoneKeeper:
         self.runs: list[tuple[int, list, list]] = []  # (piece start index, u parts, y parts)
 
     def feed(self, u: np.ndarray, y: np.ndarray, stretches: list) -> None:
-        self.recent.append((self.k, np.array(u, float), np.array(y, float)))
+        self.recent.append((self.k, np.array(u, float), np.array(y, float)))  # the source may reuse its buffers
         self.k += len(y)
         horizon = self.k - self.reach - self.pad
         while self.recent and self.recent[0][0] + len(self.recent[0][2]) <= horizon:
@@ -94,11 +94,12 @@ class ZoneKeeper:
                 return
             self.kept += hi - lo
             start = int(k0 + lo)
+            part_u, part_y = u[lo:hi].copy(), y[lo:hi].copy()  # a view would keep the whole block
             if self.runs and self.runs[-1][0] + sum(len(p) for p in self.runs[-1][2]) == start:
-                self.runs[-1][1].append(u[lo:hi])
-                self.runs[-1][2].append(y[lo:hi])
+                self.runs[-1][1].append(part_u)
+                self.runs[-1][2].append(part_y)
             else:
-                self.runs.append((start, [u[lo:hi]], [y[lo:hi]]))
+                self.runs.append((start, [part_u], [part_y]))
 
     @property
     def chunks(self) -> list[Chunk]:
