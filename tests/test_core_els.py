@@ -157,7 +157,8 @@ def test_analyze_with_els_finds_the_fault_and_the_recurrence_like_the_default(tm
     """Servo at 40 dB (sensor noise: ARMAX with C = A): nominal, no speed feedback,
     nominal. Both estimators detect both changes within 3 s, find two clusters and
     recognise the returning nominal (els seed 4: one of its tiles in the guard zone; seed 3:
-    one false alarm at the end, at the parameter test's level of 1e-4)."""
+    one false alarm at the end, at the parameter test's level of 1e-4). Causal: the zones
+    as stage 1 found them."""
     runner = CliRunner()
     log = tmp_path / "run.csv"
     res = runner.invoke(app, ["simulate", "-o", str(log), "--seed", str(seed), "--snr", "40",
@@ -165,7 +166,8 @@ def test_analyze_with_els_finds_the_fault_and_the_recurrence_like_the_default(tm
     assert res.exit_code == 0, res.output
     for name, extra in (("default", []), ("els", ["--estimator", "els"])):
         # a pattern in the guard zone (A <= Q < B) is part of its converged stretch
-        segments = [s for s in analyze_json(runner, log, tmp_path / f"{name}.sqlite", *extra) if s["kind"] != "guard"]
+        segments = [s for s in analyze_json(runner, log, tmp_path / f"{name}.sqlite", "--causal", *extra)
+                    if s["kind"] != "guard"]
         kinds = [k for i, k in enumerate(s["kind"] for s in segments) if i == 0 or segments[i - 1]["kind"] != k]
         clusters = [s["cluster"] for s in segments if s["kind"] == "converged"]
         clusters = [c for i, c in enumerate(clusters) if i == 0 or clusters[i - 1] != c]

@@ -212,3 +212,16 @@ def test_a_zone_between_two_stretches_of_one_condition(excursion):
     else:
         assert [s.kind for s in out] == ["converged", "transition", "converged"]
         assert 1400 <= out[1].start <= 1510 and 1590 <= out[1].end <= 1700 and out[1].detected_at == 1550
+
+
+def test_the_streamed_two_sided_analysis_equals_the_whole_one(friction_log, monkeypatch):
+    """Read in small blocks (a CSV streams in blocks of BLOCK_BYTES) or whole, the
+    two-sided segments are the same."""
+    from fdi_audit.logs import csv_source
+
+    path, _ = friction_log
+    whole = analysis_to_json(analyze(path, keep_samples=True))
+    monkeypatch.setattr(csv_source, "BLOCK_BYTES", 30011)
+    streamed = analysis_to_json(analyze(path))
+    assert streamed["logs"][0]["segments"] == whole["logs"][0]["segments"]
+    assert sum(s["change_at"] is not None for s in streamed["logs"][0]["segments"]) == 2

@@ -112,7 +112,7 @@ def csv_logs(tmp_path):
 @pytest.mark.slow
 def test_the_streamed_analysis_equals_stage1_on_whole_logs_then_stage2(tmp_path, monkeypatch):
     paths = csv_logs(tmp_path)  # the jittered one is streamed twice
-    cfg = load_config(preset="default")
+    cfg = load_config(preset="default").with_overrides("segmentation", two_sided=False)  # stage 1 and 2 alone
     logs = analysis.read_logs(paths, Selectors())
     clusterer = DecisionDirectedClusterer(cfg.clustering, cfg.model.dim)
     stretches = [analysis.stage1(log, cfg) for log in logs]
