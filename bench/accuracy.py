@@ -2,18 +2,31 @@
 
     python bench/accuracy.py --plant servo msd --snr 50 40 30 20 --seeds 50 --first-seed 200 --estimator auto
     python bench/accuracy.py --plant servo msd --snr 50 40 30 20 --seeds 10 --first-seed 200 --estimator rls iv sriv kalman
+    python bench/accuracy.py --plant servo msd --snr 40 30 --seeds 50 --first-seed 100000 --estimator auto --no-across
+
+Each log is analysed as a user's is (written to a CSV, read by ``fdi_audit.analyze``) in
+both modes (``--mode``): two-sided (the default, ``[segmentation] two_sided = true``) and
+causal (``--causal``: the paper's one pass), scored by the same rules side by side.
 
 Each run: nominal, two shuffled faults, nominal, the third fault, the first fault again,
 each held for 30 s (servo, 0.02 s sampling) or 90 s (msd, 0.05 s). A run passes when every
 condition maps to exactly one cluster, distinct conditions to distinct clusters, no
-transition zone lies inside a steady condition and every change is detected within 5 s.
+false detection and every change detected within 5 s (``fdi_audit.sim.scoring.score``: a
+detection, a transition's ``detected_at``, belongs to the latest change at or before it
+within the detector's reach, ``detector_reach``; a change is detected by the first one that
+belongs to it; every other detection is false; no converged segment holds more than one
+detector window of another condition).
 
 Per estimator (default: every estimator fdi_audit.estimation registers) it prints:
-- the summary per (plant, SNR): passing runs, missed changes, false transitions per hour,
-  detection delay (mean, p95, mean in samples), isolation accuracy (correctly clustered /
-  classified samples after a one-to-one cluster-to-condition matching per run), coverage
-  (classified / all samples) and within-log recurrence (repeated stretches of nominal and
-  the first fault that got the cluster of the condition's first stretch);
+- the summary per (plant, SNR, mode): passing runs, missed changes, false detections per
+  hour, detection delay (mean, p95), isolation accuracy (correctly clustered / classified
+  samples after a one-to-one cluster-to-condition matching per run), classified / all
+  samples, coverage (per condition, its samples in the cluster matched to it: the mean over
+  conditions and runs, the median over runs of each run's worst condition, the runs whose
+  every condition reaches 90 %), within-log recurrence (repeated stretches of nominal and
+  the first fault that got the cluster of the condition's first stretch) and, two-sided,
+  localisation: the changes with a ``change_at`` within the detector's reach, |change_at -
+  change| (median, p95) and the share of changes inside ``change_ci``;
 - the mean delay by the condition a change leads into;
 - the confusion matrix per (plant, SNR): conditions x matched clusters, other clusters and
   not-classified samples, summed over the runs;
@@ -34,21 +47,22 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_audit.stage2 import DecisionDirectedClusterer
+import fdi_audit
 from fdi_audit.config import Config, load_config
 from fdi_audit.errors import FdiAuditError
 from fdi_audit.config import ESTIMATOR_NAMES as ESTIMATORS
-from fdi_audit.logs.writers import write_log
-from fdi_audit.stage1 import run_stage1
-from fdi_audit.stage2 import Segment, classify
+from fdi_audit.logs.writers import write_csv, write_log
+from fdi_audit.stage2 import Segment
 from fdi_audit.registry import Registry
 from fdi_audit.registry.persist import analyze_with_registry
-from fdi_audit.sim.scoring import (Confusion, Score, across_log_recurrence, confusion,
-                               match_clusters, score, within_log_recurrence)
+from fdi_audit.sim.scoring import (Confusion, Localisation, Score, across_log_recurrence, confusion,
+                                   detector_reach, localise_segments, match_clusters, score,
+                                   within_log_recurrence)
 from fdi_audit.sim import PLANTS, SimResult, parse_schedule, simulate
 
 SECONDS = {"servo": 30.0, "msd": 90.0}  # per condition
 SECOND_LOG_SEED = 10_000  # the across-log pair's second log: the first seed from here on with another fault order
+MODES = {"two-sided": True, "causal": False}  # [segmentation] two_sided of each mode
 
 
 def faults_of(plant: str) -> list[str]:
@@ -73,26 +87,37 @@ def simulate_run(seed: int, snr: float, plant: str = "servo") -> SimResult:
                     base=p.params)
 
 
-def config_for(base: Config | None, estimator: str | None) -> Config:
-    """``base`` (None: the default configuration) with ``estimator`` (None: its own)."""
-    return (base or load_config()).with_overrides("estimator", name=estimator)
+def config_for(base: Config | None, estimator: str | None, mode: str | None = None) -> Config:
+    """``base`` (None: the default configuration) with ``estimator`` (None: its own) and the
+    segmentation of ``mode`` (a ``MODES`` key; None: its own)."""
+    cfg = (base or load_config()).with_overrides("estimator", name=estimator)
+    return cfg if mode is None else cfg.with_overrides("segmentation", two_sided=MODES[mode])
 
 
 def analyse(r: SimResult, cfg: Config) -> list[Segment]:
-    """One simulated log analysed from scratch (no registry)."""
-    return classify([run_stage1(r.u, r.y, cfg)], DecisionDirectedClusterer(cfg.clustering, cfg.model.dim))[0]
+    """One simulated log analysed from scratch (no registry) as a user's is: written to a
+    CSV (floats in repr form: the same samples) and read by ``fdi_audit.analyze``."""
+    with tempfile.TemporaryDirectory(prefix="fdi-bench-") as tmp:
+        path = Path(tmp) / "log.csv"
+        write_csv(path, r.t, r.u, r.y)
+        log = fdi_audit.analyze(path, cfg, keep_samples=True).logs[0]
+    if not (np.array_equal(log.log.u, r.u) and np.array_equal(log.log.y, r.y)):
+        raise FdiAuditError(f"{path}: the analysed samples are not those written")
+    return log.segments
 
 
 @dataclass
 class RunOutcome:
     """One run scored: ``changes`` (condition before, after) per true change, in the order of
-    ``score.delays``; ``within`` (recognised, repeats); ``hours`` of log."""
+    ``score.delays``; ``within`` (recognised, repeats); ``hours`` of log; ``located`` the
+    change points against the true changes (none in the causal mode)."""
 
     score: Score
     changes: list[tuple[str, str]]
     confusion: Confusion
     within: tuple[int, int]
     hours: float
+    located: Localisation | None = None
 
     @property
     def isolation_error(self) -> bool:
@@ -106,16 +131,30 @@ class RunOutcome:
                 and all(np.isfinite(d)) and max(d, default=0.0) <= 5.0)  # no change counted: none late
 
 
+def outcome_of(segments, condition: np.ndarray, names: list[str], rows: list[str], cfg: Config,
+               sample_time: float, hours: float) -> RunOutcome:
+    """One analysed log scored (``rows``: the confusion's condition order), by the same rules
+    in either mode: detections within ``detector_reach``, converged segments impure beyond one
+    detector window of another condition, change points located within the reach."""
+    reach = detector_reach(cfg)
+    at = np.flatnonzero(np.diff(condition)) + 1
+    changes = [(names[condition[c - 1]], names[condition[c]]) for c in at]
+    return RunOutcome(score(segments, condition, names, sample_time, reach, cfg.detection.window), changes,
+                      confusion(segments, condition, names, rows), within_log_recurrence(segments, condition),
+                      hours, localise_segments(segments, condition, sample_time, reach))
+
+
 def one_run(seed: int, snr: float, base: Config | None = None, estimator: str | None = None,
-            plant: str = "servo") -> RunOutcome:
+            plant: str = "servo", modes: tuple[str, ...] = tuple(MODES)) -> dict[str, RunOutcome]:
+    """One simulated log analysed in each of ``modes``: {mode: RunOutcome}."""
     r = simulate_run(seed, snr, plant)
-    segments = analyse(r, config_for(base, estimator))
-    at = np.flatnonzero(np.diff(r.condition)) + 1
-    changes = [(r.names[r.condition[c - 1]], r.names[r.condition[c]]) for c in at]
     ts = PLANTS[plant].sample_time
-    return RunOutcome(score(segments, r.condition, r.names, ts), changes,
-                      confusion(segments, r.condition, r.names, conditions_of(plant)),
-                      within_log_recurrence(segments, r.condition), len(r.y) * ts / 3600)
+    out = {}
+    for mode in modes:
+        cfg = config_for(base, estimator, mode)
+        out[mode] = outcome_of(analyse(r, cfg), r.condition, r.names, conditions_of(plant), cfg, ts,
+                               len(r.y) * ts / 3600)
+    return out
 
 
 def second_seed(seed: int, plant: str) -> int:
@@ -128,11 +167,11 @@ def second_seed(seed: int, plant: str) -> int:
 
 
 def across_logs(seed: int, snrs: tuple[float, float], base: Config | None = None,
-                estimator: str | None = None, plant: str = "servo") -> tuple[int, int, int]:
+                estimator: str | None = None, plant: str = "servo", mode: str | None = None) -> tuple[int, int, int]:
     """Two logs (seed at snrs[0], ``second_seed`` at snrs[1]) analysed one after the other into
     one temporary SQLite registry from MCAP files: (conditions of the second log recognised
     as the cluster they got in the first, conditions comparable, clusters the second founded)."""
-    cfg = config_for(base, estimator)
+    cfg = config_for(base, estimator, mode)
     logs = [simulate_run(seed, snrs[0], plant), simulate_run(second_seed(seed, plant), snrs[1], plant)]
     matches, founded = [], []
     with tempfile.TemporaryDirectory(prefix="fdi-bench-") as tmp, Registry(str(Path(tmp) / "registry.sqlite")) as reg:
@@ -163,31 +202,52 @@ class Cell:
     def confusion(self) -> Confusion:
         return sum((r.confusion for r in self.runs[1:]), self.runs[0].confusion)
 
-    def row(self, snr: float) -> str:
+    def coverage(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per run, the mean and the minimum over its conditions of ``Confusion.coverage``
+        (conditions the run has samples of): two (runs,) arrays."""
+        per = [r.confusion.coverage[r.confusion.counts.sum(axis=1) > 0] for r in self.runs]
+        return np.array([c.mean() for c in per]), np.array([c.min() for c in per])
+
+    def localisation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, int]:
+        """(errors [s] of every observable change (inf: not located), those of the located
+        ones, the located ones' in-interval flags or None, estimates nearest to no change)."""
+        located = [r.located for r in self.runs if r.located is not None]
+        errors = np.concatenate([x.errors for x in located]) if located else np.zeros(0)
+        covered = [x.covered for x in located if x.covered is not None]
+        return (errors, errors[np.isfinite(errors)], np.concatenate(covered) if covered else None,
+                sum(x.extra for x in located))
+
+    def row(self, snr: float, mode: str = "") -> str:
         delays, runs = self.delays(), self.runs
         total = sum(len(r.score.delays) for r in runs)
         hours = sum(r.hours for r in runs)
         false = sum(r.score.false_transitions for r in runs)
         conf = self.confusion()
         recognised, repeats = np.sum([r.within for r in runs], axis=0)
-        ts = PLANTS[self.plant].sample_time
-        mean = f"{np.mean(delays):.2f} | {np.percentile(delays, 95):.2f} | {np.mean(delays) / ts:.0f}" \
-            if delays else "- | - | -"
-        return (f"| {self.plant} | {snr:g} | {len(runs)} | {sum(r.passed for r in runs)} | {total - len(delays)} "
-                f"| {false / hours:.2f} | {mean} | {sum(r.isolation_error for r in runs)} "
+        mean = f"{np.mean(delays):.2f} | {np.percentile(delays, 95):.2f}" if delays else "- | -"
+        cov_mean, cov_min = self.coverage()
+        errors, found, covered, _ = self.localisation()
+        where = (f"{len(found)} / {len(errors)} | {np.median(found):.2f} | {np.percentile(found, 95):.2f} "
+                 f"| {100 * covered.mean():.0f}" if len(found) and covered is not None and len(covered)
+                 else f"0 / {len(errors)} | - | - | -")
+        return (f"| {self.plant} | {snr:g} | {mode} | {len(runs)} | {sum(r.passed for r in runs)} "
+                f"| {total - len(delays)} | {false / hours:.2f} | {mean} | {sum(r.isolation_error for r in runs)} "
                 f"| {100 * conf.accuracy:.2f} | {100 * conf.counts[:, :-1].sum() / conf.counts.sum():.0f} "
-                f"| {recognised} / {repeats} |")
+                f"| {100 * np.nanmean(cov_mean):.1f} | {100 * np.nanmedian(cov_min):.1f} "
+                f"| {int(np.sum(cov_min >= 0.9))} | {recognised} / {repeats} | {where} |")
 
 
-SUMMARY_HEADER = ("| plant | SNR [dB] | runs | runs passing | missed changes | false transitions / h "
-                  "| delay mean [s] | delay p95 [s] | delay mean [samples] | runs with isolation errors "
-                  "| isolation accuracy [%] | coverage [%] | within-log recurrence |\n"
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+SUMMARY_HEADER = ("| plant | SNR [dB] | mode | runs | runs passing | missed changes | false detections / h "
+                  "| delay mean [s] | delay p95 [s] | runs with isolation errors "
+                  "| isolation accuracy [%] | classified [%] | coverage mean [%] | coverage worst condition, "
+                  "median [%] | runs with every condition >= 90 % | within-log recurrence "
+                  "| changes located | localisation median [s] | localisation p95 [s] | in interval [%] |\n"
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
-def print_delays_by_condition(cells: dict[float, Cell], plant: str) -> None:
+def print_delays_by_condition(cells: dict[float, Cell], plant: str, mode: str = "") -> None:
     names = conditions_of(plant)
-    print(f"\nMean delay [s] by the condition a change leads into, {plant}:\n")
+    print(f"\nMean delay [s] by the condition a change leads into, {plant}{', ' + mode if mode else ''}:\n")
     print("| SNR [dB] | " + " | ".join(f"into {n}" for n in names) + " |")
     print("|---|" + "---|" * len(names))
     for snr, cell in cells.items():
@@ -208,9 +268,9 @@ def print_confusion(conf: Confusion, title: str) -> None:
         print(f"| {name} | " + " | ".join(str(v) for v in row) + " |")
 
 
-def print_across(results: dict[str, list[tuple[int, int, int]]], snrs: tuple[float, float]) -> None:
-    print(f"\nRecurrence across logs: first log at {snrs[0]:g} dB, second (other seed and fault order) "
-          f"at {snrs[1]:g} dB, one registry:\n")
+def print_across(results: dict[str, list[tuple[int, int, int]]], snrs: tuple[float, float], mode: str = "") -> None:
+    print(f"\nRecurrence across logs{', ' + mode if mode else ''}: first log at {snrs[0]:g} dB, second (other seed "
+          f"and fault order) at {snrs[1]:g} dB, one registry:\n")
     print("| plant | pairs | conditions of the second log recognised | pairs with all recognised "
           "| clusters founded by the second logs | pairs founding none |")
     print("|---|---|---|---|---|---|")
@@ -236,19 +296,22 @@ def run_tasks(tasks: list, jobs: int, worker=_run_task) -> list:
 
 
 def evaluate(plants: list[str], snrs: list[float], seeds: range, estimators: list[str],
-             across: tuple[float, float] | None = (40, 30), base: Config | None = None, jobs: int = 1):
-    """({estimator: {plant: {snr: Cell}}}, {estimator: {plant: [across_logs(...)]}})."""
+             across: tuple[float, float] | None = (40, 30), base: Config | None = None, jobs: int = 1,
+             modes: tuple[str, ...] = tuple(MODES)):
+    """({mode: {estimator: {plant: {snr: Cell}}}}, {mode: {estimator: {plant: [across_logs(...)]}}});
+    each log is simulated once and analysed in every mode."""
     runs = [(e, p, s, seed) for e in estimators for p in plants for s in snrs for seed in seeds]
-    pairs = [(e, p, seed) for e in estimators for p in plants for seed in seeds] if across else []
-    tasks = ([("run", (seed, s, base, e, p)) for e, p, s, seed in runs]
-             + [("across", (seed, across, base, e, p)) for e, p, seed in pairs])
+    pairs = [(m, e, p, seed) for m in modes for e in estimators for p in plants for seed in seeds] if across else []
+    tasks = ([("run", (seed, s, base, e, p, modes)) for e, p, s, seed in runs]
+             + [("across", (seed, across, base, e, p, m)) for m, e, p, seed in pairs])
     results = run_tasks(tasks, jobs)
-    cells: dict = {e: {p: {s: Cell(p) for s in snrs} for p in plants} for e in estimators}
-    for (e, p, s, _), outcome in zip(runs, results):
-        cells[e][p][s].runs.append(outcome)
-    recurrence: dict = {e: {p: [] for p in plants} for e in estimators}
-    for (e, p, _), outcome in zip(pairs, results[len(runs):]):
-        recurrence[e][p].append(outcome)
+    cells: dict = {m: {e: {p: {s: Cell(p) for s in snrs} for p in plants} for e in estimators} for m in modes}
+    for (e, p, s, _), outcomes in zip(runs, results):
+        for m in modes:
+            cells[m][e][p][s].runs.append(outcomes[m])
+    recurrence: dict = {m: {e: {p: [] for p in plants} for e in estimators} for m in modes}
+    for (m, e, p, _), outcome in zip(pairs, results[len(runs):]):
+        recurrence[m][e][p].append(outcome)
     return cells, recurrence
 
 
@@ -267,8 +330,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--across", type=float, nargs=2, default=[40, 30], metavar=("SNR1", "SNR2"),
                     help="SNRs of the across-log recurrence pair")
     ap.add_argument("--no-across", action="store_true", help="skip the across-log recurrence")
+    ap.add_argument("--mode", nargs="+", choices=list(MODES), default=list(MODES),
+                    help="segmentation modes (default: both, side by side)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = ap.parse_args(argv)
+    modes = tuple(args.mode)
     try:
         base = load_config(preset=args.preset).with_overrides("detection", window=args.window,
                                                               parameter_scales=args.scales)
@@ -278,22 +344,26 @@ def main(argv: list[str] | None = None) -> None:
     estimators = args.estimator or sorted(ESTIMATORS, key=lambda e: e != default)
     across = None if args.no_across else tuple(args.across)
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    cells, recurrence = evaluate(args.plant, args.snr, seeds, estimators, across, base, args.jobs)
+    cells, recurrence = evaluate(args.plant, args.snr, seeds, estimators, across, base, args.jobs, modes)
     for e in estimators:
         print(f"\n## estimator {e}{' (the default)' if e == default else ''}, "
               f"seeds {seeds.start}..{seeds.stop - 1}\n")
         print(SUMMARY_HEADER)
         for plant in args.plant:
-            for snr, cell in cells[e][plant].items():
-                print(cell.row(snr))
-        for plant in args.plant:
-            print_delays_by_condition(cells[e][plant], plant)
-        for plant in args.plant:
-            for snr, cell in cells[e][plant].items():
-                print_confusion(cell.confusion(), f"Confusion, {e}, {plant}, {snr:g} dB, {len(cell.runs)} runs "
-                                                  f"(samples)")
+            for snr in args.snr:
+                for m in modes:
+                    print(cells[m][e][plant][snr].row(snr, m))
+        for m in modes:
+            for plant in args.plant:
+                print_delays_by_condition(cells[m][e][plant], plant, m)
+        for m in modes:
+            for plant in args.plant:
+                for snr, cell in cells[m][e][plant].items():
+                    print_confusion(cell.confusion(), f"Confusion, {e}, {m}, {plant}, {snr:g} dB, "
+                                                      f"{len(cell.runs)} runs (samples)")
         if across:
-            print_across(recurrence[e], across)
+            for m in modes:
+                print_across(recurrence[m][e], across, m)
 
 
 if __name__ == "__main__":

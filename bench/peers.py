@@ -3,6 +3,7 @@
     pip install ruptures river statsmodels scikit-learn
     python bench/peers.py --bench accuracy --seeds 20 --snr 50 40 30 20 --plants servo msd [--jobs 2]
     python bench/peers.py --bench realistic --seeds 50 --plants servo msd [--jobs 2]
+    python bench/peers.py --localisation --bench accuracy --first-seed 100000 --seeds 50 --snr 40 30 [--jobs 2]
 
 ``--bench`` chooses the logs; every method, fdi-audit included, is scored on exactly the
 same samples, by the same rules:
@@ -52,6 +53,15 @@ scipy.optimize.linear_sum_assignment):
 - fdi-audit: its converged segments, scored per sample; "coverage" is the share of all
   samples it classified (transition, guard and unexcited samples are not classified).
 
+Localisation (``--localisation``: only these methods run; issue 17). fdi-audit's two-sided
+``change_at`` (and whether the true change is in ``change_ci``) against ruptures' offline
+estimates on the ARX regression (y on phi, cost "linear", min_size 20, jump 5: estimates
+on a 5-sample grid): Binseg given the true number of changes (an oracle advantage), and
+Pelt with pen = 3 log(n) sigma^2 (sigma^2 as above); the changes are those
+``fdi_audit.sim.scoring.score`` does not excuse, each located by the nearest estimate
+within the detector's reach (``fdi_audit.sim.scoring.localise``, the rule bench/accuracy.py
+applies to fdi-audit), the same changes and rule for every method.
+
 CPU seconds per log (``time.process_time`` in the worker) are printed per method; fdi-audit's
 include, on ``realistic``, writing and reading the CSV. The header names the commit of the
 fdi_audit package that ran (with "+dirty" when that package has uncommitted changes) and the peers' versions.
@@ -80,7 +90,8 @@ import realistic  # noqa: E402  (bench/realistic.py: the issue-16 logs, read as 
 import fdi_audit  # noqa: E402
 from fdi_audit.config import load_config  # noqa: E402
 from fdi_audit.stage1.regressor import regressor_matrix  # noqa: E402
-from fdi_audit.sim.scoring import assignment, score  # noqa: E402
+from fdi_audit.sim.scoring import (assignment, detector_reach, localise, localise_segments, score,  # noqa: E402
+                                   true_changes, unobservable)
 from fdi_audit.sim import PLANTS  # noqa: E402
 from fdi_audit.sim.realistic import REAL_PLANTS  # noqa: E402
 
@@ -309,6 +320,57 @@ def one_log(task):
     return plant, snr, seed, log.command, det, iso, timings
 
 
+# ---------------------------------------------------------------- localisation (issue 17)
+
+LOCATORS = ("fdi-audit (two-sided)", "ruptures Binseg linear (ARX), true k", "ruptures Pelt linear (ARX)")
+JUMP = 5  # ruptures' grid of candidate change points [samples]
+
+
+def localisation_log(task):
+    """(plant, snr, seed, {method: Localisation}, {method: CPU s}) on ``make_log``'s log."""
+    import ruptures as rpt
+
+    bench, plant, snr, seed = task
+    log = make_log(bench, seed, snr, plant)
+    cfg = load_config(preset="default")
+    reach, dt = detector_reach(cfg), log.dt
+    changes = true_changes(log.condition)
+    observable = changes[~unobservable(log.segments, changes)]
+    phi, yr, first = regressor_matrix(log.u, log.y, NA, NB, NK)
+    signal = np.column_stack([yr, phi])
+    sigma2 = float(np.median([v for _, v, _ in window_fits(phi, yr, log.condition[first:])]))
+    out = {LOCATORS[0]: localise_segments(log.segments, log.condition, dt, reach)}
+    timings = {LOCATORS[0]: log.fdi_cpu}
+    for name, run in ((LOCATORS[1], lambda: rpt.Binseg(model="linear", min_size=20, jump=JUMP).fit(signal)
+                       .predict(n_bkps=len(changes))),
+                      (LOCATORS[2], lambda: rpt.Pelt(model="linear", min_size=20, jump=JUMP).fit(signal)
+                       .predict(pen=3 * math.log(len(yr)) * sigma2))):
+        t0 = time.process_time()
+        points = np.array(run()[:-1], int) + first
+        timings[name] = time.process_time() - t0
+        out[name] = localise(points, observable, dt, reach)
+    return plant, snr, seed, out, timings
+
+
+def print_localisation(results: list, plants: list[str], snrs: list[float]) -> None:
+    print("| plant | SNR [dB] | method | changes located | error median [s] | error p95 [s] | error max [s] "
+          "| true change in the interval [%] | estimates matching no change | CPU s per log |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for plant in plants:
+        for snr in snrs:
+            rows = [r for r in results if r[0] == plant and r[1] == snr]
+            for m in LOCATORS:
+                errors = np.concatenate([r[3][m].errors for r in rows])
+                found = errors[np.isfinite(errors)]
+                cov = [r[3][m].covered for r in rows if r[3][m].covered is not None]
+                cov = np.concatenate(cov) if cov else np.zeros(0, bool)
+                stats = (f"{np.median(found):.3f} | {p95(found):.3f} | {found.max():.2f}" if len(found)
+                         else "– | – | –")
+                print(f"| {plant} | {snr:g} | {m} | {len(found)} / {len(errors)} | {stats} "
+                      f"| {f'{100 * cov.mean():.0f}' if len(cov) else '–'} | {sum(r[3][m].extra for r in rows)} "
+                      f"| {np.mean([r[4][m] for r in rows]):.2f} |")
+
+
 # ---------------------------------------------------------------- tables
 
 def p95(x):
@@ -401,6 +463,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--snr", type=float, nargs="+", default=None,
                     help="default: 50 40 30 20 (accuracy), 40 30 (realistic)")
     ap.add_argument("--plants", nargs="+", default=["servo", "msd"], choices=sorted(PLANTS))
+    ap.add_argument("--localisation", action="store_true",
+                    help="only the change-point localisation: fdi-audit two-sided against ruptures Binseg / Pelt")
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
     first = DEFAULT_SEEDS[args.bench] if args.first_seed is None else args.first_seed
@@ -415,9 +479,12 @@ def main(argv: list[str] | None = None) -> None:
           f"started {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC; "
           + ", ".join(f"{p} {version(p)}" for p in PEERS))
     t0 = time.perf_counter()
-    results = accuracy.run_tasks(tasks, args.jobs, one_log)
+    results = accuracy.run_tasks(tasks, args.jobs, localisation_log if args.localisation else one_log)
     print(f"{time.perf_counter() - t0:.0f} s wall with {args.jobs} jobs\n")
-    print_tables(results, args.plants, snrs, args.bench)
+    if args.localisation:
+        print_localisation(results, args.plants, snrs)
+    else:
+        print_tables(results, args.plants, snrs, args.bench)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,9 @@ operational commands, real clocks (run by hand).
 
     python bench/realistic.py --plant servo msd --snr 40 30 --runs 100 --jobs 2
 
+Each log is analysed in both modes (``--mode``): two-sided (the default) and causal
+(``--causal``), scored by the same rules (bench/accuracy.py's, ``outcome_of``) side by side.
+
 Seeds: REPORT seeds are 100 000 and up (the default ``--first-seed``); seeds below
 100 000 are for development (the tests use 0-99). Do not report numbers made on
 development seeds, and do not tune on report seeds.
@@ -44,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from accuracy import SUMMARY_HEADER, Cell, RunOutcome, config_for, print_confusion, run_tasks  # noqa: E402
+from accuracy import (MODES, SUMMARY_HEADER, Cell, RunOutcome, config_for, outcome_of, print_confusion,  # noqa: E402
+                      run_tasks)
 
 import fdi_audit  # noqa: E402
 
@@ -55,7 +59,6 @@ from fdi_audit.sim.commands import KINDS  # noqa: E402
 from fdi_audit.sim.faults import Condition  # noqa: E402
 from fdi_audit.sim.realistic import REAL_PLANTS, random_setup, simulate_realistic  # noqa: E402
 from fdi_audit.stage1.stretches import ZONE_BOUND_WINDOWS  # noqa: E402
-from fdi_audit.sim.scoring import confusion, score, within_log_recurrence  # noqa: E402
 
 SECONDS = {"servo": 40.0, "msd": 90.0}  # per condition
 REPORT_SEEDS = 100_000
@@ -179,19 +182,19 @@ def analyse_as_logged(r, cfg: Config) -> tuple[list, np.ndarray]:
 
 
 def one_run(seed: int, snr: float, plant: str, setting: Setting, base: Config | None,
-            zone_bound: float, without=()) -> RealOutcome:
+            zone_bound: float, without=(), modes: tuple[str, ...] = tuple(MODES)) -> dict[str, RealOutcome]:
+    """One simulated log analysed in each of ``modes``: {mode: RealOutcome}."""
     r = simulate_run(seed, snr, plant, setting, without)
-    cfg = config_for(base, None)
-    segments, condition = analyse_as_logged(r, cfg)
     ts = REAL_PLANTS[plant].sample_time
-    at = np.flatnonzero(np.diff(condition)) + 1
-    changes = [(r.names[condition[c - 1]], r.names[condition[c]]) for c in at]
-    outcome = RunOutcome(score(segments, condition, r.names, ts), changes,
-                         confusion(segments, condition, r.names, ROLES),
-                         within_log_recurrence(segments, condition), r.t[-1] / 3600)
-    zones = long_zones(segments, condition, int(round(zone_bound * cfg.detection.window)))
-    unexcited = sum(s.end - s.start for s in segments if s.kind == "unexcited") / len(condition)
-    return RealOutcome(outcome, setting, zones, failure_kinds(outcome, zones), unexcited)
+    out = {}
+    for mode in modes:
+        cfg = config_for(base, None, mode)
+        segments, condition = analyse_as_logged(r, cfg)
+        outcome = outcome_of(segments, condition, r.names, ROLES, cfg, ts, r.t[-1] / 3600)
+        zones = long_zones(segments, condition, int(round(zone_bound * cfg.detection.window)))
+        unexcited = sum(s.end - s.start for s in segments if s.kind == "unexcited") / len(condition)
+        out[mode] = RealOutcome(outcome, setting, zones, failure_kinds(outcome, zones), unexcited)
+    return out
 
 
 def _run_task(args):
@@ -199,49 +202,62 @@ def _run_task(args):
 
 
 def evaluate(plants: list[str], snrs: list[float], seeds: range, *, command=None, jitter=None, drop=None,
-             base: Config | None = None, zone_bound: float = ZONE_BOUND_WINDOWS, without=(), jobs: int = 1) -> dict:
-    """{plant: {snr: [RealOutcome per seed]}}."""
+             base: Config | None = None, zone_bound: float = ZONE_BOUND_WINDOWS, without=(), jobs: int = 1,
+             modes: tuple[str, ...] = tuple(MODES)) -> dict:
+    """{mode: {plant: {snr: [RealOutcome per seed]}}}; each log simulated once."""
     keys = [(p, s, seed) for p in plants for s in snrs for seed in seeds]
-    tasks = [(seed, s, p, setting_of(seed, command, jitter, drop), base, zone_bound, tuple(without))
+    tasks = [(seed, s, p, setting_of(seed, command, jitter, drop), base, zone_bound, tuple(without), modes)
              for p, s, seed in keys]
-    out: dict = {p: {s: [] for s in snrs} for p in plants}
+    out: dict = {m: {p: {s: [] for s in snrs} for p in plants} for m in modes}
     for (p, s, _), result in zip(keys, run_tasks(tasks, jobs, _run_task)):
-        out[p][s].append(result)
+        for m in modes:
+            out[m][p][s].append(result[m])
     return out
 
 
 def print_tables(results: dict, zone_bound: float) -> None:
+    """``evaluate``'s results: the summary with the modes side by side, then per mode the
+    failure kinds, the runs passing by command and the confusion matrices."""
+    modes = list(results)
+    first = results[modes[0]]
     head, rule = SUMMARY_HEADER.split("\n")
     print(f"{head} long zones (> {zone_bound:g} windows) | runs with long zones |\n{rule}---|---|")
-    for plant, cells in results.items():
-        for snr, runs in cells.items():
-            cell = Cell(plant, [r.outcome for r in runs])
-            print(cell.row(snr) + f" {sum(r.long_zones for r in runs)} | {sum(r.long_zones > 0 for r in runs)} |")
+    for plant, cells in first.items():
+        for snr in cells:
+            for m in modes:
+                runs = results[m][plant][snr]
+                cell = Cell(plant, [r.outcome for r in runs])
+                print(cell.row(snr, m) + f" {sum(r.long_zones for r in runs)} | {sum(r.long_zones > 0 for r in runs)} |")
     print("\nRuns failing by failure kind (a run may show several):\n")
-    print("| plant | SNR [dB] | runs | failing | " + " | ".join(FAILURE_KINDS)
+    print("| plant | SNR [dB] | mode | runs | failing | " + " | ".join(FAILURE_KINDS)
           + " | changes inside unexcited input | samples unexcited [%] |")
-    print("|---|---|---|---|" + "---|" * (len(FAILURE_KINDS) + 2))
-    for plant, cells in results.items():
-        for snr, runs in cells.items():
-            kinds = Counter(k for r in runs for k in r.failures)
-            print(f"| {plant} | {snr:g} | {len(runs)} | {sum(not r.outcome.passed for r in runs)} | "
-                  + " | ".join(str(kinds[k]) for k in FAILURE_KINDS)
-                  + f" | {sum(r.outcome.score.unexcited_changes for r in runs)} of {sum(len(r.outcome.changes) for r in runs)}"
-                  f" | {100 * np.mean([r.unexcited for r in runs]):.0f} |")
+    print("|---|---|---|---|---|" + "---|" * (len(FAILURE_KINDS) + 2))
+    for plant, cells in first.items():
+        for snr in cells:
+            for m in modes:
+                runs = results[m][plant][snr]
+                kinds = Counter(k for r in runs for k in r.failures)
+                print(f"| {plant} | {snr:g} | {m} | {len(runs)} | {sum(not r.outcome.passed for r in runs)} | "
+                      + " | ".join(str(kinds[k]) for k in FAILURE_KINDS)
+                      + f" | {sum(r.outcome.score.unexcited_changes for r in runs)} of "
+                      f"{sum(len(r.outcome.changes) for r in runs)} | {100 * np.mean([r.unexcited for r in runs]):.0f} |")
     print("\nRuns passing by command:\n")
-    print("| plant | SNR [dB] | " + " | ".join(KINDS) + " |")
-    print("|---|---|" + "---|" * len(KINDS))
-    for plant, cells in results.items():
-        for snr, runs in cells.items():
-            row = []
-            for k in KINDS:
-                of = [r for r in runs if r.setting.command == k]
-                row.append(f"{sum(r.outcome.passed for r in of)} / {len(of)}")
-            print(f"| {plant} | {snr:g} | " + " | ".join(row) + " |")
-    for plant, cells in results.items():
-        for snr, runs in cells.items():
-            conf = Cell(plant, [r.outcome for r in runs]).confusion()
-            print_confusion(conf, f"Confusion, {plant}, {snr:g} dB, {len(runs)} runs (samples)")
+    print("| plant | SNR [dB] | mode | " + " | ".join(KINDS) + " |")
+    print("|---|---|---|" + "---|" * len(KINDS))
+    for plant, cells in first.items():
+        for snr in cells:
+            for m in modes:
+                runs = results[m][plant][snr]
+                row = []
+                for k in KINDS:
+                    of = [r for r in runs if r.setting.command == k]
+                    row.append(f"{sum(r.outcome.passed for r in of)} / {len(of)}")
+                print(f"| {plant} | {snr:g} | {m} | " + " | ".join(row) + " |")
+    for m in modes:
+        for plant, cells in results[m].items():
+            for snr, runs in cells.items():
+                conf = Cell(plant, [r.outcome for r in runs]).confusion()
+                print_confusion(conf, f"Confusion, {m}, {plant}, {snr:g} dB, {len(runs)} runs (samples)")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -258,6 +274,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--zone-bound", type=float, default=ZONE_BOUND_WINDOWS, help="long-zone bound [detector windows]")
     ap.add_argument("--without", nargs="+", choices=EFFECTS, default=[],
                     help="switch effects off, to see which one a failure comes from")
+    ap.add_argument("--mode", nargs="+", choices=list(MODES), default=list(MODES),
+                    help="segmentation modes (default: both, side by side)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes")
     args = ap.parse_args(argv)
     try:
@@ -270,7 +288,8 @@ def main(argv: list[str] | None = None) -> None:
           f"seeds {seeds.start}..{seeds.stop - 1} ({kind} seeds)"
           + (f", without {', '.join(args.without)}" if args.without else "") + "\n")
     results = evaluate(args.plant, args.snr, seeds, command=args.command, jitter=args.jitter, drop=args.drop,
-                       base=base, zone_bound=args.zone_bound, without=args.without, jobs=args.jobs)
+                       base=base, zone_bound=args.zone_bound, without=args.without, jobs=args.jobs,
+                       modes=tuple(args.mode))
     print_tables(results, args.zone_bound)
 
 

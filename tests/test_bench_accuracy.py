@@ -1,5 +1,6 @@
 """Smoke version of bench/accuracy.py: two seeds, one SNR, both plants, the default
-estimator, with the across-log recurrence through a real SQLite registry and MCAP files.
+estimator, both segmentation modes, with the across-log recurrence through a real SQLite
+registry and MCAP files.
 Seeds 900-901: neither the tests' nor the benchmark's (200-249)."""
 
 import importlib.util
@@ -30,12 +31,13 @@ def accuracy():
 def evaluated(accuracy):
     default = load_config().estimator.name
     cells, recurrence = accuracy.evaluate(["servo", "msd"], [40], SEEDS, [default], across=(40, 30))
-    return cells[default], recurrence[default]
+    return {m: (cells[m][default], recurrence[m][default]) for m in accuracy.MODES}
 
 
+@pytest.mark.parametrize("mode", ["two-sided", "causal"])
 @pytest.mark.parametrize("plant", ["servo", "msd"])
-def test_default_detects_every_change_fast_and_isolates_every_classified_sample(evaluated, plant):
-    cell = evaluated[0][plant][40]
+def test_default_detects_every_change_fast_and_isolates_every_classified_sample(evaluated, plant, mode):
+    cell = evaluated[mode][0][plant][40]
     assert len(cell.runs) == len(SEEDS)
     assert all(run.passed for run in cell.runs)
     delays = cell.delays()
@@ -50,8 +52,18 @@ def test_default_detects_every_change_fast_and_isolates_every_classified_sample(
 
 
 @pytest.mark.parametrize("plant", ["servo", "msd"])
-def test_second_log_at_30_db_recognises_every_condition_of_the_first_at_40_db(evaluated, plant):
-    pairs = evaluated[1][plant]
+def test_two_sided_classifies_more_than_causal_and_locates_every_change(evaluated, plant):
+    two, causal = evaluated["two-sided"][0][plant][40], evaluated["causal"][0][plant][40]
+    assert np.all(two.coverage()[1] > causal.coverage()[1])  # every run's worst condition
+    errors, found, covered, _ = two.localisation()
+    assert len(found) == len(errors) == 5 * len(SEEDS) and np.median(found) < 0.5
+    assert len(causal.localisation()[1]) == 0  # no change points without the two-sided step
+
+
+@pytest.mark.parametrize("mode", ["two-sided", "causal"])
+@pytest.mark.parametrize("plant", ["servo", "msd"])
+def test_second_log_at_30_db_recognises_every_condition_of_the_first_at_40_db(evaluated, plant, mode):
+    pairs = evaluated[mode][1][plant]
     assert len(pairs) == len(SEEDS)
     for recognised, comparable, founded in pairs:
         assert comparable == 4 and recognised == 4
@@ -63,8 +75,8 @@ def test_bench_prints_one_table_set_per_estimator(accuracy, capsys, monkeypatch)
                    "--estimator", "sriv", "rls", "--no-across", "--jobs", "1"])
     out = capsys.readouterr().out
     assert "## estimator sriv" in out and "## estimator rls" in out
-    assert out.count("Confusion, ") == 2 and "Recurrence across logs" not in out
-    assert "| servo | 40 | 1 |" in out
+    assert out.count("Confusion, ") == 4 and "Recurrence across logs" not in out
+    assert "| servo | 40 | two-sided | 1 |" in out and "| servo | 40 | causal | 1 |" in out
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +110,13 @@ def test_peers_see_the_samples_each_bench_analyses(peers, accuracy):
     assert log.segments[0].start == 0 and log.segments[-1].end == n
     assert len(np.flatnonzero(np.diff(log.condition))) == 5 and len(log.names) == 4
     assert log.command == realistic.setting_of(seed, None, None, None).command
+
+
+def test_peers_localise_the_same_changes_by_the_same_rule(peers):
+    plant, snr, seed, located, timings = peers.localisation_log(("accuracy", "servo", 40, 900))
+    assert set(located) == set(peers.LOCATORS) == set(timings)
+    for m, loc in located.items():
+        assert len(loc.errors) == 5, m  # the same five changes for every method
+    binseg = located["ruptures Binseg linear (ARX), true k"]
+    assert np.isfinite(binseg.errors).all() and binseg.extra == 0 and binseg.covered is None
+    assert located["fdi-audit (two-sided)"].covered is not None

@@ -89,3 +89,85 @@ def test_across_log_recurrence_counts_conditions_the_first_log_had_a_cluster_for
     second = {"nominal": 1, "a": 3, "b": None, "c": 4, "d": 7}
     assert across_log_recurrence(first, second) == (1, 3)
     assert across_log_recurrence(first, first) == (3, 3)
+
+
+# --- detection, coverage and localisation, the same rules for the causal and two-sided modes
+
+from types import SimpleNamespace  # noqa: E402
+
+from fdi_audit.config import load_config  # noqa: E402
+from fdi_audit.sim.scoring import attribute, detector_reach, localise, localise_segments, score  # noqa: E402
+
+
+def seg(kind, start, end, cluster=None, detected_at=None, test=None, change_at=None, change_ci=None):
+    return SimpleNamespace(kind=kind, start=start, end=end, cluster=cluster, detected_at=detected_at, test=test,
+                           change_at=change_at, change_ci=change_ci)
+
+
+def test_a_detection_belongs_to_the_latest_change_before_it_within_the_reach():
+    changes = np.array([100, 300, 500])
+    # 90: before any change; 110: the first change's; 130: a second detection of it;
+    # 340: the second change's; 560 >= 500 + 50: too late for the third, which is missed
+    first, false = attribute([340, 110, 90, 130, 560], changes, reach=50)
+    assert first.tolist() == [110, 340, -1] and false == 3
+    assert attribute([], changes, 50)[0].tolist() == [-1, -1, -1]
+
+
+def test_causal_and_two_sided_segments_of_one_analysis_score_alike():
+    """The same detections, the zone before (causal, backdated) or after (two-sided, shrunk to
+    the change's interval): delays, misses and false detections do not depend on the zone."""
+    condition = np.repeat([0, 1, 0], [1000, 1000, 1000])
+    causal = [seg("transition", 0, 200), seg("converged", 200, 900, 1), seg("transition", 900, 1200, detected_at=1040),
+              seg("converged", 1200, 1500, 2), seg("transition", 1500, 1700, detected_at=1600),
+              seg("converged", 1700, 3000, 2)]
+    two_sided = [seg("converged", 0, 995, 1),
+                 seg("transition", 995, 1010, detected_at=1040, change_at=1003, change_ci=(995, 1009)),
+                 seg("converged", 1010, 1500, 2), seg("transition", 1500, 1700, detected_at=1600),
+                 seg("converged", 1700, 3000, 2)]
+    for segments in (causal, two_sided):
+        s = score(segments, condition, ["nominal", "fault"], 0.02, reach=750, tolerance=10)
+        # 1600 is a second detection of the change at 1000; the change at 2000 is missed
+        assert s.delays == [pytest.approx(0.8), np.inf] and s.false_transitions == 1
+        assert s.impure == 1  # 1700-3000 holds 1000 samples of nominal: the missed change
+    # without a tolerance the two-sided first segment, 0-995, is pure; 1010-1500 is fault only
+    assert score(two_sided, condition, ["nominal", "fault"], 0.02, reach=750).impure == 1
+    assert score(two_sided[:1] + [seg("converged", 995, 3000, 2)], condition, ["nominal", "fault"], 0.02,
+                 reach=750, tolerance=10).impure == 1
+
+
+def test_the_default_reach_is_the_detectors():
+    d = load_config().detection
+    assert detector_reach(load_config()) == max(d.parameter_scales) * d.window + d.lag + d.window
+    condition = np.repeat([0, 1], [3000, 3000])
+    late = [seg("converged", 0, 3000, 1), seg("transition", 3000, 3100, detected_at=3000 + detector_reach(load_config())),
+            seg("converged", 3100, 6000, 2)]
+    s = score(late, condition, ["nominal", "fault"], 0.02)
+    assert s.delays == [np.inf] and s.false_transitions == 1
+
+
+def test_coverage_is_each_conditions_share_in_its_matched_cluster():
+    c = confusion(SPLIT, CONDITION, NAMES)
+    np.testing.assert_allclose(c.coverage, [16 / 20, 8 / 10, 4 / 10])
+    empty = confusion(SPLIT, CONDITION, NAMES, conditions=[*NAMES, "c"])
+    assert np.isnan(empty.coverage[-1]) and empty.coverage[0] == pytest.approx(0.8)
+
+
+def test_localisation_takes_the_nearest_estimate_within_the_bound_and_checks_its_interval():
+    changes = np.array([1000, 2000, 3000])
+    loc = localise([1004, 1990, 2600, 5000], changes, 0.02, bound=300,
+                   intervals=[(998, 1010), (1985, 1995), (2550, 2700), (4990, 5010)])
+    np.testing.assert_allclose(loc.errors, [0.08, 0.2, np.inf])  # 2600 is 400 from 3000
+    assert loc.covered.tolist() == [True, False] and loc.extra == 2
+    none = localise([], changes, 0.02, bound=300)
+    assert np.isinf(none.errors).all() and none.covered is None and none.extra == 0
+
+
+def test_localisation_of_segments_leaves_out_unobservable_changes_and_causal_zones():
+    condition = np.repeat([0, 1, 0], [1000, 1000, 1000])
+    segments = [seg("converged", 0, 995, 1),
+                seg("transition", 995, 1010, detected_at=1040, change_at=1003, change_ci=(995, 1009)),
+                seg("converged", 1010, 1900, 2), seg("unexcited", 1900, 2100),
+                seg("transition", 2100, 2300, detected_at=2200), seg("converged", 2300, 3000, 1)]
+    loc = localise_segments(segments, condition, 0.02, bound=750)
+    np.testing.assert_allclose(loc.errors, [0.06])  # the change at 2000 is inside unexcited input
+    assert loc.covered.tolist() == [True]

@@ -11,11 +11,12 @@ from scipy.optimize import linear_sum_assignment
 
 @dataclass
 class Score:
-    """``delays``: seconds from each true change to its detection (inf = missed).
-    ``false_transitions``: transition zones that contain no true change.
-    ``mapping``: condition -> clusters its converged samples went to; ``impure``: converged
-    segments whose samples span more than one condition. ``unexcited_changes``: true
-    changes inside unexcited input (or the transition next to it that fired no test):
+    """``delays``: seconds from each true change to its detection (inf = missed), in the
+    order of the changes, unobservable ones left out. ``false_transitions``: detections
+    that belong to no true change (``attribute``). ``mapping``: condition -> clusters its
+    converged samples went to; ``impure``: converged segments holding more than the
+    tolerance of samples of a condition other than their majority. ``unexcited_changes``:
+    true changes inside unexcited input (or the transition next to it that fired no test):
     unobservable, so neither detected nor missed; they have no delay."""
 
     delays: list[float] = field(default_factory=list)
@@ -34,30 +35,125 @@ class Score:
         return len(firsts) == len(set(firsts))
 
 
-def score(segments, condition: np.ndarray, names: list[str], sample_time: float) -> Score:
+def detector_reach(config) -> int:
+    """How far before the sample a test fires at its transition zone can begin [samples]:
+    the longest test window, the lag and one window (the span ``offline.ZoneKeeper`` is
+    given in ``analysis.pieces``). The bound within which a detection belongs to a change."""
+    d = config.detection
+    return max(d.parameter_scales) * d.window + d.lag + d.window
+
+
+def true_changes(condition: np.ndarray) -> np.ndarray:
+    """(k,) int: the first sample of each new condition in ``condition`` (n,)."""
+    return np.flatnonzero(np.diff(condition)) + 1
+
+
+def unobservable(segments, changes: np.ndarray) -> np.ndarray:
+    """(k,) bool: the ``changes`` inside an unexcited segment or a transition that fired no
+    test because its input was unexcited."""
+    spans = [(s.start, s.end) for s in segments if s.kind == "unexcited" or s.test == "unexcited"]
+    return np.array([any(a <= c < b for a, b in spans) for c in changes], bool)
+
+
+def attribute(detections, changes: np.ndarray, reach: int) -> tuple[np.ndarray, int]:
+    """Detections (sample indices, any order) against the true ``changes`` (k,) increasing:
+    a detection belongs to the latest change at or before it when it lies less than
+    ``reach`` samples after it; a change is detected by the first detection that belongs
+    to it. (first detection per change (k,) int, -1 = none; false detections: those that
+    belong to no change, and every later one of a change already detected)."""
+    first = np.full(len(changes), -1, dtype=np.int64)
+    false = 0
+    for d in sorted(int(d) for d in detections):
+        j = int(np.searchsorted(changes, d, side="right")) - 1
+        if j < 0 or d - changes[j] >= reach or first[j] >= 0:
+            false += 1
+        else:
+            first[j] = d
+    return first, false
+
+
+def score(segments, condition: np.ndarray, names: list[str], sample_time: float, reach: int | None = None,
+          tolerance: int = 0) -> Score:
     """segments: objects with kind, start, end, cluster, detected_at, test (sample indices).
-    condition: (n,) int condition index per sample; names: condition names. Unexcited
-    segments are neither detections nor false alarms and are not classified."""
-    changes = np.flatnonzero(np.diff(condition)) + 1
+    condition: (n,) int condition index per sample; names: condition names. Detections are
+    the transitions' ``detected_at`` (the causal detection sample, in either mode), scored
+    by ``attribute`` within ``reach`` samples (default ``detector_reach`` of the default
+    configuration). A converged segment is impure when more than ``tolerance`` of its
+    samples belong to conditions other than its majority. Unexcited segments are neither
+    detections nor false alarms and are not classified; a detection belonging to an
+    unobservable change is neither."""
+    if reach is None:
+        from fdi_audit.config import load_config
+
+        reach = detector_reach(load_config())
+    changes = true_changes(condition)
     result = Score(mapping={name: set() for name in names})
-    unobservable = [(s.start, s.end) for s in segments if s.kind == "unexcited" or s.test == "unexcited"]
-    for c in changes:
-        if any(a <= c < b for a, b in unobservable):
+    skip = unobservable(segments, changes)
+    detections = [s.detected_at for s in segments if s.kind == "transition" and s.detected_at is not None]
+    first, result.false_transitions = attribute(detections, changes, reach)
+    for c, d, excused in zip(changes, first, skip):
+        if excused:
             result.unexcited_changes += 1
-            continue
-        hits = [s.detected_at for s in segments
-                if s.kind == "transition" and s.detected_at is not None and s.start <= c < s.end]
-        result.delays.append((min(hits) - c) * sample_time if hits and min(hits) >= c else np.inf)
+        else:
+            result.delays.append((d - c) * sample_time if d >= 0 else np.inf)
     for s in segments:
-        inside = [c for c in changes if s.start <= c < s.end]
-        if s.kind == "transition" and s.detected_at is not None and not inside:
-            result.false_transitions += 1
         if s.kind == "converged":
             conds = Counter(condition[s.start:s.end].tolist())
-            if len(conds) > 1:
+            (majority, most), = conds.most_common(1)
+            if s.end - s.start - most > tolerance:
                 result.impure += 1
-            result.mapping[names[conds.most_common(1)[0][0]]].add(s.cluster)
+            result.mapping[names[majority]].add(s.cluster)
     return result
+
+
+def nearest(points, changes: np.ndarray, bound: int) -> np.ndarray:
+    """(k,) int: for each true change, the index into ``points`` (sample indices) of the
+    nearest point less than ``bound`` samples away, -1 if there is none."""
+    points = np.asarray(points, dtype=np.int64)
+    out = np.full(len(changes), -1, dtype=np.int64)
+    if len(points):
+        for j, c in enumerate(changes):
+            i = int(np.argmin(np.abs(points - c)))
+            out[j] = i if abs(points[i] - c) < bound else -1
+    return out
+
+
+@dataclass
+class Localisation:
+    """Estimated change points against the observable true changes of one log: ``errors``
+    |estimate - change| [s] per change (inf = none within the bound); ``covered`` whether the
+    change lies in its estimate's confidence interval (None without intervals); ``extra``:
+    estimates nearest to no change."""
+
+    errors: np.ndarray
+    covered: np.ndarray | None
+    extra: int
+
+
+def localise(points, changes: np.ndarray, sample_time: float, bound: int, intervals=None) -> Localisation:
+    """``points`` (m,) estimated first samples of new conditions, ``intervals`` (m, 2)
+    inclusive [lo, hi] sample indices or None; ``changes`` (k,) the true ones; a change is
+    located by the nearest point within ``bound`` samples (``nearest``)."""
+    points = np.asarray(points, dtype=np.int64)
+    which = nearest(points, changes, bound)
+    got = which >= 0
+    errors = np.full(len(changes), np.inf)
+    errors[got] = np.abs(points[which[got]] - changes[got]) * sample_time
+    covered = None
+    if intervals is not None:
+        iv = np.asarray(intervals, dtype=np.int64).reshape(-1, 2)
+        covered = np.array([bool(iv[i, 0] <= c <= iv[i, 1]) for i, c in zip(which[got], changes[got])], bool)
+    return Localisation(errors, covered, len(points) - len(set(which[got].tolist())))
+
+
+def localise_segments(segments, condition: np.ndarray, sample_time: float, bound: int) -> Localisation:
+    """``localise`` of the transitions' ``change_at`` (two-sided analysis; none in the
+    causal mode), with their ``change_ci``, against the changes ``score`` does not excuse."""
+    changes = true_changes(condition)
+    changes = changes[~unobservable(segments, changes)]
+    located = [s for s in segments if s.kind == "transition" and s.change_at is not None]
+    return localise([s.change_at for s in located], changes, sample_time, bound,
+                    [s.change_ci for s in located])
 
 
 OTHER = "other clusters"
@@ -83,6 +179,14 @@ class Confusion:
         """Correctly clustered / classified samples (nan when none was classified)."""
         classified = self.counts[:, :-1].sum()
         return float(np.trace(self.counts[:, :-2]) / classified) if classified else float("nan")
+
+    @property
+    def coverage(self) -> np.ndarray:
+        """(C,) float: each condition's share of its samples in the cluster matched to it
+        (nan for a condition without samples)."""
+        rows = self.counts.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.diag(self.counts[:, :len(self.conditions)]) / rows
 
     def __add__(self, other: "Confusion") -> "Confusion":
         if other.conditions != self.conditions:
