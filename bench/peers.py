@@ -55,9 +55,9 @@ scipy.optimize.linear_sum_assignment):
 
 Localisation (``--localisation``: only these methods run; issue 17). fdi-audit's two-sided
 ``change_at`` (and whether the true change is in ``change_ci``) against ruptures' offline
-estimates on the ARX regression (y on phi, cost "linear", min_size 20, jump 5: estimates
-on a 5-sample grid): Binseg given the true number of changes (an oracle advantage), and
-Pelt with pen = 3 log(n) sigma^2 (sigma^2 as above); the changes are those
+estimates on the ARX regression (y on phi, cost "linear", min_size 20): Binseg given the
+true number of changes (an oracle advantage), jump 5 (estimates on a 5-sample grid), and
+Pelt with pen = 3 log(n) sigma^2 (sigma^2 as above), jump 10 (at 5 it costs 4 times the CPU); the changes are those
 ``fdi_audit.sim.scoring.score`` does not excuse, each located by the nearest estimate
 within the detector's reach (``fdi_audit.sim.scoring.localise``, the rule bench/accuracy.py
 applies to fdi-audit), the same changes and rule for every method.
@@ -323,7 +323,7 @@ def one_log(task):
 # ---------------------------------------------------------------- localisation (issue 17)
 
 LOCATORS = ("fdi-audit (two-sided)", "ruptures Binseg linear (ARX), true k", "ruptures Pelt linear (ARX)")
-JUMP = 5  # ruptures' grid of candidate change points [samples]
+JUMP = {"Binseg": 5, "Pelt": 10}  # ruptures' grid of candidate change points [samples] (Pelt at 5: 4x the CPU)
 
 
 def localisation_log(task):
@@ -341,9 +341,9 @@ def localisation_log(task):
     sigma2 = float(np.median([v for _, v, _ in window_fits(phi, yr, log.condition[first:])]))
     out = {LOCATORS[0]: localise_segments(log.segments, log.condition, dt, reach)}
     timings = {LOCATORS[0]: log.fdi_cpu}
-    for name, run in ((LOCATORS[1], lambda: rpt.Binseg(model="linear", min_size=20, jump=JUMP).fit(signal)
+    for name, run in ((LOCATORS[1], lambda: rpt.Binseg(model="linear", min_size=20, jump=JUMP["Binseg"]).fit(signal)
                        .predict(n_bkps=len(changes))),
-                      (LOCATORS[2], lambda: rpt.Pelt(model="linear", min_size=20, jump=JUMP).fit(signal)
+                      (LOCATORS[2], lambda: rpt.Pelt(model="linear", min_size=20, jump=JUMP["Pelt"]).fit(signal)
                        .predict(pen=3 * math.log(len(yr)) * sigma2))):
         t0 = time.process_time()
         points = np.array(run()[:-1], int) + first
