@@ -10,8 +10,8 @@ same samples, by the same rules:
 
 - ``accuracy`` (default): bench/accuracy.py's linear PRBS logs: nominal, two shuffled faults,
   nominal, the third fault, the first fault again (30 s each; the shuffle seeded exactly as
-  there), servo (0.02 s) and mass-spring-damper (0.05 s); fdi-audit runs stage 1 + stage 2
-  on the arrays, as there. Default seeds 200.., SNR 50 40 30 20 dB.
+  there), servo (0.02 s) and mass-spring-damper (0.05 s); fdi-audit analyses them as there
+  (a CSV read by ``fdi_audit.analyze``, the default two-sided segmentation). Default seeds 200.., SNR 50 40 30 20 dB.
 - ``realistic``: bench/realistic.py's logs (issue 16): a random plant with unmodelled
   dynamics, random faults, an operational command and a real clock drawn per seed exactly as
   there; the log goes through a CSV and ``fdi_audit.analyze`` (reader and aligner: drops
