@@ -49,7 +49,53 @@ INLINE double dot(const double *a, const double *b, i64 n) {
     return acc;
 }
 
+/* d = 4 (the presets' na = nb = 2): a row of a 4 x 4 matrix is one vector of 4 doubles (GCC's
+   vector extensions: AVX2 in advance's avx2 clone, two SSE2 halves in its default one). Every
+   element goes through the same operations in the same order as in the scalar loops beside,
+   so the doubles are the same bit for bit: these are the loops' d = 4 form, not other code. */
+typedef double v4 __attribute__((vector_size(32)));
+/* a v4 passed by value changes the ABI without AVX: these helpers are all inlined, no ABI */
+#pragma GCC diagnostic ignored "-Wpsabi"
+#define UNROLL4 _Pragma("GCC unroll 4")  /* -O2 keeps these loops: their vectors spill */
+#ifdef __clang__
+#define SHUFFLE(a, b, i, j, k, l) __builtin_shufflevector(a, b, i, j, k, l)
+#else
+typedef long long v4i __attribute__((vector_size(32)));
+#define SHUFFLE(a, b, i, j, k, l) __builtin_shuffle(a, b, (v4i){i, j, k, l})
+#endif
+INLINE v4 ld4(const double *p) { v4 x; memcpy(&x, p, sizeof x); return x; }
+INLINE void st4(double *p, v4 x) { memcpy(p, &x, sizeof x); }
+INLINE v4 bc4(double a) { return (v4){a, a, a, a}; }
+/* the columns of the row-major 4 x 4 M */
+INLINE void cols4(const double *M, v4 *c) {
+    v4 r0 = ld4(M), r1 = ld4(M + 4), r2 = ld4(M + 8), r3 = ld4(M + 12);
+    v4 t0 = SHUFFLE(r0, r1, 0, 4, 2, 6), t1 = SHUFFLE(r0, r1, 1, 5, 3, 7);
+    v4 t2 = SHUFFLE(r2, r3, 0, 4, 2, 6), t3 = SHUFFLE(r2, r3, 1, 5, 3, 7);
+    c[0] = SHUFFLE(t0, t2, 0, 1, 4, 5);
+    c[1] = SHUFFLE(t1, t3, 0, 1, 4, 5);
+    c[2] = SHUFFLE(t0, t2, 2, 3, 6, 7);
+    c[3] = SHUFFLE(t1, t3, 2, 3, 6, 7);
+}
+/* A x and x' A of matvec and vecmat below, for d = 4 */
+INLINE v4 matvec4(const double *A, const double *x) {
+    v4 c[4];
+    cols4(A, c);
+    v4 acc = c[0] * bc4(x[0]);
+    acc = acc + c[1] * bc4(x[1]);
+    acc = acc + c[2] * bc4(x[2]);
+    return acc + c[3] * bc4(x[3]);
+}
+/* dot(a, b, 4) of the products p = a b */
+INLINE double hsum4(v4 p) { return ((p[0] + p[1]) + p[2]) + p[3]; }
+INLINE v4 vecmat4(const double *x, const double *A) {
+    v4 acc = bc4(x[0]) * ld4(A);
+    acc = acc + bc4(x[1]) * ld4(A + 4);
+    acc = acc + bc4(x[2]) * ld4(A + 8);
+    return acc + bc4(x[3]) * ld4(A + 12);
+}
+
 INLINE void matvec(const double *A, const double *x, double *out, int d) {
+    if (d == 4) { st4(out, matvec4(A, x)); return; }
     for (int i = 0; i < d; i++) {
         double acc = A[i * d] * x[0];
         for (int j = 1; j < d; j++) acc += A[i * d + j] * x[j];
@@ -58,6 +104,7 @@ INLINE void matvec(const double *A, const double *x, double *out, int d) {
 }
 
 INLINE void vecmat(const double *x, const double *A, double *out, int d) {
+    if (d == 4) { st4(out, vecmat4(x, A)); return; }
     for (int j = 0; j < d; j++) {
         double acc = x[0] * A[j];
         for (int i = 1; i < d; i++) acc += x[i] * A[i * d + j];
@@ -125,7 +172,13 @@ INLINE int inverse(const double *M, double *out, int d) {
 }
 
 INLINE double fit_noise(i64 size, const double *R, const double *r, double yy, const double *theta, int d) {
-    double v[DMAX];
+    if (d == 4) {  /* the lines below in registers */
+        v4 th = ld4(theta);
+        double rss = yy - hsum4((bc4(2.0) * th) * ld4(r)) + hsum4(vecmat4(theta, R) * th);
+        if (rss < 0.0) rss = 0.0;
+        return rss / (double)(size - 4);
+    }
+    double v[DMAX] = {0};  /* GCC cannot see that d >= 1 */
     double two_r = (2 * theta[0]) * r[0];
     for (int i = 1; i < d; i++) two_r += (2 * theta[i]) * r[i];
     vecmat(theta, R, v, d);
@@ -154,9 +207,23 @@ INLINE void window_cov(double nv, const double *Rzz, const double *A, double *co
    window thetas 2e-10 from the oracle's, 2e-9 with a window's 150 steps) */
 #define SM_EXACT 32
 INLINE int sm_update(double *A, const double *u, const double *v, double sign, int d, const int sym) {
+    if (d == 4) {  /* the loops below in registers */
+        v4 au = sym ? vecmat4(u, A) : matvec4(A, u), va = sym ? au : vecmat4(v, A);
+        double s = sign * hsum4(ld4(v) * au), den = 1.0 + s;
+        if (!isfinite(den) || !(fabs(den) > SM_TOL * (1.0 + fabs(s)))) return 0;
+        double f = sign / den;
+        v4 g = au * bc4(f);
+        UNROLL4
+        for (int a = 0; a < 4; a++)
+            st4(A + 4 * a, sym ? ld4(A + 4 * a) - bc4(f) * (bc4(au[a]) * au) : ld4(A + 4 * a) - bc4(g[a]) * va);
+        return 1;
+    }
     double Au[DMAX], vA[DMAX];
-    matvec(A, u, Au, d);
-    if (!sym) vecmat(v, A, vA, d);
+    if (sym) vecmat(u, A, Au, d);  /* A u, without a transpose: A is symmetric to the last bit */
+    else {
+        matvec(A, u, Au, d);
+        vecmat(v, A, vA, d);
+    }
     double s = sign * dot(v, Au, d), den = 1.0 + s;
     if (!isfinite(den) || !(fabs(den) > SM_TOL * (1.0 + fabs(s)))) return 0;
     double f = sign / den;
@@ -190,13 +257,24 @@ INLINE int have_inverse(const double *M, double *A, i64 *ok, int d, const int sy
    positive or Rzz is singular */
 INLINE double statistic(const double *theta, const double *theta_w, double nv, const double *Rzp,
                         const double *Rzz, double *Zinv, i64 *zok, int d, const int zphi) {
-    double diff[DMAX], w[DMAX], x[DMAX];
     if (!(nv > 0.0)) return INFINITY;
+    if (d == 4) {  /* the lines below in registers */
+        double diff4[4], w4[4];
+        v4 dv = ld4(theta) - ld4(theta_w);
+        st4(diff4, dv);
+        v4 wv = zphi ? vecmat4(diff4, Rzp) : matvec4(Rzp, diff4);  /* Rzp = R is symmetric when zphi */
+        if (zphi) return hsum4(wv * dv) / (nv * 4);
+        if (!have_inverse(Rzz, Zinv, zok, 4, 1)) return INFINITY;
+        st4(w4, wv);
+        return hsum4(wv * vecmat4(w4, Zinv)) / (nv * 4);
+    }
+    double diff[DMAX], w[DMAX] = {0}, x[DMAX] = {0};  /* {0}: GCC cannot see that d >= 1 */
     for (int i = 0; i < d; i++) diff[i] = theta[i] - theta_w[i];
-    matvec(Rzp, diff, w, d);
+    if (zphi) vecmat(diff, Rzp, w, d);  /* Rzp = R, symmetric to the last bit */
+    else matvec(Rzp, diff, w, d);
     if (zphi) return dot(w, diff, d) / (nv * d);
     if (!have_inverse(Rzz, Zinv, zok, d, 1)) return INFINITY;
-    matvec(Zinv, w, x, d);
+    vecmat(w, Zinv, x, d);  /* Zinv w: Zinv is symmetric to the last bit */
     return dot(w, x, d) / (nv * d);
 }
 
@@ -208,6 +286,83 @@ INLINE double estimate(i64 size, const double *R, const double *r, double yy, co
     for (int i = 0; i < d; i++)
         if (!isfinite(theta[i])) return -1.0;
     return fit_noise(size, R, r, yy, theta, d);
+}
+
+/* the window sums with the row (p, q, yv) of Phi, Z, y added (sign 1) or removed (-1) */
+INLINE void window_row(double *Rs, double *Rzps, double *Rzzs, double *rs, double *rzs, double *yys,
+                       const double *p, const double *q, double yv, double sign, int d, const int zphi) {
+    for (int a = 0; a < d; a++) {
+        for (int b = a; b < d; b++) {
+            Rs[b * d + a] = Rs[a * d + b] += sign * (p[a] * p[b]);
+            if (!zphi) Rzzs[b * d + a] = Rzzs[a * d + b] += sign * (q[a] * q[b]);
+        }
+        if (!zphi)
+            for (int b = 0; b < d; b++) Rzps[a * d + b] += sign * (q[a] * p[b]);
+        rs[a] += (sign * p[a]) * yv;
+        if (!zphi) rzs[a] += (sign * q[a]) * yv;
+    }
+    *yys += (sign * yv) * yv;
+}
+
+/* the window sums with the oldest row (op, oz, py) removed when old, then (p, q, yv) added */
+INLINE void window_rows(double *Rs, double *Rzps, double *Rzzs, double *rs, double *rzs, double *yys,
+                        int old, const double *op, const double *oz, double py,
+                        const double *p, const double *q, double yv, int d, const int zphi) {
+    if (d != 4) {
+        if (old) window_row(Rs, Rzps, Rzzs, rs, rzs, yys, op, oz, py, -1.0, d, zphi);
+        window_row(Rs, Rzps, Rzzs, rs, rzs, yys, p, q, yv, 1.0, d, zphi);
+        return;
+    }
+    /* window_row's operations, each element in the same order (x + -1 y is x - y), by whole rows
+       in one pass: R and Rzz are symmetric, and p[b] p[a] is p[a] p[b] */
+    v4 pv = ld4(p), qv = ld4(q), opv = old ? ld4(op) : pv, ozv = old ? ld4(oz) : qv;
+    UNROLL4
+    for (int a = 0; a < 4; a++) {
+        v4 R4 = ld4(Rs + 4 * a);
+        if (old) R4 = R4 - bc4(op[a]) * opv;
+        st4(Rs + 4 * a, R4 + bc4(p[a]) * pv);
+        if (!zphi) {
+            v4 Z4 = ld4(Rzzs + 4 * a), P4 = ld4(Rzps + 4 * a);
+            if (old) { Z4 = Z4 - bc4(oz[a]) * ozv; P4 = P4 - bc4(oz[a]) * opv; }
+            st4(Rzzs + 4 * a, Z4 + bc4(q[a]) * qv);
+            st4(Rzps + 4 * a, P4 + bc4(q[a]) * pv);
+        }
+    }
+    v4 r4 = ld4(rs);
+    if (old) r4 = r4 - opv * bc4(py);
+    st4(rs, r4 + pv * bc4(yv));
+    if (!zphi) {
+        v4 z4 = ld4(rzs);
+        if (old) z4 = z4 - ozv * bc4(py);
+        st4(rzs, z4 + qv * bc4(yv));
+    }
+    if (old) *yys -= py * py;
+    *yys += yv * yv;
+}
+
+/* window_update's rank-one steps of every window's inverses (before window_update, which
+   overwrites the oldest row): add the new row to all, then remove the oldest from all, so that
+   the steps, each a chain of latency (a product, a sum, a division), are independent side by
+   side. The flags: see window_update. */
+INLINE void window_inverses(i64 nscales, const i64 *offsets, const i64 *sizes, const i64 *wcount, const i64 *wpos,
+                            const double *wphi, const double *wz, double *Ainv, double *Zinv, i64 *aok, i64 *zok,
+                            const double *phi, const double *z, int d, const int zphi) {
+    for (i64 s = 0; s < nscales; s++) {
+        i64 c = wcount[s], i = wpos[s], size = sizes[s];
+        if (zphi || c < size) zok[s] = 0;
+        if (c < size) aok[s] = 0;
+        if (c < size || i == size - 1) continue;  /* filling, or recomputed exactly now */
+        if (i % SM_EXACT == 0) aok[s] = zok[s] = 0;  /* the next use inverts the sums afresh */
+        if (aok[s] == 1) aok[s] = sm_update(Ainv + s * d * d, z, phi, 1.0, d, zphi);
+        if (zok[s] == 1) zok[s] = sm_update(Zinv + s * d * d, z, z, 1.0, d, 1);
+    }
+    for (i64 s = 0; s < nscales; s++) {
+        i64 c = wcount[s], i = wpos[s], size = sizes[s], row = offsets[s] + i;
+        if (c < size || i == size - 1) continue;
+        const double *op = wphi + row * d, *oz = wz + row * d;
+        if (aok[s] == 1) aok[s] = sm_update(Ainv + s * d * d, oz, op, -1.0, d, zphi);
+        if (zok[s] == 1) zok[s] = sm_update(Zinv + s * d * d, oz, oz, -1.0, d, 1);
+    }
 }
 
 /* the oracle's MovingWindow.update of window s; zphi (a constant where this is inlined): z is phi in every
@@ -228,41 +383,14 @@ INLINE void window_update(
     wpos[s] = i + 1 == size ? 0 : i + 1;
     double *Rs = R + s * d * d, *Rzps = Rzp + s * d * d, *Rzzs = Rzz + s * d * d;
     double *rs = r + s * d, *rzs = rz + s * d, *As = Ainv + s * d * d, *Zs = Zinv + s * d * d;
-    if (zphi || c < size) zok[s] = 0;
-    if (c < size) aok[s] = 0;
     if (i != size - 1) {  /* else the sums are recomputed below, overwriting any update */
+        const double *op = wphi + row * d, *oz = wz + row * d;  /* the oldest row, when full */
+        double py = wy[row];
         if (c >= size) {
-            const double *op = wphi + row * d, *oz = wz + row * d;
-            double py = wy[row], pe = weps[row];
+            double pe = weps[row];
             esum[s] += -1.0 * (pe * pe);
-            if (i % SM_EXACT == 0) aok[s] = zok[s] = 0;  /* the next use inverts the sums afresh */
-            if (aok[s] == 1)
-                aok[s] = sm_update(As, z, phi, 1.0, d, zphi) && sm_update(As, oz, op, -1.0, d, zphi);
-            if (zok[s] == 1)
-                zok[s] = sm_update(Zs, z, z, 1.0, d, 1) && sm_update(Zs, oz, oz, -1.0, d, 1);
-            for (int a = 0; a < d; a++) {
-                for (int b = a; b < d; b++) {
-                    Rs[b * d + a] = Rs[a * d + b] += -1.0 * (op[a] * op[b]);
-                    if (!zphi) Rzzs[b * d + a] = Rzzs[a * d + b] += -1.0 * (oz[a] * oz[b]);
-                }
-                if (!zphi)
-                    for (int b = 0; b < d; b++) Rzps[a * d + b] += -1.0 * (oz[a] * op[b]);
-                rs[a] += (-1.0 * op[a]) * py;
-                if (!zphi) rzs[a] += (-1.0 * oz[a]) * py;
-            }
-            yy[s] += (-1.0 * py) * py;
         }
-        for (int a = 0; a < d; a++) {
-            for (int b = a; b < d; b++) {
-                Rs[b * d + a] = Rs[a * d + b] += 1.0 * (phi[a] * phi[b]);
-                if (!zphi) Rzzs[b * d + a] = Rzzs[a * d + b] += 1.0 * (z[a] * z[b]);
-            }
-            if (!zphi)
-                for (int b = 0; b < d; b++) Rzps[a * d + b] += 1.0 * (z[a] * phi[b]);
-            rs[a] += (1.0 * phi[a]) * yv;
-            if (!zphi) rzs[a] += (1.0 * z[a]) * yv;
-        }
-        yy[s] += (1.0 * yv) * yv;
+        window_rows(Rs, Rzps, Rzzs, rs, rzs, yy + s, c >= size, op, oz, py, phi, z, yv, d, zphi);
         esum[s] += eps * eps;
     }
     for (int a = 0; a < d; a++) {
@@ -274,8 +402,41 @@ INLINE void window_update(
     wcount[s] = c + 1;
     if (i == size - 1) {
         /* each sum in time order (the ring starts at off now), the sums interleaved */
-        double aR[DMAX * DMAX], aZP[DMAX * DMAX], aZZ[DMAX * DMAX], ar[DMAX], az[DMAX];
         const double *p0 = wphi + off * d, *z0 = wz + off * d;
+        double ayy = wy[off] * wy[off], ae = weps[off] * weps[off];
+        if (d == 4) {  /* the loops below by whole rows (window_row's) */
+            v4 aR[4], aZP[4], aZZ[4], pv = ld4(p0), zv = ld4(z0), yv0 = bc4(wy[off]);
+            UNROLL4
+            for (int a = 0; a < 4; a++) {
+                aR[a] = bc4(p0[a]) * pv;
+                if (!zphi) { aZZ[a] = bc4(z0[a]) * zv; aZP[a] = bc4(z0[a]) * pv; }
+            }
+            v4 ar = pv * yv0, az = zv * yv0;
+            for (i64 t = off + 1; t < off + size; t++) {
+                const double *pt = wphi + t * 4, *zt = wz + t * 4;
+                v4 pt4 = ld4(pt), zt4 = ld4(zt), yt = bc4(wy[t]);
+                UNROLL4
+                for (int a = 0; a < 4; a++) {
+                    aR[a] = aR[a] + bc4(pt[a]) * pt4;
+                    if (!zphi) {
+                        aZZ[a] = aZZ[a] + bc4(zt[a]) * zt4;
+                        aZP[a] = aZP[a] + bc4(zt[a]) * pt4;
+                    }
+                }
+                ar = ar + pt4 * yt;
+                if (!zphi) az = az + zt4 * yt;
+                ayy += wy[t] * wy[t];
+                ae += weps[t] * weps[t];
+            }
+            UNROLL4
+            for (int a = 0; a < 4; a++) {
+                st4(Rs + 4 * a, aR[a]);
+                if (!zphi) { st4(Rzzs + 4 * a, aZZ[a]); st4(Rzps + 4 * a, aZP[a]); }
+            }
+            st4(rs, ar);
+            if (!zphi) st4(rzs, az);
+        } else {
+        double aR[DMAX * DMAX], aZP[DMAX * DMAX], aZZ[DMAX * DMAX], ar[DMAX], az[DMAX];
         for (int a = 0; a < d; a++) {
             for (int b = a; b < d; b++) {
                 aR[a * d + b] = p0[a] * p0[b];
@@ -286,7 +447,6 @@ INLINE void window_update(
             ar[a] = p0[a] * wy[off];
             if (!zphi) az[a] = z0[a] * wy[off];
         }
-        double ayy = wy[off] * wy[off], ae = weps[off] * weps[off];
         for (i64 t = off + 1; t < off + size; t++) {
             const double *pt = wphi + t * d, *zt = wz + t * d;
             for (int a = 0; a < d; a++) {
@@ -311,6 +471,7 @@ INLINE void window_update(
                 for (int b = 0; b < d; b++) Rzps[a * d + b] = aZP[a * d + b];
             rs[a] = ar[a];
             if (!zphi) rzs[a] = az[a];
+        }
         }
         yy[s] = ayy;
         esum[s] = ae;
@@ -554,13 +715,18 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
                     for (int a = 0; a < d; a++) h[a] = g[a];
                 else
                     vecmat(phi_w, P, h, d);
-                if (forget == 1.0)  /* x / 1.0 is x: the oracle's doubles, without 16 divisions */
+                if (forget == 1.0 && d == 4) {  /* the loop below by whole rows */
+                    v4 hv = ld4(h), dv = bc4(den);
+                    UNROLL4
+                    for (int a = 0; a < 4; a++) st4(P + 4 * a, ld4(P + 4 * a) - (bc4(g[a]) * hv) / dv);
+                } else if (forget == 1.0)  /* x / 1.0 is x: the oracle's doubles, without 16 divisions */
                     for (int a = 0; a < d; a++)
                         for (int b = 0; b < d; b++) P[a * d + b] = P[a * d + b] - (g[a] * h[b]) / den;
                 else
                     for (int a = 0; a < d; a++)
                         for (int b = 0; b < d; b++) P[a * d + b] = (P[a * d + b] - (g[a] * h[b]) / den) / forget;
             }
+            window_inverses(nscales, offsets, sizes, wcount, wpos, wphi, wz, Ainv, Zinv, aok, zok, phi_w, z, d, zphi);
             for (int s = 0; s < nscales; s++)
                 window_update(s, offsets[s], sizes[s], wcount, wphi, wz, wy, weps, R, r, yy, Rzp, rz, Rzz,
                               Ainv, Zinv, aok, zok, esum, wpos, phi_w, z, yw, eps, d, zphi);
@@ -678,7 +844,13 @@ INLINE i64 advance_impl(const double *u, const double *y, i64 n, i64 start, cons
 }
 
 
-/* stage1.advance: the d = 4 copy (the presets' na = nb = 2) has its small loops unrolled */
+/* stage1.advance: the d = 4 copy (the presets' na = nb = 2) has its small loops unrolled and
+   its rows in vectors (v4). Cloned: AVX2 where the CPU has it (chosen when the module loads),
+   SSE2 elsewhere, so one build serves every x86-64 machine (never -march=native: a venv may be
+   shared by different machines); the doubles are the same in both. */
+#if defined(__x86_64__) && defined(__GNUC__)
+__attribute__((target_clones("avx2", "default")))
+#endif
 static i64 advance(const double *u, const double *y, i64 n, i64 start, const State *st, double *eps_t,
                    int d, i64 *code_out, int zphi) {
     if (d == 4)
