@@ -189,10 +189,10 @@ def stationary_log(rng, n, theta, noise=0.05):
     return u, y
 
 
-@pytest.mark.parametrize("excursion", [False, True])
-def test_a_zone_between_two_stretches_of_one_condition(excursion):
-    """A zone between two segments of one cluster joins them when their model explains it
-    (a false alarm), and stays where the output departs from that model."""
+def test_a_detected_zone_between_two_stretches_of_one_cluster_stays():
+    """Both sides in one cluster: the zone and its detection stay as the causal pass found
+    them, even where that model explains the output (stage 2 may have merged two
+    conditions, and the detection is then a real change)."""
     from fdi_audit.config import ModelConfig
     from fdi_audit.offline import ZoneSamples, two_sided
     from fdi_audit.offline.keep import Chunk
@@ -200,18 +200,12 @@ def test_a_zone_between_two_stretches_of_one_condition(excursion):
 
     theta = np.array([1.5, -0.7, 1.0, 0.5])
     u, y = stationary_log(np.random.default_rng(4), 3000, theta)
-    if excursion:
-        y[1500:1600] += 0.5 * np.random.default_rng(5).standard_normal(100)
     segments = [Segment("converged", 0, 1400, 1, patterns=9, theta=theta),
                 Segment("transition", 1400, 1700, detected_at=1550, test="parameter"),
                 Segment("converged", 1700, 3000, 1, patterns=8, theta=theta)]
     out = two_sided(segments, ZoneSamples([Chunk(1100, u[1100:2000], y[1100:2000], 0)]), ModelConfig(),
                     [(0, 3000)], 150)
-    if not excursion:
-        assert [(s.kind, s.start, s.end, s.cluster, s.patterns) for s in out] == [("converged", 0, 3000, 1, 17)]
-    else:
-        assert [s.kind for s in out] == ["converged", "transition", "converged"]
-        assert 1400 <= out[1].start <= 1510 and 1590 <= out[1].end <= 1700 and out[1].detected_at == 1550
+    assert out == segments
 
 
 def test_the_streamed_two_sided_analysis_equals_the_whole_one(friction_log, monkeypatch):

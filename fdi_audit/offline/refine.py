@@ -4,11 +4,12 @@ segments on either side within its gap-free piece, from the log's own samples on
 - between two different conditions, the change is located by maximum likelihood between
   least-squares fits of the two sides' samples, with a confidence interval
   (``split.locate_change``), and only that interval stays a transition;
-- between two segments of one condition, the zone joins them where that model
-  (``Segment.theta``, the segment's mean tile estimate) explains the output throughout (a
-  false alarm), else each takes what its model explains and the rest stays as it was;
-- a zone with one classified side (a piece's start or end) joins that side as far as its
-  model explains the output (``split.locate_onset``).
+- a zone with one classified side and no detection (the start-up, or a piece's end) joins
+  that side as far as its model (``Segment.theta``, the segment's mean tile estimate)
+  explains the output (``split.locate_onset``);
+- a zone between two segments of one cluster, or beside one side when its test fired,
+  stays as it is: a detection is a change the causal pass found, and no side's fit may
+  undo it (stage 2 may have put two conditions in one cluster).
 
 Unexcited input is left as it is: a neighbour's model that fits there is no evidence, since
 every model fits input that excites none of them (measured: on the realistic plants such
@@ -42,54 +43,44 @@ def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, p
     out = [replace(s) for s in segments]
     starts = {a for a, _ in pieces}
     result: list[Segment] = []
-    joined_next = False
     for i, s in enumerate(out):
-        if joined_next:  # the segment after a zone that joined it to the one before
-            joined_next = False
-            continue
         before = result[-1] if result and result[-1].theta is not None and s.start not in starts else None
         after = out[i + 1] if i + 1 < len(out) and out[i + 1].theta is not None and s.end not in starts else None
         chunk = zones.around(s.start, s.end) if s.kind == "transition" else None
         if chunk is None or (before is None and after is None):
             result.append(s)
-            continue
-        middle = attribute(s, before, after, chunk, model, window, level)
-        if middle is None:
-            result[-1], joined_next = joined(before, after), True
         else:
-            result += middle
+            result += attribute(s, before, after, chunk, model, window, level)
     return [s for s in result if s.end > s.start]
 
 
 def attribute(zone: Segment, before: Segment | None, after: Segment | None, chunk: Chunk,
-              model: ModelConfig, window: int, level: float) -> list[Segment] | None:
+              model: ModelConfig, window: int, level: float) -> list[Segment]:
     """What is left of transition ``zone`` once ``before`` and ``after`` (moved in place)
-    have taken what their models explain; None when both are one condition that explains
-    all of it."""
+    have taken what their models explain. Between two clusters the change is located;
+    between two segments of one cluster, or beside one classified side when its test
+    fired, the zone stays as it is: its detection is a change the causal pass found, and no
+    side's fit may undo it (on the realistic plants that missed 42 more changes of 360)."""
     b0, b1 = zone.start, zone.end
-    e_a = e_b = None
-    if before is not None:
-        e_a, first = residuals(chunk, before.theta, model)
-    if after is not None:
-        e_b, first = residuals(chunk, after.theta, model)
-    lo, hi = max(b0 - first, 0), b1 - first  # the zone in residual rows
-    var_a, inf_a = noise(e_a, max(before.start - first, 0) if before else 0, lo)
-    var_b, inf_b = noise(e_b, hi, min(after.end - first, len(e_b)) if after else 0)
-
-    def reach_a(a: int, b: int) -> int:  # how far before's model explains rows [a, b)
-        return a if var_a is None or b <= a else b - locate_onset(e_a[a:b][::-1], var_a, inflation=inf_a)
-
-    def reach_b(a: int, b: int) -> int:  # from where after's model explains rows [a, b)
-        return b if var_b is None or b <= a else a + locate_onset(e_b[a:b], var_b, inflation=inf_b)
-
-    def sample(row: int) -> int:  # a residual row as a log index; the zone's ends as they are
-        return b0 if row <= lo else b1 if row >= hi else first + row
-
-    if before is None or after is None or var_a is None or var_b is None:
-        return extend(zone, before, after, sample(reach_a(lo, hi)), sample(reach_b(lo, hi)))
-    if before.cluster == after.cluster is not None:
-        upto, since = reach_a(lo, hi), reach_b(lo, hi)
-        return None if upto >= since else extend(zone, before, after, sample(upto), sample(since))
+    if before is not None and after is not None:
+        if before.cluster == after.cluster:  # no fit may join them: stage 2 may have merged two conditions
+            return [zone]
+    elif zone.detected_at is not None:  # one side only and a change found: it stays
+        return [zone]
+    else:  # a start-up zone, or one a piece ends in: the side's model as far as it explains
+        side = before or after
+        e, first = residuals(chunk, side.theta, model)
+        lo, hi = max(b0 - first, 0), b1 - first  # the zone in residual rows
+        var, inflation = noise(e, max(before.start - first, 0), lo) if before else noise(e, hi, min(after.end - first, len(e)))
+        if var is None:
+            return [zone]
+        if before is not None:
+            row = hi - locate_onset(e[lo:hi][::-1], var, inflation=inflation)
+            return extend(zone, before, None, b1 if row >= hi else first + row, b1)
+        row = lo + locate_onset(e[lo:hi], var, inflation=inflation)
+        return extend(zone, None, after, b0, b0 if row <= lo else first + row)
+    first = chunk.start + max(model.na, model.nk + model.nb - 1)  # the first row's sample
+    hi = b1 - first  # the zone's end in residual rows
     start = max(b0 - window, before.start + 1, first) - first  # the last tile may straddle the change
     phi, y, _ = regressor_matrix(chunk.u, chunk.y, model.na, model.nb, model.nk)
     a0 = max(before.start - first, 0)
@@ -156,12 +147,3 @@ def extend(zone: Segment, before: Segment | None, after: Segment | None, upto: i
         after.start = since
     start, end = max(zone.start, upto), min(zone.end, since)
     return [replace(zone, start=start, end=end)] if start < end else []
-
-
-def joined(before: Segment, after: Segment) -> Segment:
-    """One converged segment of their cluster from ``before``'s start to ``after``'s end."""
-    n = before.patterns + after.patterns
-    theta = (before.theta * before.patterns + after.theta * after.patterns) / max(n, 1)
-    distance = max((d for d in (before.distance, after.distance) if d is not None), default=None)
-    return replace(before, end=after.end, patterns=n, theta=theta, distance=distance,
-                   new_cluster=before.new_cluster or after.new_cluster)
