@@ -46,8 +46,11 @@ def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, p
     for i, s in enumerate(out):
         before = result[-1] if result and result[-1].theta is not None and s.start not in starts else None
         after = out[i + 1] if i + 1 < len(out) and out[i + 1].theta is not None and s.end not in starts else None
-        chunk = zones.around(s.start, s.end) if s.kind == "transition" else None
-        if chunk is None or (before is None and after is None):
+        at_end = i + 1 == len(out) or out[i + 1].start in starts
+        # one side only where a piece begins or ends: beside unexcited input a change may hide
+        sides = (before and after) or (after and s.start in starts) or (before and at_end)
+        chunk = zones.around(s.start, s.end) if s.kind == "transition" and sides else None
+        if chunk is None:
             result.append(s)
         else:
             result += attribute(s, before, after, chunk, model, window, level)
