@@ -39,10 +39,6 @@ class ZoneSamples:
                 return c
         return None
 
-    @property
-    def samples(self) -> int:
-        return sum(len(c.y) for c in self.chunks)
-
 
 class ZoneKeeper:
     """Keeps the samples of one gap-free piece (starting at log sample ``offset``) that lie

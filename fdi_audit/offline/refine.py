@@ -74,7 +74,8 @@ def attribute(zone: Segment, before: Segment | None, after: Segment | None, chun
         side = before or after
         e, first = residuals(chunk, side.theta, model)
         lo, hi = max(b0 - first, 0), b1 - first  # the zone in residual rows
-        var, inflation = noise(e, max(before.start - first, 0), lo) if before else noise(e, hi, min(after.end - first, len(e)))
+        pad = (max(before.start - first, 0), lo) if before else (hi, min(after.end - first, len(e)))
+        var, inflation = noise(e, *pad)
         if var is None:
             return [zone]
         if before is not None:
@@ -87,14 +88,15 @@ def attribute(zone: Segment, before: Segment | None, after: Segment | None, chun
     start = max(b0 - window, before.start + 1, first) - first  # the last tile may straddle the change
     phi, y, _ = regressor_matrix(chunk.u, chunk.y, model.na, model.nb, model.nk)
     a0 = max(before.start - first, 0)
-    fit_a, fit_b = least_squares(phi[a0:start], y[a0:start]), least_squares(phi[hi:after.end - first], y[hi:after.end - first])
+    b_end = after.end - first
+    fit_a, fit_b = least_squares(phi[a0:start], y[a0:start]), least_squares(phi[hi:b_end], y[hi:b_end])
     if fit_a is None or fit_b is None:
         return extend(zone, before, after, b0, b1)
     e_a, e_b = y - phi @ fit_a, y - phi @ fit_b
     # one noise variance for both: the equation error's variance follows the signal's level
     # wherever a model is a little wrong, and a variance term would locate that instead
     # (dev seeds 0-7, servo, 40 dB: p95 error 0.84 -> 0.52 s)
-    var = (np.mean(e_a[a0:start] ** 2) + np.mean(e_b[hi:after.end - first] ** 2)) / 2
+    var = (np.mean(e_a[a0:start] ** 2) + np.mean(e_b[hi:b_end] ** 2)) / 2
     if not (np.isfinite(var) and var > 0):  # no noise to weigh the fits by
         return extend(zone, before, after, b0, b1)
     # the change came before the test that detected it fired (a fit of local data alone

@@ -28,13 +28,11 @@ BATCH = 1 << 17
 @dataclass(frozen=True)
 class ChangePoint:
     """The most likely first sample of the new regime (``at``) and the confidence interval
-    [lo, hi] of it (indices into the arrays given); ``gain``: the log-likelihood of the
-    split over model B throughout (at = lo = 0 gives 0) [nats]."""
+    [lo, hi] of it (indices into the arrays given)."""
 
     at: int
     lo: int
     hi: int
-    gain: float
 
 
 def loglik(e: np.ndarray, var: float) -> np.ndarray:
@@ -62,7 +60,7 @@ def locate_change(x: np.ndarray, lo: int, hi: int, level: float = 0.95, seed: in
         errors = np.concatenate([errors, np.argmax(np.concatenate(parts, axis=1), axis=1) - left])
     tail = (1.0 - level) / 2
     e_lo, e_hi = np.quantile(errors, tail, method="lower"), np.quantile(errors, 1 - tail, method="higher")
-    return ChangePoint(at, max(lo, at - int(e_hi)), min(hi, at - int(e_lo)), float(walk[at]))
+    return ChangePoint(at, max(lo, at - int(e_hi)), min(hi, at - int(e_lo)))
 
 
 def batches(draws: int, steps: int):
