@@ -71,6 +71,7 @@ def wheel(tmp_path_factory):
     return Path(path)
 
 
+@pytest.mark.slow  # builds the wheel: its C extensions compile for a minute
 def test_wheel_contains_the_migrations(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     assert "fdi_audit/_migrations/env.py" in names
