@@ -203,7 +203,7 @@ def test_a_detected_zone_between_two_stretches_of_one_cluster_stays():
     segments = [Segment("converged", 0, 1400, 1, patterns=9, theta=theta),
                 Segment("transition", 1400, 1700, detected_at=1550, test="parameter"),
                 Segment("converged", 1700, 3000, 1, patterns=8, theta=theta)]
-    out = two_sided(segments, ZoneSamples([Chunk(1100, u[1100:2000], y[1100:2000], 0)]), ModelConfig(),
+    out = two_sided(segments, ZoneSamples([Chunk(1100, u[1100:2000], y[1100:2000])]), ModelConfig(),
                     [(0, 3000)], 150)
     assert out == segments
 

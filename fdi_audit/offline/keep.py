@@ -13,13 +13,12 @@ MAX_KEPT = 1 << 20
 
 @dataclass
 class Chunk:
-    """Samples [start, start + len(u)) of a log (log indices) inside one gap-free piece that
-    begins at ``piece_start``; u, y: (n,) float64."""
+    """Samples [start, start + len(u)) of a log (log indices) inside one gap-free piece;
+    u, y: (n,) float64."""
 
     start: int
     u: np.ndarray
     y: np.ndarray
-    piece_start: int
 
     @property
     def end(self) -> int:
@@ -99,5 +98,5 @@ class ZoneKeeper:
 
     @property
     def chunks(self) -> list[Chunk]:
-        return [Chunk(start + self.offset, np.concatenate(us), np.concatenate(ys), self.offset)
+        return [Chunk(start + self.offset, np.concatenate(us), np.concatenate(ys))
                 for start, us, ys in self.runs]

@@ -44,12 +44,15 @@ def two_sided(segments: list[Segment], zones: ZoneSamples, model: ModelConfig, p
     starts = {a for a, _ in pieces}
     result: list[Segment] = []
     for i, s in enumerate(out):
+        if s.kind != "transition":
+            result.append(s)
+            continue
         before = result[-1] if result and result[-1].theta is not None and s.start not in starts else None
         after = out[i + 1] if i + 1 < len(out) and out[i + 1].theta is not None and s.end not in starts else None
         at_end = i + 1 == len(out) or out[i + 1].start in starts
         # one side only where a piece begins or ends: beside unexcited input a change may hide
         sides = (before and after) or (after and s.start in starts) or (before and at_end)
-        chunk = zones.around(s.start, s.end) if s.kind == "transition" and sides else None
+        chunk = zones.around(s.start, s.end) if sides else None
         if chunk is None:
             result.append(s)
         else:
@@ -83,10 +86,10 @@ def attribute(zone: Segment, before: Segment | None, after: Segment | None, chun
             return extend(zone, before, None, b1 if row >= hi else first + row, b1)
         row = lo + locate_onset(e[lo:hi], var, inflation=inflation)
         return extend(zone, None, after, b0, b0 if row <= lo else first + row)
-    first = chunk.start + max(model.na, model.nk + model.nb - 1)  # the first row's sample
+    phi, y, first = regressor_matrix(chunk.u, chunk.y, model.na, model.nb, model.nk)
+    first += chunk.start  # the first row's sample
     hi = b1 - first  # the zone's end in residual rows
     start = max(b0 - window, before.start + 1, first) - first  # the last tile may straddle the change
-    phi, y, _ = regressor_matrix(chunk.u, chunk.y, model.na, model.nb, model.nk)
     a0 = max(before.start - first, 0)
     b_end = after.end - first
     fit_a, fit_b = least_squares(phi[a0:start], y[a0:start]), least_squares(phi[hi:b_end], y[hi:b_end])
